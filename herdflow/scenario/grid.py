@@ -6,8 +6,7 @@ field of DESIGN §4 (cell 0.5 m, 4-connected wavefront).
 
 from __future__ import annotations
 
-from collections import deque
-
+import numba as nb
 import numpy as np
 
 from herdflow.geometry import distance_to_segments, points_in_polygons, polygon_edges
@@ -56,20 +55,8 @@ def world_to_cell(points: np.ndarray, cell: float, shape: tuple[int, int]) -> np
 
 def wavefront(blocked: np.ndarray, sources: np.ndarray) -> np.ndarray:
     """4-connected BFS distance (in cells) from the ``sources`` mask; inf where unreachable."""
-    rows, cols = blocked.shape
-    dist = np.full(blocked.shape, np.inf)
-    queue: deque[tuple[int, int]] = deque()
-    for r, c in zip(*np.nonzero(sources & ~blocked)):
-        dist[r, c] = 0.0
-        queue.append((int(r), int(c)))
-    while queue:
-        r, c = queue.popleft()
-        d = dist[r, c] + 1.0
-        for nr, nc in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
-            if 0 <= nr < rows and 0 <= nc < cols and not blocked[nr, nc] and dist[nr, nc] > d:
-                dist[nr, nc] = d
-                queue.append((nr, nc))
-    return dist
+    init = np.where(sources & ~blocked, 0, -1).astype(np.int64)
+    return wavefront_cells(np.ascontiguousarray(~blocked), init)
 
 
 def disc_mask(world: tuple[float, float], cell: float, center, radius: float) -> np.ndarray:
@@ -80,7 +67,7 @@ def disc_mask(world: tuple[float, float], cell: float, center, radius: float) ->
 
 def goal_reachable(scenario: Scenario, cell: float = DEFAULT_CELL_M) -> bool:
     """Whether free space connects the start disc's centre to the goal disc."""
-    blocked = occupancy_grid(scenario, cell)
+    blocked = rasterise(scenario, cell)
     goal = disc_mask(scenario.world, cell, scenario.goal.center, scenario.goal.radius) & ~blocked
     if not goal.any():
         return False
@@ -89,3 +76,113 @@ def goal_reachable(scenario: Scenario, cell: float = DEFAULT_CELL_M) -> bool:
         return False
     dist = wavefront(blocked, goal)
     return bool(np.isfinite(dist[start]).any())
+
+
+# ---------------------------------------------------------------------------------------
+# compiled kernels (shared with the potential field, herdflow.field.potential)
+
+# 4-connected neighbour offsets (row, col).
+NEIGHBOURS = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.int64)
+
+
+@nb.njit(cache=True)
+def wavefront_cells(passable, init):
+    """4-connected BFS distance in cells.
+
+    ``init`` is 0 at sources, 1 at cells that start one step away (the cells next to the
+    world's walls), -1 elsewhere; only passable cells are entered. Keeping the initial
+    values within one step keeps the FIFO queue sorted, so plain BFS stays exact.
+    """
+    rows, cols = passable.shape
+    dist = np.full((rows, cols), np.inf)
+    queue = np.empty(rows * cols, dtype=np.int64)
+    head = 0
+    tail = 0
+    for level in range(2):
+        for r in range(rows):
+            for c in range(cols):
+                if init[r, c] == level and dist[r, c] == np.inf:
+                    dist[r, c] = level
+                    queue[tail] = r * cols + c
+                    tail += 1
+    while head < tail:
+        k = queue[head]
+        head += 1
+        r = k // cols
+        c = k % cols
+        d = dist[r, c] + 1.0
+        for n in range(4):
+            nr = r + NEIGHBOURS[n, 0]
+            nc = c + NEIGHBOURS[n, 1]
+            if nr < 0 or nr >= rows or nc < 0 or nc >= cols:
+                continue
+            if passable[nr, nc] and dist[nr, nc] > d:
+                dist[nr, nc] = d
+                queue[tail] = nr * cols + nc
+                tail += 1
+    return dist
+
+
+@nb.njit(cache=True)
+def _rasterise(segments, first_edge, n_edges, rows, cols, cell):
+    """Blocked cells: centre inside a polygon (even-odd) or within half a cell of an edge.
+
+    The same arithmetic as :func:`occupancy_grid`, cell by cell,
+    but each polygon only visits the cells of its bounding box grown by half a cell.
+    """
+    blocked = np.zeros((rows, cols), dtype=np.bool_)
+    half = 0.5 * cell
+    for k in range(first_edge.shape[0]):
+        lo = first_edge[k]
+        hi = lo + n_edges[k]
+        xmin = segments[lo:hi, 0].min()
+        xmax = segments[lo:hi, 0].max()
+        ymin = segments[lo:hi, 1].min()
+        ymax = segments[lo:hi, 1].max()
+        c0 = max(0, int(np.floor((xmin - half) / cell - 0.5)))
+        c1 = min(cols - 1, int(np.ceil((xmax + half) / cell - 0.5)))
+        r0 = max(0, int(np.floor((ymin - half) / cell - 0.5)))
+        r1 = min(rows - 1, int(np.ceil((ymax + half) / cell - 0.5)))
+        for r in range(r0, r1 + 1):
+            py = (r + 0.5) * cell
+            for c in range(c0, c1 + 1):
+                if blocked[r, c]:
+                    continue
+                px = (c + 0.5) * cell
+                inside = False
+                near = False
+                for s in range(lo, hi):
+                    x0 = segments[s, 0]
+                    y0 = segments[s, 1]
+                    x1 = segments[s, 2]
+                    y1 = segments[s, 3]
+                    if (y0 > py) != (y1 > py):
+                        if px < x0 + (py - y0) * (x1 - x0) / (y1 - y0):
+                            inside = not inside
+                    abx = x1 - x0
+                    aby = y1 - y0
+                    denom = max(abx * abx + aby * aby, 1e-18)
+                    t = ((px - x0) * abx + (py - y0) * aby) / denom
+                    t = min(max(t, 0.0), 1.0)
+                    dx = px - (x0 + t * abx)
+                    dy = py - (y0 + t * aby)
+                    if np.sqrt(dx * dx + dy * dy) < half:
+                        near = True
+                blocked[r, c] = inside or near
+    return blocked
+
+
+def rasterise(scenario: Scenario, cell: float = DEFAULT_CELL_M) -> np.ndarray:
+    """The occupancy grid of :func:`occupancy_grid`, compiled.
+
+    Same cells, same rule (a test checks equality on every layout); fast enough for the
+    field's 50 ms budget and for checking every generated map's reachability.
+    """
+    rows, cols = grid_shape(scenario.world, cell)
+    polygons = scenario.polygons
+    if not polygons:
+        return np.zeros((rows, cols), dtype=bool)
+    edges = [polygon_edges(p) for p in polygons]
+    counts = np.array([len(e) for e in edges], dtype=np.int64)
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    return _rasterise(np.ascontiguousarray(np.concatenate(edges)), first, counts, rows, cols, float(cell))
