@@ -215,6 +215,29 @@ def test_batched_rollout_equals_single_episodes():
     assert batch.episodes[1] == single.episodes[0]
 
 
+@pytest.mark.parametrize("method", ["simple-rule", "complex-rule", "field-flow"])
+def test_planning_only_for_running_episodes_changes_no_number(method):
+    """The runner re-plans a memoryless controller on the episodes still running once few
+    enough of them run (here: each time one more has ended, fraction 0.9): the numbers
+    and the recorded trajectories stay the same as planning for the whole batch."""
+    from herdflow.evaluate.suites import perturbed_maps
+
+    maps = perturbed_maps(3, 8, 2024, max_steps=1800)
+    shepherd = make_shepherd(method)
+    resets = []
+    original = shepherd.reset
+    shepherd.reset = lambda state, seed=0: (resets.append(state.n_episodes), original(state, seed))[1]
+    options = dict(episodes=8, seed=4, n_sheep=7, max_steps=1800, record_every=10)
+    compact = run_rollout(maps, shepherd, compact_fraction=0.9, **options)
+    whole = run_rollout(maps, make_shepherd(method), compact_fraction=0.0, **options)
+    assert resets[0] == 8 and len(resets) > 1 and resets[-1] < 8  # it really planned for fewer
+    assert len({ep.steps for ep in whole.episodes}) > 1
+    assert compact.episodes == whole.episodes
+    for a, b in zip(compact.traces, whole.traces):
+        assert np.array_equal(a.steps, b.steps) and np.array_equal(a.sheep, b.sheep)
+        assert np.array_equal(a.shepherd, b.shepherd)
+
+
 def test_params_section_matches_the_defaults():
     params = load_params(PARAMS_FILE)
     assert ShepherdsParams.from_dict(params["shepherds"]) == ShepherdsParams()

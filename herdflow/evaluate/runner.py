@@ -5,6 +5,14 @@ the same call always gives the same numbers, and any single episode can be repla
 alone. The controller acts every ``control_interval`` steps; the metrics are updated
 after every simulation step. With ``record_every`` the batch is also traced for a Rerun
 recording (:mod:`herdflow.record`) through the same per-step hook.
+
+Finished episodes stay in the batch (the simulator skips them at no cost), but a
+*memoryless* controller (``shepherd.memoryless``: its command depends on nothing but the
+state it is given, as for the rules and field-flow) plans only for the episodes still
+running: whenever at most ``compact_fraction`` of the episodes it plans for are still
+running, it is reset on those alone. A long batch's cost then follows the episodes that
+are left, not the batch size (a paper-scale perturbed cell: 200 episodes, most done in
+under 2 000 of its 11 000 steps). The numbers are the same either way (tested).
 """
 
 from __future__ import annotations
@@ -18,7 +26,7 @@ import numpy as np
 from herdflow.errors import HerdflowError
 from herdflow.evaluate.metrics import Aggregate, EpisodeMetrics, MetricsAccumulator, aggregate
 from herdflow.scenario.schema import Scenario
-from herdflow.shepherds.base import Shepherd
+from herdflow.shepherds.base import Shepherd, ShepherdCommand
 from herdflow.sim import Coefficients, FlockSimulator, FlockState, SimParams
 
 ProgressCallback = Callable[[int, int], None]
@@ -59,6 +67,7 @@ def run_rollout(
     progress: ProgressCallback | None = None,
     on_step: StepCallback | None = None,
     record_every: int = 0,
+    compact_fraction: float = 0.5,
 ) -> RolloutResult:
     """Run ``episodes`` episodes of ``shepherd`` as one batch and measure them.
 
@@ -75,6 +84,9 @@ def run_rollout(
     :param record_every: trace the batch for a recording, one sample at most every this many
         simulation steps (the final step always); 0 records nothing. The traces come back
         in :attr:`RolloutResult.traces`
+    :param compact_fraction: a memoryless controller is re-planned on the running episodes
+        alone once at most this fraction of those it plans for still run (0: never; the
+        results do not depend on it, only the time)
     :raises HerdflowError: on a non-positive episode count, sheep count or step limit
     """
     if episodes < 1:
@@ -109,8 +121,18 @@ def run_rollout(
     if on_step is not None:
         on_step(state)
     total = int(state.max_steps.max())
+    compact = bool(getattr(shepherd, "memoryless", False)) and compact_fraction > 0
+    planned = np.arange(state.n_episodes)  # the episodes the controller plans for
     while not state.done.all():
-        command = shepherd.act(state)
+        if compact:
+            running = np.flatnonzero(~state.done)
+            if len(running) <= compact_fraction * len(planned):
+                planned = running
+                shepherd.reset(state.take(planned), seed=int(seed))
+        if len(planned) == state.n_episodes:
+            command = shepherd.act(state)
+        else:
+            command = _scatter(shepherd.act(state.take(planned)), planned, state)
         for _ in range(control_interval):
             simulator.step(state, command.shepherd_force, command.external_force)
             metrics.update(state)
@@ -125,6 +147,18 @@ def run_rollout(
     first = scenarios if isinstance(scenarios, Scenario) else scenarios[0]
     return RolloutResult(first.name, shepherd.name, records, aggregate(records), time.perf_counter() - started,
                          traces)
+
+
+def _scatter(command: ShepherdCommand, planned: np.ndarray, state: FlockState) -> ShepherdCommand:
+    """A command for the planned episodes, widened to the whole batch (zero elsewhere:
+    those episodes are finished and the simulator does not move them)."""
+    force = np.zeros((state.n_episodes, 2))
+    force[planned] = command.shepherd_force
+    external = None
+    if command.external_force is not None:
+        external = np.zeros(state.positions.shape)
+        external[planned] = command.external_force
+    return ShepherdCommand(force, external)
 
 
 def _chain(first: StepCallback, second: StepCallback | None) -> StepCallback:

@@ -43,6 +43,10 @@ class Shepherd(Protocol):
     """A batched controller: ``reset`` once per batch, ``act`` every control step."""
 
     name: str
+    #: True when ``act`` depends on nothing but the state it is given (no memory between
+    #: steps): the runner may then reset it on a subset of the episodes and plan for those
+    #: alone. Controllers without the attribute count as False (e.g. a learner's frame stack).
+    memoryless: bool
 
     def reset(self, state: FlockState, seed: int = 0) -> None:
         """Prepare for the batch in ``state`` (per-map precomputation goes here)."""

@@ -25,6 +25,8 @@ class FieldFlow:
     """
 
     name = "field-flow"
+    # The field force is a function of the current positions alone.
+    memoryless = True
 
     def __init__(self, field_params: FieldParams | None = None) -> None:
         self.field_params = field_params or FieldParams()

@@ -99,6 +99,8 @@ class LearnedShepherd:
     """
 
     name = "dqn"
+    # Frame stack, held actions and per-episode noise streams: it remembers between steps.
+    memoryless = False
 
     def __init__(self, model, env_params: EnvParams | None = None, field_params: FieldParams | None = None,
                  device: str = "cpu") -> None:

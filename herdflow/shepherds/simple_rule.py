@@ -64,6 +64,8 @@ class SimpleRule:
     """
 
     name = "simple-rule"
+    # The command is a function of the current state alone (no memory between steps).
+    memoryless = True
     MODES = ("straight", "roadmap")
 
     def __init__(self, params: ShepherdsParams | None = None) -> None:

@@ -26,6 +26,8 @@ class Strombom:
     """
 
     name = "strombom"
+    # The command is a function of the current state alone (no memory between steps).
+    memoryless = True
     MODES = ("driving", "collecting")
 
     def __init__(self, params: ShepherdsParams | None = None) -> None:

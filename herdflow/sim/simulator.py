@@ -228,6 +228,22 @@ class FlockState:
         d = np.linalg.norm(self.positions - self.flock_center()[:, None, :], axis=-1)
         return np.where(self.alive, d, 0.0).max(axis=1)
 
+    def take(self, episodes: np.ndarray) -> "FlockState":
+        """A new batch of the chosen episodes (copies, in the order given).
+
+        Writes to the result do not reach this batch: a controller can plan on the
+        episodes still running (:func:`herdflow.evaluate.runner.run_rollout`).
+
+        :param episodes: (K,) episode indices
+        """
+        episodes = np.asarray(episodes, dtype=np.int64)
+        out = {f.name: getattr(self, f.name)[episodes] for f in fields(self)
+               if f.name not in ("obstacles", "scenarios")}
+        obstacles = ObstacleArrays(self.obstacles.segments[episodes], self.obstacles.polygon_of[episodes],
+                                   self.obstacles.count[episodes])
+        scenarios = [self.scenarios[e] for e in episodes] if self.scenarios else []
+        return FlockState(**out, obstacles=obstacles, scenarios=scenarios)
+
     def copy(self) -> "FlockState":
         """A deep copy of the mutable arrays (the static ones are shared)."""
         out = FlockState(**{f.name: getattr(self, f.name) for f in fields(self)})
