@@ -191,3 +191,54 @@ def test_cell_traces_do_not_depend_on_workers():
     assert [t.seed for t in spread] == [cell.seed + k for k in range(8)]
     for a, b in zip(alone, spread):
         assert np.array_equal(a.steps, b.steps) and np.array_equal(a.sheep, b.sheep)
+
+
+class _RandomPolicy:
+    """Stands in for a model in SB3's evaluate_policy: seeded random directions."""
+
+    def __init__(self, seed: int = 0) -> None:
+        import numpy as np
+
+        self.rng = np.random.default_rng(seed)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        return self.rng.integers(8, size=len(observation)), None
+
+
+def test_recording_vec_env_traces_each_slots_first_episode_to_its_end(tmp_path, rerun_env):
+    """The train stage's evaluations: episodes that end (and auto-reset) at different
+    agent steps are each recorded from reset to their own last step, with the learner's view."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from herdflow.env.recording import RecordingVecEnv
+    from herdflow.env.vec_env import HerdVecEnv
+
+    slots = 3
+    # 400 steps: a random shepherd strays too far (the env's "distance" failure, which the
+    # simulator knows nothing of) at a different step in each slot (seed 5).
+    recorder = RecordingVecEnv(HerdVecEnv(slots, family="three-layer", perturb=True, randomize_coefficients=True,
+                                          max_steps=400), every=EVERY)
+    recorder.seed(5)
+    first_end: dict[int, int] = {}
+    causes: dict[int, str] = {}
+
+    def on_step(local, _globals) -> None:
+        # The simulation step each slot's first episode ended at (before its automatic reset).
+        if local["done"] and local["i"] not in first_end:
+            first_end[local["i"]] = local["info"]["sim_step"]
+            causes[local["i"]] = local["info"]["termination"]
+
+    evaluate_policy(_RandomPolicy(), recorder, n_eval_episodes=slots, callback=on_step, warn=False)
+    assert recorder.all_ended and set(first_end) == set(range(slots))
+    traces = recorder.traces()
+    assert [t.final_step for t in traces] == [first_end[e] for e in range(slots)]
+    assert len(set(first_end.values())) > 1  # the slots really ended apart
+    assert [t.termination for t in traces] == [causes[e] for e in range(slots)]
+    out = recorder.write(tmp_path / "eval-000000016.rrd")
+    verify([out], rerun_env)
+    static, steps = read_back(out)
+    for e in range(slots):
+        base = "/" + episode_path(e)
+        assert f"{base}/world/map/obstacles" in static  # every episode ran on its own perturbed map
+        assert max(steps[f"{base}/world/sheep"]) == first_end[e]
+        assert sorted(steps[f"{base}/world/sheep"]) == sorted(steps[f"{base}/agent/observation"])

@@ -1,7 +1,8 @@
 """``herdflow train``: HerdDQN on the perturbed three-layer family (DESIGN §10, issue 6).
 
 Thin over :func:`herdflow.rl.train.train`: reads the params file, checks the options and
-writes the run directory (model, checkpoints, SB3 logs, learning curve, summary).
+writes the run directory (model, checkpoints, SB3 logs, learning curve, summary, and
+the evaluations' recordings unless ``record.train`` is false).
 """
 
 from __future__ import annotations
@@ -22,9 +23,11 @@ def train(
 ) -> None:
     """Train the DQN shepherd and write OUT/model.zip, checkpoints, logs and the learning curve."""
     from herdflow.params import load_params
+    from herdflow.record import RecordParams
     from herdflow.rl.train import train as run
 
     raw = load_params(params)
+    record = RecordParams.from_dict(raw.get("record") or {}, params.name)
     model = run(raw, out, timesteps=timesteps, field=field, resume=resume, device=device, progress=progress,
-                source=params.name)
+                source=params.name, record=record if record.train else None)
     typer.echo(f"trained {model.num_timesteps} agent steps on {model.device}: {out / 'model.zip'}")

@@ -10,7 +10,10 @@ around E :class:`herdflow.env.herd_env.HerdEnv`:
 - a slot that ends is reset at once (without a seed); its info carries
   ``terminal_observation`` and every info ``TimeLimit.truncated`` (a time-out that is not
   also a termination);
-- rewards are float32, dones bool, observations uint8 (E, 4, 84, 84).
+- rewards are float32, dones bool, observations uint8 (E, 4, 84, 84);
+- ``on_step``, when set, sees every step before finished slots are reset (the batch,
+  the reward outcome and the observations), so a recorder can keep an episode's last
+  state (:class:`herdflow.env.recording.RecordingVecEnv`).
 
 Typical use::
 
@@ -22,15 +25,17 @@ Typical use::
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from herdflow.env.herd_env import HerdEnv, action_space, env_settings, observation_space, render_world
+from herdflow.env.reward import RewardOutcome
 from herdflow.env.world_view import WorldView
 from herdflow.errors import HerdflowError
+from herdflow.sim import FlockState
 
 
 class HerdVecEnv(VecEnv):
@@ -52,6 +57,9 @@ class HerdVecEnv(VecEnv):
         self._rngs: list[np.random.Generator | None] = [None] * int(num_envs)
         self._actions: np.ndarray | None = None
         self._view: WorldView | None = None
+        #: Called as ``on_step(state, outcome, observations)`` after every step, before the
+        #: slots that ended are reset (their terminal state is still in ``state``).
+        self.on_step: Callable[[FlockState, RewardOutcome, np.ndarray], None] | None = None
         super().__init__(int(num_envs), observation_space(self.params), action_space(self.params))
 
     @property
@@ -85,6 +93,8 @@ class HerdVecEnv(VecEnv):
         self._actions = None
         observations = self.batch.stacker.observations()
         dones = outcome.terminated | outcome.truncated
+        if self.on_step is not None:
+            self.on_step(self.batch.state, outcome, observations)
         infos = self.batch.step_infos(outcome)
         time_limit = (outcome.truncated & ~outcome.terminated).tolist()
         for e, done in enumerate(dones.tolist()):

@@ -102,6 +102,8 @@ class RecordParams:
     :param shepherd_radius_m: drawn radius of the shepherd, metres
     :param evaluate: the ``evaluate`` stage writes one recording per cell (off: none, and
         its ``recordings`` folders stay empty)
+    :param train: the ``train`` stage writes one recording per periodic evaluation
+        (``eval/recordings/eval-<steps>.rrd`` in its run directory; off: none)
     """
 
     every: int = 5
@@ -112,6 +114,7 @@ class RecordParams:
     sheep_radius_m: float = 0.4
     shepherd_radius_m: float = 0.6
     evaluate: bool = True
+    train: bool = True
 
     def __post_init__(self) -> None:
         checks = (

@@ -21,7 +21,7 @@ import numpy as np
 
 from herdflow.errors import HerdflowError
 from herdflow.sim import FlockState
-from herdflow.sim.simulator import STATUS_NAMES, SUCCESS
+from herdflow.sim.simulator import RUNNING, STATUS_NAMES, SUCCESS
 
 # Positions are stored as float32: centimetre precision over a 50 m world is plenty for
 # pictures, and it halves the memory and the .rrd size (Rerun stores 2D points as f32).
@@ -130,17 +130,24 @@ class TraceCollector:
         # Step of each episode's latest sample; far in the past so step 0 is always taken.
         self._last_sampled = np.full(self.n_episodes, np.iinfo(np.int64).min // 2, dtype=np.int64)
         self._finished = np.zeros(self.n_episodes, dtype=bool)
+        # Simulator status of each episode at the step it ended (its slot may be reused after).
+        self._final_status = np.full(self.n_episodes, RUNNING, dtype=np.int64)
         self._return = np.zeros(self.n_episodes)
         self._rows: list[dict[str, np.ndarray]] = []
 
     def record(self, state: FlockState, reward: np.ndarray | None = None,
-               observation: np.ndarray | None = None) -> None:
+               observation: np.ndarray | None = None, done: np.ndarray | None = None) -> None:
         """Take this step's sample from every episode that is due one.
+
+        An episode is traced until it ends and never after, so a vectorised env may reset
+        the slot and go on stepping it: only the slot's first episode is recorded.
 
         :param state: the batch after the latest simulation step (or right after reset)
         :param reward: (E,) the reward of this step, for learners; summed into the return
             even on steps that are not sampled
         :param observation: (E, H, W) uint8 learner input of this step, or None
+        :param done: (E,) episodes that end at this step, for runners whose episodes can
+            end before the simulator says so (an env's failure causes); default ``state.done``
         """
         if state.n_episodes != self.n_episodes:
             raise HerdflowError(f"collector holds {self.n_episodes} episodes, state has {state.n_episodes}")
@@ -148,9 +155,11 @@ class TraceCollector:
             # Finished episodes no longer earn reward: the runner may keep passing zeros or stale values.
             self._return += np.where(self._finished, 0.0, np.asarray(reward, dtype=float))
         step = state.step
-        done = state.done
+        done = state.done if done is None else (np.asarray(done, dtype=bool) | state.done)
         due = ~self._finished & ((step - self._last_sampled >= self.every) | done) & (step != self._last_sampled)
         # An episode that ended on a step already sampled still counts as finished.
+        ending = done & ~self._finished
+        self._final_status[ending] = state.status[ending]
         self._finished |= done
         if not due.any():
             return
@@ -178,10 +187,13 @@ class TraceCollector:
             row["observation"] = np.asarray(observation, dtype=np.uint8)[idx]
         self._rows.append(row)
 
-    def traces(self, state: FlockState, termination: Sequence[str] | None = None) -> list[EpisodeTrace]:
+    def traces(self, state: FlockState | None = None, termination: Sequence[str] | None = None) -> list[EpisodeTrace]:
         """One trace per episode, in batch order.
 
-        :param state: the batch at the end of the rollout (gives success and the final status)
+        Success and the simulator's cause are those of the step each episode ended at;
+        episodes that have not ended take them from ``state`` (``running`` without one).
+
+        :param state: the batch at the end of the rollout, or None
         :param termination: per-episode termination causes overriding the simulator's
             (``success`` / ``timeout``), for runners with causes of their own
         """
@@ -202,7 +214,7 @@ class TraceCollector:
             lo, hi = bounds[e], bounds[e + 1]
             if hi == lo:
                 raise HerdflowError(f"episode {e} has no samples")
-            status = int(state.status[e])
+            status = int(self._final_status[e] if self._finished[e] or state is None else state.status[e])
             cause = termination[e] if termination is not None else STATUS_NAMES.get(status, "running")
             out.append(EpisodeTrace(
                 episode=e, seed=self.seeds[e], steps=columns["step"][lo:hi], sheep=columns["sheep"][lo:hi],

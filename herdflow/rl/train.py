@@ -11,6 +11,8 @@ hyper-parameters, and the outputs of one run directory::
     DIR/monitor.csv               one row per training episode (SB3's VecMonitor)
     DIR/learning_curve.csv        periodic evaluation on held-out seeds (``dvc plots``)
     DIR/eval/evaluations.npz      the same evaluations, per episode (SB3's EvalCallback)
+    DIR/eval/recordings/eval-<steps>.rrd  each evaluation's episodes as one Rerun recording
+                                  (``record`` section; none with ``record.train: false``)
     DIR/train.json                the run's summary (``dvc metrics``)
 
 The replay buffer is not checkpointed (0.7 GB); a resumed run refills it for
@@ -22,6 +24,7 @@ from __future__ import annotations
 import csv
 import json
 import re
+import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -118,6 +121,26 @@ class LearningCurveCallback(BaseCallback):
         return True
 
 
+class RecordEvaluationCallback(BaseCallback):
+    """After each evaluation of its parent ``EvalCallback``, writes the evaluation's episodes
+    (traced by a :class:`~herdflow.env.recording.RecordingVecEnv`) as ``eval-<steps>.rrd``.
+
+    :param recorder: the evaluation environment's recorder
+    :param folder: where the recordings go
+    :param params: a :class:`~herdflow.record.RecordParams`
+    """
+
+    def __init__(self, recorder, folder: Path, params) -> None:
+        super().__init__()
+        self.recorder = recorder
+        self.folder = Path(folder)
+        self.record_params = params
+
+    def _on_step(self) -> bool:
+        self.recorder.write(self.folder / f"eval-{self.num_timesteps:09d}.rrd", self.record_params)
+        return True
+
+
 def train(
     params: dict,
     out: Path,
@@ -128,6 +151,7 @@ def train(
     device: str = "auto",
     progress: bool = True,
     source: str = "params.yaml",
+    record=None,
 ) -> HerdDQN:
     """Train HerdDQN and write the run directory ``out`` (see the module docstring).
 
@@ -139,6 +163,8 @@ def train(
     :param device: torch device; ``"auto"`` uses CUDA when present
     :param progress: show a progress bar
     :param source: params file name for error messages
+    :param record: a :class:`~herdflow.record.RecordParams`: record every evaluation's
+        episodes under ``out/eval/recordings`` (None: none)
     :return: the trained model
     """
     from herdflow.env.vec_env import HerdVecEnv
@@ -158,6 +184,11 @@ def train(
     env = VecMonitor(env, str(out / "monitor.csv"), info_keywords=("is_success",))
     eval_env = HerdVecEnv(stage.eval_episodes, **options)
     eval_env.seed(stage.seed + HELD_OUT_SEED_OFFSET)
+    recorder = None
+    if record is not None:
+        from herdflow.env.recording import RecordingVecEnv
+
+        eval_env = recorder = RecordingVecEnv(eval_env, every=record.every)
     eval_env = VecMonitor(eval_env)
 
     start = last_checkpoint(checkpoints) if resume else None
@@ -168,6 +199,7 @@ def train(
     else:
         for stale in ("learning_curve.csv",):  # a fresh run starts a fresh curve
             (out / stale).unlink(missing_ok=True)
+        shutil.rmtree(out / "eval" / "recordings", ignore_errors=True)  # and fresh recordings
         model = HerdDQN("NoisyCnnPolicy", env, seed=stage.seed, device=device, **learner.herd_dqn_kwargs())
     formats = ["csv"]
     try:
@@ -180,10 +212,13 @@ def train(
 
     # SB3 counts callback calls in vector steps: n_envs agent steps each.
     per_call = stage.n_envs
+    after_eval: list[BaseCallback] = [LearningCurveCallback(out / "learning_curve.csv")]
+    if recorder is not None:
+        after_eval.append(RecordEvaluationCallback(recorder, out / "eval" / "recordings", record))
     callbacks = CallbackList([
         CheckpointCallback(max(stage.checkpoint_every // per_call, 1), str(checkpoints), name_prefix=CHECKPOINT_PREFIX),
         EvalCallback(eval_env, n_eval_episodes=stage.eval_episodes, eval_freq=max(stage.eval_every // per_call, 1),
-                     log_path=str(out / "eval"), deterministic=True, callback_after_eval=LearningCurveCallback(out / "learning_curve.csv")),
+                     log_path=str(out / "eval"), deterministic=True, callback_after_eval=CallbackList(after_eval)),
     ])
     remaining = max(total - model.num_timesteps, 0)
     started = time.perf_counter()
