@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import glob
+
 import pytest
 
 from herdflow.scenario import scenario_from_dict
@@ -31,3 +33,14 @@ def fence_scenario():
 def open_scenario():
     return make_scenario(name="open", obstacles=[], start={"center": [25.0, 25.0], "radius": 3.0},
                          goal={"center": [42.0, 42.0], "radius": 5.0})
+
+
+def software_vulkan_present() -> bool:
+    """Whether a Vulkan driver and loader are installed (the headless viewer's tests need them)."""
+    icds = glob.glob("/usr/share/vulkan/icd.d/*.json") + glob.glob("/etc/vulkan/icd.d/*.json")
+    libs = glob.glob("/usr/lib/*/libvulkan.so.1") + glob.glob("/usr/lib/libvulkan.so.1")
+    return bool(icds) and bool(libs)
+
+
+needs_vulkan = pytest.mark.skipif(not software_vulkan_present(),
+                                  reason="no Vulkan driver (make viewer-deps: apt-get install mesa-vulkan-drivers)")

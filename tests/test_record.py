@@ -6,7 +6,6 @@ the tests depend on nothing but the simulator.
 
 from __future__ import annotations
 
-import glob
 import os
 import subprocess
 import sys
@@ -20,6 +19,8 @@ from herdflow.field.potential import FieldParams, PotentialField
 from herdflow.record import RecordParams, TraceCollector, episode_path, write_recording
 from herdflow.record.rrd import OBSTACLE_COLOR, TIMELINE
 from herdflow.sim import FlockSimulator, SimParams
+
+from conftest import needs_vulkan
 
 RERUN = str(Path(sys.executable).with_name("rerun"))
 EPISODE_LIMITS = [100, 73, 88]  # different lengths: each episode must stop at its own end
@@ -226,13 +227,7 @@ def test_view_missing_file_is_a_one_line_error(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "x.png").exists()
 
 
-def _software_vulkan_present() -> bool:
-    icds = glob.glob("/usr/share/vulkan/icd.d/*.json") + glob.glob("/etc/vulkan/icd.d/*.json")
-    libs = glob.glob("/usr/lib/*/libvulkan.so.1") + glob.glob("/usr/lib/libvulkan.so.1")
-    return bool(icds) and bool(libs)
-
-
-@pytest.mark.skipif(not _software_vulkan_present(), reason="no Vulkan driver (apt-get install mesa-vulkan-drivers)")
+@needs_vulkan
 def test_headless_screenshot_shows_the_map(recording, tmp_path):
     from PIL import Image
 

@@ -1,8 +1,11 @@
 """``herdflow report``: the DVC stage ``report`` — figures (paper Figs. 5–10) and report.md.
 
 Reads every cell document under ``--eval`` (``<experiment>-<method>/cells/*.json``, as
-``herdflow evaluate`` writes them), draws the figures and writes ``report.md`` next to
-them; the output folder is built in a temporary folder and renamed into place.
+``herdflow evaluate`` writes them), draws the figures, renders one cell's recording per
+experiment group in the headless Rerun viewer (``viewer-group<g>.png``, params ``report``)
+and writes ``report.md`` next to them; the output folder is built in a temporary folder
+and renamed into place. Where the viewer cannot run (no Vulkan driver: ``make
+viewer-deps``), the report says so in place of the picture and a warning is printed.
 """
 
 from __future__ import annotations
@@ -42,15 +45,46 @@ def load_documents(eval_dir: Path) -> list[dict]:
     return documents
 
 
+def recording_of(eval_dir: Path, document: dict) -> Path:
+    """Where ``herdflow evaluate`` wrote a cell's recording."""
+    return eval_dir / f"{document['experiment']}-{document['method']}" / "recordings" / f"{document['cell']}.rrd"
+
+
+def _viewer_pictures(documents: list[dict], eval_dir: Path, folder: Path, settings) -> list:
+    """Render the chosen recordings into ``folder``; a viewer failure becomes the picture's problem."""
+    from herdflow.commands.view import screenshot
+    from herdflow.evaluate.report import ViewerPicture, pick_recordings
+
+    chosen = pick_recordings(documents, settings.methods, lambda d: recording_of(eval_dir, d).is_file())
+    pictures = []
+    for group, document in chosen.items():
+        recording = recording_of(eval_dir, document)
+        image = f"viewer-group{group}.png"
+        try:
+            screenshot(recording, folder / image, settings.window_size)
+            pictures.append(ViewerPicture(group, document["cell"], str(recording), image))
+        except HerdflowError as exc:
+            typer.echo(f"warning: no viewer picture for group {group}: {exc}", err=True)
+            pictures.append(ViewerPicture(group, document["cell"], str(recording),
+                                          problem=f"the headless viewer failed ({exc}); with a Vulkan driver "
+                                                  "(`make viewer-deps`) re-run `dvc repro -f report`."))
+    return pictures
+
+
 def report(
     eval_dir: Path = typer.Option(Path("data/eval"), "--eval", help="The evaluate stage's folder."),
     out: Path = typer.Option(Path("data/report"), "--out", help="Folder to write (replaced as a whole)."),
+    params: Path = typer.Option(Path("params.yaml"), "--params",
+                                help="Parameters file (its `report` section; defaults when the file is absent)."),
 ) -> None:
     """Draw the paper's Figs. 5–10 from the evaluation and write report.md beside them."""
     import matplotlib.pyplot as plt
 
-    from herdflow.evaluate.report import FIGURE_DPI, all_figures, report_markdown
+    from herdflow.evaluate.report import FIGURE_DPI, ReportParams, all_figures, report_markdown
+    from herdflow.params import load_params
 
+    settings = ReportParams.from_dict(load_params(params).get("report"), params.name) if params.exists() \
+        else ReportParams()
     documents = load_documents(eval_dir)
     figures = all_figures(documents)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -61,10 +95,12 @@ def report(
             figure.savefig(tmp / f"{stem}.png", dpi=FIGURE_DPI)
             plt.close(figure)
             names.append(f"{stem}.png")
-        (tmp / REPORT_MD).write_text(report_markdown(documents, names), encoding="utf-8")
+        pictures = _viewer_pictures(documents, eval_dir, tmp, settings) if settings.screenshots else []
+        (tmp / REPORT_MD).write_text(report_markdown(documents, names, pictures), encoding="utf-8")
         os.chmod(tmp, 0o755)  # mkdtemp makes it private; outputs get ordinary permissions
         replace_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    typer.echo(f"wrote {REPORT_MD} and {len(names)} figures from {len(documents)} cells -> {out}")
+    shots = sum(p.image is not None for p in pictures)
+    typer.echo(f"wrote {REPORT_MD}, {len(names)} figures and {shots} viewer pictures from {len(documents)} cells -> {out}")

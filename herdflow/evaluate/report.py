@@ -11,12 +11,16 @@ text; the caller saves them. Nothing here reads or writes files.
   success rate (Wilson band), completion time, path length, maximum radius and energy
   per unit time (mean ± std over successful episodes);
 - Fig. 10 — control quality on the goal maps and perturbed maps (the same four metrics).
+
+The report also embeds one picture of the Rerun viewer per experiment group
+(:class:`ViewerPicture`; :func:`pick_recordings` chooses the cells, the caller renders them).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Callable, Iterable, Sequence
 
 import matplotlib
 
@@ -364,11 +368,113 @@ def _parameters(documents: Sequence[dict]) -> list[str]:
     return _table(["experiment", "values", "sheep", "coefficients", "runs, limit", "episode seeds"], rows)
 
 
-def report_markdown(documents: Sequence[dict], figure_files: Sequence[str]) -> str:
+GROUP_TITLES = {1: "goal areas", 2: "perturbed three-layer maps", 3: "robustness sweeps"}
+# What a viewer picture shows: the recordings' default blueprint (herdflow.record.rrd),
+# its time cursor on the last step. Checked by eye on the pictures of every group.
+VIEWER_CAPTION = (
+    "The recording's default blueprint at its last step. Left: the world view of episode 000 "
+    "(tabs for the other episodes and one with all of them): the map's obstacles (orange), "
+    "the goal (green circle) and the start (blue circle), the sheep (white points), the shepherd "
+    "(red), the flock's centre and bounding circle (yellow) and the trails of the last "
+    "`record.trail_steps` steps (sheep grey, shepherd red). "
+    "Right: the events log (each episode's seed and sheep count, then its success or "
+    "termination cause). Below: distance to the goal and flock radius of every episode over time.")
+
+
+@dataclass(frozen=True)
+class ReportParams:
+    """The report stage's own settings (``params.yaml: report``).
+
+    :param screenshots: embed one headless viewer picture per experiment group (needs a
+        Vulkan driver; without one the report says why and is written all the same)
+    :param methods: the picture shows a cell of the first of these with a recording
+    :param window_size: the viewer's window, ``WIDTHxHEIGHT``
+    """
+
+    screenshots: bool = True
+    methods: tuple = ("complex-rule", "simple-rule", "dqn", "field-flow", "strombom")
+    window_size: str = "1200x800"
+
+    @classmethod
+    def from_dict(cls, data: dict | None, source: str = "params.yaml") -> "ReportParams":
+        """From the ``report`` mapping; unknown keys and wrong types raise :class:`ParamsError`."""
+        from herdflow.errors import ParamsError
+        from herdflow.params import dataclass_from_section
+
+        params = dataclass_from_section(cls, data, source, "report")
+        if not isinstance(params.screenshots, bool):
+            raise ParamsError(source, "report.screenshots", f"expected true or false, got {params.screenshots!r}")
+        if not isinstance(params.methods, (list, tuple)) or not all(isinstance(m, str) for m in params.methods):
+            raise ParamsError(source, "report.methods", "expected a list of method names")
+        if not isinstance(params.window_size, str):
+            raise ParamsError(source, "report.window_size", "expected WIDTHxHEIGHT, e.g. 1200x800")
+        return cls(params.screenshots, tuple(params.methods), params.window_size)
+
+
+@dataclass(frozen=True)
+class ViewerPicture:
+    """One experiment group's picture of the Rerun viewer, as the report embeds it.
+
+    :param group: the experiment group (1, 2, 3)
+    :param cell: the cell whose recording is shown
+    :param recording: the recording's path as the reader should open it
+    :param image: the PNG's file name (relative to the report), or None when there is none
+    :param problem: why there is no picture (e.g. the viewer found no Vulkan driver)
+    """
+
+    group: int
+    cell: str
+    recording: str
+    image: str | None = None
+    problem: str | None = None
+
+
+def pick_recordings(documents: Sequence[dict], methods: Sequence[str],
+                    has_recording: Callable[[dict], bool]) -> dict[int, dict]:
+    """One cell per experiment group for its viewer picture.
+
+    The group's first experiment (report order) that has a recorded cell of the first of
+    ``methods`` that has any; its first cell in report order.
+
+    :param methods: preferred methods, best first
+    :param has_recording: whether a cell document's recording exists
+    :returns: the chosen cell document per group number
+    """
+    chosen: dict[int, dict] = {}
+    ordered = _in_order(documents)
+    for group in sorted({int(d["group"]) for d in ordered}):
+        in_group = [d for d in ordered if int(d["group"]) == group and has_recording(d)]
+        for method in methods:
+            candidates = [d for d in in_group if d["method"] == method]
+            if candidates:
+                chosen[group] = candidates[0]
+                break
+    return chosen
+
+
+def _viewer_section(pictures: Sequence[ViewerPicture]) -> list[str]:
+    lines = ["## The recordings in the viewer (one per experiment group)", "",
+             "Every cell's episodes are recorded (`data/eval/<experiment>-<method>/recordings/<cell>.rrd`); "
+             "open one with `herdflow view FILE.rrd`. These pictures are the real Rerun viewer, run without "
+             "a screen (`herdflow view FILE.rrd --screenshot OUT.png`).", "", VIEWER_CAPTION, ""]
+    for picture in pictures:
+        title = f"Group {picture.group} ({GROUP_TITLES.get(picture.group, 'experiments')}): `{picture.cell}`"
+        lines += [f"### {title}", ""]
+        if picture.image is not None:
+            lines += [f"![{picture.cell} in the Rerun viewer]({picture.image})", ""]
+        else:
+            lines += [f"_No picture: {picture.problem}_", ""]
+        lines += [f"Recording: `{picture.recording}`", ""]
+    return lines
+
+
+def report_markdown(documents: Sequence[dict], figure_files: Sequence[str],
+                    pictures: Sequence[ViewerPicture] = ()) -> str:
     """The report: our numbers and the paper's side by side, the parameters, how to re-run.
 
     :param documents: every cell document
     :param figure_files: the figure file names, in order (relative to the report)
+    :param pictures: the viewer pictures (none: no such section)
     """
     documents = _in_order(documents)
     methods = methods_of(documents)
@@ -410,6 +516,8 @@ def report_markdown(documents: Sequence[dict], figure_files: Sequence[str]) -> s
     lines += ["## Control quality (means over successful runs)", ""]
     lines += _quality_table(documents, methods) + [""]
     lines += ["## Figures", ""] + [f"![{name}]({name})" for name in figure_files] + [""]
+    if pictures:
+        lines += _viewer_section(pictures)
     lines += ["## Re-running", "",
               "- One (experiment, method) stage: `dvc repro evaluate@<experiment>-<method>`, "
               "e.g. `dvc repro evaluate@lattice-complex-rule`; the learned shepherd: "
