@@ -72,6 +72,7 @@ stages:
       - herdflow/sim
       - herdflow/field
       - herdflow/scenario
+      - herdflow/record
       - herdflow/commands/train.py
     params:
       - train
@@ -81,6 +82,7 @@ stages:
       - scenarios
       - field
       - world
+      - record
     outs:
       - data/models/dqn/model.zip
       - data/models/dqn/checkpoints
@@ -194,10 +196,13 @@ stages:
   # Issue 7: figures mirroring the paper's Figs. 5-10 and report.md (our numbers beside the
   # paper's, the parameters used, how to re-run a cell), from every evaluate cell.
   report:
-    cmd: herdflow report --eval data/eval --out data/report
+    cmd: herdflow report --eval data/eval --out data/report --params params.yaml
     deps:
       - data/eval
       - herdflow/evaluate/report.py
       - herdflow/commands/report.py
+      - herdflow/commands/view.py
+    params:
+      - report
     outs:
       - data/report

@@ -197,6 +197,7 @@ record:                    # DESIGN section 9: Rerun recordings of rollouts (her
   sheep_radius_m: 0.4      # ours: drawn sheep radius
   shepherd_radius_m: 0.6   # ours: drawn shepherd radius
   evaluate: true           # ours: the evaluate stage writes data/eval/<experiment>-<method>/recordings/<cell>.rrd (false: none)
+  train: true              # ours: the train stage writes data/models/dqn/eval/recordings/eval-<steps>.rrd, one per periodic evaluation (false: none)
 
 eval:                      # DESIGN section 8: the paper's experiments (stages `evaluate` and `report`, issue 7)
   scale: laptop            # ours: "laptop" = the episodes/max_steps below (~5-10 min on 2 cores); "paper" = each experiment's `paper` counts
@@ -247,3 +248,8 @@ eval:                      # DESIGN section 8: the paper's experiments (stages `
     episodes: 4            # ours
     max_steps: 5000        # ours
     paper: {episodes: 50, max_steps: 11000}  # ours: 50 tests; paper: 11000 steps for 8 sheep
+
+report:                    # the report stage (DESIGN sections 9 and 11): figures, report.md, viewer pictures
+  screenshots: true        # ours: embed one headless Rerun viewer picture per experiment group (needs a Vulkan driver, `make viewer-deps`; without one the report says why)
+  methods: [complex-rule, simple-rule, dqn, field-flow, strombom]  # ours: a group's picture shows a recorded cell of the first of these that has one
+  window_size: 1200x800    # DESIGN section 9: the viewer window of the pictures

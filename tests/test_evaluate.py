@@ -27,7 +27,7 @@ from herdflow.scenario.layouts import ScenariosConfig, generate_all
 from herdflow.shepherds.params import ShepherdsParams
 from herdflow.sim import Coefficients, SimParams
 
-from conftest import make_scenario
+from conftest import make_scenario, needs_vulkan, software_vulkan_present
 
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
@@ -249,6 +249,83 @@ def test_report_draws_every_figure_and_the_paper_side_by_side(tmp_path):
     assert "0.50 [" in text and "dvc repro evaluate@" in text and "fear > 20" in text
 
 
+def test_pick_recordings_takes_the_preferred_method_of_each_group():
+    from herdflow.evaluate.report import pick_recordings
+
+    docs = [{**_cell_document("lattice", m, f"lattice-goal{g}", "goal", g, 7, 0.5), "group": 1}
+            for g in (2, 1) for m in ("field-flow", "simple-rule", "complex-rule")]
+    docs += [{**_cell_document("fear", m, f"fear-{v:g}", "fear", v, 3, 0.5), "group": 3}
+             for v in (25.0, 5.0) for m in ("field-flow", "simple-rule")]
+    recorded = {d["cell"] for d in docs} - {"lattice-goal1-complex-rule"}
+    chosen = pick_recordings(docs, ("complex-rule", "simple-rule"), lambda d: d["cell"] in recorded)
+    # Group 1: complex rule's first recorded cell (goal 1 has none); group 3: no complex rule, so simple.
+    assert {g: d["cell"] for g, d in chosen.items()} == {1: "lattice-goal2-complex-rule", 3: "fear-5-simple-rule"}
+    assert pick_recordings(docs, ("strombom",), lambda d: True) == {}
+
+
+def _recorded_eval_dir(tmp_path: Path) -> Path:
+    """An evaluate folder with two groups' cells and a real recording for each."""
+    from herdflow.evaluate.runner import run_rollout
+    from herdflow.record import write_recording
+    from herdflow.shepherds import make_shepherd
+
+    eval_dir = tmp_path / "eval"
+    scenario = make_scenario()
+    for experiment, group, condition in (("lattice", 1, "lattice-goal1"), ("fear", 3, "fear-5")):
+        doc = {**_cell_document(experiment, "complex-rule", condition, "x", 1, 5, 0.5), "group": group}
+        folder = eval_dir / f"{experiment}-complex-rule"
+        (folder / "cells").mkdir(parents=True)
+        (folder / "cells" / f"{doc['cell']}.json").write_text(json.dumps(doc))
+        result = run_rollout(scenario, make_shepherd("complex-rule"), episodes=2, n_sheep=5, max_steps=40,
+                             record_every=5)
+        write_recording(folder / "recordings" / f"{doc['cell']}.rrd", scenario, result.traces)
+    return eval_dir
+
+
+def _report_params(tmp_path: Path, **report) -> Path:
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    params["report"].update(report)
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params, sort_keys=False))
+    return path
+
+
+@needs_vulkan
+def test_report_embeds_one_viewer_picture_per_group(tmp_path):
+    from PIL import Image
+
+    eval_dir, out = _recorded_eval_dir(tmp_path), tmp_path / "report"
+    result = runner.invoke(app, ["report", "--eval", str(eval_dir), "--out", str(out),
+                                 "--params", str(_report_params(tmp_path, window_size="640x400"))])
+    assert result.exit_code == 0, result.output
+    text = (out / "report.md").read_text()
+    for group, cell in ((1, "lattice-goal1-complex-rule"), (3, "fear-5-complex-rule")):
+        pixels = np.asarray(Image.open(out / f"viewer-group{group}.png").convert("RGB"), dtype=float)
+        assert pixels.shape[1] >= 640 and pixels.std() > 10.0  # a real picture, not blank
+        assert f"](viewer-group{group}.png)" in text and f"`{cell}`" in text
+    assert "viewer-group2.png" not in text  # no group 2 cells here
+
+
+def test_report_without_a_working_viewer_says_why_and_still_writes(tmp_path, monkeypatch):
+    from herdflow.commands import view
+    from herdflow.errors import HerdflowError
+
+    def no_viewer(recording, out, window_size="1200x800", timeout_s=1.0):
+        raise HerdflowError(f"{recording}: no Vulkan adapter")
+
+    monkeypatch.setattr(view, "screenshot", no_viewer)
+    eval_dir, out = _recorded_eval_dir(tmp_path), tmp_path / "report"
+    result = runner.invoke(app, ["report", "--eval", str(eval_dir), "--out", str(out),
+                                 "--params", str(_report_params(tmp_path))])
+    assert result.exit_code == 0, result.output
+    text = (out / "report.md").read_text()
+    assert text.count("_No picture: the headless viewer failed") == 2 and "make viewer-deps" in text
+    assert not list(out.glob("viewer-group*.png"))
+    off = runner.invoke(app, ["report", "--eval", str(eval_dir), "--out", str(out),
+                              "--params", str(_report_params(tmp_path, screenshots=False))])
+    assert off.exit_code == 0 and "viewer" not in (out / "report.md").read_text().split("## Figures")[1]
+
+
 def test_report_without_evaluation_is_one_error(tmp_path):
     result = runner.invoke(app, ["report", "--eval", str(tmp_path / "missing"), "--out", str(tmp_path / "r")])
     assert result.exit_code != 0 and not (tmp_path / "r").exists()
@@ -311,6 +388,16 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
     assert (copy / "data/fields/three-layer-3gap/field.json").is_file()
     if "train" in stages:
         assert (copy / "data/models/dqn/model.zip").is_file()
+        assert list((copy / "data/models/dqn/eval/recordings").glob("eval-*.rrd"))  # the periodic evaluation
+    # Every recording the pipeline wrote (evaluate cells, train evaluations) passes the viewer's check.
+    recordings = sorted(copy.glob("data/**/*.rrd"))
+    assert any("data/eval" in str(r) for r in recordings)
+    home = tmp_path / "home"
+    (home / "run").mkdir(parents=True, mode=0o700)
+    rerun_env = {**env, "HOME": str(home), "XDG_RUNTIME_DIR": str(home / "run")}
+    checked = subprocess.run([str(VENV_BIN / "rerun"), "rrd", "verify", *map(str, recordings)], env=rerun_env,
+                             capture_output=True, text=True)
+    assert checked.returncode == 0, checked.stdout[-3000:] + checked.stderr[-3000:]
     for experiment in params["eval"]["experiments"]:
         for method in params["eval"]["methods"]:
             folder = copy / "data/eval" / f"{experiment}-{method}"
@@ -319,6 +406,12 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
             assert (folder / "summary.csv").is_file() and any((folder / "cells").iterdir())
     report = copy / "data/report"
     assert (report / "report.md").is_file() and len(list(report.glob("fig*.png"))) == 6
+    text = (report / "report.md").read_text()
+    if software_vulkan_present():  # one viewer picture per experiment group run here (1 and 2)
+        for group in (1, 2):
+            assert (report / f"viewer-group{group}.png").is_file() and f"](viewer-group{group}.png)" in text
+    else:
+        assert text.count("_No picture:") == 2
     assert "Data and pipelines are up to date" in dvc("status")
     shown = dvc("metrics", "show")
     assert "data/eval/perturbed-complex-rule/metrics.json" in shown and "success_rate" in shown
