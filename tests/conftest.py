@@ -44,3 +44,18 @@ def software_vulkan_present() -> bool:
 
 needs_vulkan = pytest.mark.skipif(not software_vulkan_present(),
                                   reason="no Vulkan driver (make viewer-deps: apt-get install mesa-vulkan-drivers)")
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _sb3_logs_in_a_temporary_folder(tmp_path_factory):
+    """Models that learn without a logger of their own write SB3's default one under
+    $SB3_LOGDIR (else an SB3-<date> folder in /tmp): keep it inside pytest's tmp folder."""
+    import os
+
+    previous = os.environ.get("SB3_LOGDIR")
+    os.environ["SB3_LOGDIR"] = str(tmp_path_factory.mktemp("sb3-logs"))
+    yield
+    if previous is None:
+        os.environ.pop("SB3_LOGDIR", None)
+    else:
+        os.environ["SB3_LOGDIR"] = previous

@@ -56,7 +56,11 @@ def _interleaved_rates(models: list[Any], seconds: float) -> list[tuple[float, f
     The models take turns chunk by chunk, so a change in the machine's load (other work on
     shared cores) hits them alike; CPU seconds of this process are immune to that load.
     """
+    from stable_baselines3.common.logger import Logger
+
     for model in models:
+        # No log output: SB3's default logger would leave an SB3-<date> folder in /tmp.
+        model.set_logger(Logger(folder=None, output_formats=[]))
         model.learn(WARMUP_STEPS)
     wall = [0.0] * len(models)
     cpu = [0.0] * len(models)
