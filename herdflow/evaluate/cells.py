@@ -13,6 +13,7 @@ Pure computation: the caller loads the fixed maps and field parameters and passe
 from __future__ import annotations
 
 import multiprocessing
+import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
@@ -130,8 +131,24 @@ class _Worker:
         return result.episodes, time.perf_counter() - started, time.process_time() - cpu, traces
 
 
-def _run_share(context: CellContext, tasks: list[tuple[Cell, int, int]]) -> list[tuple]:
-    """One worker process's share: its chunk of every cell, in order."""
+def _share_cores(workers: int) -> None:
+    """Give this worker process its share of the cores for torch's threads (dqn cells).
+
+    Each process would otherwise start one torch thread per core, W workers W × cores
+    threads, and torch's spinning OpenMP threads then slow a dqn cell 6-fold (measured: 26 s
+    against 4.4 s for 4 × 1000 steps with 2 workers on 2 cores). numba keeps its threads:
+    its workqueue layer does not spin, and the rule cells ran ~15 % slower with one each.
+    """
+    import torch
+
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
+
+
+def _run_share(context: CellContext, tasks: list[tuple[Cell, int, int]], workers: int = 1) -> list[tuple]:
+    """One worker process's share: its chunk of every cell, in order (``workers``: how many
+    processes share the machine)."""
+    if any(cell.method == "dqn" for cell, _, _ in tasks):  # torch is imported only then
+        _share_cores(workers)
     worker = _Worker(context)
     return [(cell.id, first, *worker.run(cell, first, count)) for cell, first, count in tasks]
 
@@ -187,7 +204,7 @@ def run_cells(cells: Sequence[Cell], context: CellContext, workers: int = 1,
             shares[target].append((cell, first, count))
     # "spawn": numba's thread pool does not survive a fork of a process that already used it.
     with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [pool.submit(_run_share, context, share) for share in shares if share]
+        futures = [pool.submit(_run_share, context, share, workers) for share in shares if share]
         for future in futures:
             for cell_id, first, *part in future.result():
                 parts[cell_id].append((first, *part))
