@@ -161,6 +161,29 @@ def test_dqn_evaluation_cell_chunks_equal_one_batch(model_path):
     assert halves == whole.episodes and whole.method == "dqn"
 
 
+def test_dqn_cell_numbers_do_not_depend_on_workers(model_path):
+    """Worker processes run torch with their share of the cores (one thread each here,
+    two in this process): the episodes come out the same."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from herdflow.evaluate.cells import CellContext, run_cells
+    from herdflow.evaluate.suites import build_cells, load_eval_config
+    from herdflow.field.potential import FieldParams
+    from herdflow.params import load_params
+    from herdflow.shepherds.params import ShepherdsParams
+    from herdflow.sim import SimParams
+
+    config = load_eval_config(load_params(Path(__file__).resolve().parents[1] / "params.yaml"))
+    settings = {e: replace(s, episodes=8, max_steps=60) for e, s in config.settings.items()}
+    cell = build_cells(replace(config, settings=settings), experiments=["lattice"], methods=["dqn"])[0]
+    context = CellContext(SimParams(), ShepherdsParams(), {cell.scenario: make_scenario(name=cell.scenario)},
+                          {cell.field_environment: FieldParams()}, model=str(model_path))
+    alone = run_cells([cell], context, workers=1)[cell.id]
+    spread = run_cells([cell], context, workers=2)[cell.id]
+    assert spread.episodes == alone.episodes and len(alone.episodes) == 8
+
+
 def test_rollout_dqn_record_logs_the_learners_observation(tmp_path, scenario_file, model_path, monkeypatch, capsys):
     from rerun.chunk import RrdReader
 
