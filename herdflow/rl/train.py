@@ -137,7 +137,11 @@ class RecordEvaluationCallback(BaseCallback):
         self.record_params = params
 
     def _on_step(self) -> bool:
-        self.recorder.write(self.folder / f"eval-{self.num_timesteps:09d}.rrd", self.record_params)
+        path = self.folder / f"eval-{self.num_timesteps:09d}.rrd"
+        try:
+            self.recorder.write(path, self.record_params)
+        except OSError as exc:  # disk full, permissions: one line from the CLI, not a traceback
+            raise HerdflowError(f"{path}: cannot write the evaluation's recording: {exc.strerror or exc}") from exc
         return True
 
 
