@@ -137,13 +137,12 @@ def test_bad_model_is_one_line_exit_2(tmp_path, scenario_file, monkeypatch, caps
     assert not out.exists()
 
 
-def test_dqn_evaluation_cell_chunks_equal_one_batch(model_path):
-    """An evaluate cell of dqn runs, and an episode's numbers do not depend on its batch
-    (each episode's angle noise comes from its own seeded generator)."""
+def _dqn_cell(model_path, episodes: int, max_steps: int):
+    """A lattice cell of the dqn method on a small map, and the context that runs it."""
     from dataclasses import replace
     from pathlib import Path
 
-    from herdflow.evaluate.cells import CellContext, _Worker, run_cells
+    from herdflow.evaluate.cells import CellContext
     from herdflow.evaluate.suites import build_cells, load_eval_config
     from herdflow.field.potential import FieldParams
     from herdflow.params import load_params
@@ -151,10 +150,19 @@ def test_dqn_evaluation_cell_chunks_equal_one_batch(model_path):
     from herdflow.sim import SimParams
 
     config = load_eval_config(load_params(Path(__file__).resolve().parents[1] / "params.yaml"))
-    settings = {e: replace(s, episodes=4, max_steps=40) for e, s in config.settings.items()}
+    settings = {e: replace(s, episodes=episodes, max_steps=max_steps) for e, s in config.settings.items()}
     cell = build_cells(replace(config, settings=settings), experiments=["lattice"], methods=["dqn"])[0]
     context = CellContext(SimParams(), ShepherdsParams(), {cell.scenario: make_scenario(name=cell.scenario)},
                           {cell.field_environment: FieldParams()}, model=str(model_path))
+    return cell, context
+
+
+def test_dqn_evaluation_cell_chunks_equal_one_batch(model_path):
+    """An evaluate cell of dqn runs, and an episode's numbers do not depend on its batch
+    (each episode's angle noise comes from its own seeded generator)."""
+    from herdflow.evaluate.cells import _Worker, run_cells
+
+    cell, context = _dqn_cell(model_path, episodes=4, max_steps=40)
     whole = run_cells([cell], context, workers=1)[cell.id]
     worker = _Worker(context)
     halves = worker.run(cell, 0, 1)[0] + worker.run(cell, 1, 3)[0]
@@ -164,21 +172,9 @@ def test_dqn_evaluation_cell_chunks_equal_one_batch(model_path):
 def test_dqn_cell_numbers_do_not_depend_on_workers(model_path):
     """Worker processes run torch with their share of the cores (one thread each here,
     two in this process): the episodes come out the same."""
-    from dataclasses import replace
-    from pathlib import Path
+    from herdflow.evaluate.cells import run_cells
 
-    from herdflow.evaluate.cells import CellContext, run_cells
-    from herdflow.evaluate.suites import build_cells, load_eval_config
-    from herdflow.field.potential import FieldParams
-    from herdflow.params import load_params
-    from herdflow.shepherds.params import ShepherdsParams
-    from herdflow.sim import SimParams
-
-    config = load_eval_config(load_params(Path(__file__).resolve().parents[1] / "params.yaml"))
-    settings = {e: replace(s, episodes=8, max_steps=60) for e, s in config.settings.items()}
-    cell = build_cells(replace(config, settings=settings), experiments=["lattice"], methods=["dqn"])[0]
-    context = CellContext(SimParams(), ShepherdsParams(), {cell.scenario: make_scenario(name=cell.scenario)},
-                          {cell.field_environment: FieldParams()}, model=str(model_path))
+    cell, context = _dqn_cell(model_path, episodes=8, max_steps=60)
     alone = run_cells([cell], context, workers=1)[cell.id]
     spread = run_cells([cell], context, workers=2)[cell.id]
     assert spread.episodes == alone.episodes and len(alone.episodes) == 8
