@@ -45,6 +45,7 @@ class RecordingVecEnv(VecEnvWrapper):
         self._collector = None
         self._scenarios: list = []
         self._causes: list[str] = []
+        self._ended = np.zeros(venv.num_envs, dtype=bool)
         venv.on_step = self._on_step
 
     def reset(self) -> VecEnvObs:
@@ -56,6 +57,7 @@ class RecordingVecEnv(VecEnvWrapper):
         # A slot's map changes at its automatic reset: keep the one each traced episode ran on.
         self._scenarios = list(state.scenarios)
         self._causes = ["running"] * self.num_envs
+        self._ended[:] = False
         self._collector.record(state, reward=np.zeros(self.num_envs), observation=observations[:, -1])
         return observations
 
@@ -66,14 +68,15 @@ class RecordingVecEnv(VecEnvWrapper):
         if self._collector is None:
             return
         ended = outcome.terminated | outcome.truncated
-        for e in np.flatnonzero(ended & (np.asarray(self._causes) == "running")):
+        for e in np.flatnonzero(ended & ~self._ended):
             self._causes[e] = outcome.cause[e]
+        self._ended |= ended
         self._collector.record(state, reward=outcome.total, observation=observations[:, -1], done=ended)
 
     @property
     def all_ended(self) -> bool:
         """Whether every traced episode has ended."""
-        return bool(self._causes) and "running" not in self._causes
+        return self._collector is not None and bool(self._ended.all())
 
     def traces(self) -> list:
         """One :class:`~herdflow.record.EpisodeTrace` per slot (episodes still running end
