@@ -27,7 +27,7 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
 # Indices into the packed parameter vector (see SimParams.pack()).
 P_DT = 0
 P_VIEW_RANGE = 1
-P_OBSTACLE_RANGE = 2
+P_BODY_RADIUS = 2
 P_FEAR_RANGE = 3
 P_MAX_FORCE = 4
 P_MASS = 5
@@ -40,7 +40,9 @@ P_SHEPHERD_DAMPING = 11
 P_SHEPHERD_MAX_SPEED = 12
 P_CONTACT_OFFSET = 13
 P_MIN_HEADING_SPEED = 14
-N_PARAMS = 15
+P_CONTACT_SEPARATION = 15
+P_ALIGNMENT_MIN_SPEED = 16
+N_PARAMS = 17
 
 # Columns of the per-episode coefficient array (see Coefficients).
 C_SEPARATION = 0
@@ -60,7 +62,11 @@ A_CY = 5
 A_COUNT = 6
 A_HX = 7
 A_HY = 8
-A_SIZE = 9
+A_VX = 9
+A_VY = 10
+A_SPEED2 = 11
+A_CONTACT = 12
+A_SIZE = 13
 
 # Episode status codes.
 RUNNING = 0
@@ -242,16 +248,179 @@ def _move(px, py, vx, vy, dt, segs, segpoly, nseg, width, height, restitution, o
 
 
 @nb.njit(cache=True)
+def _boundary_nearest(px, py, segs, nseg, width, height):
+    """Nearest point of any obstacle edge or wall to p, and its distance."""
+    qx, qy, dq = _nearest_on_segments(px, py, segs, nseg)
+    if px < dq:
+        qx, qy, dq = 0.0, py, px
+    if width - px < dq:
+        qx, qy, dq = width, py, width - px
+    if py < dq:
+        qx, qy, dq = px, 0.0, py
+    if height - py < dq:
+        qx, qy, dq = px, height, height - py
+    return qx, qy, dq
+
+
+@nb.njit(cache=True)
+def ray_obstacle(px, py, hx, hy, segs, segpoly, nseg, width, height, body, view):
+    """The forward-ray obstacle probe of the authors' simulator.
+
+    A sheep at p with heading h looks along the ray to ``far = p + (view - body) h``. It
+    sees an obstacle when a body disc at ``far`` would overlap one (or leave the world's
+    free part, the walls shrunk by the body radius). The face it sees is the first one
+    the ray meets ahead: of the world's shrunk walls and of the obstacle edges that the
+    ray crosses (over the whole view length) or that the disc at ``far`` touches, the
+    line crossed nearest along the ray. Returns ``(seen, nx, ny, d)``: the face's unit
+    normal (towards the sheep) and the sheep's perpendicular distance to it.
+    """
+    reach = view - body
+    fx = px + reach * hx
+    fy = py + reach * hy
+    wall_hit = fx < body or fx > width - body or fy < body or fy > height - body
+    obstacle_hit = False
+    if not wall_hit:
+        if _inside_any(fx, fy, segs, segpoly, nseg):
+            obstacle_hit = True
+        else:
+            for s in range(nseg):
+                _cx, _cy, d2 = closest_on_segment(fx, fy, segs[s, 0], segs[s, 1], segs[s, 2], segs[s, 3])
+                if d2 < body * body:
+                    obstacle_hit = True
+                    break
+    if not (wall_hit or obstacle_hit):
+        return False, 0.0, 0.0, 0.0
+    best_t = 1e300
+    nx = 0.0
+    ny = 0.0
+    dist = 0.0
+    # Walls of the free part (x = body, x = width - body, ...), crossed ahead.
+    if hx < 0.0:
+        t = (body - px) / hx
+        if t >= 0.0 and t < best_t:
+            best_t, nx, ny, dist = t, 1.0, 0.0, px - body
+    elif hx > 0.0:
+        t = (width - body - px) / hx
+        if t >= 0.0 and t < best_t:
+            best_t, nx, ny, dist = t, -1.0, 0.0, width - body - px
+    if hy < 0.0:
+        t = (body - py) / hy
+        if t >= 0.0 and t < best_t:
+            best_t, nx, ny, dist = t, 0.0, 1.0, py - body
+    elif hy > 0.0:
+        t = (height - body - py) / hy
+        if t >= 0.0 and t < best_t:
+            best_t, nx, ny, dist = t, 0.0, -1.0, height - body - py
+    if obstacle_hit:
+        ex_ = px + view * hx
+        ey_ = py + view * hy
+        for s in range(nseg):
+            ax = segs[s, 0]
+            ay = segs[s, 1]
+            bx = segs[s, 2]
+            by = segs[s, 3]
+            near = _segment_hit(px, py, ex_, ey_, ax, ay, bx, by) <= 1.0
+            if not near:
+                _cx, _cy, d2 = closest_on_segment(fx, fy, ax, ay, bx, by)
+                near = d2 < body * body
+            if not near:
+                continue
+            lx = bx - ax
+            ly = by - ay
+            ll = math.sqrt(lx * lx + ly * ly)
+            if ll <= 0.0:
+                continue
+            enx = -ly / ll
+            eny = lx / ll
+            side = (px - ax) * enx + (py - ay) * eny
+            if side < 0.0:
+                enx = -enx
+                eny = -eny
+                side = -side
+            closing = hx * enx + hy * eny
+            if closing >= 0.0:
+                continue  # the ray runs along or away from this face
+            t = side / -closing
+            if t < best_t:
+                best_t, nx, ny, dist = t, enx, eny, side
+    if best_t >= 1e299:
+        return False, 0.0, 0.0, 0.0
+    return True, nx, ny, dist
+
+
+@nb.njit(cache=True, inline="always")
+def _truncate_add(fx, fy, gx, gy, budget):
+    """Add g to f within what is left of ``budget``; returns (fx, fy, full)."""
+    gm = math.sqrt(gx * gx + gy * gy)
+    if gm == 0.0:
+        return fx, fy, False
+    remain = budget - math.sqrt(fx * fx + fy * fy)
+    if remain < 0.0:
+        return fx, fy, True
+    if remain > gm:
+        return fx + gx, fy + gy, False
+    scale = remain / gm
+    return fx + gx * scale, fy + gy * scale, True
+
+
+@nb.njit(cache=True)
+def _collide_body(px, py, qx, qy, vx, vy, dt, segs, segpoly, nseg, width, height, body, restitution, offset):
+    """Resolve a sheep's move p -> q against obstacles and walls, for a disc body.
+
+    If the body at q would overlap an obstacle or a wall, the move is redone from p with
+    the velocity reflected off the contact (normal part reversed and scaled by
+    ``restitution``, tangential part kept), and a body still overlapping is pushed out
+    along the contact normal. The centre never crosses an obstacle edge: a move that
+    would is refused. Returns the new position and velocity.
+    """
+    cx, cy, dq = _boundary_nearest(qx, qy, segs, nseg, width, height)
+    if dq < body and not _inside_any(qx, qy, segs, segpoly, nseg):
+        nx = qx - cx
+        ny = qy - cy
+        nl = math.sqrt(nx * nx + ny * ny)
+        if nl > 1e-12:
+            nx /= nl
+            ny /= nl
+            vn = vx * nx + vy * ny
+            if vn < 0.0:
+                vx -= (1.0 + restitution) * vn * nx
+                vy -= (1.0 + restitution) * vn * ny
+            qx = px + vx * dt
+            qy = py + vy * dt
+            cx, cy, dq = _boundary_nearest(qx, qy, segs, nseg, width, height)
+            if dq < body:
+                nx = qx - cx
+                ny = qy - cy
+                nl = math.sqrt(nx * nx + ny * ny)
+                if nl > 1e-12 and not _inside_any(qx, qy, segs, segpoly, nseg):
+                    push = body - dq + offset
+                    qx += push * nx / nl
+                    qy += push * ny / nl
+    # Whatever happened above, the centre stays in the world and out of every obstacle.
+    qx = min(max(qx, offset), width - offset)
+    qy = min(max(qy, offset), height - offset)
+    s, _t = _first_hit(px, py, qx, qy, segs, nseg)
+    if s >= 0 or _inside_any(qx, qy, segs, segpoly, nseg):
+        return _move(px, py, vx, vy, dt, segs, segpoly, nseg, width, height, restitution, offset)
+    return qx, qy, vx, vy
+
+
+@nb.njit(cache=True)
 def _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeffs, segs, segpoly,
                      nseg, world, goal_c, goal_r, max_steps, step, status, noise_seed, params, force, acc):
-    """One simulation step of episode ``e`` (no-op when it is already over)."""
+    """One simulation step of episode ``e`` (no-op when it is already over).
+
+    The authors' order: speeds are capped first (the capped velocity is what every force
+    sees and what moves the sheep), then each sheep's force is built (fear first, then the
+    rest in priority order within what is left of the budget), then explicit Euler: the
+    position moves with the capped velocity, the stored velocity gains F/m dt.
+    """
     if status[e] != RUNNING:
         return
     n = pos.shape[1]
     dt = params[P_DT]
     rv = params[P_VIEW_RANGE]
     rv2 = rv * rv
-    ro = params[P_OBSTACLE_RANGE]
     rf = params[P_FEAR_RANGE]
     fmax = params[P_MAX_FORCE]
     mass = params[P_MASS]
@@ -261,11 +430,17 @@ def _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeff
     restitution = params[P_RESTITUTION]
     offset = params[P_CONTACT_OFFSET]
     min_heading = params[P_MIN_HEADING_SPEED]
+    body = params[P_BODY_RADIUS]
+    contact2 = 4.0 * body * body
+    k_contact_min = params[P_CONTACT_SEPARATION]
+    ali_min2 = params[P_ALIGNMENT_MIN_SPEED] ** 2
     k_sep = coeffs[e, C_SEPARATION]
     k_ali = coeffs[e, C_ALIGNMENT]
     k_coh = coeffs[e, C_COHESION]
     k_obs = coeffs[e, C_OBSTACLE]
     k_fear = coeffs[e, C_FEAR]
+    k_contact = max(k_contact_min, k_sep)
+    only_damping = k_sep == 0.0 and k_ali == 0.0 and k_coh == 0.0 and k_obs == 0.0
     width = world[e, 0]
     height = world[e, 1]
     ns = nseg[e]
@@ -277,7 +452,7 @@ def _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeff
     # A fixed stride per step (not the padded N) keeps the stream independent of batch padding.
     base_counter = np.uint64(step[e]) * _NOISE_STRIDE
 
-    # --- headings, then neighbour sums over each pair once (i < j): the O(N^2) part
+    # --- capped velocities and headings, then neighbour sums over each pair once (i < j)
     for i in range(n):
         for k in range(A_SIZE):
             acc[e, i, k] = 0.0
@@ -286,6 +461,13 @@ def _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeff
         vx = vel[e, i, 0]
         vy = vel[e, i, 1]
         speed = math.sqrt(vx * vx + vy * vy)
+        if speed > vmax:
+            vx *= vmax / speed
+            vy *= vmax / speed
+            speed = vmax
+        acc[e, i, A_VX] = vx
+        acc[e, i, A_VY] = vy
+        acc[e, i, A_SPEED2] = speed * speed
         if speed > min_heading:
             acc[e, i, A_HX] = vx / speed
             acc[e, i, A_HY] = vy / speed
@@ -296,13 +478,14 @@ def _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeff
         py = pos[e, i, 1]
         hx = acc[e, i, A_HX]
         hy = acc[e, i, A_HY]
+        si2 = acc[e, i, A_SPEED2]
         for j in range(i + 1, n):
             if not alive[e, j]:
                 continue
             dx = pos[e, j, 0] - px
             dy = pos[e, j, 1] - py
             d2 = dx * dx + dy * dy
-            if d2 >= rv2:
+            if d2 > rv2:
                 continue
             w = 1.0 - d2 / rv2
             acc[e, i, A_COUNT] += 1.0
@@ -311,7 +494,10 @@ def _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeff
             acc[e, i, A_CY] += pos[e, j, 1]
             acc[e, j, A_CX] += px
             acc[e, j, A_CY] += py
-            if d2 > 1e-18:
+            if d2 < contact2:
+                acc[e, i, A_CONTACT] = 1.0
+                acc[e, j, A_CONTACT] = 1.0
+            if d2 > 0.0:
                 d = math.sqrt(d2)
                 ux = w * dx / d
                 uy = w * dy / d
@@ -319,18 +505,23 @@ def _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeff
                 acc[e, i, A_SY] -= uy
                 acc[e, j, A_SX] += ux
                 acc[e, j, A_SY] += uy
-            ax = acc[e, j, A_HX] - hx
-            ay = acc[e, j, A_HY] - hy
-            al = math.sqrt(ax * ax + ay * ay)
-            if al > 1e-9:
-                ux = w * ax / al
-                uy = w * ay / al
-                acc[e, i, A_AX] += ux
-                acc[e, i, A_AY] += uy
-                acc[e, j, A_AX] -= ux
-                acc[e, j, A_AY] -= uy
+            else:
+                # Coincident sheep: the authors' simulator takes the direction (1, 0) for both.
+                acc[e, i, A_SX] -= w
+                acc[e, j, A_SX] -= w
+            if si2 * acc[e, j, A_SPEED2] > ali_min2:
+                ax = acc[e, j, A_HX] - hx
+                ay = acc[e, j, A_HY] - hy
+                al = math.sqrt(ax * ax + ay * ay)
+                if al > 0.0:
+                    ux = w * ax / al
+                    uy = w * ay / al
+                    acc[e, i, A_AX] += ux
+                    acc[e, i, A_AY] += uy
+                    acc[e, j, A_AX] -= ux
+                    acc[e, j, A_AY] -= uy
 
-    # --- the other forces, from the state at the start of the step
+    # --- each sheep's force, from the state at the start of the step
     for i in range(n):
         force[e, i, 0] = 0.0
         force[e, i, 1] = 0.0
@@ -338,63 +529,83 @@ def _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeff
             continue
         px = pos[e, i, 0]
         py = pos[e, i, 1]
-        vx = vel[e, i, 0]
-        vy = vel[e, i, 1]
-        count = acc[e, i, A_COUNT]
-        sep_x = acc[e, i, A_SX]
-        sep_y = acc[e, i, A_SY]
-        ali_x = acc[e, i, A_AX]
-        ali_y = acc[e, i, A_AY]
-        cx = acc[e, i, A_CX]
-        cy = acc[e, i, A_CY]
-        fx = 0.0
-        fy = 0.0
-        if count > 0:
-            inv = 1.0 / count
-            fx += k_sep * sep_x * inv + k_ali * ali_x * inv
-            fy += k_sep * sep_y * inv + k_ali * ali_y * inv
-            dcx = cx * inv - px
-            dcy = cy * inv - py
-            dc2 = dcx * dcx + dcy * dcy
-            if dc2 > 1e-18:
-                dc = math.sqrt(dc2)
-                fx += k_coh * (dc2 / rv2) * dcx / dc
-                fy += k_coh * (dc2 / rv2) * dcy / dc
-        # Obstacle repulsion from the nearest obstacle edge or wall within range.
-        qx, qy, dq = _nearest_on_segments(px, py, esegs, ns)
-        if px < dq:
-            qx, qy, dq = 0.0, py, px
-        if width - px < dq:
-            qx, qy, dq = width, py, width - px
-        if py < dq:
-            qx, qy, dq = px, 0.0, py
-        if height - py < dq:
-            qx, qy, dq = px, height, height - py
-        if dq < ro and dq > 1e-12:
-            mag = k_obs * (1.0 - dq / ro) / dq
-            fx += mag * (px - qx)
-            fy += mag * (py - qy)
-        # Fear of the shepherd.
+        vx = acc[e, i, A_VX]
+        vy = acc[e, i, A_VY]
+        # The force taken first: fear of the shepherd (and an external force, such as the
+        # potential field that stands in for fear when the field optimiser runs the flock).
+        first_x = 0.0
+        first_y = 0.0
         fdx = px - sx
         fdy = py - sy
         ds = math.sqrt(fdx * fdx + fdy * fdy)
-        if ds < rf and ds > 1e-12:
+        if ds <= rf and ds > 0.0:
             mag = k_fear * (1.0 - ds / rf) / ds
-            fx += mag * fdx
-            fy += mag * fdy
-        fx -= damping * vx
-        fy -= damping * vy
+            first_x = mag * fdx
+            first_y = mag * fdy
+        if use_ext:
+            first_x += ext[e, i, 0]
+            first_y += ext[e, i, 1]
+        first = math.sqrt(first_x * first_x + first_y * first_y)
+        budget = fmax - first
+        if budget < 0.0:
+            fx = first_x * fmax / first
+            fy = first_y * fmax / first
+        else:
+            # The rest of the budget, filled in the authors' order: damping (always whole),
+            # obstacle, separation, alignment, cohesion; each takes what is left.
+            rest_x = -damping * vx
+            rest_y = -damping * vy
+            count = acc[e, i, A_COUNT]
+            sep_x = 0.0
+            sep_y = 0.0
+            ali_x = 0.0
+            ali_y = 0.0
+            coh_x = 0.0
+            coh_y = 0.0
+            if count > 0:
+                inv = 1.0 / count
+                sep_x = k_sep * acc[e, i, A_SX] * inv
+                sep_y = k_sep * acc[e, i, A_SY] * inv
+                ali_x = k_ali * acc[e, i, A_AX] * inv
+                ali_y = k_ali * acc[e, i, A_AY] * inv
+                dcx = acc[e, i, A_CX] * inv - px
+                dcy = acc[e, i, A_CY] * inv - py
+                dc2 = dcx * dcx + dcy * dcy
+                if dc2 > 0.0:
+                    dc = math.sqrt(dc2)
+                    coh_x = k_coh * (dc2 / rv2) * dcx / dc
+                    coh_y = k_coh * (dc2 / rv2) * dcy / dc
+            if only_damping:
+                pass
+            elif acc[e, i, A_CONTACT] > 0.0:
+                # Touching another sheep: only damping and a firm push apart act.
+                sl = math.sqrt(sep_x * sep_x + sep_y * sep_y)
+                if sl > 0.0:
+                    rest_x += k_contact * sep_x / sl
+                    rest_y += k_contact * sep_y / sl
+            else:
+                obs_x = 0.0
+                obs_y = 0.0
+                hx = acc[e, i, A_HX]
+                hy = acc[e, i, A_HY]
+                if hx != 0.0 or hy != 0.0:
+                    seen, onx, ony, od = ray_obstacle(px, py, hx, hy, esegs, epoly, ns, width, height, body, rv)
+                    if seen:
+                        obs_x = k_obs * (1.0 - od / rv2) * onx
+                        obs_y = k_obs * (1.0 - od / rv2) * ony
+                rest_x, rest_y, full = _truncate_add(rest_x, rest_y, obs_x, obs_y, budget)
+                if not full:
+                    rest_x, rest_y, full = _truncate_add(rest_x, rest_y, sep_x, sep_y, budget)
+                if not full:
+                    rest_x, rest_y, full = _truncate_add(rest_x, rest_y, ali_x, ali_y, budget)
+                if not full:
+                    rest_x, rest_y, full = _truncate_add(rest_x, rest_y, coh_x, coh_y, budget)
+            fx = first_x + rest_x
+            fy = first_y + rest_y
         if noise_std > 0.0:
             g1, g2 = _gaussian_pair(seed, base_counter + np.uint64(i))
             fx += noise_std * g1
             fy += noise_std * g2
-        if use_ext:
-            fx += ext[e, i, 0]
-            fy += ext[e, i, 1]
-        fl = math.sqrt(fx * fx + fy * fy)
-        if fl > fmax:
-            fx *= fmax / fl
-            fy *= fmax / fl
         force[e, i, 0] = fx
         force[e, i, 1] = fy
 
@@ -414,7 +625,7 @@ def _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeff
     svel[e, 0] = svx
     svel[e, 1] = svy
 
-    # --- integrate the sheep (semi-implicit Euler) and check the goal
+    # --- explicit Euler for the sheep, contact with obstacles and walls, the goal test
     gx = goal_c[e, 0]
     gy = goal_c[e, 1]
     gr2 = goal_r[e] * goal_r[e]
@@ -422,19 +633,25 @@ def _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeff
     for i in range(n):
         if not alive[e, i]:
             continue
-        vx = vel[e, i, 0] + dt * force[e, i, 0] / mass
-        vy = vel[e, i, 1] + dt * force[e, i, 1] / mass
-        sp = math.sqrt(vx * vx + vy * vy)
-        if sp > vmax:
-            vx *= vmax / sp
-            vy *= vmax / sp
-        px, py, vx, vy = _move(pos[e, i, 0], pos[e, i, 1], vx, vy, dt, esegs, epoly, ns,
-                               width, height, restitution, offset)
-        pos[e, i, 0] = px
-        pos[e, i, 1] = py
-        vel[e, i, 0] = vx
-        vel[e, i, 1] = vy
-        if (px - gx) ** 2 + (py - gy) ** 2 > gr2:
+        px = pos[e, i, 0]
+        py = pos[e, i, 1]
+        cvx = acc[e, i, A_VX]
+        cvy = acc[e, i, A_VY]
+        qx = px + dt * cvx
+        qy = py + dt * cvy
+        nvx = vel[e, i, 0] + dt * force[e, i, 0] / mass
+        nvy = vel[e, i, 1] + dt * force[e, i, 1] / mass
+        cx, cy, dq = _boundary_nearest(qx, qy, esegs, ns, width, height)
+        if dq < body or _inside_any(qx, qy, esegs, epoly, ns):
+            # A collision: the move is redone with the capped velocity reflected, and
+            # that velocity is kept (the step's acceleration is dropped, as the authors do).
+            qx, qy, nvx, nvy = _collide_body(px, py, qx, qy, cvx, cvy, dt, esegs, epoly, ns, width, height,
+                                             body, restitution, offset)
+        pos[e, i, 0] = qx
+        pos[e, i, 1] = qy
+        vel[e, i, 0] = nvx
+        vel[e, i, 1] = nvy
+        if (qx - gx) ** 2 + (qy - gy) ** 2 > gr2:
             all_in = False
     step[e] += 1
     if all_in:
@@ -494,6 +711,16 @@ def free_points(points, segs, segpoly, nseg, width, height, clearance):
             if d <= clearance:
                 continue
         out[m] = True
+    return out
+
+
+@nb.njit(cache=True)
+def segments_block(origin, points, segs, nseg):
+    """For points (M, 2): True where the straight line from ``origin`` crosses an edge."""
+    out = np.zeros(points.shape[0], dtype=np.bool_)
+    for m in range(points.shape[0]):
+        s, _t = _first_hit(origin[0], origin[1], points[m, 0], points[m, 1], segs, nseg)
+        out[m] = s >= 0
     return out
 
 

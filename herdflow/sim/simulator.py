@@ -32,33 +32,39 @@ class SimParams:
     """Physical constants shared by every episode of a batch (``params.yaml: sim``).
 
     :param dt: simulation step in seconds
-    :param view_range: sheep neighbour range r_v in metres
-    :param obstacle_range: range r_o of obstacle/wall repulsion in metres
+    :param view_range: sheep neighbour range r_v in metres; the obstacle ray is r_v minus
+        the body radius long
+    :param body_radius: radius of a sheep's body disc, metres (contact with other sheep,
+        obstacles and walls)
     :param fear_range: range r_f within which a sheep fears the shepherd, metres
-    :param max_force: clamp on the total force on a sheep, newtons
+    :param max_force: force budget of a sheep, newtons: fear first, the rest filled in order
     :param mass: sheep mass, kg
     :param max_speed: sheep speed clamp, m/s
     :param damping: sheep velocity damping coefficient D
     :param noise_std: standard deviation of the Gaussian behaviour-noise force, newtons
+        (0: none, as in the authors' simulator)
     :param restitution: fraction of the inward speed kept (reversed) on contact
     :param shepherd_mass: shepherd mass, kg
     :param shepherd_damping: shepherd velocity damping
     :param shepherd_max_speed: shepherd speed clamp, m/s
     :param contact_offset: how far outside an edge a colliding point is placed, metres
-    :param min_heading_speed: below this speed a sheep has no heading for alignment, m/s
-    :param spawn_clearance: spawned sheep keep at least this distance from obstacles, metres
+    :param min_heading_speed: below this speed a sheep has no heading (no obstacle ray), m/s
+    :param contact_separation: least separation coefficient while two sheep touch
+    :param alignment_min_speed: two sheep align only when the product of their speeds
+        exceeds this squared (m/s)
+    :param spawn_speed: speed of every sheep at the start, in a random direction, m/s
     :param default_max_steps: episode limit when neither scenario nor caller gives one
     """
 
     dt: float = 0.05
     view_range: float = 6.0
-    obstacle_range: float = 2.0
+    body_radius: float = 0.43
     fear_range: float = 6.0
     max_force: float = 30.0
     mass: float = 5.0
     max_speed: float = 2.5
     damping: float = 1.0
-    noise_std: float = 0.1
+    noise_std: float = 0.0
     restitution: float = 0.1
     shepherd_mass: float = 0.2
     shepherd_damping: float = 1.0
@@ -66,7 +72,9 @@ class SimParams:
     shepherd_max_speed: float = 15.0
     contact_offset: float = 1e-4
     min_heading_speed: float = 1e-3
-    spawn_clearance: float = 0.3
+    contact_separation: float = 5.0
+    alignment_min_speed: float = 0.1
+    spawn_speed: float = 1.0
     default_max_steps: int = 6000
 
     def pack(self) -> np.ndarray:
@@ -74,7 +82,7 @@ class SimParams:
         out = np.zeros(K.N_PARAMS)
         out[K.P_DT] = self.dt
         out[K.P_VIEW_RANGE] = self.view_range
-        out[K.P_OBSTACLE_RANGE] = self.obstacle_range
+        out[K.P_BODY_RADIUS] = self.body_radius
         out[K.P_FEAR_RANGE] = self.fear_range
         out[K.P_MAX_FORCE] = self.max_force
         out[K.P_MASS] = self.mass
@@ -87,6 +95,8 @@ class SimParams:
         out[K.P_SHEPHERD_MAX_SPEED] = self.shepherd_max_speed
         out[K.P_CONTACT_OFFSET] = self.contact_offset
         out[K.P_MIN_HEADING_SPEED] = self.min_heading_speed
+        out[K.P_CONTACT_SEPARATION] = self.contact_separation
+        out[K.P_ALIGNMENT_MIN_SPEED] = self.alignment_min_speed
         return out
 
     @classmethod
@@ -277,19 +287,25 @@ def _free(points: np.ndarray, scenario: Scenario, edges: tuple[np.ndarray, np.nd
 
 def _sample_spawn(scenario: Scenario, n: int, rng: np.random.Generator, clearance: float,
                   edges: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-    """Sheep positions uniform in the start disc's free part (rejection sampling)."""
+    """Sheep positions drawn as the authors' simulator draws them: a Gaussian around the
+    start centre whose standard deviation is the start radius, each draw kept when the
+    body fits there (``clearance`` from every obstacle and wall) and the centre sees it
+    (no obstacle in between, so a tail draw never lands behind a fence)."""
+    from herdflow.sim.kernel import segments_block
+
     edges = edges if edges is not None else _episode_edges(scenario)
-    (cx, cy), r = scenario.start.center, scenario.start.radius
+    center, std = np.asarray(scenario.start.center, dtype=float), float(scenario.start.radius)
+    segments = edges[0]
     chosen = np.zeros((0, 2))
     for _attempt in range(200):
-        k = 4 * n
-        radius = r * np.sqrt(rng.random(k))
-        angle = rng.random(k) * 2.0 * np.pi
-        pts = np.stack([cx + radius * np.cos(angle), cy + radius * np.sin(angle)], axis=1)
-        chosen = np.concatenate([chosen, pts[_free(pts, scenario, edges, clearance)]])
+        pts = center + std * rng.standard_normal((4 * n, 2))
+        ok = _free(pts, scenario, edges, clearance)
+        if len(segments):
+            ok &= ~segments_block(np.ascontiguousarray(center), np.ascontiguousarray(pts), segments, len(segments))
+        chosen = np.concatenate([chosen, pts[ok]])
         if len(chosen) >= n:
             return chosen[:n]
-    raise HerdflowError(f"{scenario.name}: cannot place {n} sheep in the free part of the start disc")
+    raise HerdflowError(f"{scenario.name}: cannot place {n} sheep around the start")
 
 
 def default_shepherd_start(scenario: Scenario, rng: np.random.Generator | None = None,
@@ -356,6 +372,7 @@ class FlockSimulator:
         N = int(counts.max())
 
         positions = np.zeros((E, N, 2))
+        velocities = np.zeros((E, N, 2))
         alive = np.arange(N)[None, :] < counts[:, None]
         shepherd = np.zeros((E, 2))
         edges_of: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # one rasterisation per distinct map
@@ -365,7 +382,9 @@ class FlockSimulator:
         for e, (sc, seed) in enumerate(zip(scenarios, seeds)):
             rng = episode_rng(seed)
             edges = edges_of[id(sc)]
-            positions[e, : counts[e]] = _sample_spawn(sc, int(counts[e]), rng, self.params.spawn_clearance, edges)
+            positions[e, : counts[e]] = _sample_spawn(sc, int(counts[e]), rng, self.params.body_radius, edges)
+            heading = rng.random(int(counts[e])) * 2.0 * np.pi
+            velocities[e, : counts[e]] = self.params.spawn_speed * np.stack([np.cos(heading), np.sin(heading)], -1)
             # Padding slots sit on the first sheep so they never distort bounding boxes.
             positions[e, counts[e]:] = positions[e, 0]
             shepherd[e] = sc.shepherd if sc.shepherd is not None else default_shepherd_start(sc, rng, edges)
@@ -379,7 +398,7 @@ class FlockSimulator:
         )
         return FlockState(
             positions=positions,
-            velocities=np.zeros((E, N, 2)),
+            velocities=velocities,
             alive=alive,
             shepherd_position=shepherd,
             shepherd_velocity=np.zeros((E, 2)),
