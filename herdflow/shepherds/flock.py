@@ -2,7 +2,8 @@
 
 Groups are connected components of the "linked" relation (two live sheep within
 ``link_distance`` that see each other past the obstacles), then split by a compact
-radius: a sheep farther than ``compact_radius`` from its component's centre becomes a
+radius that grows with the component, as the authors' simulator has it: a sheep farther
+than ``compact_factor * sqrt(2 n)`` from the centre of its n-sheep component becomes a
 group of its own. Everything is batched over episodes; the only Python loop is the
 label propagation, at most N rounds of an (E, N, N) array operation.
 """
@@ -58,7 +59,7 @@ def _group_stats(labels: np.ndarray, positions: np.ndarray, velocities: np.ndarr
     return size, centre, radius, velocity
 
 
-def find_groups(state: FlockState, link_distance: float, compact_radius: float) -> FlockGroups:
+def find_groups(state: FlockState, link_distance: float, compact_factor: float) -> FlockGroups:
     """The groups of every episode of ``state`` (see the module docstring)."""
     E, N = state.alive.shape
     links = sheep_links(state.positions, state.alive, float(link_distance), state.obstacles.segments,
@@ -72,8 +73,10 @@ def find_groups(state: FlockState, link_distance: float, compact_radius: float) 
             break
         labels = spread
     n_groups = 2 * N
-    _size, centre, _radius, _vel = _group_stats(labels, state.positions, state.velocities, n_groups)
-    own_centre = np.take_along_axis(centre, np.minimum(labels, n_groups - 1)[:, :, None], axis=1)
+    component_size, centre, _radius, _vel = _group_stats(labels, state.positions, state.velocities, n_groups)
+    own = np.minimum(labels, n_groups - 1)
+    own_centre = np.take_along_axis(centre, own[:, :, None], axis=1)
+    compact_radius = compact_factor * np.sqrt(2.0 * np.take_along_axis(component_size, own, axis=1))
     stray = state.alive & (np.linalg.norm(state.positions - own_centre, axis=-1) > compact_radius)
     labels = np.where(stray, N + np.arange(N)[None, :], labels)
     size, centre, radius, velocity = _group_stats(labels, state.positions, state.velocities, n_groups)

@@ -59,7 +59,8 @@ class SimpleRuleParams:
     :param min_steer_radius: the steering point is at least this far behind the centre, m
     :param steer_offset: extra distance of the steering point beyond the enclosing radius, m
     :param link_distance: sheep within this distance that see each other are one group, m
-    :param compact_radius: a sheep farther than this from its group's centre is split off, m
+    :param compact_factor: a sheep farther than ``compact_factor * sqrt(2 n)`` from the centre
+        of its n-sheep group is split off, m
     :param waypoint_reached: roadmap waypoints nearer than this count as reached, m
     :param wall_clearance: steering points are clamped this far inside the walls, m
     """
@@ -68,7 +69,7 @@ class SimpleRuleParams:
     min_steer_radius: float = 2.0
     steer_offset: float = 0.0
     link_distance: float = 6.0
-    compact_radius: float = 6.0
+    compact_factor: float = 2.58
     waypoint_reached: float = 1.0
     wall_clearance: float = 0.5
 

@@ -94,7 +94,7 @@ class SimpleRule:
         if self.roadmaps is None:
             self.reset(state)
         rule = self.params.simple_rule
-        groups = find_groups(state, rule.link_distance, rule.compact_radius)
+        groups = find_groups(state, rule.link_distance, rule.compact_factor)
         E = state.n_episodes
         shepherd = state.shepherd_position
         regrouping = groups.count > 1
