@@ -153,7 +153,8 @@ class ExperimentSettings:
     :param sheep: sheep counts (one cell per count)
     :param ranges: coefficients drawn per episode, ``name -> (low, high)``
     :param episodes: runs per cell at the chosen scale
-    :param max_steps: episode limit at the chosen scale
+    :param max_steps: episode limit at the chosen scale: one for every value, or one per
+        value (in the order of ``values``)
     :param map_seed: perturbed maps only: their seed
     """
 
@@ -161,8 +162,14 @@ class ExperimentSettings:
     sheep: tuple[int, ...]
     ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
     episodes: int = 1
-    max_steps: int = 1
+    max_steps: int | tuple[int, ...] = 1
     map_seed: int | None = None
+
+    def max_steps_for(self, value) -> int:
+        """The episode limit of the cells of one swept value."""
+        if isinstance(self.max_steps, tuple):
+            return self.max_steps[self.values.index(value)]
+        return self.max_steps
 
 
 @dataclass(frozen=True)
@@ -287,12 +294,20 @@ def _experiment(experiment: str, data: Any, scale: str, source: str) -> Experime
     counts = paper if scale == "paper" else data
     counts_where = f"{where}.paper" if scale == "paper" else where
     sheep = tuple(_integer(v, source, f"{where}.sheep[{k}]", 1) for k, v in enumerate(_list(data["sheep"], source, f"{where}.sheep")))
+    values = _values(experiment, data["values"], source, f"{where}.values")
+    limits = counts["max_steps"]
+    if isinstance(limits, list):
+        if len(limits) != len(values):
+            _fail(source, f"{counts_where}.max_steps", f"needs one limit per value ({len(values)}), got {len(limits)}")
+        max_steps = tuple(_integer(v, source, f"{counts_where}.max_steps[{k}]", 1) for k, v in enumerate(limits))
+    else:
+        max_steps = _integer(limits, source, f"{counts_where}.max_steps", 1)
     return ExperimentSettings(
-        values=_values(experiment, data["values"], source, f"{where}.values"),
+        values=values,
         sheep=sheep,
         ranges=_ranges(data["ranges"], source, f"{where}.ranges"),
         episodes=_integer(counts["episodes"], source, f"{counts_where}.episodes", 1),
-        max_steps=_integer(counts["max_steps"], source, f"{counts_where}.max_steps", 1),
+        max_steps=max_steps,
         map_seed=_integer(data["map_seed"], source, f"{where}.map_seed", 0) if experiment == "perturbed" else None)
 
 
@@ -328,7 +343,8 @@ def _draw_seed(seed: int, condition: str) -> int:
 
 
 def _conditions(experiment: str, s: ExperimentSettings, behaviour: Coefficients):
-    """(condition, scenario, gaps, field environment, sheep, distribution, x_name, x_value) rows."""
+    """(condition, scenario, gaps, field environment, sheep, distribution, x_name, x_value,
+    max_steps) rows."""
     ranges = tuple((name, low, high) for name, (low, high) in s.ranges.items())
     fixed = CoefficientDistribution(behaviour, ranges)
     rows = []
@@ -336,23 +352,24 @@ def _conditions(experiment: str, s: ExperimentSettings, behaviour: Coefficients)
         # The sheep count enters the name only where an experiment has several.
         suffix = f"-{sheep}sheep" if len(s.sheep) > 1 else ""
         for value in s.values:
+            limit = s.max_steps_for(value)
             if experiment in ("lattice", "pachinko"):
                 name = f"{experiment}-goal{value}"
-                rows.append((name + suffix, name, None, name, sheep, fixed, "goal", value))
+                rows.append((name + suffix, name, None, name, sheep, fixed, "goal", value, limit))
             elif experiment == "perturbed":
                 rows.append((f"perturbed-{value}gap{suffix}", None, value, THREE_LAYER_FIELD, sheep, fixed,
-                             "gaps", value))
+                             "gaps", value, limit))
             elif experiment == "separation-cohesion":
                 separation, cohesion = value
                 dist = CoefficientDistribution(replace(behaviour, separation=separation, cohesion=cohesion), ranges)
                 label = f"{separation:g}/{cohesion:g}"
                 rows.append((f"{experiment}-{separation:g}-{cohesion:g}{suffix}", ROBUSTNESS_MAP, None,
-                             THREE_LAYER_FIELD, sheep, dist, "separation/cohesion", label))
+                             THREE_LAYER_FIELD, sheep, dist, "separation/cohesion", label, limit))
             else:  # fear, alignment: one coefficient swept
                 dist = CoefficientDistribution(replace(behaviour, **{experiment: value}),
                                                tuple(r for r in ranges if r[0] != experiment))
                 rows.append((f"{experiment}-{value:g}{suffix}", ROBUSTNESS_MAP, None, THREE_LAYER_FIELD,
-                             sheep, dist, experiment, value))
+                             sheep, dist, experiment, value, limit))
     return rows
 
 
@@ -369,12 +386,12 @@ def build_cells(config: EvalConfig, behaviour: Coefficients | None = None,
     cells = []
     for experiment in experiments or config.experiments:
         s = config.settings[experiment]
-        for condition, scenario, gaps, env, sheep, dist, x_name, x_value in _conditions(experiment, s, behaviour):
+        for condition, scenario, gaps, env, sheep, dist, x_name, x_value, limit in _conditions(experiment, s, behaviour):
             for method in methods or config.methods:
                 cells.append(Cell(
                     id=f"{condition}-{method}", experiment=experiment, method=method, condition=condition,
                     scenario=scenario, gaps=gaps, field_environment=env, sheep=sheep, coefficients=dist,
-                    episodes=s.episodes, max_steps=s.max_steps, seed=config.seed,
+                    episodes=s.episodes, max_steps=limit, seed=config.seed,
                     draw_seed=_draw_seed(config.seed, condition), map_seed=s.map_seed,
                     x_name=x_name, x_value=x_value))
     return cells
