@@ -36,7 +36,7 @@ behaviour:                 # paper: fixed coefficients on predefined maps
 scenarios:
   seed: 2024               # ours: seed of every perturbed map
   lattice_goals: [1, 2, 3, 4, 5]   # paper: five goal areas
-  pachinko_goals: [1, 2, 3]        # paper: several goal areas (we draw three)
+  pachinko_goals: [1, 2, 3]        # paper: several goal areas; 1-5 exist (1 = the authors' goal), we write three to keep the laptop run short (dvc.yaml's field stage and eval.pachinko use these)
   three_layer_gaps: [0, 1, 2, 3]   # paper: variants with 0-3 gaps
   perturbed_per_variant: 4 # ours: perturbed samples written per gap variant (contact sheet)
   perturbation:
@@ -53,7 +53,6 @@ scenarios:
     start_radius_m: 3.0    # ours (DESIGN example file): sheep spawn disc radius
     goal_radius_m: 5.0     # DESIGN: goal circle radius 5 m by default
     fence_thickness_m: 1.5 # DESIGN: three-layer fences ~1.5 m thick
-    pillar_diameter_m: 8.0 # paper (Fig. 3): pachinko pillars ~8 m (40 px) across
     wall_overlap_m: 1.0    # ours: wall-side fence ends reach this far past the wall (then clipped), so noise never opens a crack
     disc_clearance_m: 0.5  # ours: perturbed start/goal discs keep this far from every fence
 

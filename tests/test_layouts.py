@@ -96,8 +96,87 @@ def test_every_lattice_goal_gives_a_valid_map(family_maps, goal):
 def test_every_pachinko_goal_gives_a_valid_map_with_13_pillars(family_maps, goal):
     scenario = family_maps["pachinko"][goal]
     assert len(scenario.obstacles) == 13
-    assert all(len(ob.polygon) >= 12 for ob in scenario.obstacles)  # clipping may add a vertex, never drops
+    assert all(len(ob.polygon) == 20 for ob in scenario.obstacles)
     assert scenario.name == f"pachinko-goal{goal}"  # built through scenario_from_dict: valid
+    assert scenario.start.center == (6.0, 44.0) and scenario.shepherd == (3.0, 47.0)
+
+
+# A few vertices of the authors' map (authors-pachinko.yaml in the project's shared folder):
+# vertex 0, 5 and 13 of every pillar, in the file's order.
+AUTHORS_PACHINKO_VERTICES = {
+    "pillar-1": ((23.7631, 25.0537), (25.2631, 23.5537), (26.1448, 26.2672)),
+    "pillar-2": ((32.1347, 25.0537), (37.0673, 20.121), (39.9666, 29.0442)),
+    "pillar-3": ((14.8001, 33.1537), (19.7327, 28.221), (22.6321, 37.1442)),
+    "pillar-4": ((28.2633, 33.9637), (31.2031, 31.0239), (32.931, 36.342)),
+    "pillar-5": ((34.4733, 39.9037), (37.4131, 36.9639), (39.141, 42.282)),
+    "pillar-6": ((22.3233, 42.8737), (25.2631, 39.9339), (26.991, 45.252)),
+    "pillar-7": ((6.9486, 40.1249), (9.3111, 37.7624), (10.6997, 42.0362)),
+    "pillar-8": ((10.4433, 25.0537), (13.3831, 22.1139), (15.111, 27.432)),
+    "pillar-9": ((16.9486, 16.1249), (19.3111, 13.7624), (20.6997, 18.0362)),
+    "pillar-10": ((7.4733, 10.2037), (10.4131, 7.2639), (12.141, 12.582)),
+    "pillar-11": ((22.3233, 7.2337), (25.2631, 4.2939), (26.991, 9.612)),
+    "pillar-12": ((37.1733, 10.2037), (40.1131, 7.2639), (41.841, 12.582)),
+    "pillar-13": ((28.3233, 16.0537), (31.2631, 13.1139), (32.991, 18.432)),
+}
+AUTHORS_PACHINKO_FILE = Path(__file__).resolve().parents[2] / "shared" / "authors-pachinko.yaml"
+
+
+def test_pachinko_goal1_is_the_authors_map():
+    scenario = pachinko(1)
+    assert [ob.name for ob in scenario.obstacles] == list(AUTHORS_PACHINKO_VERTICES)
+    for ob in scenario.obstacles:
+        vertices = ob.vertices
+        for k, expected in zip((0, 5, 13), AUTHORS_PACHINKO_VERTICES[ob.name]):
+            assert np.allclose(vertices[k], expected, atol=1e-3), (ob.name, k)
+    assert scenario.start.center == (6.0, 44.0) and scenario.start.radius == 3.0
+    assert scenario.shepherd == (3.0, 47.0)
+    assert scenario.goal.center == (45.0, 5.0) and scenario.goal.radius == 5.0
+    assert scenario.max_steps == 6000
+
+
+@pytest.mark.skipif(not AUTHORS_PACHINKO_FILE.exists(), reason="the authors' map is not beside the repository")
+def test_pachinko_goal1_matches_every_vertex_of_the_authors_file():
+    authors = load_scenario(AUTHORS_PACHINKO_FILE)
+    ours = pachinko(1)
+    assert len(ours.obstacles) == len(authors.obstacles)
+    for mine, theirs in zip(ours.obstacles, authors.obstacles):
+        assert mine.name == theirs.name
+        assert np.abs(mine.vertices - theirs.vertices).max() <= 1e-3, mine.name
+    assert (ours.start, ours.goal, ours.shepherd) == (authors.start, authors.goal, authors.shepherd)
+
+
+def _pillar_circles(scenario):
+    """(centre, radius) of each regular pillar, from its vertices."""
+    out = []
+    for ob in scenario.obstacles:
+        v = ob.vertices
+        centre = v.mean(axis=0)
+        out.append((centre, float(np.hypot(*(v - centre).T).mean())))
+    return out
+
+
+def test_pachinko_pillars_have_the_authors_radii_and_narrow_gaps():
+    circles = _pillar_circles(pachinko(1))
+    radii = sorted(round(r, 2) for _, r in circles)
+    assert radii == [1.5, 2.36, 2.36] + [2.94] * 8 + [4.93, 4.93]
+    gaps = sorted(float(np.hypot(*(c1 - c2))) - r1 - r2
+                  for k, (c1, r1) in enumerate(circles) for c2, r2 in circles[k + 1:])
+    assert gaps[0] == pytest.approx(2.42, abs=0.02)  # the narrowest passage (pillar-3 / pillar-8)
+    assert all(2.4 <= g <= 3.4 for g in gaps[:6])  # six passages of 2.4-3.4 m
+    assert gaps[6] > 3.5  # the next (pillar-3 / pillar-4) is 3.6 m
+    for centre, r in circles:  # every pillar stands free of the walls (4.19 m at the least)
+        assert min(centre[0], centre[1], 50.0 - centre[0], 50.0 - centre[1]) - r > 4.0
+
+
+@pytest.mark.parametrize("goal", sorted(set(PACHINKO_GOALS) - {1}))
+def test_our_pachinko_goals_lie_wholly_in_free_space(family_maps, goal):
+    scenario = family_maps["pachinko"][goal]
+    (x, y), r = scenario.goal.center, scenario.goal.radius
+    assert r == 5.0 and r <= x <= 50.0 - r and r <= y <= 50.0 - r
+    segments = np.concatenate([polygon_edges(ob.vertices) for ob in scenario.obstacles])
+    assert float(distance_to_segments(np.array([x, y]), segments)) >= r + 0.2  # clear of every pillar
+    others = [family_maps["pachinko"][g].goal.center for g in PACHINKO_GOALS if g != goal]
+    assert min(math.dist((x, y), c) for c in others) >= 2 * r  # a region of its own: discs do not overlap
 
 
 def test_goals_of_one_family_are_distinct_and_share_the_start(family_maps):
@@ -106,16 +185,6 @@ def test_goals_of_one_family_are_distinct_and_share_the_start(family_maps):
         assert len({m.goal.center for m in maps}) == len(maps)
         assert len({m.start for m in maps}) == 1
         assert len({m.obstacles for m in maps}) == 1
-
-
-def test_oversized_pachinko_pillars_are_clipped_to_the_world():
-    scenario = pachinko(1, geometry=LayoutGeometry(pillar_diameter_m=9.0))
-    for ob in scenario.obstacles:
-        v = ob.vertices
-        assert np.all(v >= 0.0) and np.all(v <= 50.0)
-        assert not polygon_self_intersects(v)
-    corner = scenario.obstacles[0].vertices  # the pillar at (4, 4) now crosses both walls
-    assert np.isclose(corner[:, 0].min(), 0.0) and np.isclose(corner[:, 1].min(), 0.0)
 
 
 @pytest.mark.parametrize("gaps", [0, 1, 2, 3])

@@ -85,7 +85,7 @@ def _check_ranges(cfg: ScenariosConfig, source: str) -> None:
         if getattr(cfg.max_steps, key) <= 0:
             fail(f"max_steps.{key}", "must be positive")
     g = cfg.geometry
-    for key in ("start_radius_m", "goal_radius_m", "fence_thickness_m", "pillar_diameter_m"):
+    for key in ("start_radius_m", "goal_radius_m", "fence_thickness_m"):
         if getattr(g, key) <= 0:
             fail(f"geometry.{key}", "must be positive")
     for key in ("wall_overlap_m", "disc_clearance_m"):

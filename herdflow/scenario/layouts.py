@@ -3,15 +3,27 @@
 Three families, all in the paper's 50 m x 50 m world (origin bottom-left):
 
 - :func:`lattice` — three rows of 3 m thick bars, one start, five goal areas;
-- :func:`pachinko` — 13 twelve-sided pillars, one start, five goal areas;
+- :func:`pachinko` — the authors' own map: 13 twenty-sided pillars, one start, five goal areas;
 - :func:`three_layer` / :func:`perturbed_three_layer` — three fence layers forming an
   S-shaped corridor, with 0–3 "gap patterns" and the seeded perturbation of the paper's
   training and test maps.
 
-The obstacle geometry is measured from the authors' figures (DESIGN §3) and lives here as
-named constants; the sizes a user may want to change (disc radii, fence thickness, pillar
-size, the perturbation bounds, episode limits) come from the ``scenarios`` section of
-``params.yaml`` through :mod:`herdflow.scenario.config`.
+The lattice and three-layer geometry is measured from the authors' figures (DESIGN §3).
+The pachinko pillars are those of the authors' simulator (jmlien/shepherding), stored as
+centre, radius and first-vertex angle, from which the 20 vertices are rebuilt: radii 1.5,
+2.36, 2.94 and 4.93 m, the narrowest passages between pillars 2.4–3.4 m wide. Its start
+(6, 44), shepherd (3, 47) and goal 1 (45, 5), the far corner, are the authors' too. Goals
+2–5 are ours, chosen as the paper's Fig. 5 does (one start, several goal areas): one 5 m
+disc in each of four further free regions, all along the walls since none fits between the
+pillars, each clear of every pillar, numbered from easy to hard by the narrowest lane the
+route from the start must pass and then the route's length — 2 (17.25, 5.5) on the bottom
+wall beside the bottom-left corner (its pillar fills the corner itself), lanes of 5 m or
+more all the way; 3 (45, 45), the top-right corner, and 4 (44, 34), the middle of the right wall, both
+through the 4.2 m lane between a pillar and the top wall; 5 (33.25, 5.25), the middle of
+the bottom wall, the longest of our routes. All of it lives here as named constants; the
+sizes a user may want to change (disc radii, fence thickness, the perturbation bounds,
+episode limits) come from the ``scenarios`` section of ``params.yaml`` through
+:mod:`herdflow.scenario.config`.
 
 Every generator returns a scenario that went through :func:`scenario_from_dict`, i.e. one
 that passes the same validation as a user's file (inside the world, simple polygons,
@@ -56,20 +68,47 @@ LATTICE_GOALS: dict[int, tuple[float, float]] = {
 }
 
 # ---------------------------------------------------------------------------------------
-# pachinko (DESIGN §3): the five pillar centres of one 21 m period, repeated upwards.
-PACHINKO_PERIOD_CENTRES: tuple[tuple[float, float], ...] = ((4.0, 4.0), (25.0, 4.0), (46.0, 4.0),
-                                                            (14.5, 14.5), (35.5, 14.5))
-PACHINKO_PERIOD_M = 21.0
-PACHINKO_PILLAR_SIDES = 12
-# Our reading of Fig. 3 (right): start low on the left between the first two pillars; the
-# goals sit in the pockets between pillars, higher (and farther) with the goal number.
-PACHINKO_START: tuple[float, float] = (14.5, 4.0)
+# pachinko: the authors' map (jmlien/shepherding, simulator/examples/env/pachinko.sh with
+# objs/pachinko2-obj.obj) in herdflow coordinates. Every pillar is a regular 20-gon; its
+# vertices are regenerated from the centre and circumradius below, the first vertex at
+# PACHINKO_FIRST_VERTEX_DEG from the centre, then counter-clockwise every 18 degrees.
+PACHINKO_PILLAR_SIDES = 20
+PACHINKO_FIRST_VERTEX_DEG = 180.0
+# (centre x, centre y, radius) in metres, in the authors' order (pillar-1 ... pillar-13).
+PACHINKO_PILLARS: tuple[tuple[float, float, float], ...] = (
+    (25.2631, 25.0537, 1.5),
+    (37.0673, 25.0537, 4.9326),
+    (19.7327, 33.1537, 4.9326),
+    (31.2031, 33.9637, 2.9397),
+    (37.4131, 39.9037, 2.9397),
+    (25.2631, 42.8737, 2.9397),
+    (9.3111, 40.1249, 2.3625),
+    (13.3831, 25.0537, 2.9397),
+    (19.3111, 16.1249, 2.3625),
+    (10.4131, 10.2037, 2.9397),
+    (25.2631, 7.2337, 2.9397),
+    (40.1131, 10.2037, 2.9397),
+    (31.2631, 16.0537, 2.9397),
+)
+# The authors' start (top-left corner; its disc radius is scenarios.geometry.start_radius_m)
+# and their shepherd, behind the flock in the corner.
+PACHINKO_START: tuple[float, float] = (6.0, 44.0)
+PACHINKO_SHEPHERD: tuple[float, float] = (3.0, 47.0)
+# Goal 1 is the authors' goal in the far corner. Goals 2-5 are ours, from the same start (as
+# in the paper's Fig. 5, several goal areas and one start): the two corners next to the
+# start's and the middles of the two far walls. Each is a 5 m disc wholly in free space
+# (inside the walls, clear of every pillar by 0.25 m or more); no 5 m disc fits between the
+# pillars, so all goals lie along the walls. Difficulty, by which goals 2-5 are numbered: the
+# narrowest lane the best route from the start must pass, then that route's length (routes
+# measured on a 0.25 m grid). Goal 1, the authors', is the longest route of all.
 PACHINKO_GOALS: dict[int, tuple[float, float]] = {
-    1: (35.5, 25.0),  # middle row, right pocket
-    2: (5.0, 35.5),   # fourth row, left wall pocket
-    3: (25.0, 35.5),  # fourth row, centre pocket
-    4: (14.5, 45.0),  # top row, left pocket
-    5: (35.5, 45.0),  # top row, right pocket
+    1: (45.0, 5.0),    # far corner (the authors'): ~63 m, lanes >= 4.4 m; the disc reaches 0.8 m into pillar-12
+    2: (17.25, 5.5),   # bottom-left: pillar-10 fills the corner, so on the bottom wall between pillar-10
+                       # and pillar-11; down the open left side, lanes >= 5 m, ~39 m
+    3: (45.0, 45.0),   # top-right corner: along the top wall through the 4.2 m lane over pillar-6, ~37 m
+    4: (44.0, 34.0),   # middle of the right wall, between pillar-2 and pillar-5: the same 4.2 m lane, then
+                       # down the right wall, ~44 m (~37 m squeezing between pillar-4 and pillar-5, 2.7 m)
+    5: (33.25, 5.25),  # middle of the bottom wall, between pillar-11 and pillar-12: lanes >= 4.4 m, ~52 m
 }
 
 # ---------------------------------------------------------------------------------------
@@ -101,7 +140,6 @@ class LayoutGeometry:
     :param start_radius_m: radius of the sheep spawn disc
     :param goal_radius_m: radius of the goal disc (success: every sheep inside it)
     :param fence_thickness_m: thickness of the three-layer fences
-    :param pillar_diameter_m: across-corners size of the pachinko pillars
     :param wall_overlap_m: how far wall-anchored fences reach past the wall before being
         clipped to the world, so location and orientation noise never open a crack there
     :param disc_clearance_m: perturbed start/goal discs keep at least this far from fences
@@ -110,7 +148,6 @@ class LayoutGeometry:
     start_radius_m: float = 3.0
     goal_radius_m: float = 5.0
     fence_thickness_m: float = 1.5
-    pillar_diameter_m: float = 8.0
     wall_overlap_m: float = 1.0
     disc_clearance_m: float = 0.5
 
@@ -244,7 +281,8 @@ def _disc(center: tuple[float, float], radius: float) -> dict:
 
 
 def _build(name: str, obstacles: list[tuple[str, np.ndarray]], start: tuple[float, float],
-           goal: tuple[float, float], geometry: LayoutGeometry, max_steps: int | None) -> Scenario:
+           goal: tuple[float, float], geometry: LayoutGeometry, max_steps: int | None,
+           shepherd: tuple[float, float] | None = None) -> Scenario:
     """Assemble a scenario dict and validate it exactly as a user's file would be."""
     data: dict = {
         "version": 1,
@@ -255,6 +293,8 @@ def _build(name: str, obstacles: list[tuple[str, np.ndarray]], start: tuple[floa
         "start": _disc(start, geometry.start_radius_m),
         "goal": _disc(goal, geometry.goal_radius_m),
     }
+    if shepherd is not None:
+        data["shepherd"] = [float(shepherd[0]), float(shepherd[1])]
     if max_steps is not None:
         data["max_steps"] = int(max_steps)
     return scenario_from_dict(data, source=name)
@@ -292,38 +332,32 @@ def lattice(goal: int, max_steps: int | None = 6000, geometry: LayoutGeometry = 
     return _build(f"lattice-goal{int(goal)}", obstacles, LATTICE_START, LATTICE_GOALS[int(goal)], geometry, max_steps)
 
 
-def pachinko_pillars(geometry: LayoutGeometry = LayoutGeometry()) -> list[tuple[str, np.ndarray]]:
-    """The 13 twelve-sided pillars, each clipped to the world (the wall-side ones touch it)."""
-    centres = [(x, y + period * PACHINKO_PERIOD_M)
-               for period in range(int(WORLD_SIZE[1] // PACHINKO_PERIOD_M) + 1)
-               for x, y in PACHINKO_PERIOD_CENTRES]
-    pillars = []
-    for centre in centres:
-        if centre[1] > WORLD_SIZE[1]:
-            continue
-        polygon = circle_polygon(centre, 0.5 * geometry.pillar_diameter_m, sides=PACHINKO_PILLAR_SIDES)
-        clipped = clip_polygon_to_box(polygon, *WORLD_SIZE)
-        if len(clipped) >= 3:
-            pillars.append((f"pillar-{len(pillars) + 1}", clipped))
-    return pillars
+def pachinko_pillars() -> list[tuple[str, np.ndarray]]:
+    """The authors' 13 twenty-sided pillars, ``pillar-1`` ... ``pillar-13``, from :data:`PACHINKO_PILLARS`."""
+    phase = math.radians(PACHINKO_FIRST_VERTEX_DEG)
+    return [(f"pillar-{k}", circle_polygon((x, y), radius, sides=PACHINKO_PILLAR_SIDES, phase=phase))
+            for k, (x, y, radius) in enumerate(PACHINKO_PILLARS, start=1)]
 
 
 def pachinko(goal: int, max_steps: int | None = 6000, geometry: LayoutGeometry = LayoutGeometry()) -> Scenario:
-    """The pachinko map with goal area ``goal`` (1..5), named ``pachinko-goal<k>``.
+    """The authors' pachinko map with goal area ``goal`` (1..5), named ``pachinko-goal<k>``.
 
-    13 twelve-sided pillars (DESIGN §3), clipped to the world. Our placement, read from the
-    paper's Fig. 3 (right): the start disc low on the left, (14.5, 4), between the first
-    two pillars; the goals in the pockets between pillars, higher with the goal number —
-    1 (35.5, 25), 2 (5, 35.5), 3 (25, 35.5), 4 (14.5, 45), 5 (35.5, 45).
+    13 regular 20-gon pillars of radii 1.5–4.93 m; the narrowest passages between them are
+    2.4–3.4 m wide. Every goal shares the authors' start (6, 44) in the top-left corner and
+    their shepherd (3, 47). Goal 1 is the authors' goal (45, 5) in the far corner; goals 2–5
+    are ours (see :data:`PACHINKO_GOALS`), from easy to hard: the bottom wall beside the
+    bottom-left corner's pillar (17.25, 5.5), the top-right corner (45, 45), the middle of
+    the right wall (44, 34) and the middle of the bottom wall (33.25, 5.25).
+    With the default radii (start 3 m, goal 5 m) goal 1 is exactly the authors' map.
 
     :param goal: goal area number, 1..5
     :param max_steps: episode limit in simulation steps (None: the caller's default)
-    :param geometry: disc radii and pillar size
+    :param geometry: disc radii
     :raises ValueError: for an unknown goal number
     """
     _check_choice(goal, PACHINKO_GOALS, "pachinko goal")
-    return _build(f"pachinko-goal{int(goal)}", pachinko_pillars(geometry), PACHINKO_START,
-                  PACHINKO_GOALS[int(goal)], geometry, max_steps)
+    return _build(f"pachinko-goal{int(goal)}", pachinko_pillars(), PACHINKO_START,
+                  PACHINKO_GOALS[int(goal)], geometry, max_steps, shepherd=PACHINKO_SHEPHERD)
 
 
 # ---------------------------------------------------------------------------------------
