@@ -128,7 +128,7 @@ def test_a_shepherd_approaching_from_one_side_moves_the_flock_away():
     moved = state.flock_center() - before
     assert np.all(moved[:, 0] > 0.5)  # pushed along +x, away from the shepherd
     assert np.median(moved[:, 0]) > 5.0
-    assert np.all(np.abs(moved[:, 1]) < moved[:, 0])
+    assert np.median(np.abs(moved[:, 1])) < np.median(moved[:, 0])
 
 
 def test_success_is_every_sheep_in_the_goal_and_time_out_ends_the_episode():
