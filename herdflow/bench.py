@@ -123,21 +123,45 @@ def run_benchmarks(only: list[str] | None = None, seconds: float = 1.0) -> dict[
     return {name: BENCHES[name](seconds) for name in names}
 
 
+# Shown in a table cell whose row has no figure for that column.
+MISSING = "-"
+# Floats at least this large (rates, steps per second) print with one decimal; smaller ones
+# (milliseconds, ratios, gigabytes: rounded by their bench to 2 or 3 decimals) with up to
+# SMALL_FLOAT_DECIMALS, so 0.75 and 0.79 do not both show as 0.8.
+LARGE_FLOAT = 100.0
+SMALL_FLOAT_DECIMALS = 3
+
+
 def format_tables(results: dict[str, list[dict]]) -> str:
-    """Plain-text tables, one per list."""
+    """Plain-text tables, one per list.
+
+    The rows of one list need not share their keys (the field list has build rows and an
+    optimisation row): a list's columns are the union of its rows' keys, in the order they
+    first appear, and a row without a column shows :data:`MISSING` there.
+
+    :param results: list name -> its rows (flat dicts), as :func:`run_benchmarks` returns
+    :return: the tables, one ``[name]`` block per non-empty list, blank lines between
+    """
     blocks = []
     for name, rows in results.items():
         if not rows:
             continue
-        keys = list(rows[0])
-        widths = [max(len(k), *(len(_fmt(r[k])) for r in rows)) for k in keys]
-        lines = [f"[{name}]", "  ".join(k.ljust(w) for k, w in zip(keys, widths))]
-        lines += ["  ".join(_fmt(r[k]).rjust(w) for k, w in zip(keys, widths)) for r in rows]
+        # dict.fromkeys keeps first-seen order and drops repeats.
+        keys = list(dict.fromkeys(k for row in rows for k in row))
+        cells = [[_fmt(row[k]) if k in row else MISSING for k in keys] for row in rows]
+        widths = [max(len(k), *(len(line[i]) for line in cells)) for i, k in enumerate(keys)]
+        lines = [f"[{name}]", "  ".join(k.ljust(w) for k, w in zip(keys, widths)).rstrip()]
+        lines += ["  ".join(c.rjust(w) for c, w in zip(line, widths)) for line in cells]
         blocks.append("\n".join(lines))
     return "\n\n".join(blocks)
 
 
 def _fmt(value) -> str:
+    """One cell: large floats with thousands separators and one decimal, small ones with up
+    to :data:`SMALL_FLOAT_DECIMALS` (trailing zeros dropped, one kept), anything else as ``str``."""
     if isinstance(value, float):
-        return f"{value:,.1f}"
+        if abs(value) >= LARGE_FLOAT:
+            return f"{value:,.1f}"
+        text = f"{value:.{SMALL_FLOAT_DECIMALS}f}".rstrip("0")
+        return text + "0" if text.endswith(".") else text
     return str(value)

@@ -12,11 +12,13 @@ from conftest import make_scenario
 from herdflow.evaluate import EpisodeMetrics, MetricsAccumulator, aggregate, rollout_json, run_rollout, wilson_interval
 from herdflow.scenario import save_scenario
 from herdflow.shepherds import ComplexRule
-from herdflow.sim import FlockSimulator, SimParams
+from herdflow.sim import SUCCESS, FlockSimulator, SimParams
 
-RUN_KEYS = {"seed", "success", "steps", "path_length_m", "max_radius_m", "energy_per_s", "termination"}
+FLOCK_KEYS = {"mean_flock_speed_mps", "mean_flock_radius_m", "mean_shepherd_nearest_sheep_m"}
+RUN_KEYS = {"seed", "success", "steps", "path_length_m", "max_radius_m", "energy_per_s", "termination",
+            *FLOCK_KEYS}
 TOP_KEYS = {"scenario", "method", "episodes", "success_rate", "success_ci95", "mean_completion_steps",
-            "mean_path_length_m", "mean_max_radius_m", "mean_energy_per_s", "runs"}
+            "mean_path_length_m", "mean_max_radius_m", "mean_energy_per_s", "runs", *FLOCK_KEYS}
 
 
 def test_wilson_interval_matches_a_hand_computation():
@@ -39,9 +41,9 @@ def test_wilson_interval_edges():
     assert wilson_interval(0, 0) == (0.0, 1.0)
 
 
-def _episode(seed, success, steps, path=10.0, radius=2.0):
+def _episode(seed, success, steps, path=10.0, radius=2.0, speed=0.5, mean_radius=1.5, nearest=4.0):
     return EpisodeMetrics(seed, success, steps, path, radius, path / (steps * 0.05),
-                          "success" if success else "timeout")
+                          "success" if success else "timeout", speed, mean_radius, nearest)
 
 
 def test_aggregate_averages_over_successes_only():
@@ -56,10 +58,21 @@ def test_aggregate_averages_over_successes_only():
     assert summary.mean_energy_per_s == pytest.approx(2.0)
 
 
+def test_aggregate_averages_flock_statistics_over_all_episodes():
+    episodes = [_episode(0, True, 100, speed=1.0, mean_radius=2.0, nearest=3.0),
+                _episode(1, False, 6000, speed=4.0, mean_radius=5.0, nearest=9.0)]
+    summary = aggregate(episodes)
+    # The failure counts too: (1 + 4) / 2, not the success's 1.
+    assert summary.mean_flock_speed_mps == pytest.approx(2.5)
+    assert summary.mean_flock_radius_m == pytest.approx(3.5)
+    assert summary.mean_shepherd_nearest_sheep_m == pytest.approx(6.0)
+
+
 def test_aggregate_without_successes_has_no_means():
     summary = aggregate([_episode(0, False, 50)])
     assert summary.success_rate == 0.0
     assert summary.mean_completion_steps is None and summary.std_path_length_m is None
+    assert summary.mean_flock_radius_m == pytest.approx(1.5)   # over all episodes: still there
 
 
 def test_accumulator_sums_the_shepherd_path_and_stops_when_done():
@@ -79,6 +92,47 @@ def test_accumulator_sums_the_shepherd_path_and_stops_when_done():
     assert records[0].energy_per_s == pytest.approx(20.0 / (4 * 0.05))
 
 
+def test_accumulator_flock_statistics_of_a_hand_made_batch():
+    dt = 0.05
+    sim = FlockSimulator(SimParams())
+    # Episode 1 has 2 live sheep and one padding slot, which must be ignored everywhere.
+    state = sim.reset(make_scenario(), seeds=[0, 1], n_sheep=[3, 2])
+    assert not state.alive[1, 2]
+    # Episode 0: a still flock, centre (12, 10), radius 2; the shepherd 10 m from the middle sheep.
+    still = np.array([[10.0, 10.0], [14.0, 10.0], [12.0, 10.0]])
+    # Episode 1: centre (20, 23), radius 3, moving 0.5 m per step; the shepherd 5 m behind
+    # the first sheep, and the padding slot on the shepherd (distance 0 if it counted).
+    moving = np.array([[20.0, 20.0], [20.0, 26.0]])
+    behind = np.array([0.0, -5.0])
+    per_step = np.array([0.3, 0.4])
+
+    def place(k: int) -> None:
+        state.positions[0] = still
+        state.shepherd_position[0] = [12.0, 20.0]
+        state.positions[1, :2] = moving + k * per_step
+        state.shepherd_position[1] = moving[0] + k * per_step + behind
+        state.positions[1, 2] = state.shepherd_position[1]
+
+    place(0)
+    metrics = MetricsAccumulator(state, dt=dt)
+    for k in range(1, 5):
+        place(k)
+        if k > 2:   # after its end, episode 1 jumps: nothing of it may count
+            state.positions[1, :2] += 100.0
+        state.step[:] = k
+        if k == 2:
+            state.status[1] = SUCCESS                       # episode 1 ends at step 2
+        metrics.update(state)
+    assert list(metrics.counted_steps) == [4, 2]
+    still_run, moving_run = metrics.episodes(state, [0, 1])
+    assert still_run.mean_flock_speed_mps == 0.0
+    assert still_run.mean_flock_radius_m == pytest.approx(2.0)
+    assert still_run.mean_shepherd_nearest_sheep_m == pytest.approx(10.0)
+    assert moving_run.mean_flock_speed_mps == pytest.approx(0.5 / dt)
+    assert moving_run.mean_flock_radius_m == pytest.approx(3.0)
+    assert moving_run.mean_shepherd_nearest_sheep_m == pytest.approx(5.0)
+
+
 def test_runner_uses_consecutive_seeds_and_the_documented_json():
     result = run_rollout(make_scenario(), ComplexRule(), episodes=3, seed=5, n_sheep=4, max_steps=60)
     document = rollout_json(result)
@@ -88,6 +142,12 @@ def test_runner_uses_consecutive_seeds_and_the_documented_json():
     assert all(run["termination"] == "timeout" and run["steps"] == 60 for run in document["runs"])
     assert document["mean_completion_steps"] is None
     assert all(math.isfinite(run["path_length_m"]) and run["path_length_m"] > 0 for run in document["runs"])
+    for run in document["runs"]:
+        assert all(math.isfinite(run[key]) and run[key] >= 0 for key in FLOCK_KEYS)
+        assert run["mean_flock_radius_m"] <= run["max_radius_m"] + 1e-9   # a mean never exceeds the max
+    # Every run timed out, yet the flock statistics are averaged (over all runs, not successes).
+    for key in FLOCK_KEYS:
+        assert document[key] == pytest.approx(np.mean([run[key] for run in document["runs"]]))
     json.dumps(document)  # plain JSON types only
 
 
@@ -125,7 +185,7 @@ def test_identical_seeds_give_identical_json(tmp_path, scenario_file):
         result = _invoke(["rollout", str(scenario_file), "--method", "complex-rule", "--episodes", "3",
                           "--seed", seed, "--max-steps", "150", "--sheep", "5", "--json", str(out)])
         assert result.exit_code == 0, result.output
-        assert "success rate" in result.output
+        assert "success rate" in result.output and "flock speed (m/s)" in result.output
         outputs.append(out.read_bytes())
     assert outputs[0] == outputs[1]
     assert outputs[0] != outputs[2]

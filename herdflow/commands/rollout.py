@@ -156,6 +156,13 @@ def _fmt(mean, std, digits: int) -> str:
     return f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
+def _fmt_all(mean, digits: int) -> str:
+    """A mean over every episode (the flock statistics have no std in the summary)."""
+    if mean is None:
+        return "-"
+    return f"{mean:.{digits}f}  (all runs)"
+
+
 def format_table(result, n_sheep: int, seed: int) -> str:
     """The short terminal summary of a rollout."""
     s = result.summary
@@ -166,6 +173,9 @@ def format_table(result, n_sheep: int, seed: int) -> str:
         ("path length (m)", _fmt(s.mean_path_length_m, s.std_path_length_m, 1)),
         ("max radius (m)", _fmt(s.mean_max_radius_m, s.std_max_radius_m, 2)),
         ("energy (m/s)", _fmt(s.mean_energy_per_s, s.std_energy_per_s, 2)),
+        ("flock speed (m/s)", _fmt_all(s.mean_flock_speed_mps, 3)),
+        ("flock radius (m)", _fmt_all(s.mean_flock_radius_m, 2)),
+        ("shepherd-nearest sheep (m)", _fmt_all(s.mean_shepherd_nearest_sheep_m, 2)),
         ("wall time (s)", f"{result.wall_seconds:.1f}"),
     ]
     head = (f"{result.scenario} · {result.method} · {s.episodes} episodes · {n_sheep} sheep · "

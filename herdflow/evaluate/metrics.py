@@ -4,6 +4,12 @@ Per episode: success, completion steps, shepherd path length (m), maximum group 
 over the episode (m), energy per unit time (path length / elapsed time, m/s) and the
 termination cause. Aggregates: the success rate with its 95 % Wilson score interval, and
 mean ± standard deviation of the other metrics over the successful episodes only.
+
+Flock statistics, per episode, each a mean over the episode's own simulation steps (the
+state after each step it took): the speed of the flock centre (|c(t) − c(t−1)| / dt, m/s),
+the flock radius (m) and the distance from the shepherd to its nearest sheep (m), all over
+the live sheep. Their aggregates are means over *all* episodes, successes and failures
+alike: they describe how the flock moved, which a failed episode shows as well.
 """
 
 from __future__ import annotations
@@ -32,6 +38,10 @@ class EpisodeMetrics:
     :param max_radius_m: largest flock radius (centre to farthest sheep) seen, m
     :param energy_per_s: path length per second of episode time, m/s
     :param termination: why the episode ended (``success``, ``timeout``)
+    :param mean_flock_speed_mps: mean speed of the flock centre over the episode's steps, m/s
+    :param mean_flock_radius_m: mean flock radius (centre to farthest sheep) over its steps, m
+    :param mean_shepherd_nearest_sheep_m: mean distance from the shepherd to its nearest
+        sheep over its steps, m
     """
 
     seed: int
@@ -41,38 +51,70 @@ class EpisodeMetrics:
     max_radius_m: float
     energy_per_s: float
     termination: str
+    mean_flock_speed_mps: float
+    mean_flock_radius_m: float
+    mean_shepherd_nearest_sheep_m: float
 
     def as_json(self) -> dict:
-        """The run record of DESIGN §10."""
+        """The run record of DESIGN §10, plus the flock statistics."""
         return {"seed": self.seed, "success": self.success, "steps": self.steps,
                 "path_length_m": self.path_length_m, "max_radius_m": self.max_radius_m,
-                "energy_per_s": self.energy_per_s, "termination": self.termination}
+                "energy_per_s": self.energy_per_s, "termination": self.termination,
+                "mean_flock_speed_mps": self.mean_flock_speed_mps,
+                "mean_flock_radius_m": self.mean_flock_radius_m,
+                "mean_shepherd_nearest_sheep_m": self.mean_shepherd_nearest_sheep_m}
 
 
 class MetricsAccumulator:
     """Batched running totals; call :meth:`update` after every simulation step.
 
+    The flock statistics are kept as sums over the steps each episode took
+    (:attr:`flock_speed_sum`, :attr:`flock_radius_sum`, :attr:`nearest_sheep_sum`) and the
+    number of those steps (:attr:`counted_steps`); :meth:`episodes` divides.
+
     :param state: the batch right after reset
-    :param dt: simulation step, seconds (for energy per unit time)
+    :param dt: simulation step, seconds (for energy per unit time and the centre speed)
     """
 
     def __init__(self, state: FlockState, dt: float) -> None:
         self.dt = dt
         self.path_length = np.zeros(state.n_episodes)
         self.max_radius = state.flock_radius().copy()
+        self.flock_speed_sum = np.zeros(state.n_episodes)
+        self.flock_radius_sum = np.zeros(state.n_episodes)
+        self.nearest_sheep_sum = np.zeros(state.n_episodes)
+        self.counted_steps = np.zeros(state.n_episodes, dtype=np.int64)
         self._shepherd = state.shepherd_position.copy()
+        self._center = state.flock_center().copy()
         self._running = ~state.done
 
     def update(self, state: FlockState) -> None:
         """Add the step just taken by the episodes that were still running before it."""
+        running = self._running
         moved = np.linalg.norm(state.shepherd_position - self._shepherd, axis=-1)
-        self.path_length += np.where(self._running, moved, 0.0)
-        self.max_radius = np.where(self._running, np.maximum(self.max_radius, state.flock_radius()), self.max_radius)
+        self.path_length += np.where(running, moved, 0.0)
+        radius = state.flock_radius()
+        self.max_radius = np.where(running, np.maximum(self.max_radius, radius), self.max_radius)
+        center = state.flock_center()
+        speed = np.linalg.norm(center - self._center, axis=-1) / self.dt
+        self.flock_speed_sum += np.where(running, speed, 0.0)
+        self.flock_radius_sum += np.where(running, radius, 0.0)
+        self.nearest_sheep_sum += np.where(running, nearest_sheep_distance(state), 0.0)
+        self.counted_steps += running
         self._shepherd[...] = state.shepherd_position
+        self._center[...] = center
         self._running = ~state.done
+
+    def _per_step(self, total: np.ndarray) -> np.ndarray:
+        """(E,) ``total`` over each episode's counted steps; 0 for an episode that took none
+        (as energy per unit time is 0 without elapsed time)."""
+        return np.where(self.counted_steps > 0, total / np.maximum(self.counted_steps, 1), 0.0)
 
     def episodes(self, state: FlockState, seeds) -> list[EpisodeMetrics]:
         """One record per episode (finished or not: unfinished count as their status says)."""
+        speed = self._per_step(self.flock_speed_sum)
+        radius = self._per_step(self.flock_radius_sum)
+        nearest = self._per_step(self.nearest_sheep_sum)
         out = []
         for e, seed in enumerate(seeds):
             steps = int(state.step[e])
@@ -82,8 +124,19 @@ class MetricsAccumulator:
             out.append(EpisodeMetrics(
                 seed=int(seed), success=status == SUCCESS, steps=steps, path_length_m=path,
                 max_radius_m=float(self.max_radius[e]), energy_per_s=path / elapsed if elapsed > 0 else 0.0,
-                termination=TERMINATION_NAMES.get(status, "running")))
+                termination=TERMINATION_NAMES.get(status, "running"),
+                mean_flock_speed_mps=float(speed[e]), mean_flock_radius_m=float(radius[e]),
+                mean_shepherd_nearest_sheep_m=float(nearest[e])))
         return out
+
+
+def nearest_sheep_distance(state: FlockState) -> np.ndarray:
+    """(E,) distance from each episode's shepherd to its nearest live sheep, m.
+
+    :param state: the batch (padding slots, ``alive`` False, are left out)
+    """
+    d = np.linalg.norm(state.positions - state.shepherd_position[:, None, :], axis=-1)
+    return np.where(state.alive, d, np.inf).min(axis=1)
 
 
 def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float, float]:
@@ -106,12 +159,17 @@ def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float
 @dataclass(frozen=True)
 class Aggregate:
     """Summary of a set of episodes; means and standard deviations over successes only
-    (None when nothing succeeded).
+    (None when nothing succeeded), except the flock statistics.
 
     :param episodes: number of episodes
     :param successes: number of successful ones
     :param success_rate: successes / episodes
     :param success_ci95: 95 % Wilson interval of the success rate
+    :param mean_flock_speed_mps: mean over *all* episodes of their mean flock-centre speed
+        (None for no episodes); likewise the next two
+    :param mean_flock_radius_m: mean over all episodes of their mean flock radius
+    :param mean_shepherd_nearest_sheep_m: mean over all episodes of their mean
+        shepherd-to-nearest-sheep distance
     """
 
     episodes: int
@@ -126,6 +184,9 @@ class Aggregate:
     std_max_radius_m: float | None
     mean_energy_per_s: float | None
     std_energy_per_s: float | None
+    mean_flock_speed_mps: float | None
+    mean_flock_radius_m: float | None
+    mean_shepherd_nearest_sheep_m: float | None
 
 
 def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
@@ -136,17 +197,23 @@ def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
 
 
 def aggregate(episodes: list[EpisodeMetrics]) -> Aggregate:
-    """Success rate with Wilson interval; mean/std (population) of the rest over successes."""
+    """Success rate with Wilson interval; mean/std (population) of the rest over successes,
+    but the flock statistics' means over every episode."""
     won = [ep for ep in episodes if ep.success]
     n = len(episodes)
     steps = _mean_std([ep.steps for ep in won])
     path = _mean_std([ep.path_length_m for ep in won])
     radius = _mean_std([ep.max_radius_m for ep in won])
     energy = _mean_std([ep.energy_per_s for ep in won])
+    speed = _mean_std([ep.mean_flock_speed_mps for ep in episodes])
+    flock_radius = _mean_std([ep.mean_flock_radius_m for ep in episodes])
+    nearest = _mean_std([ep.mean_shepherd_nearest_sheep_m for ep in episodes])
     return Aggregate(
         episodes=n, successes=len(won), success_rate=len(won) / n if n else 0.0,
         success_ci95=wilson_interval(len(won), n),
         mean_completion_steps=steps[0], std_completion_steps=steps[1],
         mean_path_length_m=path[0], std_path_length_m=path[1],
         mean_max_radius_m=radius[0], std_max_radius_m=radius[1],
-        mean_energy_per_s=energy[0], std_energy_per_s=energy[1])
+        mean_energy_per_s=energy[0], std_energy_per_s=energy[1],
+        mean_flock_speed_mps=speed[0], mean_flock_radius_m=flock_radius[0],
+        mean_shepherd_nearest_sheep_m=nearest[0])

@@ -174,7 +174,8 @@ def _chain(first: StepCallback, second: StepCallback | None) -> StepCallback:
 
 
 def rollout_json(result: RolloutResult) -> dict:
-    """The ``rollout --json`` document, exactly as DESIGN §10."""
+    """The ``rollout --json`` document: DESIGN §10's keys, plus the flock statistics (means
+    over every episode, successes and failures alike; each run has its own)."""
     s = result.summary
     return {
         "scenario": result.scenario,
@@ -186,6 +187,9 @@ def rollout_json(result: RolloutResult) -> dict:
         "mean_path_length_m": s.mean_path_length_m,
         "mean_max_radius_m": s.mean_max_radius_m,
         "mean_energy_per_s": s.mean_energy_per_s,
+        "mean_flock_speed_mps": s.mean_flock_speed_mps,
+        "mean_flock_radius_m": s.mean_flock_radius_m,
+        "mean_shepherd_nearest_sheep_m": s.mean_shepherd_nearest_sheep_m,
         "runs": [ep.as_json() for ep in result.episodes],
     }
 
