@@ -542,3 +542,18 @@ def test_sheep_pressed_on_a_fence_corner_slide_off_it():
     state.positions[0, 0] = on_corner
     FieldFlowController(sim, field, state).run()
     assert state.success[0]
+
+
+def test_a_flock_that_never_reaches_the_goal_never_beats_one_that_does():
+    from herdflow.field.flow import FlowResult
+    from herdflow.field.optimize import OptimizerParams, objective
+
+    settings = OptimizerParams()
+    limit = np.full(10, 6000)
+    # A flock that stays put at the start: small radius, but no success.
+    stuck = FlowResult(np.arange(10), np.zeros(10, bool), limit.copy(), limit, np.full(10, 2.0))
+    # A flock that arrives late and strung out far beyond the failure radius.
+    strung_out = FlowResult(np.arange(10), np.ones(10, bool), np.full(10, 5000), limit, np.full(10, 25.0))
+    assert objective(strung_out, settings) < objective(stuck, settings)
+    # Both terms lie in [0, 1]: a failed run costs the full weight of each.
+    assert objective(stuck, settings) == pytest.approx(settings.weight_time + settings.weight_radius)

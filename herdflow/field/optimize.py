@@ -170,9 +170,16 @@ class OptimizationResult:
 
 
 def objective(result: FlowResult, settings: OptimizerParams) -> float:
-    """Normalised completion time (failures at the limit) plus normalised maximum radius."""
+    """Normalised completion time plus normalised maximum radius, each in [0, 1].
+
+    A failed run counts at its worst on both: the time limit, and the failure radius
+    ``radius_norm_m`` (so a flock that never leaves the start, small as it stays, never
+    beats one that reaches the goal). A successful flock that strung out beyond the
+    failure radius counts as that radius.
+    """
     time_term = float(np.mean(result.time_for_objective / result.max_steps))
-    radius_term = float(np.mean(result.max_radius / settings.radius_norm_m))
+    radius = np.where(result.success, np.minimum(result.max_radius, settings.radius_norm_m), settings.radius_norm_m)
+    radius_term = float(np.mean(radius / settings.radius_norm_m))
     return settings.weight_time * time_term + settings.weight_radius * radius_term
 
 
