@@ -5,25 +5,26 @@ world:
   px_per_m: 5              # paper: images and thresholds at 5 px per metre
   size: [50.0, 50.0]       # paper: 50 m x 50 m world, walls on the border
 
-sim:
+sim:                       # the sheep are the authors' simulator's (jmlien/shepherding), coefficients the paper's
   dt: 0.05                 # seconds per simulation step (authors' simulator)
-  view_range: 6.0          # r_v, metres (paper's 30 px "sensor range")
-  obstacle_range: 2.0      # r_o, metres (authors' simulator)
-  fear_range: 6.0          # r_f, metres
-  max_force: 30.0          # newtons
+  view_range: 6.0          # r_v, metres (paper's 30 px "sensor range"); the obstacle ray is r_v - body_radius long
+  body_radius: 0.43        # authors' simulator: sheep are discs of 0.43 m (contact with sheep, obstacles, walls)
+  fear_range: 6.0          # r_f, metres (authors: the view radius)
+  max_force: 30.0          # newtons: the budget, fear first, then damping, obstacle, separation, alignment, cohesion
   mass: 5.0                # kg
-  max_speed: 2.5           # m/s
+  max_speed: 2.5           # m/s (authors' simulator, hard-coded)
   damping: 1.0             # D
-  noise_std: 0.1           # ours: std of the Gaussian behaviour-noise force, newtons
+  noise_std: 0.0           # std of a Gaussian behaviour-noise force, newtons (authors' simulator: none; > 0 switches it on)
   restitution: 0.1         # authors' simulator
   shepherd_mass: 0.2       # kg
   shepherd_damping: 1.0
-  shepherd_max_speed: 15.0 # calibrated (issue 4): the authors' simulator has no cap and its rule
-                           # shepherds reach ~15 m/s (15 N pull vs damping 1); at 4 m/s the simple
-                           # rule out-herded the complex one, at 15 m/s the order is the paper's
+  shepherd_max_speed: 15.0 # ours, calibrated: the authors' simulator has no cap and its rule shepherds reach
+                           # ~15 m/s (15 N pull vs damping 1); at 4 m/s the simple rule out-herded the complex one
   contact_offset: 0.0001   # ours: metres outside an edge a colliding point is put
-  min_heading_speed: 0.001 # ours: below this speed a sheep has no heading (alignment)
-  spawn_clearance: 0.3     # ours: spawned sheep keep this far from obstacles, metres
+  min_heading_speed: 0.001 # ours: below this speed a sheep has no heading (and casts no obstacle ray)
+  contact_separation: 5.0  # authors' simulator: touching sheep push apart with max(5, S)
+  alignment_min_speed: 0.1 # authors' simulator: sheep align only when |v_i| |v_j| > 0.1^2 (m/s)^2
+  spawn_speed: 1.0         # authors' simulator: every sheep starts at 1 m/s in a random direction
   default_max_steps: 6000  # paper: 1000-6000 steps on predefined maps
 
 behaviour:                 # paper: fixed coefficients on predefined maps
@@ -75,7 +76,7 @@ field:                     # DESIGN section 4: the potential-field surrogate (st
     delta_grid: [0.0, 1.0, 0.2]    # paper: delta from 0 to 1, step 0.2 (>= 1/d_obst_max)
     weight_time: 1.0       # ours: objective weight of completion time / max_steps
     weight_radius: 1.0     # ours: objective weight of max group radius / radius_norm_m
-    radius_norm_m: 8.0     # ours: radius normaliser = the paper's 40 px failure radius
+    radius_norm_m: 8.0     # ours: radius normaliser = the paper's 40 px failure radius (failed runs and wider flocks count as it)
     max_steps: 0           # ours: 0 = each scenario's own limit
     workers: 2             # ours: processes sharing one step's values (a 2-core laptop)
 
@@ -99,7 +100,8 @@ shepherds:                 # DESIGN section 7: the rule-based baselines (herdflo
     min_steer_radius: 2.0    # authors' simulator: steering distance R >= 2 m
     steer_offset: 0.0        # ours: nothing added to the enclosing radius (the paper's rule)
     link_distance: 6.0       # ours: sheep within the view range r_v that see each other form a group
-    compact_radius: 6.0      # ours: a sheep farther than 6 m (30 px, the paper's radius limit) is split off
+    compact_factor: 2.58     # authors' simulator: a sheep farther than 6 x 0.43 m x sqrt(2n) from its n-sheep
+                             # group's centre is split off (9.65 m at 7 sheep)
     waypoint_reached: 1.0    # ours: a roadmap waypoint nearer than 1 m counts as reached
     wall_clearance: 0.5      # ours: steering points beyond a wall are clamped 0.5 m inside it
   complex_rule:
@@ -199,7 +201,7 @@ record:                    # DESIGN section 9: Rerun recordings of rollouts (her
   train: true              # ours: the train stage writes data/models/dqn/eval/recordings/eval-<steps>.rrd, one per periodic evaluation (false: none)
 
 eval:                      # DESIGN section 8: the paper's experiments (stages `evaluate` and `report`, issue 7)
-  scale: laptop            # ours: "laptop" = the episodes/max_steps below (~5-10 min on 2 cores); "paper" = each experiment's `paper` counts
+  scale: laptop            # ours: "laptop" = the episodes/max_steps below (20 runs per cell); "paper" = each experiment's `paper` counts
   methods: [simple-rule, complex-rule, field-flow]  # paper's rows (field-flow: the surrogate's reference row); dqn gets its own stage (dvc.yaml evaluate-dqn, which depends on the model)
   experiments: [lattice, pachinko, perturbed, fear, alignment, separation-cohesion]  # DESIGN section 8, groups 1-3
   seed: 0                  # ours: episode k of every cell uses seed + k (the same episodes for every method)
@@ -208,43 +210,43 @@ eval:                      # DESIGN section 8: the paper's experiments (stages `
     values: [1, 2, 3, 4, 5]  # paper: every goal area
     sheep: [7]             # paper
     ranges: {alignment: [8.0, 12.0]}  # paper: alignment 8-12 (drawn uniformly per episode: ours); S, C, Fe from `behaviour`
-    episodes: 6            # ours
-    max_steps: 3000        # ours
-    paper: {episodes: 50, max_steps: 6000}  # paper: 50 tests per goal, 1000-6000 steps
+    episodes: 20           # ours: 20 runs keep the 95 % interval within about +-0.2
+    max_steps: [2000, 3000, 4000, 4500, 4500]  # ours, as the paper derives them: the simple rule's mean success time per goal (6000-step runs) rounded up to 500
+    paper: {episodes: 50, max_steps: [2000, 3000, 4000, 4500, 4500]}  # paper: 50 tests per goal, 1000-6000 steps per goal from the simple rule
   pachinko:                # group 1 (paper Fig. 5)
     values: [1, 2, 3]      # paper: every goal area (the field stage optimises goals 1-3)
     sheep: [7]             # paper
     ranges: {alignment: [8.0, 12.0]}  # paper
-    episodes: 6            # ours
-    max_steps: 3000        # ours
+    episodes: 20           # ours
+    max_steps: 6000        # paper: 1000-6000 (the authors' pachinko.sh budget)
     paper: {episodes: 50, max_steps: 6000}  # paper
   perturbed:               # group 2 (paper Fig. 6): every episode its own seeded perturbed map
     values: [0, 1, 2, 3]   # paper: gap variants 0-3
     sheep: [7, 8]          # paper
     ranges: {alignment: [13.0, 17.0]}  # paper: alignment 13-17
     map_seed: 2024         # ours: = scenarios.seed, so maps 0-3 are the scenarios stage's p000-p003 files
-    episodes: 4            # ours
-    max_steps: 5000        # ours
+    episodes: 20           # ours
+    max_steps: 11000       # paper
     paper: {episodes: 200, max_steps: 11000}  # paper: 200 tests per variant, 11000 steps
   fear:                    # group 3 (paper Fig. 7): fixed six-fence three-layer map
     values: [5.0, 10.0, 15.0, 20.0, 25.0]  # paper: fear 5-25 (step 5: ours)
     sheep: [3]             # paper
     ranges: {}             # ours: the other coefficients fixed (`behaviour`)
-    episodes: 4            # ours
+    episodes: 20           # ours
     max_steps: 4000        # ours
     paper: {episodes: 50, max_steps: 8000}  # paper: 8000 steps; 50 tests per value: ours (as the goal maps)
   alignment:               # group 3 (paper Fig. 8)
     values: [5.0, 10.0, 15.0, 20.0]  # ours: the paper's sweep values are not given
     sheep: [8]             # paper
     ranges: {}             # ours
-    episodes: 4            # ours
+    episodes: 20           # ours
     max_steps: 5000        # ours
     paper: {episodes: 50, max_steps: 11000}  # ours: 50 tests; paper: 11000 steps for 8 sheep
   separation-cohesion:     # group 3 (paper Figs. 9-10): [separation, cohesion] pairs
     values: [[0.5, 3.0], [1.0, 5.0], [1.5, 7.0]]  # ours: the ends and middle of the training ranges
     sheep: [8]             # paper
     ranges: {}             # ours
-    episodes: 4            # ours
+    episodes: 20           # ours
     max_steps: 5000        # ours
     paper: {episodes: 50, max_steps: 11000}  # ours: 50 tests; paper: 11000 steps for 8 sheep
 
