@@ -468,6 +468,28 @@ def _viewer_section(pictures: Sequence[ViewerPicture]) -> list[str]:
     return lines
 
 
+WHAT_DIFFERS = [
+    "- **The sheep** are the force model of the authors' simulator (jmlien/shepherding): fear first, "
+    "then damping, a forward-ray obstacle force, separation, alignment and cohesion filling a 30 N "
+    "budget in that order, 0.43 m bodies that only push apart while they touch, explicit Euler, a "
+    "Gaussian start with random 1 m/s headings, no behaviour noise. The coefficients are the paper's "
+    "(fear 10, alignment 10, 6 m view and fear range), not the authors' example files' (fear 15, "
+    "alignment 3, 5 m).",
+    "- **The maps**: pachinko is the authors' map (goal 1 is theirs; goals 2-5 are ours, along the "
+    "walls). The authors' code has no lattice and no three-layer map: ours are read off the paper's "
+    "figures.",
+    "- **The rule shepherds** follow the authors' simple rule and the paper's description of the "
+    "complex rule, on a roadmap that always connects start and goal (the authors' 80-node roadmap is "
+    "often disconnected on the three-layer map). The shepherd's speed is capped at 15 m/s, about "
+    "what the authors' uncapped 15 N pull reaches.",
+    "- **Step limits** of the lattice goals are ours, derived as the paper says, from the simple rule: "
+    "its mean success time per goal, rounded up to 500 steps (`eval.lattice.max_steps`).",
+    "- **The learned shepherd** (DRL+PF) is trained for minutes on a CPU, where the paper trained about "
+    "20 hours on a GPU; its row shows what that budget buys.",
+]
+"""The report's list of the ways this reproduction departs from the paper's setup."""
+
+
 def report_markdown(documents: Sequence[dict], figure_files: Sequence[str],
                     pictures: Sequence[ViewerPicture] = ()) -> str:
     """The report: our numbers and the paper's side by side, the parameters, how to re-run.
@@ -487,11 +509,12 @@ def report_markdown(documents: Sequence[dict], figure_files: Sequence[str],
              f"{len(documents)} cells, {sum(d['episodes'] for d in documents)} episodes, "
              f"{seconds / 60:.1f} worker-minutes of rollouts ({cpu / 60:.1f} CPU-minutes).", "",
              "Success rates are shown as rate [95 % Wilson interval]; means are over successful runs only. "
-             "The paper's numbers are from Zhi & Lien (IROS 2022), as listed in DESIGN §8; the paper's "
+             "The paper's numbers are from Zhi & Lien (IROS 2022); the paper's "
              "DRL+PF is our `dqn` method" + ("" if "dqn" in methods else
                                             " (no dqn cells in this evaluation)") +
              f"; {PAPER_PRIOR}. field-flow (no shepherd: the sheep follow the optimised field, fear off) is "
              "the surrogate's reference row, so it does not react to the fear sweep.", ""]
+    lines += ["## What differs from the paper", ""] + WHAT_DIFFERS + [""]
     lines += ["## Parameters", ""] + _parameters(documents) + [""]
 
     goal_docs = _of(documents, "lattice")
