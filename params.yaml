@@ -88,13 +88,14 @@ shepherds:                 # DESIGN section 7: the rule-based baselines (herdflo
   roadmap:
     nodes: 80              # authors' simulator: ~80 PRM nodes (uniform / medial axis / obstacle-based thirds)
     neighbours: 5          # authors' simulator: k = 5 nearest visible neighbours
-    node_clearance: 1.5    # ours: nodes keep 1.5 m from obstacles and walls (room for a sheep to pass)
-    edge_clearance: 1.0    # ours: edges keep 1 m from obstacles, so paths do not graze corners
+    node_clearance: 0.43   # authors' simulator: nodes are free for the shepherd's 0.43 m body (our 1.5 m made the rule ~0.15 better than theirs)
+    edge_clearance: 0.43   # authors' simulator: edges are free for the shepherd's 0.43 m body
     obstacle_offset: 1.5   # ours: obstacle-based nodes lie 0-1.5 m beyond the clearance
     medial_cell: 0.5       # ours: medial axis read off a 0.5 m clearance grid (the field's cell)
     lookup_cell: 1.0       # ours: per-cell visibility lookup at 1 m (queries are gathers, not geometry)
     max_attempts: 4        # ours: resample with twice the nodes until the start reaches the goal
-    seed: 0                # ours: base seed of the node sampling (mixed with --seed and the map)
+    seed: 0                # ours: base seed of the node sampling (mixed with the map and the episode's seed)
+    per_episode: true      # authors' simulator: a fresh roadmap every run (one roadmap per map made every success rate hinge on one draw)
   simple_rule:
     milestone_distance: 5.0  # authors' simulator: M1 = first path node more than 5 m from the flock centre
     min_steer_radius: 2.0    # authors' simulator: steering distance R >= 2 m
@@ -105,6 +106,7 @@ shepherds:                 # DESIGN section 7: the rule-based baselines (herdflo
     waypoint_reached: 1.0    # ours: a roadmap waypoint nearer than 1 m counts as reached
     wall_clearance: 0.5      # ours: steering points beyond a wall are clamped 0.5 m inside it
   complex_rule:
+    milestone_distance: 1.0  # authors' simulator: its rule with a working stop-turn ("multiple", one shepherd) aims M1 1 m out
     safe_margin: 2.5         # authors' simulator: safe circle radius R_f + 2.5 m
     tangent_lookahead: 1.0   # ours: the tangent target leads 1 m along the safe circle
     stop_turn_max_radius: 6.0  # authors' simulator: stop-turn only when R_f <= 6 m

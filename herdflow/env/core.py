@@ -78,7 +78,8 @@ def _empty_state(n_slots: int, n_sheep: int) -> FlockState:
         coefficients=np.zeros((E, 5)),
         obstacles=ObstacleArrays(np.zeros((E, 1, 4)), np.full((E, 1), -1, dtype=np.int64), np.zeros(E, dtype=np.int64)),
         world=np.ones((E, 2)), goal_center=np.zeros((E, 2)), goal_radius=np.ones(E),
-        max_steps=np.ones(E, dtype=np.int64), noise_seed=np.zeros(E, dtype=np.uint64), scenarios=[None] * E,
+        max_steps=np.ones(E, dtype=np.int64), noise_seed=np.zeros(E, dtype=np.uint64),
+        episode_seed=np.zeros(E, dtype=np.int64), scenarios=[None] * E,
     )
 
 
@@ -236,6 +237,7 @@ class HerdBatch:
         state.goal_radius[e] = one.goal_radius[0]
         state.max_steps[e] = one.max_steps[0]
         state.noise_seed[e] = one.noise_seed[0]
+        state.episode_seed[e] = one.episode_seed[0]
         state.scenarios[e] = one.scenarios[0]
 
     def _grow_sheep(self, n: int) -> None:

@@ -43,6 +43,10 @@ class ComplexRule(SimpleRule):
     name = "complex-rule"
     MODES = ("direct", "roadmap", "escape", "tangent")
 
+    def milestone_distance(self) -> float:
+        """The complex rule's own, nearer milestone (its stop-turn keeps the flock on it)."""
+        return self.params.complex_rule.milestone_distance
+
     def plan(self, state: FlockState) -> SteeringPlan:
         plan = self.choose_group(state)
         rule = self.params.complex_rule

@@ -37,18 +37,22 @@ class RoadmapParams:
     :param medial_cell: grid cell of the clearance map the medial axis is read from, m
     :param lookup_cell: grid cell of the per-cell visibility lookup, m
     :param max_attempts: rebuilds (with twice the nodes) when the goal is not reachable
-    :param seed: base seed of the node sampling (mixed with the rollout seed and the map)
+    :param seed: base seed of the node sampling (mixed with the map, and with the
+        episode's seed when ``per_episode``)
+    :param per_episode: a fresh roadmap for every episode, drawn from its seed (as the
+        authors' simulator samples a new PRM every run); else one roadmap per map
     """
 
     nodes: int = 80
     neighbours: int = 5
-    node_clearance: float = 1.5
-    edge_clearance: float = 1.0
+    node_clearance: float = 0.43
+    edge_clearance: float = 0.43
     obstacle_offset: float = 1.5
     medial_cell: float = 0.5
     lookup_cell: float = 1.0
     max_attempts: int = 4
     seed: int = 0
+    per_episode: bool = True
 
 
 @dataclass(frozen=True)
@@ -78,6 +82,8 @@ class SimpleRuleParams:
 class ComplexRuleParams:
     """The complex rule's additions (``shepherds.complex_rule``).
 
+    :param milestone_distance: M1 is the first path node farther than this from the
+        flock (the complex rule's own; the simple rule's is ``simple_rule``'s), m
     :param safe_margin: safe circle radius = flock radius + this, m
     :param tangent_lookahead: how far along the safe circle the tangent target leads, m
     :param stop_turn_max_radius: stop-turn only for flocks at most this wide, m
@@ -87,6 +93,7 @@ class ComplexRuleParams:
     :param wall_margin: tangent targets nearer than this to a wall count as blocked, m
     """
 
+    milestone_distance: float = 1.0
     safe_margin: float = 2.5
     tangent_lookahead: float = 1.0
     stop_turn_max_radius: float = 6.0

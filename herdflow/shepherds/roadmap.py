@@ -319,20 +319,24 @@ class RoadmapBatch:
 
     @classmethod
     def for_scenarios(cls, scenarios: Sequence[Scenario], params: RoadmapParams | None = None,
-                      seed: int = 0, cache: dict | None = None) -> "RoadmapBatch":
-        """Build (or reuse from ``cache``) one roadmap per distinct scenario."""
+                      seed: int | Sequence[int] = 0, cache: dict | None = None) -> "RoadmapBatch":
+        """Build (or reuse from ``cache``) one roadmap per distinct (scenario, seed).
+
+        :param seed: one seed for every episode, or one per episode
+        """
         cache = {} if cache is None else cache
+        seeds = np.broadcast_to(np.asarray(seed, dtype=np.int64), (len(scenarios),))
         distinct: list[Roadmap] = []
         index: dict = {}
         map_of = np.zeros(len(scenarios), dtype=np.int64)
         for e, sc in enumerate(scenarios):
-            if sc not in index:
-                key = (sc, params, seed)
+            key = (sc, params, int(seeds[e]))
+            if key not in index:
                 if key not in cache:
-                    cache[key] = Roadmap.build(sc, params, seed)
-                index[sc] = len(distinct)
+                    cache[key] = Roadmap.build(sc, params, int(seeds[e]))
+                index[key] = len(distinct)
                 distinct.append(cache[key])
-            map_of[e] = index[sc]
+            map_of[e] = index[key]
         return cls(distinct, map_of)
 
     def _visible(self, points: np.ndarray) -> np.ndarray:

@@ -75,12 +75,15 @@ class SimpleRule:
         self._cache: dict = {}
 
     def reset(self, state: FlockState, seed: int = 0) -> None:
-        """Build (or reuse) the roadmap of every distinct map in the batch.
+        """Build (or reuse) the roadmaps of the batch.
 
-        The roadmap depends only on the map and ``roadmap.seed``, not on the episode seeds,
-        so any episode of a batch replays alone with the same result.
+        With ``roadmap.per_episode`` every episode samples its own roadmap from its seed
+        (``state.episode_seed``), as the authors' simulator samples a new one every run;
+        otherwise one roadmap per map. Either way an episode's roadmap does not depend on
+        its batch, so any episode replays alone with the same result.
         """
-        self.roadmaps = RoadmapBatch.for_scenarios(state.scenarios, self.params.roadmap, 0, self._cache)
+        seeds = state.episode_seed if self.params.roadmap.per_episode else 0
+        self.roadmaps = RoadmapBatch.for_scenarios(state.scenarios, self.params.roadmap, seeds, self._cache)
 
     def act(self, state: FlockState) -> ShepherdCommand:
         plan = self.plan(state)
@@ -107,7 +110,7 @@ class SimpleRule:
         centre = groups.pick(groups.centre, group)
         radius = groups.pick(groups.radius, group)
         main_centre = groups.pick(groups.centre, groups.main)
-        to_goal = self.roadmaps.goal_milestone(centre, rule.milestone_distance)
+        to_goal = self.roadmaps.goal_milestone(centre, self.milestone_distance())
         to_main = self.roadmaps.waypoint(centre, main_centre, rule.waypoint_reached)
         milestone = np.where(regrouping[:, None], to_main, to_goal)
         reach = np.maximum(radius + rule.steer_offset, rule.min_steer_radius)
@@ -115,6 +118,10 @@ class SimpleRule:
         return SteeringPlan(groups, group, centre, radius, milestone, steer_point, regrouping,
                             target=steer_point.copy(), strength=np.full(E, self.params.pull.force),
                             mode=np.zeros(E, dtype=np.int64), stop_turn=np.zeros(E, dtype=bool))
+
+    def milestone_distance(self) -> float:
+        """M1 is the first path node farther than this from the flock centre, m."""
+        return self.params.simple_rule.milestone_distance
 
     def reachable(self, state: FlockState, points: np.ndarray) -> np.ndarray:
         """Points (E, 2) clamped into the world, ``wall_clearance`` from the walls.

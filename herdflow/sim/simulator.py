@@ -191,6 +191,8 @@ class FlockState:
     :param goal_radius: (E,)
     :param max_steps: (E,) episode limits in simulation steps
     :param noise_seed: (E,) seeds of the per-episode noise streams
+    :param episode_seed: (E,) the seed each episode was reset with (controllers that draw
+        something per episode, such as a roadmap, key it on this)
     :param scenarios: the scenario of each episode
     """
 
@@ -208,6 +210,7 @@ class FlockState:
     goal_radius: np.ndarray
     max_steps: np.ndarray
     noise_seed: np.ndarray
+    episode_seed: np.ndarray
     scenarios: list[Scenario] = field(default_factory=list)
 
     @property
@@ -411,6 +414,7 @@ class FlockSimulator:
             goal_radius=np.array([sc.goal.radius for sc in scenarios], dtype=float),
             max_steps=np.asarray(limits, dtype=np.int64).copy(),
             noise_seed=noise_seed,
+            episode_seed=np.array(seeds, dtype=np.int64),
             scenarios=scenarios,
         )
 
