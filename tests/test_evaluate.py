@@ -109,11 +109,22 @@ def test_methods_of_one_condition_share_seeds_and_draws(repo_params):
     assert rows["perturbed-1gap-7sheep"][0].draw_seed != rows["perturbed-1gap-8sheep"][0].draw_seed
 
 
+def test_an_experiment_may_give_one_step_limit_per_value(repo_params):
+    params = json.loads(json.dumps(repo_params))
+    params["eval"]["lattice"]["max_steps"] = [1000, 2000, 3000, 4000, 5000]
+    cells = build_cells(load_eval_config(params), experiments=["lattice"], methods=["simple-rule"])
+    assert [c.max_steps for c in cells] == [1000, 2000, 3000, 4000, 5000]
+    params["eval"]["lattice"]["max_steps"] = [1000, 2000]
+    with pytest.raises(ParamsError, match="eval.lattice.max_steps"):
+        load_eval_config(params)
+
+
 def test_scale_paper_is_one_switch(repo_params):
     params = json.loads(json.dumps(repo_params))
     params["eval"]["scale"] = "paper"
     config = load_eval_config(params)
-    assert (config.settings["lattice"].episodes, config.settings["lattice"].max_steps) == (50, 6000)
+    assert config.settings["lattice"].episodes == 50
+    assert config.settings["lattice"].max_steps == (2000, 3000, 4000, 4500, 4500)  # one per goal
     assert (config.settings["perturbed"].episodes, config.settings["perturbed"].max_steps) == (200, 11000)
     assert config.settings["fear"].max_steps == 8000
 
