@@ -213,8 +213,8 @@ eval:                      # DESIGN section 8: the paper's experiments (stages `
     sheep: [7]             # paper
     ranges: {alignment: [8.0, 12.0]}  # paper: alignment 8-12 (drawn uniformly per episode: ours); S, C, Fe from `behaviour`
     episodes: 20           # ours: 20 runs keep the 95 % interval within about +-0.2
-    max_steps: [2000, 3000, 4000, 4500, 4500]  # ours, as the paper derives them: the simple rule's mean success time per goal (6000-step runs) rounded up to 500
-    paper: {episodes: 50, max_steps: [2000, 3000, 4000, 4500, 4500]}  # paper: 50 tests per goal, 1000-6000 steps per goal from the simple rule
+    max_steps: [2500, 3500, 3500, 4500, 4500]  # ours, as the paper derives them: the simple rule's mean success time per goal (6000-step runs) rounded up to 500
+    paper: {episodes: 50, max_steps: [2500, 3500, 3500, 4500, 4500]}  # paper: 50 tests per goal, 1000-6000 steps per goal from the simple rule
   pachinko:                # group 1 (paper Fig. 5)
     values: [1, 2, 3]      # paper: every goal area (the field stage optimises goals 1-3)
     sheep: [7]             # paper

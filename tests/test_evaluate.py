@@ -124,7 +124,7 @@ def test_scale_paper_is_one_switch(repo_params):
     params["eval"]["scale"] = "paper"
     config = load_eval_config(params)
     assert config.settings["lattice"].episodes == 50
-    assert config.settings["lattice"].max_steps == (2000, 3000, 4000, 4500, 4500)  # one per goal
+    assert config.settings["lattice"].max_steps == (2500, 3500, 3500, 4500, 4500)  # one per goal
     assert (config.settings["perturbed"].episodes, config.settings["perturbed"].max_steps) == (200, 11000)
     assert config.settings["fear"].max_steps == 8000
 
