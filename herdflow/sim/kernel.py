@@ -262,6 +262,18 @@ def _boundary_nearest(px, py, segs, nseg, width, height):
     return qx, qy, dq
 
 
+@nb.njit(cache=True, inline="always")
+def _wall_ahead(p, h, size, body):
+    """Along one axis: the ray parameter where heading component ``h`` from ``p`` meets the
+    free part's wall (``body`` inside 0 or ``size``), that wall's normal sign, and the
+    distance to it; (inf, 0, 0) when the ray runs parallel or the wall is behind."""
+    if h < 0.0 and p >= body:
+        return (body - p) / h, 1.0, p - body
+    if h > 0.0 and p <= size - body:
+        return (size - body - p) / h, -1.0, size - body - p
+    return 1e300, 0.0, 0.0
+
+
 @nb.njit(cache=True)
 def ray_obstacle(px, py, hx, hy, segs, segpoly, nseg, width, height, body, view):
     """The forward-ray obstacle probe of the authors' simulator.
@@ -295,22 +307,12 @@ def ray_obstacle(px, py, hx, hy, segs, segpoly, nseg, width, height, body, view)
     ny = 0.0
     dist = 0.0
     # Walls of the free part (x = body, x = width - body, ...), crossed ahead.
-    if hx < 0.0:
-        t = (body - px) / hx
-        if t >= 0.0 and t < best_t:
-            best_t, nx, ny, dist = t, 1.0, 0.0, px - body
-    elif hx > 0.0:
-        t = (width - body - px) / hx
-        if t >= 0.0 and t < best_t:
-            best_t, nx, ny, dist = t, -1.0, 0.0, width - body - px
-    if hy < 0.0:
-        t = (body - py) / hy
-        if t >= 0.0 and t < best_t:
-            best_t, nx, ny, dist = t, 0.0, 1.0, py - body
-    elif hy > 0.0:
-        t = (height - body - py) / hy
-        if t >= 0.0 and t < best_t:
-            best_t, nx, ny, dist = t, 0.0, -1.0, height - body - py
+    t, side, d = _wall_ahead(px, hx, width, body)
+    if t < best_t:
+        best_t, nx, ny, dist = t, side, 0.0, d
+    t, side, d = _wall_ahead(py, hy, height, body)
+    if t < best_t:
+        best_t, nx, ny, dist = t, 0.0, side, d
     if obstacle_hit:
         ex_ = px + view * hx
         ey_ = py + view * hy
