@@ -366,17 +366,18 @@ def _truncate_add(fx, fy, gx, gy, budget):
 
 
 @nb.njit(cache=True)
-def _collide_body(px, py, qx, qy, vx, vy, dt, segs, segpoly, nseg, width, height, body, restitution, offset):
-    """Resolve a sheep's move p -> q against obstacles and walls, for a disc body.
+def _collide_body(px, py, qx, qy, cx, cy, dq, inside, vx, vy, dt, segs, segpoly, nseg, width, height, body,
+                  restitution, offset):
+    """Resolve a sheep's move p -> q that made its disc body touch an obstacle or a wall.
 
-    If the body at q would overlap an obstacle or a wall, the move is redone from p with
-    the velocity reflected off the contact (normal part reversed and scaled by
-    ``restitution``, tangential part kept), and a body still overlapping is pushed out
-    along the contact normal. The centre never crosses an obstacle edge: a move that
-    would is refused. Returns the new position and velocity.
+    ``(cx, cy)`` is the boundary point nearest to q, ``dq`` its distance and ``inside``
+    whether q lies inside an obstacle (the caller's collision test found them). Unless q
+    is inside, the move is redone from p with the velocity reflected off the contact
+    (normal part reversed and scaled by ``restitution``, tangential part kept), and a body
+    still overlapping is pushed out along the contact normal. The centre never crosses an
+    obstacle edge: a move that would is refused. Returns the new position and velocity.
     """
-    cx, cy, dq = _boundary_nearest(qx, qy, segs, nseg, width, height)
-    if dq < body and not _inside_any(qx, qy, segs, segpoly, nseg):
+    if not inside:
         nx = qx - cx
         ny = qy - cy
         nl = math.sqrt(nx * nx + ny * ny)
@@ -578,7 +579,7 @@ def _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeff
                     coh_x = k_coh * (dc2 / rv2) * dcx / dc
                     coh_y = k_coh * (dc2 / rv2) * dcy / dc
             if only_damping:
-                pass
+                pass  # the authors' rule returns damping alone when every coefficient is 0
             elif acc[e, i, A_CONTACT] > 0.0:
                 # Touching another sheep: only damping and a firm push apart act.
                 sl = math.sqrt(sep_x * sep_x + sep_y * sep_y)
@@ -644,11 +645,12 @@ def _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeff
         nvx = vel[e, i, 0] + dt * force[e, i, 0] / mass
         nvy = vel[e, i, 1] + dt * force[e, i, 1] / mass
         cx, cy, dq = _boundary_nearest(qx, qy, esegs, ns, width, height)
-        if dq < body or _inside_any(qx, qy, esegs, epoly, ns):
+        inside = _inside_any(qx, qy, esegs, epoly, ns)
+        if dq < body or inside:
             # A collision: the move is redone with the capped velocity reflected, and
             # that velocity is kept (the step's acceleration is dropped, as the authors do).
-            qx, qy, nvx, nvy = _collide_body(px, py, qx, qy, cvx, cvy, dt, esegs, epoly, ns, width, height,
-                                             body, restitution, offset)
+            qx, qy, nvx, nvy = _collide_body(px, py, qx, qy, cx, cy, dq, inside, cvx, cvy, dt, esegs, epoly, ns,
+                                             width, height, body, restitution, offset)
         pos[e, i, 0] = qx
         pos[e, i, 1] = qy
         vel[e, i, 0] = nvx

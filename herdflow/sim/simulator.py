@@ -294,8 +294,6 @@ def _sample_spawn(scenario: Scenario, n: int, rng: np.random.Generator, clearanc
     start centre whose standard deviation is the start radius, each draw kept when the
     body fits there (``clearance`` from every obstacle and wall) and the centre sees it
     (no obstacle in between, so a tail draw never lands behind a fence)."""
-    from herdflow.sim.kernel import segments_block
-
     edges = edges if edges is not None else _episode_edges(scenario)
     center, std = np.asarray(scenario.start.center, dtype=float), float(scenario.start.radius)
     segments = edges[0]
@@ -304,7 +302,7 @@ def _sample_spawn(scenario: Scenario, n: int, rng: np.random.Generator, clearanc
         pts = center + std * rng.standard_normal((4 * n, 2))
         ok = _free(pts, scenario, edges, clearance)
         if len(segments):
-            ok &= ~segments_block(np.ascontiguousarray(center), np.ascontiguousarray(pts), segments, len(segments))
+            ok &= ~K.segments_block(np.ascontiguousarray(center), np.ascontiguousarray(pts), segments, len(segments))
         chosen = np.concatenate([chosen, pts[ok]])
         if len(chosen) >= n:
             return chosen[:n]
