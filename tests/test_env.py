@@ -273,8 +273,12 @@ def test_terminations_fire_at_their_thresholds(term, threshold):
     assert out.terminal.tolist() == [0.0, p.failure_reward] and not out.success.any()
 
 
+PAPER_THRESHOLDS = {"radius_penalty_m": 6.0, "radius_terminate_m": 8.0, "distance_penalty_m": 12.0,
+                    "distance_terminate_m": 16.0}
+
+
 def test_terminations_end_the_episode_with_failure():
-    env = HerdEnv(open_map(), n_sheep=3)
+    env = HerdEnv(open_map(), n_sheep=3, reward=PAPER_THRESHOLDS)
     env.reset(seed=2)
     _, reward, terminated, truncated, info = _step_from(env, [[25, 25], [25.5, 25], [25, 25.5]], [5.0, 5.0], 0)
     assert terminated and not truncated and not info["is_success"]

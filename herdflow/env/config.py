@@ -36,12 +36,21 @@ class ActionParams:
     :param force: the fixed force magnitude on the shepherd, newtons
     :param angle_noise_std_deg: standard deviation of the Gaussian angle noise, degrees
     :param angle_noise_max_deg: the noise is clipped to +- this (paper: 22.5 degrees)
+    :param stop: one more action, number ``directions``, that applies no force (the
+        shepherd's damping then stops it within about ``shepherd_mass / shepherd_damping``
+        seconds); the paper has none
     """
 
     directions: int = 8
     force: float = 15.0
     angle_noise_std_deg: float = 11.25
     angle_noise_max_deg: float = 22.5
+    stop: bool = False
+
+    @property
+    def n_actions(self) -> int:
+        """Number of discrete actions: the directions, plus the stop action when enabled."""
+        return self.directions + int(self.stop)
 
     def __post_init__(self) -> None:
         if self.directions < 1:

@@ -271,14 +271,19 @@ class HerdBatch:
         if len(values) != self.n_slots:
             raise HerdflowError(f"expected {self.n_slots} actions, got {len(values)}")
         directions = self.params.action.directions
+        n_actions = self.params.action.n_actions
         for a in values:
-            if isinstance(a, bool) or a != int(a) or not 0 <= a < directions:
-                raise HerdflowError(f"action must be an integer in 0..{directions - 1}, got {a!r}")
+            if isinstance(a, bool) or a != int(a) or not 0 <= a < n_actions:
+                raise HerdflowError(f"action must be an integer in 0..{n_actions - 1}, got {a!r}")
         std, limit, step = self._noise_std, self._noise_max, self._direction_step
         force = self.params.action.force
         out = self._forces
         for e, (a, rng) in enumerate(zip(values, rngs)):
+            # Drawn for the stop action too, so a slot's noise stream does not depend on its actions.
             noise = min(max(std * rng.standard_normal(), -limit), limit) if std > 0 else 0.0
+            if a >= directions:  # the stop action: no force
+                out[e, 0] = out[e, 1] = 0.0
+                continue
             angle = int(a) * step + noise
             out[e, 0] = force * math.cos(angle)
             out[e, 1] = force * math.sin(angle)

@@ -222,7 +222,7 @@ def observation_space(params: EnvParams) -> spaces.Box:
 
 
 def action_space(params: EnvParams) -> spaces.Discrete:
-    return spaces.Discrete(params.action.directions)
+    return spaces.Discrete(params.action.n_actions)
 
 
 def render_world(batch: HerdBatch, view: WorldView, e: int) -> np.ndarray:

@@ -48,25 +48,28 @@ class RewardParams:
     :param projection_scale: the flock-mean signed projection (in [-1, 1]) is multiplied
         by this (paper: rewards in [-2, +2])
     :param no_push_penalty: reward of a step that leaves every sheep outside the fear range
-    :param radius_penalty_m: flock radius above which ``radius_penalty`` applies (paper: 30 px)
+    :param radius_penalty_m: flock radius above which ``radius_penalty`` applies (paper: 30 px
+        = 6 m; our default 12 m, the thresholds follow the authors' wider flock)
     :param radius_penalty: reward added while the radius is too large (paper: "large negative")
-    :param radius_terminate_m: flock radius above which the episode fails (paper: 40 px)
+    :param radius_terminate_m: flock radius above which the episode fails (paper: 40 px = 8 m,
+        ours 25 m: at 8 m the complex rule itself fails most training episodes)
     :param distance_penalty_m: shepherd-to-flock-centre distance above which
-        ``distance_penalty`` applies (paper: 60 px)
+        ``distance_penalty`` applies (paper: 60 px = 12 m, ours 20 m)
     :param distance_penalty: reward added while the shepherd is too far
-    :param distance_terminate_m: distance above which the episode fails (paper: 80 px)
+    :param distance_terminate_m: distance above which the episode fails (paper: 80 px = 16 m,
+        ours 35 m)
     :param success_reward: reward when the flock reaches the goal (paper: +20)
     :param failure_reward: reward on a failure or a time-out (paper: -20)
     """
 
     projection_scale: float = 2.0
     no_push_penalty: float = -0.1
-    radius_penalty_m: float = 6.0
+    radius_penalty_m: float = 12.0
     radius_penalty: float = -2.0
-    radius_terminate_m: float = 8.0
-    distance_penalty_m: float = 12.0
+    radius_terminate_m: float = 25.0
+    distance_penalty_m: float = 20.0
     distance_penalty: float = -1.0
-    distance_terminate_m: float = 16.0
+    distance_terminate_m: float = 35.0
     success_reward: float = 20.0
     failure_reward: float = -20.0
 
