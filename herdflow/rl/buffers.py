@@ -48,6 +48,8 @@ class PrioritizedReplayBufferSamples(NamedTuple):
     discounts: th.Tensor | None = None
     weights: th.Tensor | None = None
     indices: np.ndarray | None = None
+    is_demo: th.Tensor | None = None
+    expert_actions: th.Tensor | None = None
 
 
 class SumTree:
@@ -290,3 +292,117 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         if not self.optimize_memory_usage:
             arrays.append(self.next_observations)
         return int(sum(a.nbytes for a in arrays) + sum(a.nbytes for a in self.final_observations.values()))
+
+
+class DemoPrioritizedReplayBuffer(PrioritizedReplayBuffer):
+    """Prioritized replay with a permanent demonstration part (DQfD, Hester et al. 2018).
+
+    The agent's transitions live in the ring buffer of :class:`PrioritizedReplayBuffer`;
+    the demonstrations (:class:`~herdflow.rl.demos.Demonstrations`) are never overwritten.
+    Both share one sum tree, so a batch mixes them in proportion to their priorities; a
+    demonstration's priority is (|δ| + ε + ``demo_bonus``)^α, which keeps demonstrations
+    sampled after their TD errors have become small. Samples carry ``is_demo`` (batch, 1),
+    1.0 for demonstrations, and ``expert_actions`` (batch, 1): a demonstration's own action,
+    an agent transition's ``info["expert_action"]`` when the env labels its transitions
+    (:class:`~herdflow.rl.demos.RuleLabels`), else −1; the algorithm adds its large-margin
+    loss where there is one.
+
+    :param demo_bonus: ε_d added to a demonstration's |δ| before the exponent
+    :param kwargs: every :class:`PrioritizedReplayBuffer` parameter
+    """
+
+    def __init__(self, *args: Any, demo_bonus: float = 1.0, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.demo_bonus = demo_bonus
+        self.demos = None
+        self.agent_leaves = self.buffer_size * self.n_envs
+        self.expert_actions = np.full((self.buffer_size, self.n_envs), -1, dtype=np.int64)
+
+    def add(self, obs: np.ndarray, next_obs: np.ndarray, action: np.ndarray, reward: np.ndarray, done: np.ndarray,
+            infos: list[dict[str, Any]]) -> None:
+        from herdflow.rl.demos import EXPERT_ACTION
+
+        self.expert_actions[self.pos] = [int(info.get(EXPERT_ACTION, -1)) for info in infos]
+        super().add(obs, next_obs, action, reward, done, infos)
+
+    @property
+    def n_demos(self) -> int:
+        return 0 if self.demos is None else len(self.demos)
+
+    def add_demonstrations(self, demos) -> None:
+        """Keep ``demos`` for the rest of training, each at the largest priority so far.
+
+        :param demos: a :class:`~herdflow.rl.demos.Demonstrations` with this buffer's
+            observation shape
+        """
+        if demos.observation_shape != tuple(self.obs_shape):
+            raise ValueError(f"demonstrations observe {demos.observation_shape}, the buffer {self.obs_shape}")
+        old = self.tree
+        self.tree = SumTree(self.agent_leaves + len(demos))
+        self.tree.update(np.arange(self.agent_leaves), old.leaves()[: self.agent_leaves])
+        self.demos = demos
+        self.tree.update(self.agent_leaves + np.arange(len(demos)), self.max_priority)
+
+    def n_transitions(self) -> int:
+        return super().n_transitions() + self.n_demos
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> PrioritizedReplayBufferSamples:
+        total = self.tree.total
+        assert total > 0.0, "DemoPrioritizedReplayBuffer.sample on an empty buffer"
+        targets = (np.arange(batch_size) + np.random.random(batch_size)) * (total / batch_size)
+        leaves = self.tree.find(targets)
+        weights = (self.n_transitions() * self.tree.leaves(leaves) / total) ** (-self.beta)
+        weights /= weights.max()
+        demo = leaves >= self.agent_leaves
+        parts = []
+        if (~demo).any():
+            agent = leaves[~demo]
+            parts.append(self._get_samples(agent // self.n_envs, env=env, env_indices=agent % self.n_envs,
+                                           weights=weights[~demo], leaves=agent))
+        if demo.any():
+            parts.append(self._demo_samples(leaves[demo], weights[demo], env))
+        if len(parts) == 1:
+            samples = parts[0]
+        else:  # keep the tree's order (stratified by priority) within each part; order is irrelevant
+            samples = PrioritizedReplayBufferSamples(
+                *(th.cat([getattr(p, f) for p in parts]) for f in ("observations", "actions", "next_observations",
+                                                                  "dones", "rewards")),
+                None, th.cat([p.weights for p in parts]), np.concatenate([p.indices for p in parts]),
+                th.cat([p.is_demo for p in parts]), th.cat([p.expert_actions for p in parts]))
+        return samples
+
+    def _get_samples(self, *args: Any, **kwargs: Any) -> PrioritizedReplayBufferSamples:  # type: ignore[override]
+        samples = super()._get_samples(*args, **kwargs)
+        leaves = samples.indices
+        experts = self.expert_actions[leaves // self.n_envs, leaves % self.n_envs].reshape(-1, 1)
+        return samples._replace(is_demo=th.zeros_like(samples.rewards), expert_actions=self.to_torch(experts).long())
+
+    def _demo_samples(self, leaves: np.ndarray, weights: np.ndarray, env: VecNormalize | None):
+        demos = self.demos
+        t = leaves - self.agent_leaves
+        data = (
+            self._normalize_obs(demos.observation(t), env),
+            demos.actions[t].reshape(-1, 1).astype(self.actions.dtype),
+            self._normalize_obs(demos.next_observation(t), env),
+            demos.dones[t].astype(np.float32).reshape(-1, 1),
+            self._normalize_reward(demos.rewards[t].astype(np.float32).reshape(-1, 1), env),
+        )
+        obs, actions, next_obs, dones, rewards = map(self.to_torch, data)
+        return PrioritizedReplayBufferSamples(obs, actions, next_obs, dones, rewards, None,
+                                              self.to_torch(weights.astype(np.float32).reshape(-1, 1)), leaves,
+                                              th.ones_like(rewards), actions.long())
+
+    def update_priorities(self, indices: np.ndarray, td_errors: np.ndarray) -> None:
+        """As :meth:`PrioritizedReplayBuffer.update_priorities`, plus ``demo_bonus`` on demonstrations."""
+        indices = np.asarray(indices)
+        bonus = np.where(indices >= self.agent_leaves, self.demo_bonus, 0.0)
+        priorities = (np.abs(np.asarray(td_errors, dtype=np.float64).reshape(-1)) + self.priority_eps + bonus) \
+            ** self.alpha
+        self.tree.update(indices, priorities)
+        self.max_priority = max(self.max_priority, float(priorities.max()))
+
+    def reset(self) -> None:
+        super().reset()
+        self.expert_actions.fill(-1)
+        if self.demos is not None:
+            self.add_demonstrations(self.demos)

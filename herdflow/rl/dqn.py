@@ -6,7 +6,13 @@ DESIGN §6. Only ``train`` (and the constructor defaults) differ from SB3's ``DQ
 - loss = mean(w · Huber(δ)) with the buffer's importance weights w, then the sampled
   transitions' priorities are set from |δ|; β goes linearly from ``per_beta_initial`` to
   ``per_beta_final`` over the training progress;
-- before each gradient step the noise of the online and of the target network is resampled.
+- before each gradient step the noise of the online and of the target network is resampled;
+- with demonstrations in the replay (:class:`~herdflow.rl.buffers.DemoPrioritizedReplayBuffer`)
+  the large-margin loss of DQfD (Hester et al. 2018) is added on the labelled samples
+  (demonstrations, and agent transitions an expert labelled),
+  λ·(max_a [Q(s, a) + ℓ(a_E, a)] − Q(s, a_E)) with ℓ = ``margin`` for a ≠ a_E, so the
+  demonstrator's action stays the greedy one until the TD targets say otherwise; and
+  :meth:`HerdDQN.pretrain` learns from the demonstrations alone before the first env step.
 
 Acting is the policy's business (:class:`~herdflow.rl.policies.NoisyCnnPolicy`): each
 ``predict(..., deterministic=False)`` — which SB3's ``collect_rollouts`` uses — resamples the
@@ -23,7 +29,7 @@ from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
-from stable_baselines3.common.utils import LinearSchedule
+from stable_baselines3.common.utils import LinearSchedule, polyak_update
 from stable_baselines3.dqn.policies import DQNPolicy
 from torch.nn import functional as F
 
@@ -32,6 +38,7 @@ from herdflow.rl.noisy import reset_noise
 from herdflow.rl.policies import NoisyCnnPolicy
 
 SelfHerdDQN = TypeVar("SelfHerdDQN", bound="HerdDQN")
+EXPERT_LOSSES = ("margin", "cross_entropy")
 
 
 class HerdDQN(DQN):
@@ -53,6 +60,10 @@ class HerdDQN(DQN):
     :param exploration_final_eps: ε-greedy end, 0
     :param per_beta_initial: importance-sampling exponent β at the start of training
     :param per_beta_final: β at the end of training
+    :param margin_loss_weight: λ of the large-margin loss on demonstration samples (0: none)
+    :param margin: ℓ, the margin the demonstrator's action must win by
+    :param expert_loss: the supervised term on labelled samples: ``"margin"`` (DQfD) or
+        ``"cross_entropy"`` (softmax of the Q-values against the label)
     :param kwargs: every other ``DQN`` parameter
     """
 
@@ -73,11 +84,19 @@ class HerdDQN(DQN):
         exploration_final_eps: float = 0.0,
         per_beta_initial: float = DEFAULT_BETA0,
         per_beta_final: float = 1.0,
+        margin_loss_weight: float = 0.0,
+        margin: float = 0.8,
+        expert_loss: str = "margin",
         _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
         self.per_beta_initial = per_beta_initial
         self.per_beta_final = per_beta_final
+        self.margin_loss_weight = margin_loss_weight
+        self.margin = margin
+        if expert_loss not in EXPERT_LOSSES:
+            raise ValueError(f"expert_loss must be one of {EXPERT_LOSSES}, got {expert_loss!r}")
+        self.expert_loss = expert_loss
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -111,6 +130,45 @@ class HerdDQN(DQN):
         next_q_values = th.gather(self.q_net_target(replay_data.next_observations), dim=1, index=next_actions)
         return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
 
+    def margin_loss(self, q_values: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """(batch, 1) large-margin loss max_a [Q(s, a) + ℓ(a_E, a)] − Q(s, a_E), ≥ 0.
+
+        :param q_values: (batch, n_actions) online Q-values
+        :param actions: (batch, 1) the demonstrator's actions a_E
+        """
+        margins = th.full_like(q_values, self.margin).scatter_(1, actions, 0.0)
+        return (q_values + margins).max(dim=1, keepdim=True).values - th.gather(q_values, 1, actions)
+
+    def expert_loss_values(self, q_values: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """(batch, 1) the supervised term on labelled samples: :meth:`margin_loss`, or with
+        ``expert_loss="cross_entropy"`` the cross-entropy of softmax(Q) on the label.
+
+        :param q_values: (batch, n_actions) online Q-values
+        :param actions: (batch, 1) the labels
+        """
+        if self.expert_loss == "cross_entropy":
+            return F.cross_entropy(q_values, actions[:, 0], reduction="none")[:, None]
+        return self.margin_loss(q_values, actions)
+
+    def pretrain(self, gradient_steps: int, batch_size: int | None = None) -> None:
+        """Learn from the replay's demonstrations alone (DQfD's pre-training phase), before any env step.
+
+        The target network is copied every ``target_update_interval`` gradient steps (no env
+        steps advance SB3's own counter here). Call it after ``set_logger``.
+
+        :param gradient_steps: gradient steps
+        :param batch_size: minibatch size (default: the model's)
+        """
+        batch_size = batch_size or self.batch_size
+        every = max(int(self.target_update_interval), 1)
+        done = 0
+        while done < gradient_steps:
+            chunk = min(every, gradient_steps - done)
+            self.train(chunk, batch_size)
+            polyak_update(self.q_net.parameters(), self.q_net_target.parameters(), 1.0)
+            polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+            done += chunk
+
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         # Switch to train mode (this affects batch norm / dropout, not the noise)
         self.policy.set_training_mode(True)
@@ -119,7 +177,7 @@ class HerdDQN(DQN):
         if prioritized:
             self.replay_buffer.beta = self.beta_schedule(self._current_progress_remaining)  # type: ignore[union-attr]
 
-        losses = []
+        losses, margin_losses, demo_fractions, labelled_fractions = [], [], [], []
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             # Fresh, independent noise for both networks at every gradient step.
@@ -128,9 +186,19 @@ class HerdDQN(DQN):
 
             with th.no_grad():
                 target_q_values = self.td_targets(replay_data)
-            current_q_values = th.gather(self.q_net(replay_data.observations), dim=1, index=replay_data.actions.long())
+            actions = replay_data.actions.long()
+            q_values = self.q_net(replay_data.observations)
+            current_q_values = th.gather(q_values, dim=1, index=actions)
 
             elementwise = F.smooth_l1_loss(current_q_values, target_q_values, reduction="none")
+            experts = getattr(replay_data, "expert_actions", None)
+            if self.margin_loss_weight > 0 and experts is not None:
+                labelled = (experts >= 0).float()
+                supervised = self.expert_loss_values(q_values, experts.clamp(min=0)) * labelled
+                elementwise = elementwise + self.margin_loss_weight * supervised
+                margin_losses.append(float(supervised.sum().item() / max(float(labelled.sum().item()), 1.0)))
+                demo_fractions.append(float(replay_data.is_demo.mean().item()))
+                labelled_fractions.append(float(labelled.mean().item()))
             weights = getattr(replay_data, "weights", None)
             loss = (elementwise * weights).mean() if weights is not None else elementwise.mean()
             losses.append(loss.item())
@@ -147,5 +215,9 @@ class HerdDQN(DQN):
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/loss", float(np.mean(losses)))
+        if margin_losses:
+            self.logger.record("train/margin_loss", float(np.mean(margin_losses)))
+            self.logger.record("train/demo_fraction", float(np.mean(demo_fractions)))
+            self.logger.record("train/labelled_fraction", float(np.mean(labelled_fractions)))
         if prioritized:
             self.logger.record("train/per_beta", self.replay_buffer.beta)  # type: ignore[union-attr]
