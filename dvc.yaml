@@ -206,3 +206,22 @@ stages:
       - report
     outs:
       - data/report
+
+# The learning curve of the train stage from the other sides: return against agent steps,
+# and success and return against wall time (`dvc plots show`).
+plots:
+  - train-return-vs-steps:
+      x: timesteps
+      y:
+        data/models/dqn/learning_curve.csv: mean_reward
+      title: "train: mean return on held-out seeds, against agent steps"
+  - train-success-vs-wall:
+      x: wall_s
+      y:
+        data/models/dqn/learning_curve.csv: success_rate
+      title: "train: success rate on held-out seeds, against wall time (s)"
+  - train-return-vs-wall:
+      x: wall_s
+      y:
+        data/models/dqn/learning_curve.csv: mean_reward
+      title: "train: mean return on held-out seeds, against wall time (s)"

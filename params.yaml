@@ -132,6 +132,7 @@ env:                       # DESIGN section 5: the learning environment herdflow
     force: 15.0            # ours: fixed force on the shepherd, newtons (the rule shepherds' pull strength)
     angle_noise_std_deg: 11.25  # ours: std of the Gaussian angle noise before clipping
     angle_noise_max_deg: 22.5   # paper: noise clipped to +-22.5 degrees
+    stop: false            # ours: one more action with no force (the paper has none; it did not help cloning, see README)
   observation:             # the pixel scale is world.px_per_m (84 px = 16.8 m)
     size_px: 84            # paper: 84 x 84 frames
     blob_radius_m: 1.0     # DESIGN: radius of a sheep's pixel blob (paper: the sheep's "sensor range"; tune it)
@@ -154,12 +155,15 @@ env:                       # DESIGN section 5: the learning environment herdflow
   reward:
     projection_scale: 2.0  # paper: projection reward within [-2, +2] (flock mean in [-1, 1] times 2)
     no_push_penalty: -0.1  # ours: a step with every sheep outside the fear range (paper: "penalized")
-    radius_penalty_m: 6.0  # paper: 30 px
+    radius_penalty_m: 12.0 # ours (paper: 30 px = 6 m): the authors' flock spreads wider than the paper's sheep;
+                           # the complex rule, driving this env, passes 10 m in half its successful episodes
     radius_penalty: -2.0   # ours: the paper's "big negative reward" (as large as the best push)
-    radius_terminate_m: 8.0    # paper: 40 px, episode fails
-    distance_penalty_m: 12.0   # paper: 60 px (shepherd to flock centre)
+    radius_terminate_m: 25.0   # ours (paper: 40 px = 8 m): at 8 m the complex rule fails 70 % of the training
+                               # episodes in this env; its successful ones reach at most 22 m (48 runs)
+    distance_penalty_m: 20.0   # ours (paper: 60 px = 12 m): the rule chases stragglers far from the flock centre
     distance_penalty: -1.0     # ours: the paper's "negative reward"
-    distance_terminate_m: 16.0 # paper: 80 px, episode fails
+    distance_terminate_m: 35.0 # ours (paper: 80 px = 16 m): at 16 m the rule fails 45 % of the training episodes;
+                               # its successful ones stay within 32 m
     success_reward: 20.0   # paper: +20
     failure_reward: -20.0  # paper: -20 on failure or time-out
   randomization:           # paper: clipped Gaussians on the perturbed training maps
@@ -188,6 +192,36 @@ train:                     # DESIGN section 6: the learner HerdDQN (herdflow.rl,
   checkpoint_every: 5000   # ours: agent steps between checkpoints (--resume continues from the last)
   eval_every: 5000         # ours: agent steps between evaluations on held-out seeds (learning curve)
   eval_episodes: 4         # ours: episodes per evaluation
+  budget_s: null           # ours: wall-clock cap of the whole run, seconds (demonstrations, pre-training, env steps); null: none
+  demos: none              # ours: demonstrations kept in the replay (DQfD): none, a rule (complex-rule, simple-rule, strombom) or a .npz file
+  expert: none             # ours: a rule (complex-rule, ...) that labels every transition the learner makes with its own action (DAgger-style), or none
+  demo_episodes: 48        # ours: successful rule episodes kept as demonstrations
+  demo_seed: 2000000       # ours: seed of the demonstration episodes (apart from training and held-out seeds)
+  pretrain_steps: 0        # ours: gradient steps on the demonstrations alone before the first env step
+  pretrain_loss: dqfd      # ours: dqfd (TD + large margin, Hester et al. 2018) or bc (cross-entropy only)
+  torch_threads: null      # ours: torch intra-op threads (null: torch's default, the machine's cores)
+  margin_loss_weight: 0.0  # ours (DQfD: 1.0): lambda of the large-margin loss on demonstration samples
+  margin: 0.8              # DQfD (Hester et al. 2018): the demonstrator's action must lead by 0.8
+  demo_bonus: 1.0          # DQfD: priority bonus epsilon_d of demonstration transitions
+  expert_loss: margin      # DQfD: the supervised term on labelled samples, margin (large margin) or cross_entropy
+  preset: default          # ours: a named set of overrides below (default: none; e.g. dvc exp run -S train.preset=paper)
+  presets:                 # ours: a key without a dot is a key of this section, a dotted key a path from the top
+    paper:                 # the paper's setup as it is: pure HerdDQN, no demonstrations, the paper's env, a long run
+      demos: none
+      pretrain_steps: 0
+      margin_loss_weight: 0.0
+      n_envs: 1            # paper: one episode at a time
+      train_freq: 4        # Nature DQN: a gradient step every 4 agent steps
+      learning_starts: 1000
+      timesteps: 5000000   # ours: "millions of agent steps"; --resume continues it
+      budget_s: null
+      checkpoint_every: 50000
+      eval_every: 50000
+      env.action.stop: false
+      env.reward.radius_penalty_m: 6.0      # paper: 30 px
+      env.reward.radius_terminate_m: 8.0    # paper: 40 px
+      env.reward.distance_penalty_m: 12.0   # paper: 60 px
+      env.reward.distance_terminate_m: 16.0 # paper: 80 px
 
 record:                    # DESIGN section 9: Rerun recordings of rollouts (herdflow.record)
   every: 5                 # ours: write one sample every 5 simulation steps (0.25 s); the final step always.

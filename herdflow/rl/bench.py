@@ -7,6 +7,11 @@ of batch 32 every 4 agent steps), and the replay memory each needs for 25 000 tr
 of the observations (4 × 84 × 84 uint8); for HerdDQN also the resident memory measured on
 a filled buffer.
 
+``bare_net_grad_steps_per_s`` is the paper's network alone doing a double-Q gradient step
+(plain torch layers, random batches: no replay, no noise, no SB3); ``grad_steps_per_s`` is
+HerdDQN's own ``train`` step on its filled replay, and ``grad_step_cost_vs_bare`` the ratio
+of their costs, HerdDQN's overhead on the bare network.
+
 The environment is ``herdflow/Herd-v0`` when it can be built, else the 84×84 cue task of
 :mod:`herdflow.rl.cue_env`; the ``env`` column says which.
 """
@@ -97,6 +102,71 @@ def _filled_replay_rss(observation_space: gym.Space, action_space: gym.Space) ->
     return used
 
 
+def _bare_network(observation_space: gym.Space, n_actions: int):
+    """The paper's Q-network as plain torch layers: Nature CNN, Linear 3136 → 512 → n_actions."""
+    from torch import nn
+
+    channels = observation_space.shape[0]
+    return nn.Sequential(
+        nn.Conv2d(channels, 32, 8, stride=4), nn.ReLU(), nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
+        nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(), nn.Flatten(),
+        nn.LazyLinear(512), nn.ReLU(), nn.Linear(512, n_actions))
+
+
+def bare_gradient_steps_per_s(observation_space: gym.Space, n_actions: int, seconds: float,
+                              batch_size: int = BATCH_SIZE) -> float:
+    """Double-Q gradient steps per second of the bare network on random uint8 batches.
+
+    One step is what any double-Q DQN must do at the least: the online and the target
+    network on s′ (no gradient), the online network on s, the Huber loss, backward, Adam.
+    """
+    import torch as th
+    from torch.nn import functional as F
+
+    online = _bare_network(observation_space, n_actions)
+    target = _bare_network(observation_space, n_actions)
+    rng = np.random.default_rng(SEED)
+    shape = (batch_size, *observation_space.shape)
+    obs = th.as_tensor(rng.integers(0, 256, size=shape, dtype=np.uint8))
+    next_obs = th.as_tensor(rng.integers(0, 256, size=shape, dtype=np.uint8))
+    online(obs.float() / 255.0), target(obs.float() / 255.0)  # materialise the lazy layer
+    target.load_state_dict(online.state_dict())
+    optimizer = th.optim.Adam(online.parameters(), lr=1e-4, fused=True)
+    actions = th.as_tensor(rng.integers(0, n_actions, size=(batch_size, 1)))
+    rewards = th.zeros(batch_size, 1)
+
+    def step() -> None:
+        with th.no_grad():
+            x_next = next_obs.float() / 255.0
+            best = online(x_next).argmax(dim=1, keepdim=True)
+            target_q = rewards + 0.99 * target(x_next).gather(1, best)
+        q = online(obs.float() / 255.0).gather(1, actions)
+        loss = F.smooth_l1_loss(q, target_q)
+        optimizer.zero_grad()
+        loss.backward()
+        th.nn.utils.clip_grad_norm_(online.parameters(), 10.0)
+        optimizer.step()
+
+    for _ in range(3):
+        step()
+    count, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        step()
+        count += 1
+    return count / (time.perf_counter() - start)
+
+
+def herd_gradient_steps_per_s(model, seconds: float) -> float:
+    """Gradient steps per second of ``model.train`` (sampling, noise, PER updates included)."""
+    for _ in range(3):
+        model.train(1, model.batch_size)
+    count, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        model.train(1, model.batch_size)
+        count += 1
+    return count / (time.perf_counter() - start)
+
+
 def bench_train(seconds: float = 1.0) -> list[dict]:
     """HerdDQN vs SB3 DQN("CnnPolicy"): agent steps per second while learning, and replay memory.
 
@@ -132,6 +202,8 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
     th.set_num_threads(TORCH_THREADS)
     try:
         rates = _interleaved_rates(models, seconds)
+        bare_rate = bare_gradient_steps_per_s(models[0].observation_space, int(models[0].action_space.n), seconds)
+        herd_rate = herd_gradient_steps_per_s(models[0], seconds)
     finally:
         th.set_num_threads(threads)
     space, actions = models[0].observation_space, models[0].action_space
@@ -155,5 +227,10 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
         row["cpu_throughput_vs_sb3_dqn"] = round(row["agent_steps_per_cpu_s"] / sb3_rate, 2)
         row["cpu_throughput_vs_double_only"] = round(row["agent_steps_per_cpu_s"] / double_rate, 2)
         row["replay_rss_gb_25k"] = "-"
+        row["bare_net_grad_steps_per_s"] = round(bare_rate, 1)
+        row["grad_steps_per_s"] = "-"
+        row["grad_step_cost_vs_bare"] = "-"
+    rows[0]["grad_steps_per_s"] = round(herd_rate, 1)
+    rows[0]["grad_step_cost_vs_bare"] = round(bare_rate / herd_rate, 2)
     rows[0]["replay_rss_gb_25k"] = round(_filled_replay_rss(space, actions) / 1e9, 3)
     return rows

@@ -10,7 +10,10 @@ from herdflow.params import dataclass_from_section
 
 SECTION = "train"
 # Keys of the section that belong to the train stage (budget, logging), not to the learner.
-STAGE_KEYS = ("timesteps", "seed", "n_envs", "checkpoint_every", "eval_every", "eval_episodes", "max_steps")
+STAGE_KEYS = ("timesteps", "seed", "n_envs", "checkpoint_every", "eval_every", "eval_episodes", "max_steps",
+              "budget_s", "demos", "expert", "demo_episodes", "demo_seed", "pretrain_steps", "pretrain_loss", "torch_threads")
+# Keys that choose and define presets (resolved by :func:`apply_preset` before anything reads the section).
+PRESET_KEYS = ("preset", "presets")
 
 
 @dataclass(frozen=True)
@@ -29,6 +32,11 @@ class LearnerParams:
     :param sigma0: initial noise scale of the noisy layers
     :param per_alpha: priority exponent α
     :param per_beta: (initial, final) importance-sampling exponent β, annealed linearly
+    :param margin_loss_weight: λ of DQfD's large-margin loss on demonstration samples (0: none)
+    :param margin: ℓ, the margin by which the demonstrator's action must lead
+    :param demo_bonus: ε_d, the priority bonus of demonstration transitions
+    :param expert_loss: the supervised term on labelled samples: ``margin`` (DQfD) or
+        ``cross_entropy``
     """
 
     learning_rate: float = 1e-4
@@ -43,9 +51,22 @@ class LearnerParams:
     sigma0: float = 0.5
     per_alpha: float = 0.6
     per_beta: tuple[float, float] = (0.4, 1.0)
+    margin_loss_weight: float = 0.0
+    margin: float = 0.8
+    demo_bonus: float = 1.0
+    expert_loss: str = "margin"
 
-    def herd_dqn_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments for :class:`herdflow.rl.dqn.HerdDQN` (policy ``NoisyCnnPolicy``)."""
+    def herd_dqn_kwargs(self, demonstrations: bool = False) -> dict[str, Any]:
+        """Keyword arguments for :class:`herdflow.rl.dqn.HerdDQN` (policy ``NoisyCnnPolicy``).
+
+        :param demonstrations: the replay keeps demonstrations
+            (:class:`~herdflow.rl.buffers.DemoPrioritizedReplayBuffer`)
+        """
+        from herdflow.rl.buffers import DemoPrioritizedReplayBuffer, PrioritizedReplayBuffer
+
+        buffer_kwargs: dict[str, Any] = dict(alpha=self.per_alpha)
+        if demonstrations:
+            buffer_kwargs["demo_bonus"] = self.demo_bonus
         return dict(
             learning_rate=self.learning_rate,
             gamma=self.gamma,
@@ -58,7 +79,11 @@ class LearnerParams:
             max_grad_norm=self.max_grad_norm,
             per_beta_initial=self.per_beta[0],
             per_beta_final=self.per_beta[1],
-            replay_buffer_kwargs=dict(alpha=self.per_alpha),
+            replay_buffer_class=DemoPrioritizedReplayBuffer if demonstrations else PrioritizedReplayBuffer,
+            replay_buffer_kwargs=buffer_kwargs,
+            margin_loss_weight=self.margin_loss_weight if demonstrations else 0.0,
+            margin=self.margin,
+            expert_loss=self.expert_loss,
             policy_kwargs=dict(sigma0=self.sigma0),
         )
 
@@ -71,11 +96,53 @@ def learner_params_from(params: dict, source: str = "params.yaml") -> LearnerPar
     :raises ParamsError: on unknown keys or bad values
     """
     data = dict(params.get(SECTION) or {})
-    for key in STAGE_KEYS:
+    for key in STAGE_KEYS + PRESET_KEYS:
         data.pop(key, None)
     beta = data.get("per_beta")
     if beta is not None:
         if not (isinstance(beta, (list, tuple)) and len(beta) == 2 and all(isinstance(b, (int, float)) for b in beta)):
             raise ParamsError(source, f"{SECTION}.per_beta", f"expected [initial, final], got {beta!r}")
         data["per_beta"] = (float(beta[0]), float(beta[1]))
-    return dataclass_from_section(LearnerParams, data, source, SECTION)
+    learner = dataclass_from_section(LearnerParams, data, source, SECTION)
+    from herdflow.rl.dqn import EXPERT_LOSSES
+
+    if learner.expert_loss not in EXPERT_LOSSES:
+        raise ParamsError(source, f"{SECTION}.expert_loss",
+                          f"expected one of {', '.join(EXPERT_LOSSES)}, got {learner.expert_loss!r}")
+    return learner
+
+
+def apply_preset(params: dict, source: str = "params.yaml") -> dict:
+    """``params`` with the preset ``train.preset`` applied (a new mapping; ``params`` is untouched).
+
+    ``train.presets`` maps a preset name to overrides. A key without a dot is a key of the
+    ``train`` section; a dotted key is a path from the top of the params file (for example
+    ``env.reward.radius_terminate_m``). ``preset: default`` (or none) applies nothing.
+
+    :raises ParamsError: for an unknown preset name or an override of a missing section
+    """
+    import copy
+
+    train = params.get(SECTION) or {}
+    name = train.get("preset", "default")
+    presets = train.get("presets") or {}
+    if not isinstance(presets, dict):
+        raise ParamsError(source, f"{SECTION}.presets", "expected a mapping of preset names to overrides")
+    if name in (None, "default"):
+        return params
+    if name not in presets:
+        choices = ", ".join(["default", *sorted(presets)])
+        raise ParamsError(source, f"{SECTION}.preset", f"unknown preset {name!r} (choose from: {choices})")
+    overrides = presets[name] or {}
+    if not isinstance(overrides, dict):
+        raise ParamsError(source, f"{SECTION}.presets.{name}", "expected a mapping of keys to values")
+    result = copy.deepcopy(params)
+    for key, value in overrides.items():
+        path = str(key).split(".") if "." in str(key) else [SECTION, str(key)]
+        node = result
+        for part in path[:-1]:
+            if not isinstance(node.get(part), dict):
+                raise ParamsError(source, f"{SECTION}.presets.{name}.{key}", f"no section {part!r} to override")
+            node = node[part]
+        node[path[-1]] = copy.deepcopy(value)
+    return result

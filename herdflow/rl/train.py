@@ -15,6 +15,16 @@ hyper-parameters, and the outputs of one run directory::
                                   (``record`` section; none with ``record.train: false``)
     DIR/train.json                the run's summary (``dvc metrics``)
 
+Before the first env step a run may learn from **demonstrations** (``train.demos``): a
+rule shepherd plays ``demo_episodes`` episodes of the same training environment
+(:mod:`herdflow.rl.demos`), they stay in the prioritized replay for the whole run
+(:class:`~herdflow.rl.buffers.DemoPrioritizedReplayBuffer`, DQfD), and ``pretrain_steps``
+gradient steps learn from them alone: with ``pretrain_loss: dqfd`` the TD loss plus the
+large-margin loss, with ``pretrain_loss: bc`` cross-entropy only (behaviour cloning, the
+baseline; ``timesteps: 0`` then stops there). ``budget_s`` caps the run's wall time
+(demonstrations, pre-training and env steps together), so runs can be compared at equal
+wall-clock budget. ``train.preset`` picks a named set of overrides (``train.presets``).
+
 The replay buffer is not checkpointed (0.7 GB); a resumed run refills it for
 ``learning_starts`` steps before updating again.
 """
@@ -35,15 +45,20 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Check
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecMonitor
 
-from herdflow.errors import HerdflowError
+from herdflow.errors import HerdflowError, ParamsError
 from herdflow.params import dataclass_from_section
-from herdflow.rl.config import SECTION, STAGE_KEYS, learner_params_from
+from herdflow.rl.config import SECTION, STAGE_KEYS, apply_preset, learner_params_from
 from herdflow.rl.dqn import HerdDQN
 
 CHECKPOINT_PREFIX = "herd_dqn"
 # Evaluation episodes use seeds this far from the training seed: never seen in training.
 HELD_OUT_SEED_OFFSET = 1_000_000
+# Rule episodes played together while collecting demonstrations (one batched simulator).
+DEMO_ENVS = 16
 CURVE_FIELDS = ("timesteps", "mean_reward", "std_reward", "success_rate", "mean_length", "wall_s")
+PRETRAIN_LOSSES = ("dqfd", "bc")
+# Gradient steps between wall-clock budget checks during pre-training.
+PRETRAIN_CHUNK = 250
 
 
 @dataclass(frozen=True)
@@ -59,6 +74,19 @@ class TrainStageParams:
     :param eval_episodes: episodes per evaluation (stepped together)
     :param max_steps: episode limit in simulation steps (None: each map's own, 11 000 on
         the three-layer maps)
+    :param budget_s: wall-clock cap of the whole run, seconds (None: none)
+    :param demos: demonstrations: ``none``, a rule method (``complex-rule``,
+        ``simple-rule``, ``strombom``) that plays them now, or a ``.npz`` file written by
+        :func:`herdflow.rl.demos.save`
+    :param expert: ``none``, or a rule that labels every transition the learner makes with
+        its own action (:class:`~herdflow.rl.demos.RuleLabels`; the large-margin loss then
+        applies to those transitions too)
+    :param demo_episodes: successful rule episodes to keep
+    :param demo_seed: seed of the demonstration episodes (apart from the training and the
+        held-out seeds)
+    :param pretrain_steps: gradient steps on the demonstrations alone before the first env step
+    :param pretrain_loss: ``dqfd`` (TD + large margin) or ``bc`` (cross-entropy)
+    :param torch_threads: torch's intra-op threads (None: torch's default)
     """
 
     timesteps: int = 20_000
@@ -68,12 +96,82 @@ class TrainStageParams:
     eval_every: int = 5_000
     eval_episodes: int = 4
     max_steps: int | None = None
+    budget_s: float | None = None
+    demos: str = "none"
+    expert: str = "none"
+    demo_episodes: int = 48
+    demo_seed: int = 2_000_000
+    pretrain_steps: int = 0
+    pretrain_loss: str = "dqfd"
+    torch_threads: int | None = None
 
 
 def stage_params_from(params: dict, source: str = "params.yaml") -> TrainStageParams:
     """The stage part of section ``train``."""
     data = {k: v for k, v in (params.get(SECTION) or {}).items() if k in STAGE_KEYS}
-    return dataclass_from_section(TrainStageParams, data, source, SECTION)
+    stage = dataclass_from_section(TrainStageParams, data, source, SECTION)
+    if stage.pretrain_loss not in PRETRAIN_LOSSES:
+        raise ParamsError(source, f"{SECTION}.pretrain_loss",
+                          f"expected one of {', '.join(PRETRAIN_LOSSES)}, got {stage.pretrain_loss!r}")
+    from herdflow.shepherds import RULE_METHODS
+
+    if stage.expert not in ("none", *RULE_METHODS):
+        raise ParamsError(source, f"{SECTION}.expert",
+                          f"expected none or a rule ({', '.join(RULE_METHODS)}), got {stage.expert!r}")
+    if stage.budget_s is not None and not stage.budget_s > 0:
+        raise ParamsError(source, f"{SECTION}.budget_s", f"expected a positive number of seconds, got {stage.budget_s!r}")
+    return stage
+
+
+def check_demos_source(stage: TrainStageParams, source: str = "params.yaml") -> None:
+    """Refuse, before anything is written, a ``demos`` that is neither a rule nor an existing ``.npz``.
+
+    :raises HerdflowError: naming the params file and the field
+    """
+    from herdflow.shepherds import RULE_METHODS
+
+    if stage.demos in ("none", "", None) or stage.demos in RULE_METHODS:
+        return
+    path = Path(stage.demos)
+    if path.suffix != ".npz" or not path.is_file():
+        raise HerdflowError(f"{source}: {SECTION}.demos: {stage.demos!r} is neither a rule "
+                            f"({', '.join(RULE_METHODS)}, or none) nor an existing demonstrations .npz file")
+
+
+def demonstrations_for(stage: TrainStageParams, params: dict, options: dict[str, Any], observation_shape,
+                       source: str = "params.yaml"):
+    """The run's demonstrations (None for ``demos: none``): played now by a rule, or read from a file.
+
+    :raises HerdflowError: for a file that does not exist or does not fit the learner
+    """
+    from herdflow.rl import demos as demo_io
+    from herdflow.shepherds import RULE_METHODS, ShepherdsParams, make_shepherd
+
+    if stage.demos in ("none", "", None):
+        return None
+    if stage.demos in RULE_METHODS:
+        from herdflow.env.vec_env import HerdVecEnv
+
+        env = HerdVecEnv(DEMO_ENVS, **options)
+        env.seed(stage.demo_seed)
+        rule = make_shepherd(stage.demos, ShepherdsParams.from_dict(params.get("shepherds"), source))
+        return demo_io.collect(env, rule, stage.demo_episodes)
+    check_demos_source(stage, source)
+    return demo_io.load(Path(stage.demos), observation_shape).take_episodes(stage.demo_episodes)
+
+
+class WallClockBudget(BaseCallback):
+    """Stops ``learn`` once ``time.perf_counter()`` passes ``deadline``.
+
+    :param deadline: the ``time.perf_counter()`` value to stop at (None: never)
+    """
+
+    def __init__(self, deadline: float | None) -> None:
+        super().__init__()
+        self.deadline = deadline
+
+    def _on_step(self) -> bool:
+        return self.deadline is None or time.perf_counter() < self.deadline
 
 
 def env_options(params: dict, field: str | Path | None, max_steps: int | None = None) -> dict[str, Any]:
@@ -98,18 +196,35 @@ class LearningCurveCallback(BaseCallback):
     :param path: the CSV file (created with a header if missing)
     """
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, start: float | None = None) -> None:
         super().__init__()
         self.path = path
-        self.start = time.perf_counter()
+        self.start = time.perf_counter() if start is None else start
 
     def _on_step(self) -> bool:
         parent = self.parent
         assert isinstance(parent, EvalCallback)
         lengths = parent.evaluations_length[-1] if parent.evaluations_length else [np.nan]
         successes = parent.evaluations_successes[-1] if parent.evaluations_successes else [np.nan]
-        results = parent.evaluations_results[-1]
-        row = {"timesteps": self.num_timesteps, "mean_reward": round(float(np.mean(results)), 4),
+        self.append(self.num_timesteps, parent.evaluations_results[-1], lengths, successes)
+        return True
+
+    def evaluate_now(self, model, eval_env, episodes: int) -> None:
+        """Evaluate ``model`` μ-only on ``eval_env`` outside ``learn`` (after pre-training) and add the row."""
+        from stable_baselines3.common.evaluation import evaluate_policy
+
+        successes: list[bool] = []
+
+        def note_success(local: dict, _globals: dict) -> None:
+            if local["done"] and "is_success" in local["info"]:
+                successes.append(bool(local["info"]["is_success"]))
+
+        results, lengths = evaluate_policy(model, eval_env, n_eval_episodes=episodes, deterministic=True,
+                                           return_episode_rewards=True, callback=note_success)
+        self.append(model.num_timesteps, results, lengths, successes or [np.nan])
+
+    def append(self, timesteps: int, results, lengths, successes) -> None:
+        row = {"timesteps": timesteps, "mean_reward": round(float(np.mean(results)), 4),
                "std_reward": round(float(np.std(results)), 4), "success_rate": round(float(np.mean(successes)), 4),
                "mean_length": round(float(np.mean(lengths)), 1), "wall_s": round(time.perf_counter() - self.start, 1)}
         new = not self.path.exists()
@@ -118,7 +233,6 @@ class LearningCurveCallback(BaseCallback):
             if new:
                 writer.writeheader()
             writer.writerow(row)
-        return True
 
 
 class RecordEvaluationCallback(BaseCallback):
@@ -173,11 +287,19 @@ def train(
     """
     from herdflow.env.vec_env import HerdVecEnv
 
+    started = time.perf_counter()
+    params = apply_preset(params, source)
     learner = learner_params_from(params, source)
     stage = stage_params_from(params, source)
     total = stage.timesteps if timesteps is None else int(timesteps)
-    if total <= 0:
-        raise HerdflowError(f"timesteps: expected a positive count, got {total}")
+    if total < 0 or (total == 0 and stage.pretrain_steps <= 0):
+        raise HerdflowError(f"timesteps: expected a positive count (0 only with pretrain_steps), got {total}")
+    if stage.torch_threads is not None:
+        import torch
+
+        torch.set_num_threads(int(stage.torch_threads))
+    deadline = started + stage.budget_s if stage.budget_s is not None else None
+    check_demos_source(stage, source)
     out = Path(out)
     checkpoints = out / "checkpoints"
     out.mkdir(parents=True, exist_ok=True)
@@ -185,6 +307,16 @@ def train(
 
     env = HerdVecEnv(stage.n_envs, **options)
     env.seed(stage.seed)
+    observation_shape = env.observation_space.shape
+    start = last_checkpoint(checkpoints) if resume else None
+    if resume and start is None:
+        raise HerdflowError(f"--resume: no checkpoint in {checkpoints}")
+    demos = demonstrations_for(stage, params, options, observation_shape, source)
+    if stage.expert != "none":
+        from herdflow.rl.demos import RuleLabels
+        from herdflow.shepherds import ShepherdsParams, make_shepherd
+
+        env = RuleLabels(env, make_shepherd(stage.expert, ShepherdsParams.from_dict(params.get("shepherds"), source)))
     env = VecMonitor(env, str(out / "monitor.csv"), info_keywords=("is_success",))
     eval_env = HerdVecEnv(stage.eval_episodes, **options)
     eval_env.seed(stage.seed + HELD_OUT_SEED_OFFSET)
@@ -195,16 +327,16 @@ def train(
         eval_env = recorder = RecordingVecEnv(eval_env, every=record.every)
     eval_env = VecMonitor(eval_env)
 
-    start = last_checkpoint(checkpoints) if resume else None
-    if resume and start is None:
-        raise HerdflowError(f"--resume: no checkpoint in {checkpoints}")
+    kwargs = learner.herd_dqn_kwargs(demonstrations=demos is not None or stage.expert != "none")
     if start is not None:
-        model = HerdDQN.load(start, env=env, device=device)
+        model = load_checkpoint(start, env, kwargs, device)
     else:
         for stale in ("learning_curve.csv",):  # a fresh run starts a fresh curve
             (out / stale).unlink(missing_ok=True)
         shutil.rmtree(out / "eval" / "recordings", ignore_errors=True)  # and fresh recordings
-        model = HerdDQN("NoisyCnnPolicy", env, seed=stage.seed, device=device, **learner.herd_dqn_kwargs())
+        model = HerdDQN("NoisyCnnPolicy", env, seed=stage.seed, device=device, **kwargs)
+    if demos is not None:
+        model.replay_buffer.add_demonstrations(demos)  # type: ignore[union-attr]
     formats = ["csv"]
     try:
         import tensorboard  # noqa: F401
@@ -213,37 +345,82 @@ def train(
     except ImportError:  # optional: SB3 writes TensorBoard only when it is installed
         pass
     model.set_logger(configure(str(out / "logs"), formats))
+    curve = LearningCurveCallback(out / "learning_curve.csv", started)
+
+    pretrained = 0
+    if demos is not None and start is None and stage.pretrain_steps > 0:
+        from herdflow.rl.bc import clone_behaviour
+
+        while pretrained < stage.pretrain_steps and (deadline is None or time.perf_counter() < deadline):
+            chunk = min(PRETRAIN_CHUNK, stage.pretrain_steps - pretrained)
+            if stage.pretrain_loss == "bc":
+                clone_behaviour(model, demos, chunk, rng=np.random.default_rng(stage.seed + pretrained))
+            else:
+                model.pretrain(chunk)
+            pretrained += chunk
+        curve.evaluate_now(model, eval_env, stage.eval_episodes)
 
     # SB3 counts callback calls in vector steps: n_envs agent steps each.
     per_call = stage.n_envs
-    after_eval: list[BaseCallback] = [LearningCurveCallback(out / "learning_curve.csv")]
+    after_eval: list[BaseCallback] = [curve]
     if recorder is not None:
         after_eval.append(RecordEvaluationCallback(recorder, out / "eval" / "recordings", record))
     callbacks = CallbackList([
+        WallClockBudget(deadline),
         CheckpointCallback(max(stage.checkpoint_every // per_call, 1), str(checkpoints), name_prefix=CHECKPOINT_PREFIX),
         EvalCallback(eval_env, n_eval_episodes=stage.eval_episodes, eval_freq=max(stage.eval_every // per_call, 1),
                      log_path=str(out / "eval"), deterministic=True, callback_after_eval=CallbackList(after_eval)),
     ])
+    before = model.num_timesteps
     remaining = max(total - model.num_timesteps, 0)
-    started = time.perf_counter()
-    model.learn(remaining, callback=callbacks, reset_num_timesteps=start is None, progress_bar=progress)
-    wall = time.perf_counter() - started
+    learn_started = time.perf_counter()
+    if remaining > 0 and (deadline is None or time.perf_counter() < deadline):
+        model.learn(remaining, callback=callbacks, reset_num_timesteps=start is None, progress_bar=progress)
+    learn_wall = time.perf_counter() - learn_started
+    stepped = model.num_timesteps - before
     model.save(out / "model.zip")
+    wall = time.perf_counter() - started
 
-    curve = list(csv.DictReader((out / "learning_curve.csv").open(encoding="utf-8"))) \
+    rows = list(csv.DictReader((out / "learning_curve.csv").open(encoding="utf-8"))) \
         if (out / "learning_curve.csv").exists() else []
     summary = {
         "timesteps": int(model.num_timesteps),
         "wall_s": round(wall, 1),
-        "agent_steps_per_s": round(remaining / wall, 1) if wall > 0 else None,
+        "agent_steps_per_s": round(stepped / learn_wall, 1) if stepped > 0 and learn_wall > 0 else None,
         "device": str(model.device),
         "resumed_from": start.name if start is not None else None,
-        "final_eval_success_rate": float(curve[-1]["success_rate"]) if curve else None,
-        "final_eval_mean_reward": float(curve[-1]["mean_reward"]) if curve else None,
+        "preset": (params.get(SECTION) or {}).get("preset", "default"),
+        "demonstrations": None if demos is None else {
+            "source": stage.demos, "episodes": demos.n_episodes, "transitions": len(demos),
+            "mean_return": round(float(demos.returns().mean()), 2) if demos.n_episodes else None},
+        "pretrain_steps": pretrained,
+        "final_eval_success_rate": float(rows[-1]["success_rate"]) if rows else None,
+        "final_eval_mean_reward": float(rows[-1]["mean_reward"]) if rows else None,
         "learner": asdict(learner),
         "stage": asdict(stage),
     }
     (out / "train.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     env.close()
     eval_env.close()
+    return model
+
+
+def load_checkpoint(path: Path, env, kwargs: dict[str, Any], device: str) -> HerdDQN:
+    """``HerdDQN.load`` of a checkpoint for ``--resume``, refusing one made with other settings.
+
+    :raises HerdflowError: when the checkpoint's observation or action space, or its network
+        settings (``policy_kwargs``), differ from this run's
+    """
+    try:
+        model = HerdDQN.load(path, env=env, device=device)
+    except (ValueError, KeyError, RuntimeError) as exc:  # SB3: "Observation spaces do not match: ..."
+        raise HerdflowError(f"{path}: --resume: the checkpoint does not fit this run's settings: "
+                            f"{str(exc).splitlines()[0]}") from exc
+    wanted = dict(kwargs.get("policy_kwargs") or {})
+    saved = {key: model.policy_kwargs.get(key) for key in wanted}
+    if saved != wanted:
+        raise HerdflowError(f"{path}: --resume: the checkpoint's network settings {saved} differ from "
+                            f"this run's {wanted}")
+    for key in ("margin_loss_weight", "margin"):
+        setattr(model, key, kwargs[key])
     return model

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from herdflow.env.config import EnvParams, load_env_params
+from herdflow.env.config import EnvParams
 from herdflow.env.core import HerdBatch
 from herdflow.env.maps import FixedScenarios, MapData, build_map_data
 from herdflow.errors import HerdflowError
@@ -77,13 +77,19 @@ def env_params_for(params_path: str | os.PathLike | None) -> EnvParams:
     """The ``env`` section the learned shepherd observes and acts with.
 
     Same rule as ``herdflow rollout``'s other sections: ``params_path``, else
-    ``./params.yaml`` when present, else the defaults (which equal the shipped file).
+    ``./params.yaml`` when present, else the defaults. The file's ``train.preset`` applies,
+    as it did when the model was trained (a preset may change the env's actions).
     """
+    from herdflow.env.config import env_params_from_params
+    from herdflow.params import load_params
+    from herdflow.rl.config import apply_preset
+
     if params_path is None:
         if not Path("params.yaml").exists():
             return EnvParams()
         params_path = "params.yaml"
-    return load_env_params(params_path)
+    name = Path(params_path).name
+    return env_params_from_params(apply_preset(load_params(params_path), name), name)
 
 
 class LearnedShepherd:
@@ -114,9 +120,9 @@ class LearnedShepherd:
             raise HerdflowError(f"--model: observes {shape}, but params env gives {expected} "
                                 "(frame_stack, size_px, size_px)")
         directions = getattr(self.model.action_space, "n", None)
-        if directions != self.env_params.action.directions:
-            raise HerdflowError(f"--model: has {directions} actions, but params env.action.directions is "
-                                f"{self.env_params.action.directions}")
+        if directions != self.env_params.action.n_actions:
+            raise HerdflowError(f"--model: has {directions} actions, but params env.action gives "
+                                f"{self.env_params.action.n_actions} (directions, plus stop)")
         self._maps: dict[Scenario, MapData] = {}
         self._batch: HerdBatch | None = None
         self._rngs: list[np.random.Generator] = []
@@ -177,8 +183,14 @@ class LearnedShepherd:
                 raise HerdflowError(f"dqn acts every env.frame_skip = {skip} simulation steps; the rollout's "
                                     f"control interval must divide it (got {elapsed} steps between calls)")
             observations = self._batch.observe()
-        actions, _ = self.model.predict(observations, deterministic=True)
-        self.actions = np.asarray(actions, dtype=np.int64).reshape(-1)
+        # Only the running episodes are worth a forward pass (finished ones do not move).
+        running = np.flatnonzero(~state.done)
+        actions = np.zeros(state.n_episodes, dtype=np.int64) if len(self.actions) != state.n_episodes \
+            else self.actions.copy()
+        if len(running):
+            chosen, _ = self.model.predict(observations[running], deterministic=True)
+            actions[running] = np.asarray(chosen, dtype=np.int64).reshape(-1)
+        self.actions = actions
         # action_forces fills a buffer of the batch: copy, the force is held for frame_skip steps.
         self._forces = self._batch.action_forces(self.actions, self._rngs).copy()
         self._last_decision = step

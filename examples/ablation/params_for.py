@@ -1,0 +1,20 @@
+"""Write one ablation row's params file: params.yaml with the row's train overrides, its
+wall-clock budget, and a held-out evaluation of 7-sheep perturbed cells only."""
+
+import sys
+
+import yaml
+
+source, target, budget, episodes, *overrides = sys.argv[1:]
+with open(source, encoding="utf-8") as stream:
+    params = yaml.safe_load(stream)
+train = params["train"]
+for item in overrides:
+    key, value = item.split("=", 1)
+    train[key] = yaml.safe_load(value)
+train["budget_s"] = float(budget)
+params["record"]["train"] = params["record"]["evaluate"] = False  # no recordings: only the numbers
+perturbed = params["eval"]["perturbed"]
+perturbed.update(sheep=[7], episodes=int(episodes))
+with open(target, "w", encoding="utf-8") as stream:
+    yaml.safe_dump(params, stream, sort_keys=False)

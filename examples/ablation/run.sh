@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# The learner's ablation at equal wall-clock budget (README, "The learned shepherd").
+#
+# Every row trains with the same `train.budget_s` (wall time of demonstrations, pre-training
+# and env steps together), then its model is evaluated on held-out perturbed three-layer
+# maps (the evaluate stage's perturbed cells with 7 sheep: map and episode seeds the
+# training never used). Rows run one after another on the same machine.
+#
+#   examples/ablation/run.sh OUT [BUDGET_S] [EPISODES]
+#
+# OUT gets one folder per row (params.yaml, the run directory, the evaluation) and
+# ablation.csv / ablation.md (examples/ablation/table.py).
+set -euo pipefail
+out=${1:?usage: run.sh OUT [BUDGET_S] [EPISODES]}
+budget=${2:-600}
+episodes=${3:-20}
+here=$(cd "$(dirname "$0")" && pwd)
+root=$(cd "$here/../.." && pwd)
+mkdir -p "$out"
+# row name, then train-section overrides (key=value, YAML values)
+rows=(
+  "paper|preset=paper"
+  "paper-learner-our-env|preset=paper n_envs=16 train_freq=1 gradient_steps=2 learning_starts=1000"
+  "dqfd|expert=none"
+  "dqfd+rule-labels|"
+  "behaviour-cloning|pretrain_loss=bc expert=none timesteps=0 pretrain_steps=1000000"
+)
+for row in "${rows[@]}"; do
+  name=${row%%|*}
+  overrides=${row#*|}
+  dir="$out/$name"
+  mkdir -p "$dir"
+  python "$here/params_for.py" "$root/params.yaml" "$dir/params.yaml" "$budget" "$episodes" $overrides
+  herdflow train --params "$dir/params.yaml" --field "$root/data/fields/three-layer-3gap/field.json" \
+    --out "$dir/run" --no-progress
+  herdflow evaluate --params "$dir/params.yaml" --out "$dir/eval" --group perturbed --method dqn \
+    --model "$dir/run/model.zip" --scenarios "$root/data/scenarios" --fields "$root/data/fields"
+done
+python "$here/table.py" "$out"

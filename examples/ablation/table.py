@@ -1,0 +1,54 @@
+"""Collect the ablation rows of examples/ablation/run.sh into ablation.csv and ablation.md.
+
+Columns: held-out success over the 0-3 gap variants (7 sheep) with its 95 % Wilson interval,
+per variant, the mean return of the last evaluation on held-out seeds of the training env,
+agent steps per second while learning, and the row's wall time."""
+
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+
+def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+out = Path(sys.argv[1])
+rows = []
+for folder in sorted(p for p in out.iterdir() if (p / "run" / "train.json").exists()):
+    summary = json.loads((folder / "run" / "train.json").read_text())
+    cells = [json.loads(p.read_text()) for p in (folder / "eval" / "perturbed-dqn" / "cells").glob("*.json")]
+    cells = sorted((c for c in cells if c.get("sheep") == 7), key=lambda c: c["gaps"])
+    wins = sum(c["successes"] for c in cells)
+    runs = sum(c["episodes"] for c in cells)
+    low, high = wilson(wins, runs)
+    rows.append({
+        "row": folder.name,
+        "success_0_3gap": round(wins / runs, 3) if runs else None,
+        "ci95_low": round(low, 3), "ci95_high": round(high, 3),
+        **{f"success_{c['gaps']}gap": round(c["success_rate"], 3) for c in cells},
+        "episodes_per_gap": cells[0]["episodes"] if cells else 0,
+        "mean_return": summary.get("final_eval_mean_reward"),
+        "agent_steps": summary.get("timesteps"),
+        "agent_steps_per_s": summary.get("agent_steps_per_s"),
+        "pretrain_steps": summary.get("pretrain_steps"),
+        "wall_s": summary.get("wall_s"),
+    })
+if not rows:
+    sys.exit(f"{out}: no finished rows")
+fields = list(dict.fromkeys(k for row in rows for k in row))
+with (out / "ablation.csv").open("w", newline="", encoding="utf-8") as stream:
+    writer = csv.DictWriter(stream, fieldnames=fields)
+    writer.writeheader()
+    writer.writerows(rows)
+lines = ["| " + " | ".join(fields) + " |", "|" + "---|" * len(fields)]
+lines += ["| " + " | ".join("" if row.get(f) is None else str(row.get(f)) for f in fields) + " |" for row in rows]
+(out / "ablation.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+print("\n".join(lines))
