@@ -196,9 +196,12 @@ stages:
   # Issue 7: figures mirroring the paper's Figs. 5-10 and report.md (our numbers beside the
   # paper's, the parameters used, how to re-run a cell), from every evaluate cell.
   report:
-    cmd: herdflow report --eval data/eval --out data/report --params params.yaml
+    cmd: herdflow report --eval data/eval --out data/report --params params.yaml --model-dir data/models/dqn --ablation docs/ablation.csv
     deps:
       - data/eval
+      - data/models/dqn/train.json
+      - data/models/dqn/learning_curve.csv
+      - docs/ablation.csv
       - herdflow/evaluate/report.py
       - herdflow/commands/report.py
       - herdflow/commands/view.py

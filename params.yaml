@@ -141,6 +141,8 @@ env:                       # DESIGN section 5: the learning environment herdflow
     field_search_m: 5.0    # ours: circle searched for the field line's lowest-potential point, metres
     velocity_horizon_s: 2.0  # ours: velocity line = mean velocity x 2 s, before the doubling
     line_factor: 2.0       # paper: lines doubled in length, the part inside the bounding circle cut
+    lines_from_circle: true  # ours: the doubled lines start at the bounding circle (the paper cuts their inner part,
+                           # which hides both lines whenever the authors' wider flock is more than 10 m across)
     shepherd_px: 3         # paper: the shepherd is 3 x 3 pixels
     values:                # ours: one value per kind, none a blob level (multiple of blob_step)
       background: 0
@@ -178,46 +180,50 @@ train:                     # DESIGN section 6: the learner HerdDQN (herdflow.rl,
   gamma: 0.99              # paper
   buffer_size: 25000       # paper: replay memory of 25 000 transitions
   batch_size: 32           # paper
-  learning_starts: 1000    # ours: random actions before the first update (fills the replay)
-  train_freq: 4            # ours (Nature DQN / SB3 default): one gradient step every 4 agent steps
-  gradient_steps: 1        # ours (SB3 default)
+  learning_starts: 0       # ours: no random warm-up (the replay starts with the demonstrations; the paper preset: 1000)
+  train_freq: 1            # ours: gradient steps after every vector step of n_envs agent steps (Nature DQN: 4 agent steps)
+  gradient_steps: 2        # ours: two per vector step, one gradient step of 32 per 8 agent steps (the replay ratio)
   target_update_interval: 1000  # ours: hard target update every 1000 agent steps (short budgets)
   max_grad_norm: 10.0      # ours (SB3 default): gradient-norm clip
   sigma0: 0.5              # ours (Fortunato et al. 2018): noisy-layer sigma0; 0.1 is better on some tasks
   per_alpha: 0.6           # ours (Schaul et al. 2016): priority exponent
   per_beta: [0.4, 1.0]     # ours (Schaul et al. 2016): importance exponent, annealed over training
-  timesteps: 20000         # ours: agent steps of the default run (<= 25 min on 2 cores); raise for the paper's scale
+  timesteps: 2000000       # ours: an upper bound; the default run stops at budget_s
   seed: 0                  # ours
-  n_envs: 4                # ours: training episodes stepped together (one batched simulator)
-  checkpoint_every: 5000   # ours: agent steps between checkpoints (--resume continues from the last)
-  eval_every: 5000         # ours: agent steps between evaluations on held-out seeds (learning curve)
-  eval_episodes: 4         # ours: episodes per evaluation
-  budget_s: null           # ours: wall-clock cap of the whole run, seconds (demonstrations, pre-training, env steps); null: none
-  demos: none              # ours: demonstrations kept in the replay (DQfD): none, a rule (complex-rule, simple-rule, strombom) or a .npz file
-  expert: none             # ours: a rule (complex-rule, ...) that labels every transition the learner makes with its own action (DAgger-style), or none
-  demo_episodes: 48        # ours: successful rule episodes kept as demonstrations
+  n_envs: 16               # ours: training episodes stepped together (one batched simulator)
+  checkpoint_every: 20000  # ours: agent steps between checkpoints (--resume continues from the last)
+  eval_every: 20000        # ours: agent steps between evaluations on held-out seeds (learning curve)
+  eval_episodes: 8         # ours: episodes per evaluation
+  budget_s: 900            # ours: wall-clock cap of the whole run, seconds (demonstrations, pre-training, env steps); null: none
+  demos: complex-rule      # ours: demonstrations kept in the replay (DQfD): none, a rule (complex-rule, simple-rule, strombom) or a .npz file
+  expert: complex-rule     # ours: a rule (complex-rule, ...) that labels every transition the learner makes with its own action (DAgger-style), or none
+  demo_episodes: 240       # ours: successful rule episodes kept as demonstrations (~200 000 transitions, 1.4 GB of frames)
   demo_seed: 2000000       # ours: seed of the demonstration episodes (apart from training and held-out seeds)
-  pretrain_steps: 0        # ours: gradient steps on the demonstrations alone before the first env step
+  pretrain_steps: 3000     # ours: gradient steps on the demonstrations alone before the first env step
   pretrain_loss: dqfd      # ours: dqfd (TD + large margin, Hester et al. 2018) or bc (cross-entropy only)
   torch_threads: null      # ours: torch intra-op threads (null: torch's default, the machine's cores)
-  margin_loss_weight: 0.0  # ours (DQfD: 1.0): lambda of the large-margin loss on demonstration samples
+  margin_loss_weight: 1.0  # DQfD: lambda of the supervised loss on labelled samples (0: none)
   margin: 0.8              # DQfD (Hester et al. 2018): the demonstrator's action must lead by 0.8
   demo_bonus: 1.0          # DQfD: priority bonus epsilon_d of demonstration transitions
-  expert_loss: margin      # DQfD: the supervised term on labelled samples, margin (large margin) or cross_entropy
+  expert_loss: cross_entropy  # ours (DQfD: margin): the supervised term on labelled samples; cross-entropy fitted the rule's labels faster
   preset: default          # ours: a named set of overrides below (default: none; e.g. dvc exp run -S train.preset=paper)
   presets:                 # ours: a key without a dot is a key of this section, a dotted key a path from the top
     paper:                 # the paper's setup as it is: pure HerdDQN, no demonstrations, the paper's env, a long run
       demos: none
+      expert: none
       pretrain_steps: 0
       margin_loss_weight: 0.0
       n_envs: 1            # paper: one episode at a time
       train_freq: 4        # Nature DQN: a gradient step every 4 agent steps
+      gradient_steps: 1
       learning_starts: 1000
+      eval_episodes: 4
       timesteps: 5000000   # ours: "millions of agent steps"; --resume continues it
       budget_s: null
       checkpoint_every: 50000
       eval_every: 50000
       env.action.stop: false
+      env.observation.lines_from_circle: false  # paper: the lines' inner part is cut
       env.reward.radius_penalty_m: 6.0      # paper: 30 px
       env.reward.radius_terminate_m: 8.0    # paper: 40 px
       env.reward.distance_penalty_m: 12.0   # paper: 60 px

@@ -435,3 +435,31 @@ def test_bench_env_rows():
     rows = BENCHES["env"](0.05)
     assert [r["env"] for r in rows] == ["single", "vectorised"] and rows[1]["episodes"] == 16
     assert all(r["agent_steps_per_s"] > 0 for r in rows)
+
+
+@pytest.mark.parametrize("from_circle", [False, True])
+def test_the_field_line_of_a_wide_flock_starts_at_its_circle(from_circle):
+    import dataclasses
+
+    defaults = EnvParams()
+    params = dataclasses.replace(defaults, observation=dataclasses.replace(defaults.observation,
+                                                                         lines_from_circle=from_circle))
+    env = HerdEnv(open_map(), n_sheep=3, params=params)
+    env.reset(seed=0)
+    flock = np.array([[15.0, 25.0], [25.0, 25.0], [35.0, 25.0]])  # 10 m radius: an 11 m bounding circle
+    centre = flock.mean(axis=0)
+    field = env.batch.maps[0].field.force_at(centre)
+    shepherd = centre + 14.0 * field / np.linalg.norm(field)  # 14 m out along the field
+    frame = place(env, flock, shepherd)
+    rows, cols = np.nonzero(frame == VALUES.field_line)
+    if not from_circle:
+        # The paper's rule: the doubled 5 m line lies inside the circle, so nothing is drawn.
+        assert len(rows) == 0
+        return
+    assert len(rows) >= 5
+    c_row, c_col = pixel_of(centre, shepherd)
+    distance_px = np.hypot(rows - c_row, cols - c_col)
+    radius_px = (10.0 + OBS.blob_radius_m) * OBS.px_per_m
+    assert distance_px.min() >= radius_px - 1.5
+    line = np.stack([cols - c_col, c_row - rows], axis=1).astype(float).mean(axis=0)
+    assert np.dot(line, field) / (np.linalg.norm(line) * np.linalg.norm(field)) > 0.9

@@ -13,6 +13,9 @@ for item in overrides:
     key, value = item.split("=", 1)
     train[key] = yaml.safe_load(value)
 train["budget_s"] = float(budget)
+preset = train.get("preset", "default")
+if preset != "default":  # a preset's own budget would win over the section's
+    train["presets"][preset]["budget_s"] = float(budget)
 params["record"]["train"] = params["record"]["evaluate"] = False  # no recordings: only the numbers
 perturbed = params["eval"]["perturbed"]
 perturbed.update(sheep=[7], episodes=int(episodes))

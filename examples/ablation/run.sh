@@ -6,28 +6,33 @@
 # maps (the evaluate stage's perturbed cells with 7 sheep: map and episode seeds the
 # training never used). Rows run one after another on the same machine.
 #
-#   examples/ablation/run.sh OUT [BUDGET_S] [EPISODES]
+#   examples/ablation/run.sh OUT [BUDGET_S] [EPISODES] [ROW ...]
 #
 # OUT gets one folder per row (params.yaml, the run directory, the evaluation) and
-# ablation.csv / ablation.md (examples/ablation/table.py).
+# ablation.csv / ablation.md (examples/ablation/table.py). ROW picks rows by name (default:
+# all, in order); TORCH_THREADS sets each run's torch threads (e.g. 1 to run two rows at
+# once on two cores).
 set -euo pipefail
-out=${1:?usage: run.sh OUT [BUDGET_S] [EPISODES]}
+out=${1:?usage: run.sh OUT [BUDGET_S] [EPISODES] [ROW ...]}
 budget=${2:-600}
 episodes=${3:-20}
+shift $(( $# < 3 ? $# : 3 ))
+wanted=" $* "
 here=$(cd "$(dirname "$0")" && pwd)
 root=$(cd "$here/../.." && pwd)
 mkdir -p "$out"
 # row name, then train-section overrides (key=value, YAML values)
 rows=(
   "paper|preset=paper"
-  "paper-learner-our-env|preset=paper n_envs=16 train_freq=1 gradient_steps=2 learning_starts=1000"
   "dqfd|expert=none"
   "dqfd+rule-labels|"
   "behaviour-cloning|pretrain_loss=bc expert=none timesteps=0 pretrain_steps=1000000"
 )
+threads=${TORCH_THREADS:-null}
 for row in "${rows[@]}"; do
   name=${row%%|*}
-  overrides=${row#*|}
+  overrides="${row#*|} torch_threads=$threads"
+  if [ "$wanted" != "  " ] && [[ "$wanted" != *" $name "* ]]; then continue; fi
   dir="$out/$name"
   mkdir -p "$dir"
   python "$here/params_for.py" "$root/params.yaml" "$dir/params.yaml" "$budget" "$episodes" $overrides
@@ -36,4 +41,4 @@ for row in "${rows[@]}"; do
   herdflow evaluate --params "$dir/params.yaml" --out "$dir/eval" --group perturbed --method dqn \
     --model "$dir/run/model.zip" --scenarios "$root/data/scenarios" --fields "$root/data/fields"
 done
-python "$here/table.py" "$out"
+python "$here/table.py" "$out" || true  # the table of the rows finished so far

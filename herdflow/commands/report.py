@@ -76,6 +76,9 @@ def report(
     out: Path = typer.Option(Path("data/report"), "--out", help="Folder to write (replaced as a whole)."),
     params: Path = typer.Option(Path("params.yaml"), "--params",
                                 help="Parameters file (its `report` section; defaults when the file is absent)."),
+    model_dir: Path = typer.Option(None, "--model-dir",
+                                   help="The train stage's run directory (train.json, learning_curve.csv)."),
+    ablation: Path = typer.Option(None, "--ablation", help="The learner's ablation table (a CSV)."),
 ) -> None:
     """Draw the paper's Figs. 5–10 from the evaluation and write report.md beside them."""
     import matplotlib.pyplot as plt
@@ -87,6 +90,12 @@ def report(
         else ReportParams()
     documents = load_documents(eval_dir)
     figures = all_figures(documents)
+    training, curve = _training(model_dir)
+    if curve:
+        from herdflow.evaluate.report import figure_learning_curve
+
+        figures["learning_curve"] = figure_learning_curve(curve)
+    ablation_rows = _csv_rows(ablation, "--ablation") if ablation is not None else []
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
@@ -96,7 +105,8 @@ def report(
             plt.close(figure)
             names.append(f"{stem}.png")
         pictures = _viewer_pictures(documents, eval_dir, tmp, settings) if settings.screenshots else []
-        (tmp / REPORT_MD).write_text(report_markdown(documents, names, pictures), encoding="utf-8")
+        (tmp / REPORT_MD).write_text(report_markdown(documents, [n for n in names if n != "learning_curve.png"],
+                                                     pictures, training, curve, ablation_rows), encoding="utf-8")
         os.chmod(tmp, 0o755)  # mkdtemp makes it private; outputs get ordinary permissions
         replace_dir(tmp, out)
     except BaseException:
@@ -104,3 +114,29 @@ def report(
         raise
     shots = sum(p.image is not None for p in pictures)
     typer.echo(f"wrote {REPORT_MD}, {len(names)} figures and {shots} viewer pictures from {len(documents)} cells -> {out}")
+
+
+def _csv_rows(path: Path, option: str) -> list[dict]:
+    import csv
+
+    if not path.is_file():
+        raise HerdflowError(f"{option}: {path} does not exist")
+    with path.open(encoding="utf-8", newline="") as stream:
+        return list(csv.DictReader(stream))
+
+
+def _training(model_dir: Path | None) -> tuple[dict | None, list[dict]]:
+    """The run's ``train.json`` and learning-curve rows (None and [] where missing)."""
+    import json
+
+    if model_dir is None:
+        return None, []
+    summary = model_dir / "train.json"
+    curve = model_dir / "learning_curve.csv"
+    training = None
+    if summary.is_file():
+        try:
+            training = json.loads(summary.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as exc:
+            raise HerdflowError(f"{summary}: not valid JSON ({exc.msg})") from exc
+    return training, (_csv_rows(curve, "--model-dir") if curve.is_file() else [])

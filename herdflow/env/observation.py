@@ -8,7 +8,9 @@ One frame shows, at the world's pixel scale (5 px/m, so 84 px = 16.8 m):
   brighter and sub-groups are separate connected components;
 - the group's **bounding circle** (flock radius plus the blob radius: it encloses the blob);
 - the **field line**: from the flock centre towards the lowest-potential point within
-  ``field_search_m``, doubled in length, the part inside the bounding circle cut;
+  ``field_search_m``, doubled in length, the part inside the bounding circle cut (the
+  paper's rule); with ``lines_from_circle`` the doubled line starts at the circle instead,
+  so it stays visible however wide the flock is;
 - the **velocity line**: the flock's mean velocity times ``velocity_horizon_s``, same rule;
 - the **goal** as one pixel, on the frame border in its direction when out of view (the
   **flock centre** likewise, drawn only when out of view);
@@ -81,6 +83,10 @@ class ObservationParams:
     :param velocity_horizon_s: the velocity line is the mean velocity times this, before
         the doubling, metres per (m/s)
     :param line_factor: the lines' length factor (paper: doubled)
+    :param lines_from_circle: draw each doubled line outward from the bounding circle
+        instead of cutting its inner part (the paper's rule hides both lines whenever the
+        flock radius exceeds their length: the 10 m field line and the few-metre velocity
+        line vanish for most of the authors' wider flocks)
     :param shepherd_px: side of the shepherd's square (paper: 3)
     :param values: pixel value of each kind
     """
@@ -93,6 +99,7 @@ class ObservationParams:
     field_search_m: float = 5.0
     velocity_horizon_s: float = 2.0
     line_factor: float = 2.0
+    lines_from_circle: bool = True
     shepherd_px: int = 3
     values: PixelValues = PixelValues()
 
@@ -233,10 +240,11 @@ def _to_border(row, col, size, center):
 
 
 @nb.njit(cache=True)
-def _line(geom, e, base, cx, cy, vx, vy, inner, factor, px_per_m, center, sx, sy):
-    """The line centre + t * v for t in [inner/|v|, factor] (the inner part cut)."""
+def _line(geom, e, base, cx, cy, vx, vy, inner, factor, from_circle, px_per_m, center, sx, sy):
+    """The line centre + t * v for t in [inner/|v|, factor] (the inner part cut), or with
+    ``from_circle`` from the circle (distance ``inner``) out to ``inner + factor * |v|``."""
     length = math.sqrt(vx * vx + vy * vy)
-    outer = factor * length
+    outer = factor * length + (inner if from_circle else 0.0)
     if outer <= inner or length <= 0.0:
         geom[e, base] = 0
         return
@@ -252,7 +260,7 @@ def _line(geom, e, base, cx, cy, vx, vy, inner, factor, px_per_m, center, sx, sy
 @nb.njit(cache=True)
 def _compose(frames, geom, slots, static, world_px, pad, center, shepherd, positions, alive, flock_center,
              flock_radius, mean_velocity, field_target, goal, px_per_m, offsets, step, max_count, background,
-             blob_radius, velocity_horizon, line_factor, counts):
+             blob_radius, velocity_horizon, line_factor, from_circle, counts):
     """For each slot: crop the static layer around the shepherd, add the blob, and work
     out the circle, the two lines, the goal and the centre pixel (into ``geom``).
 
@@ -315,9 +323,9 @@ def _compose(frames, geom, slots, static, world_px, pad, center, shepherd, posit
         geom[e, G_CIRCLE_ROW] = crow
         geom[e, G_CIRCLE_RADIUS] = int(round(inner * px_per_m))
         _line(geom, e, G_VEL_SHOWN, cx, cy, mean_velocity[e, 0] * velocity_horizon,
-              mean_velocity[e, 1] * velocity_horizon, inner, line_factor, px_per_m, center, sx, sy)
+              mean_velocity[e, 1] * velocity_horizon, inner, line_factor, from_circle, px_per_m, center, sx, sy)
         _line(geom, e, G_FIELD_SHOWN, cx, cy, field_target[e, 0] - cx, field_target[e, 1] - cy, inner,
-              line_factor, px_per_m, center, sx, sy)
+              line_factor, from_circle, px_per_m, center, sx, sy)
         gr, gc, _inside = _to_border(_frame_row(goal[e, 1], px_per_m, center, sy),
                                      _frame_col(goal[e, 0], px_per_m, center, sx), size, center)
         geom[e, G_GOAL_ROW] = gr
@@ -396,7 +404,7 @@ class ObservationRenderer:
                  inputs.shepherd, inputs.positions, inputs.alive, inputs.flock_center, inputs.flock_radius,
                  inputs.mean_velocity, inputs.field_target, inputs.goal, float(p.px_per_m), self._offsets,
                  p.blob_step, p.blob_max_count, v.background, float(p.blob_radius_m), float(p.velocity_horizon_s),
-                 float(p.line_factor), self._counts)
+                 float(p.line_factor), bool(p.lines_from_circle), self._counts)
         geometry = self._geometry.tolist()
         half = p.shepherd_px // 2
         lo, hi = center - half, center + half + 1

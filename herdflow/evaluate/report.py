@@ -490,13 +490,65 @@ WHAT_DIFFERS = [
 """The report's list of the ways this reproduction departs from the paper's setup."""
 
 
+def figure_learning_curve(curve: Sequence[dict]):
+    """Success and mean return on held-out seeds against agent steps and against wall time."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6), constrained_layout=True)
+    for column, (x_key, x_label) in enumerate((("timesteps", "agent steps"), ("wall_s", "wall time (s)"))):
+        x = [float(row[x_key]) for row in curve]
+        for row_index, (y_key, y_label) in enumerate((("success_rate", "success (held-out seeds)"),
+                                                     ("mean_reward", "mean return"))):
+            ax = axes[row_index][column]
+            ax.plot(x, [float(row[y_key]) for row in curve], marker="o", color=METHOD_COLOURS["dqn"])
+            ax.set_xlabel(x_label)
+            ax.set_ylabel(y_label)
+            ax.grid(alpha=0.3)
+    fig.suptitle("train: learning curve (step 0 = after pre-training on the demonstrations)")
+    return fig
+
+
+def _learner_section(training: dict | None, curve: Sequence[dict], ablation: Sequence[dict]) -> list[str]:
+    """How the model of the DRL+PF rows was trained, and the ablation at equal wall-clock budget."""
+    lines = ["## The learned shepherd (DRL+PF)", ""]
+    if training:
+        demos = training.get("demonstrations") or {}
+        stage = training.get("stage") or {}
+        lines += [f"The model of the DRL+PF rows: preset `{training.get('preset', 'default')}`, "
+                  f"{training.get('timesteps')} agent steps in {training.get('wall_s')} s "
+                  f"({training.get('agent_steps_per_s')} agent steps/s while learning, on {training.get('device')}), "
+                  f"{training.get('pretrain_steps', 0)} pre-training steps on "
+                  f"{demos.get('transitions', 0)} demonstration transitions "
+                  f"({demos.get('episodes', 0)} episodes of `{demos.get('source', 'none')}`), "
+                  f"rule labels on its own transitions: `{stage.get('expert', 'none')}`. "
+                  f"Last evaluation on held-out seeds of the training env: success "
+                  f"{training.get('final_eval_success_rate')}, mean return {training.get('final_eval_mean_reward')}.",
+                  ""]
+    else:
+        lines += ["(no training summary found)", ""]
+    if curve:
+        lines += ["![learning curve](learning_curve.png)", ""]
+    if ablation:
+        header = list(ablation[0])
+        lines += ["### Ablation at equal wall-clock budget", "",
+                  "Each row trained with the same `train.budget_s` on the same 2-core machine, then was "
+                  "evaluated on held-out perturbed three-layer maps with 7 sheep "
+                  "(`examples/ablation/run.sh`; the table is its `ablation.csv`).", ""]
+        lines += _table(header, ([str(row.get(k, "")) for k in header] for row in ablation)) + [""]
+    return lines
+
+
 def report_markdown(documents: Sequence[dict], figure_files: Sequence[str],
-                    pictures: Sequence[ViewerPicture] = ()) -> str:
+                    pictures: Sequence[ViewerPicture] = (), training: dict | None = None,
+                    curve: Sequence[dict] = (), ablation: Sequence[dict] = ()) -> str:
     """The report: our numbers and the paper's side by side, the parameters, how to re-run.
 
     :param documents: every cell document
     :param figure_files: the figure file names, in order (relative to the report)
     :param pictures: the viewer pictures (none: no such section)
+    :param training: the train stage's ``train.json`` (None: not shown)
+    :param curve: its learning-curve rows (``learning_curve.png`` is then linked)
+    :param ablation: rows of the learner's ablation table
     """
     documents = _in_order(documents)
     methods = methods_of(documents)
@@ -523,7 +575,7 @@ def report_markdown(documents: Sequence[dict], figure_files: Sequence[str],
         lines += ["### Lattice", ""] + _success_table(goal_docs, methods, PAPER_LATTICE) + [""]
     pachinko = _of(documents, "pachinko")
     if pachinko:
-        lines += ["### Pachinko", ""] + _success_table(pachinko, methods, paper_note="(no number in DESIGN §8)") + [""]
+        lines += ["### Pachinko", ""] + _success_table(pachinko, methods, paper_note="(the paper gives no number)") + [""]
     perturbed = _of(documents, "perturbed")
     lines += ["## Group 2 — perturbed three-layer maps (paper Fig. 6)", ""]
     for sheep in sorted({d["sheep"] for d in perturbed}):
@@ -533,9 +585,11 @@ def report_markdown(documents: Sequence[dict], figure_files: Sequence[str],
     for experiment, _stem in SWEEPS:
         docs = _of(documents, experiment)
         if docs:
-            note = PAPER_FEAR if experiment == "fear" else "(no number in DESIGN §8)"
+            note = PAPER_FEAR if experiment == "fear" else "(the paper gives no number)"
             lines += [f"### {experiment} ({docs[0]['sheep']} sheep)", ""]
             lines += _success_table(docs, methods, paper_note=note) + [""]
+    if training or curve or ablation:
+        lines += _learner_section(training, curve, ablation)
     lines += ["## Control quality (means over successful runs)", ""]
     lines += _quality_table(documents, methods) + [""]
     lines += ["## Figures", ""] + [f"![{name}]({name})" for name in figure_files] + [""]

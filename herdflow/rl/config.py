@@ -43,18 +43,18 @@ class LearnerParams:
     gamma: float = 0.99
     buffer_size: int = 25_000
     batch_size: int = 32
-    learning_starts: int = 1_000
-    train_freq: int = 4
-    gradient_steps: int = 1
+    learning_starts: int = 0
+    train_freq: int = 1
+    gradient_steps: int = 2
     target_update_interval: int = 1_000
     max_grad_norm: float = 10.0
     sigma0: float = 0.5
     per_alpha: float = 0.6
     per_beta: tuple[float, float] = (0.4, 1.0)
-    margin_loss_weight: float = 0.0
+    margin_loss_weight: float = 1.0
     margin: float = 0.8
     demo_bonus: float = 1.0
-    expert_loss: str = "margin"
+    expert_loss: str = "cross_entropy"
 
     def herd_dqn_kwargs(self, demonstrations: bool = False) -> dict[str, Any]:
         """Keyword arguments for :class:`herdflow.rl.dqn.HerdDQN` (policy ``NoisyCnnPolicy``).

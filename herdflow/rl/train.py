@@ -89,19 +89,19 @@ class TrainStageParams:
     :param torch_threads: torch's intra-op threads (None: torch's default)
     """
 
-    timesteps: int = 20_000
+    timesteps: int = 2_000_000
     seed: int = 0
-    n_envs: int = 4
-    checkpoint_every: int = 5_000
-    eval_every: int = 5_000
-    eval_episodes: int = 4
+    n_envs: int = 16
+    checkpoint_every: int = 20_000
+    eval_every: int = 20_000
+    eval_episodes: int = 8
     max_steps: int | None = None
-    budget_s: float | None = None
-    demos: str = "none"
-    expert: str = "none"
-    demo_episodes: int = 48
+    budget_s: float | None = 900.0
+    demos: str = "complex-rule"
+    expert: str = "complex-rule"
+    demo_episodes: int = 240
     demo_seed: int = 2_000_000
-    pretrain_steps: int = 0
+    pretrain_steps: int = 3_000
     pretrain_loss: str = "dqfd"
     torch_threads: int | None = None
 
@@ -311,6 +311,9 @@ def train(
     start = last_checkpoint(checkpoints) if resume else None
     if resume and start is None:
         raise HerdflowError(f"--resume: no checkpoint in {checkpoints}")
+    kwargs = learner.herd_dqn_kwargs(demonstrations=stage.demos not in ("none", "", None) or stage.expert != "none")
+    # A checkpoint that does not fit is refused before minutes go into demonstrations.
+    model = load_checkpoint(start, env, kwargs, device) if start is not None else None
     demos = demonstrations_for(stage, params, options, observation_shape, source)
     if stage.expert != "none":
         from herdflow.rl.demos import RuleLabels
@@ -327,9 +330,8 @@ def train(
         eval_env = recorder = RecordingVecEnv(eval_env, every=record.every)
     eval_env = VecMonitor(eval_env)
 
-    kwargs = learner.herd_dqn_kwargs(demonstrations=demos is not None or stage.expert != "none")
-    if start is not None:
-        model = load_checkpoint(start, env, kwargs, device)
+    if model is not None:
+        model.set_env(env)  # the wrapped env (labels, monitor)
     else:
         for stale in ("learning_curve.csv",):  # a fresh run starts a fresh curve
             (out / stale).unlink(missing_ok=True)
