@@ -220,8 +220,8 @@ train:                     # DESIGN section 6: the learner HerdDQN (herdflow.rl,
       eval_episodes: 4
       timesteps: 5000000   # ours: "millions of agent steps"; --resume continues it
       budget_s: null
-      checkpoint_every: 50000
-      eval_every: 50000
+      checkpoint_every: 10000
+      eval_every: 10000     # ours: a point of the learning curve every 10 000 agent steps
       env.action.stop: false
       env.observation.lines_from_circle: false  # paper: the lines' inner part is cut
       env.reward.radius_penalty_m: 6.0      # paper: 30 px
@@ -267,7 +267,7 @@ eval:                      # DESIGN section 8: the paper's experiments (stages `
     sheep: [7, 8]          # paper
     ranges: {alignment: [13.0, 17.0]}  # paper: alignment 13-17
     map_seed: 2024         # ours: = scenarios.seed, so maps 0-3 are the scenarios stage's p000-p003 files
-    episodes: 20           # ours
+    episodes: 50           # ours: 50 held-out maps per variant, the learned shepherd's yardstick (95 % interval within about +-0.14)
     max_steps: 11000       # paper
     paper: {episodes: 200, max_steps: 11000}  # paper: 200 tests per variant, 11000 steps
   fear:                    # group 3 (paper Fig. 7): fixed six-fence three-layer map

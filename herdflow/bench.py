@@ -103,12 +103,20 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
     return run(seconds)
 
 
+def bench_learned(seconds: float = 1.0) -> list[dict]:
+    """Decisions per second of the learned shepherd in batched rollouts (E = 20 and 200)."""
+    from herdflow.rl.bench import bench_learned_shepherd as run
+
+    return run(seconds)
+
+
 BENCHES: dict[str, Callable[[float], list[dict]]] = {
     "sim": bench_sim,
     "field": bench_field,
     "rollout": bench_rollout,
     "env": bench_env,
     "train": bench_train,
+    "learned": bench_learned,
 }
 
 

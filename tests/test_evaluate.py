@@ -357,7 +357,11 @@ def _minute_params(params: dict) -> dict:
     if "train" in params:
         params["train"].update({"timesteps": 64, "learning_starts": 16, "buffer_size": 256, "batch_size": 8,
                                 "target_update_interval": 32, "n_envs": 2, "checkpoint_every": 64,
-                                "eval_every": 64, "eval_episodes": 1})
+                                "eval_every": 64, "eval_episodes": 1, "budget_s": None, "gradient_steps": 1,
+                                # Rule labels on the learner's transitions; rule demonstrations
+                                # need won episodes, which 200-step maps do not give (their
+                                # collection has its own test).
+                                "demos": "none", "expert": "complex-rule", "pretrain_steps": 0})
     e = params["eval"]
     e["experiments"] = ["lattice", "perturbed"]  # groups 1 and 2 (group 3's cells: the suite tests)
     e["methods"] = [m for m in e["methods"] if m in ("complex-rule", "field-flow")]

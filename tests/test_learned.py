@@ -192,3 +192,14 @@ def test_rollout_dqn_record_logs_the_learners_observation(tmp_path, scenario_fil
     entities = {chunk.entity_path for chunk in RrdReader(out).stream()}
     for episode in ("000", "001"):
         assert f"/episode/{episode}/agent/observation" in entities, sorted(entities)
+
+
+def test_bench_learned_reports_decisions_per_second(monkeypatch):
+    from herdflow.bench import BENCHES
+    from herdflow.rl import bench
+
+    monkeypatch.setattr(bench, "LEARNED_BATCHES", (2, 3))
+    monkeypatch.setattr(bench, "LEARNED_STEPS", 10)
+    rows = BENCHES["learned"](0.1)
+    assert [r["episodes"] for r in rows] == [2, 3]
+    assert all(r["decisions_per_s"] > 0 and r["decisions_per_cpu_s"] > 0 and r["steps"] == 10 for r in rows)

@@ -421,7 +421,8 @@ def test_train_writes_the_run_directory_and_resumes(tmp_path):
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
     params["train"].update(timesteps=32, n_envs=2, learning_starts=8, buffer_size=200, batch_size=8,
-                           checkpoint_every=16, eval_every=16, eval_episodes=2, max_steps=50)
+                           checkpoint_every=16, eval_every=16, eval_episodes=2, max_steps=50, budget_s=None,
+                           demos="none", pretrain_steps=0)
     model = train(params, tmp_path, device="cpu", progress=False)
     assert model.num_timesteps == 32
     for name in ("model.zip", "train.json", "learning_curve.csv", "monitor.csv", "checkpoints/herd_dqn_32_steps.zip"):

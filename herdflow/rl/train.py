@@ -251,12 +251,16 @@ class RecordEvaluationCallback(BaseCallback):
         self.record_params = params
 
     def _on_step(self) -> bool:
-        path = self.folder / f"eval-{self.num_timesteps:09d}.rrd"
+        self.write(self.num_timesteps)
+        return True
+
+    def write(self, timesteps: int) -> None:
+        """Write the recorder's latest episodes as ``eval-<timesteps>.rrd``."""
+        path = self.folder / f"eval-{timesteps:09d}.rrd"
         try:
             self.recorder.write(path, self.record_params)
         except OSError as exc:  # disk full, permissions: one line from the CLI, not a traceback
             raise HerdflowError(f"{path}: cannot write the evaluation's recording: {exc.strerror or exc}") from exc
-        return True
 
 
 def train(
@@ -361,6 +365,8 @@ def train(
                 model.pretrain(chunk)
             pretrained += chunk
         curve.evaluate_now(model, eval_env, stage.eval_episodes)
+        if recorder is not None:  # the pre-trained policy's episodes, as every evaluation's
+            RecordEvaluationCallback(recorder, out / "eval" / "recordings", record).write(model.num_timesteps)
 
     # SB3 counts callback calls in vector steps: n_envs agent steps each.
     per_call = stage.n_envs
