@@ -10,7 +10,7 @@ import typer
 
 def bench(
     json_out: Path = typer.Option(None, "--json", help="Also write the figures to this JSON file."),
-    only: list[str] = typer.Option(None, "--only", help="Run only these lists (sim, field, env, train)."),
+    only: list[str] = typer.Option(None, "--only", help="Run only these lists (sim, field, rollout, env, train, learned)."),
     seconds: float = typer.Option(1.0, help="Approximate measuring time per row, seconds."),
 ) -> None:
     """Measure throughput and print it as tables (and JSON with --json)."""
