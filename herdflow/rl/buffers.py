@@ -231,6 +231,11 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         probabilities = self.tree.leaves(leaves) / total
         weights = (self.n_transitions() * probabilities) ** (-self.beta)
         weights /= weights.max()
+        return self._samples_at(leaves, weights, env)
+
+    def _samples_at(self, leaves: np.ndarray, weights: np.ndarray,
+                    env: VecNormalize | None = None) -> PrioritizedReplayBufferSamples:
+        """The transitions at tree ``leaves``, with their importance ``weights``."""
         return self._get_samples(leaves // self.n_envs, env=env, env_indices=leaves % self.n_envs,
                                  weights=weights, leaves=leaves)
 
@@ -346,30 +351,22 @@ class DemoPrioritizedReplayBuffer(PrioritizedReplayBuffer):
     def n_transitions(self) -> int:
         return super().n_transitions() + self.n_demos
 
-    def sample(self, batch_size: int, env: VecNormalize | None = None) -> PrioritizedReplayBufferSamples:
-        total = self.tree.total
-        assert total > 0.0, "DemoPrioritizedReplayBuffer.sample on an empty buffer"
-        targets = (np.arange(batch_size) + np.random.random(batch_size)) * (total / batch_size)
-        leaves = self.tree.find(targets)
-        weights = (self.n_transitions() * self.tree.leaves(leaves) / total) ** (-self.beta)
-        weights /= weights.max()
+    def _samples_at(self, leaves: np.ndarray, weights: np.ndarray,
+                    env: VecNormalize | None = None) -> PrioritizedReplayBufferSamples:
         demo = leaves >= self.agent_leaves
         parts = []
         if (~demo).any():
-            agent = leaves[~demo]
-            parts.append(self._get_samples(agent // self.n_envs, env=env, env_indices=agent % self.n_envs,
-                                           weights=weights[~demo], leaves=agent))
+            parts.append(super()._samples_at(leaves[~demo], weights[~demo], env))
         if demo.any():
             parts.append(self._demo_samples(leaves[demo], weights[demo], env))
         if len(parts) == 1:
-            samples = parts[0]
-        else:  # keep the tree's order (stratified by priority) within each part; order is irrelevant
-            samples = PrioritizedReplayBufferSamples(
-                *(th.cat([getattr(p, f) for p in parts]) for f in ("observations", "actions", "next_observations",
-                                                                  "dones", "rewards")),
-                None, th.cat([p.weights for p in parts]), np.concatenate([p.indices for p in parts]),
-                th.cat([p.is_demo for p in parts]), th.cat([p.expert_actions for p in parts]))
-        return samples
+            return parts[0]
+        # Agent part first, then demonstrations: the order within a batch does not matter.
+        return PrioritizedReplayBufferSamples(
+            *(th.cat([getattr(p, f) for p in parts]) for f in ("observations", "actions", "next_observations",
+                                                              "dones", "rewards")),
+            None, th.cat([p.weights for p in parts]), np.concatenate([p.indices for p in parts]),
+            th.cat([p.is_demo for p in parts]), th.cat([p.expert_actions for p in parts]))
 
     def _get_samples(self, *args: Any, **kwargs: Any) -> PrioritizedReplayBufferSamples:  # type: ignore[override]
         samples = super()._get_samples(*args, **kwargs)
@@ -396,10 +393,7 @@ class DemoPrioritizedReplayBuffer(PrioritizedReplayBuffer):
         """As :meth:`PrioritizedReplayBuffer.update_priorities`, plus ``demo_bonus`` on demonstrations."""
         indices = np.asarray(indices)
         bonus = np.where(indices >= self.agent_leaves, self.demo_bonus, 0.0)
-        priorities = (np.abs(np.asarray(td_errors, dtype=np.float64).reshape(-1)) + self.priority_eps + bonus) \
-            ** self.alpha
-        self.tree.update(indices, priorities)
-        self.max_priority = max(self.max_priority, float(priorities.max()))
+        super().update_priorities(indices, np.abs(np.asarray(td_errors, dtype=np.float64).reshape(-1)) + bonus)
 
     def reset(self) -> None:
         super().reset()

@@ -163,20 +163,16 @@ def collect(env, rule, episodes: int, *, successful_only: bool = True, max_attem
     :param max_attempts: give up after this many finished episodes (default 4 × ``episodes``)
     :raises HerdflowError: when the rule wins too few episodes
     """
-    settings = env.params
     max_attempts = 4 * episodes if max_attempts is None else max_attempts
-    observations = env.reset()
-    rule.reset(env.state)
+    labelled = RuleLabels(env, rule)  # the rule plans on every state; its label is the action taken
+    observations = labelled.reset()
     E = env.num_envs
     running: list[dict[str, list]] = [_new_episode(observations[e]) for e in range(E)]
     kept: list[tuple[dict[str, list], bool]] = []
     finished = 0
     while len(kept) < episodes:
-        state = env.state
-        rule.act(state)
-        actions = rule_actions(rule.last_plan.target, state.shepherd_position, state.shepherd_velocity,
-                               settings.action, settings.sim, settings.frame_skip)
-        observations, rewards, dones, infos = env.step(actions)
+        actions = labelled.labels.copy()
+        observations, rewards, dones, infos = labelled.step(actions)
         for e in range(E):
             episode = running[e]
             episode["actions"].append(int(actions[e]))
@@ -192,12 +188,9 @@ def collect(env, rule, episodes: int, *, successful_only: bool = True, max_attem
                 running[e] = _new_episode(observations[e])
             else:
                 episode["frames"].append(observations[e][-1].copy())
-        if dones.any():
-            if finished >= max_attempts and len(kept) < episodes:
-                raise HerdflowError(f"demonstrations: {rule.name} won only {len(kept)} of {finished} episodes "
-                                    f"(wanted {episodes})")
-            _forget_finished_maps(rule, env.state)
-            rule.reset(env.state)
+        if finished >= max_attempts and len(kept) < episodes:
+            raise HerdflowError(f"demonstrations: {rule.name} won only {len(kept)} of {finished} episodes "
+                                f"(wanted {episodes})")
     return _pack([episode for episode, _ in kept[:episodes]], [s for _, s in kept[:episodes]])
 
 

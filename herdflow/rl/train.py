@@ -105,6 +105,22 @@ class TrainStageParams:
     pretrain_loss: str = "dqfd"
     torch_threads: int | None = None
 
+    @property
+    def uses_demos(self) -> bool:
+        """Whether the run has demonstrations (``demos`` is not ``none``)."""
+        return self.demos not in ("none", "", None)
+
+    @property
+    def uses_expert(self) -> bool:
+        """Whether a rule labels the learner's transitions (``expert`` is not ``none``)."""
+        return self.expert != "none"
+
+
+def _rule(method: str, params: dict, source: str):
+    from herdflow.shepherds import ShepherdsParams, make_shepherd
+
+    return make_shepherd(method, ShepherdsParams.from_dict(params.get("shepherds"), source))
+
 
 def stage_params_from(params: dict, source: str = "params.yaml") -> TrainStageParams:
     """The stage part of section ``train``."""
@@ -130,7 +146,7 @@ def check_demos_source(stage: TrainStageParams, source: str = "params.yaml") -> 
     """
     from herdflow.shepherds import RULE_METHODS
 
-    if stage.demos in ("none", "", None) or stage.demos in RULE_METHODS:
+    if not stage.uses_demos or stage.demos in RULE_METHODS:
         return
     path = Path(stage.demos)
     if path.suffix != ".npz" or not path.is_file():
@@ -140,23 +156,22 @@ def check_demos_source(stage: TrainStageParams, source: str = "params.yaml") -> 
 
 def demonstrations_for(stage: TrainStageParams, params: dict, options: dict[str, Any], observation_shape,
                        source: str = "params.yaml"):
-    """The run's demonstrations (None for ``demos: none``): played now by a rule, or read from a file.
+    """The run's demonstrations (None for ``demos: none``): played now by a rule, or read from a file
+    (:func:`check_demos_source` has vetted the name).
 
-    :raises HerdflowError: for a file that does not exist or does not fit the learner
+    :raises HerdflowError: for a file that does not fit the learner
     """
     from herdflow.rl import demos as demo_io
-    from herdflow.shepherds import RULE_METHODS, ShepherdsParams, make_shepherd
+    from herdflow.shepherds import RULE_METHODS
 
-    if stage.demos in ("none", "", None):
+    if not stage.uses_demos:
         return None
     if stage.demos in RULE_METHODS:
         from herdflow.env.vec_env import HerdVecEnv
 
         env = HerdVecEnv(DEMO_ENVS, **options)
         env.seed(stage.demo_seed)
-        rule = make_shepherd(stage.demos, ShepherdsParams.from_dict(params.get("shepherds"), source))
-        return demo_io.collect(env, rule, stage.demo_episodes)
-    check_demos_source(stage, source)
+        return demo_io.collect(env, _rule(stage.demos, params, source), stage.demo_episodes)
     return demo_io.load(Path(stage.demos), observation_shape).take_episodes(stage.demo_episodes)
 
 
@@ -315,15 +330,14 @@ def train(
     start = last_checkpoint(checkpoints) if resume else None
     if resume and start is None:
         raise HerdflowError(f"--resume: no checkpoint in {checkpoints}")
-    kwargs = learner.herd_dqn_kwargs(demonstrations=stage.demos not in ("none", "", None) or stage.expert != "none")
+    kwargs = learner.herd_dqn_kwargs(demonstrations=stage.uses_demos or stage.uses_expert)
     # A checkpoint that does not fit is refused before minutes go into demonstrations.
     model = load_checkpoint(start, env, kwargs, device) if start is not None else None
     demos = demonstrations_for(stage, params, options, observation_shape, source)
-    if stage.expert != "none":
+    if stage.uses_expert:
         from herdflow.rl.demos import RuleLabels
-        from herdflow.shepherds import ShepherdsParams, make_shepherd
 
-        env = RuleLabels(env, make_shepherd(stage.expert, ShepherdsParams.from_dict(params.get("shepherds"), source)))
+        env = RuleLabels(env, _rule(stage.expert, params, source))
     env = VecMonitor(env, str(out / "monitor.csv"), info_keywords=("is_success",))
     eval_env = HerdVecEnv(stage.eval_episodes, **options)
     eval_env.seed(stage.seed + HELD_OUT_SEED_OFFSET)
