@@ -249,3 +249,31 @@ def test_params_section_rejects_unknown_keys():
 
     with pytest.raises(ParamsError, match="shepherds.complex_rule.bogus"):
         ShepherdsParams.from_dict({"complex_rule": {"bogus": 1.0}})
+
+
+@pytest.mark.parametrize("name", ["pachinko-goal1", "lattice-goal3"])
+def test_lazily_filled_lookup_grid_equals_the_whole_grid(name):
+    from herdflow.scenario.layouts import lattice, pachinko
+    from herdflow.scenario.grid import cell_centres
+    from herdflow.shepherds.visibility import clearance_matrix
+
+    family, goal = name.rsplit("-goal", 1)
+    scenario = (pachinko if family == "pachinko" else lattice)(int(goal))
+    roadmap = Roadmap.build(scenario, seed=3)
+    # Ask a batch about scattered points first, so the grid is partly filled lazily...
+    batch = RoadmapBatch([roadmap], np.zeros(64, dtype=np.int64))
+    points = np.random.default_rng(0).random((64, 2)) * np.asarray(scenario.world)
+    batch.goal_milestone(points, 5.0)
+    assert 0 < (roadmap.lookup_state > 0).sum() < roadmap.lookup_state.size
+    # ...then the whole grid, against the eager definition.
+    segs = roadmap.obstacle_segments
+    centres = cell_centres(scenario.world, roadmap.cell).reshape(-1, 2)
+    clearance = clearance_matrix(centres, roadmap.nodes, segs, len(segs), roadmap.lookup_margin)
+    strict, plain = clearance >= roadmap.lookup_margin, clearance > 0.0
+    expected = np.where(strict.any(axis=1, keepdims=True), strict, plain)
+    blind = ~expected.any(axis=1)
+    seeing = np.flatnonzero(~blind)
+    gap = np.linalg.norm(centres[blind][:, None, :] - centres[seeing][None, :, :], axis=-1)
+    expected[blind] = expected[seeing[np.argmin(gap, axis=1)]]
+    assert blind.any(), "the map should have cells inside obstacles"
+    assert np.array_equal(roadmap.sees, expected)

@@ -6,12 +6,15 @@ each node is joined to its ``k`` nearest *visible* neighbours (straight edges th
 ``edge_clearance`` from every obstacle), and clusters the goal cannot reach are joined to
 its component by their shortest visible link; all-pairs shortest paths (Floyd–Warshall) give
 every node's distance and next hop to every other node. A lookup grid stores, for each
-cell, which nodes its centre sees, so that the per-step queries of a whole batch
-(:class:`RoadmapBatch`) are array gathers with no geometry and no Python loop.
+cell, which nodes its centre sees; it is filled lazily, a cell the first time a query
+lands in it (an episode visits a small part of its map, and with a roadmap per episode
+the whole grid would cost more than the episode). The per-step queries of a whole batch
+(:class:`RoadmapBatch`) are compiled kernels (:mod:`herdflow.shepherds.planning`).
 """
 
 from __future__ import annotations
 
+import functools
 import zlib
 from typing import Sequence
 
@@ -23,12 +26,24 @@ from herdflow.geometry import distance_to_segments, points_in_polygons, polygon_
 from herdflow.scenario.grid import cell_centres, grid_shape
 from herdflow.scenario.schema import Scenario, dump_scenario
 from herdflow.shepherds.params import RoadmapParams
-from herdflow.shepherds.visibility import clearance_matrix, visibility_matrix
+from herdflow.shepherds.planning import edge_boxes, entry_nodes, goal_milestones, lookup_visible, waypoints
+from herdflow.shepherds.visibility import visibility_matrix
 
 
 def _all_segments(scenario: Scenario) -> np.ndarray:
     polygons = scenario.polygons
     return np.concatenate([polygon_edges(p) for p in polygons]) if polygons else np.zeros((0, 4))
+
+
+# Maps whose content hash, edges and medial ridge are kept (a roadmap per episode asks for
+# them once per episode; they depend on the map alone).
+MAP_CACHE_SIZE = 64
+
+
+@functools.lru_cache(maxsize=MAP_CACHE_SIZE)
+def _map_content(scenario: Scenario) -> tuple[int, np.ndarray]:
+    """The map's content hash (it seeds the roadmap) and its obstacle edges."""
+    return zlib.crc32(dump_scenario(scenario).encode("utf-8")), np.ascontiguousarray(_all_segments(scenario))
 
 
 def _wall_segments(world: tuple[float, float]) -> np.ndarray:
@@ -58,19 +73,41 @@ class Roadmap:
     :param distance: (M, M) shortest-path length between nodes (inf if disconnected)
     :param next_hop: (M, M) the node after ``i`` on the shortest path from i to j
     :param cell: lookup grid cell size, m
-    :param sees: (rows*cols, M) which nodes each lookup cell's centre sees
+    :param obstacle_segments: (S, 4) the map's obstacle edges (the lookup grid is
+        computed from them)
     """
 
     def __init__(self, scenario: Scenario, nodes: np.ndarray, edges: np.ndarray, distance: np.ndarray,
-                 next_hop: np.ndarray, cell: float, sees: np.ndarray) -> None:
+                 next_hop: np.ndarray, cell: float, obstacle_segments: np.ndarray) -> None:
         self.scenario = scenario
         self.nodes = nodes
         self.edges = edges
         self.distance = distance
         self.next_hop = next_hop
         self.cell = cell
-        self.sees = sees
+        self.obstacle_segments = np.ascontiguousarray(obstacle_segments, dtype=np.float64).reshape(-1, 4)
         self.shape = grid_shape(scenario.world, cell)
+        # A centre that sees a node with half a cell diagonal of clearance guarantees every
+        # point of the cell sees it; cells too near obstacles fall back to plain visibility.
+        self.lookup_margin = cell * np.sqrt(0.5)
+        n_cells = self.shape[0] * self.shape[1]
+        # The lazily filled lookup grid: rows (cells, width >= M) and their CELL_* states.
+        # A RoadmapBatch re-binds both to its own arrays, so what one batch computes the
+        # next one reuses.
+        self.lookup_rows = np.zeros((n_cells, len(nodes)), dtype=np.bool_)
+        self.lookup_state = np.zeros(n_cells, dtype=np.int8)
+
+    @property
+    def sees(self) -> np.ndarray:
+        """(rows*cols, M) which nodes each lookup cell's centre sees (the whole grid,
+        computed now where it is not yet)."""
+        rows, cols = self.shape
+        boxes = edge_boxes(self.obstacle_segments, len(self.obstacle_segments))
+        n_boxes = len(boxes) if len(self.obstacle_segments) else 0
+        for c in range(rows * cols):
+            lookup_visible(self.lookup_rows, self.lookup_state, c, cols, self.cell, self.nodes, len(self.nodes),
+                           self.obstacle_segments, boxes, n_boxes, self.lookup_margin)
+        return self.lookup_rows[:, : len(self.nodes)]
 
     @property
     def goal_index(self) -> int:
@@ -85,9 +122,8 @@ class Roadmap:
         :raises HerdflowError: when no attempt connects the start to the goal
         """
         params = params or RoadmapParams()
-        content = zlib.crc32(dump_scenario(scenario).encode("utf-8"))
+        content, obstacle_segments = _map_content(scenario)
         rng = np.random.default_rng(np.random.SeedSequence([int(params.seed), int(seed), content]))
-        obstacle_segments = _all_segments(scenario)
         n_nodes = params.nodes
         for _attempt in range(max(1, params.max_attempts)):
             nodes = _sample_nodes(scenario, n_nodes, params, rng, obstacle_segments)
@@ -113,23 +149,7 @@ class Roadmap:
         edges = edges[keep[edges[:, 0]] & keep[edges[:, 1]]]
         edges = old_to_new[edges]
         distance, next_hop = _shortest_paths(nodes, edges)
-        centres = cell_centres(scenario.world, params.lookup_cell).reshape(-1, 2)
-        segs = np.ascontiguousarray(obstacle_segments)
-        # A centre that sees a node with half a cell diagonal of clearance guarantees every
-        # point of the cell sees it; cells too near obstacles fall back to plain visibility.
-        margin = params.lookup_cell * np.sqrt(0.5)
-        clearance = clearance_matrix(centres, nodes, segs, len(segs), margin)
-        strict = clearance >= margin
-        plain = clearance > 0.0
-        sees = np.where(strict.any(axis=1, keepdims=True), strict, plain)
-        # A cell whose centre sees nothing (it lies in an obstacle: a sheep or shepherd in
-        # it is just outside a fence) borrows the view of the nearest cell that sees a node.
-        blind = ~sees.any(axis=1)
-        if blind.any() and (~blind).any():
-            seeing = np.flatnonzero(~blind)
-            gap = np.linalg.norm(centres[blind][:, None, :] - centres[seeing][None, :, :], axis=-1)
-            sees[blind] = sees[seeing[np.argmin(gap, axis=1)]]
-        return cls(scenario, nodes, edges, distance, next_hop, params.lookup_cell, sees)
+        return cls(scenario, nodes, edges, distance, next_hop, params.lookup_cell, obstacle_segments)
 
     def cell_index(self, points: np.ndarray) -> np.ndarray:
         """Flat lookup-cell index of each point (…, 2), clipped to the grid."""
@@ -163,6 +183,21 @@ def _sample_free(scenario: Scenario, n: int, rng: np.random.Generator, clearance
     return chosen[:n]
 
 
+@functools.lru_cache(maxsize=MAP_CACHE_SIZE)
+def _medial_ridge(scenario: Scenario, medial_cell: float, node_clearance: float) -> np.ndarray:
+    """Medial axis: the ridge cells of the map's clearance map (a local maximum along x or
+    along y) with at least ``node_clearance``, as points (K, 2)."""
+    _content, obstacle_segments = _map_content(scenario)
+    centres = cell_centres(scenario.world, medial_cell)
+    clearance = _clearance(centres.reshape(-1, 2), scenario, obstacle_segments).reshape(centres.shape[:2])
+    padded = np.pad(clearance, 1, constant_values=-np.inf)
+    core = padded[1:-1, 1:-1]
+    ridge_x = (core >= padded[1:-1, :-2]) & (core >= padded[1:-1, 2:])
+    ridge_y = (core >= padded[:-2, 1:-1]) & (core >= padded[2:, 1:-1])
+    ridge = (ridge_x | ridge_y) & (core >= node_clearance)
+    return centres[ridge]
+
+
 def _sample_nodes(scenario: Scenario, n_nodes: int, params: RoadmapParams, rng: np.random.Generator,
                   obstacle_segments: np.ndarray) -> np.ndarray:
     """Node positions: uniform, medial-axis and obstacle-based thirds."""
@@ -174,15 +209,7 @@ def _sample_nodes(scenario: Scenario, n_nodes: int, params: RoadmapParams, rng: 
     def uniform(k: int) -> np.ndarray:
         return rng.random((k, 2)) * np.array([width, height])
 
-    # Medial axis: ridge cells of the clearance map (a local maximum along x or along y).
-    centres = cell_centres(scenario.world, params.medial_cell)
-    clearance = _clearance(centres.reshape(-1, 2), scenario, obstacle_segments).reshape(centres.shape[:2])
-    padded = np.pad(clearance, 1, constant_values=-np.inf)
-    core = padded[1:-1, 1:-1]
-    ridge_x = (core >= padded[1:-1, :-2]) & (core >= padded[1:-1, 2:])
-    ridge_y = (core >= padded[:-2, 1:-1]) & (core >= padded[2:, 1:-1])
-    ridge = (ridge_x | ridge_y) & (core >= params.node_clearance)
-    ridge_points = centres[ridge]
+    ridge_points = _medial_ridge(scenario, params.medial_cell, params.node_clearance)
 
     def medial(k: int) -> np.ndarray:
         if len(ridge_points) == 0:
@@ -265,16 +292,28 @@ def _shortest_paths(nodes: np.ndarray, edges: np.ndarray) -> tuple[np.ndarray, n
         lengths = np.linalg.norm(nodes[edges[:, 0]] - nodes[edges[:, 1]], axis=1)
         distance[edges[:, 0], edges[:, 1]] = lengths
         distance[edges[:, 1], edges[:, 0]] = lengths
-    for k in range(M):
-        through = distance[:, k : k + 1] + distance[k : k + 1, :]
-        better = through < distance
-        distance = np.where(better, through, distance)
-        next_hop = np.where(better, next_hop[:, k : k + 1], next_hop)
+    _floyd_warshall(distance, next_hop)
     return distance, next_hop
 
 
+@nb.njit(cache=True)
+def _floyd_warshall(distance, next_hop):
+    """In place: shortest distances and next hops through every intermediate node."""
+    M = distance.shape[0]
+    for k in range(M):
+        for i in range(M):
+            through_k = distance[i, k]
+            if not np.isfinite(through_k):
+                continue
+            for j in range(M):
+                through = through_k + distance[k, j]
+                if through < distance[i, j]:
+                    distance[i, j] = through
+                    next_hop[i, j] = next_hop[i, k]
+
+
 class RoadmapBatch:
-    """The roadmaps of a batch: per-episode queries as array gathers.
+    """The roadmaps of a batch, as the flat arrays the planning kernels read.
 
     :param roadmaps: the distinct roadmaps of the batch
     :param map_of: (E,) which roadmap each episode uses
@@ -285,11 +324,16 @@ class RoadmapBatch:
         self.map_of = np.asarray(map_of, dtype=np.int64)
         U = len(self.roadmaps)
         M = max(len(r.nodes) for r in self.roadmaps)
-        cells = max(r.sees.shape[0] for r in self.roadmaps)
+        S = max(1, max(len(r.obstacle_segments) for r in self.roadmaps))
         self.nodes = np.zeros((U, M, 2))
+        self.n_nodes = np.array([len(r.nodes) for r in self.roadmaps], dtype=np.int64)
         self.distance = np.full((U, M, M), np.inf)
         self.next_hop = np.zeros((U, M, M), dtype=np.int64)
-        self.sees = np.zeros((U, cells, M), dtype=bool)
+        self.segments = np.zeros((U, S, 4))
+        boxes = [edge_boxes(r.obstacle_segments, len(r.obstacle_segments)) for r in self.roadmaps]
+        self.boxes = np.zeros((U, max(len(b) for b in boxes), 6))
+        self.box_count = np.array([len(b) if len(r.obstacle_segments) else 0 for b, r in zip(boxes, self.roadmaps)],
+                                  dtype=np.int64)
         goal_of_map = np.zeros(U, dtype=np.int64)
         for u, r in enumerate(self.roadmaps):
             m = len(r.nodes)
@@ -298,7 +342,8 @@ class RoadmapBatch:
             self.distance[u, :m, :m] = r.distance
             self.next_hop[u, :m, :m] = r.next_hop
             self.next_hop[u, m:, :] = np.arange(M)
-            self.sees[u, : r.sees.shape[0], :m] = r.sees
+            self.segments[u, : len(r.obstacle_segments)] = r.obstacle_segments
+            self.boxes[u, : len(boxes[u])] = boxes[u]
             goal_of_map[u] = r.goal_index
         self.goal_nodes = goal_of_map[self.map_of]
         # Node chains to the goal: chains[u, n] lists the nodes from n to the goal, then
@@ -311,11 +356,24 @@ class RoadmapBatch:
             for hop in range(M):
                 self.chains[u, :, hop] = np.where(reachable, current, -1)
                 current = self.next_hop[u, current, goal]
-        self.chain_positions = self.nodes[np.arange(U)[:, None, None], np.maximum(self.chains, 0)]
         shapes = np.array([r.shape for r in self.roadmaps], dtype=np.int64)
-        self._rows = shapes[self.map_of, 0]
-        self._cols = shapes[self.map_of, 1]
-        self._cell = np.array([r.cell for r in self.roadmaps])[self.map_of]
+        self.rows = np.ascontiguousarray(shapes[:, 0])
+        self.cols = np.ascontiguousarray(shapes[:, 1])
+        self.cell = np.array([r.cell for r in self.roadmaps], dtype=np.float64)
+        self.lookup_margin = np.array([r.lookup_margin for r in self.roadmaps], dtype=np.float64)
+        # The lookup grids, one block of rows per roadmap. Each roadmap's grid is re-bound to
+        # its block, so the cells this batch fills stay filled for the next batch.
+        cells = self.rows * self.cols
+        self.cell_offset = np.concatenate([[0], np.cumsum(cells)]).astype(np.int64)
+        self.lookup_rows = np.zeros((int(self.cell_offset[-1]), M), dtype=np.bool_)
+        self.lookup_state = np.zeros(int(self.cell_offset[-1]), dtype=np.int8)
+        for u, r in enumerate(self.roadmaps):
+            first, last = self.cell_offset[u], self.cell_offset[u + 1]
+            m = len(r.nodes)
+            self.lookup_rows[first:last, :m] = r.lookup_rows[:, :m]
+            self.lookup_state[first:last] = r.lookup_state
+            r.lookup_rows = self.lookup_rows[first:last]
+            r.lookup_state = self.lookup_state[first:last]
 
     @classmethod
     def for_scenarios(cls, scenarios: Sequence[Scenario], params: RoadmapParams | None = None,
@@ -339,11 +397,11 @@ class RoadmapBatch:
             map_of[e] = index[key]
         return cls(distinct, map_of)
 
-    def _visible(self, points: np.ndarray) -> np.ndarray:
-        """(E, M) which nodes each episode's point sees (looked up by its grid cell)."""
-        col = np.clip((points[:, 0] / self._cell).astype(np.int64), 0, self._cols - 1)
-        row = np.clip((points[:, 1] / self._cell).astype(np.int64), 0, self._rows - 1)
-        return self.sees[self.map_of, row * self._cols + col]
+    def kernel_arrays(self) -> tuple:
+        """What :func:`herdflow.shepherds.planning.plan_batch` reads of the roadmaps, in its order."""
+        return (self.map_of, self.goal_nodes, self.nodes, self.n_nodes, self.distance, self.chains,
+                self.lookup_rows, self.lookup_state, self.cell_offset, self.rows, self.cols, self.cell,
+                self.segments, self.boxes, self.box_count, self.lookup_margin)
 
     def entry_nodes(self, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """(E,) the visible node minimising straight distance + roadmap distance to ``targets``.
@@ -351,16 +409,8 @@ class RoadmapBatch:
         :param points: (E, 2) query points
         :param targets: (E,) target node index per episode
         """
-        E = len(points)
-        visible = self._visible(points)
-        nodes = self.nodes[self.map_of]
-        straight = np.linalg.norm(nodes - points[:, None, :], axis=-1)
-        onward = self.distance[self.map_of[:, None], np.arange(nodes.shape[1])[None, :], targets[:, None]]
-        cost = np.where(visible, straight + onward, np.inf)
-        # Where nothing is visible (inside an obstacle, say) take the nearest node.
-        fallback = np.where(np.isfinite(onward), straight, np.inf)
-        cost = np.where(np.isfinite(cost).any(axis=1, keepdims=True), cost, fallback)
-        return np.argmin(cost, axis=1).reshape(E)
+        return entry_nodes(np.ascontiguousarray(points, dtype=np.float64), np.asarray(targets, dtype=np.int64),
+                           *self.kernel_arrays())
 
     def goal_milestone(self, points: np.ndarray, min_distance: float) -> np.ndarray:
         """(E, 2) the first node of the goal path farther than ``min_distance`` from the point.
@@ -368,15 +418,8 @@ class RoadmapBatch:
         The path is the point's entry node then the shortest roadmap path to the goal;
         where every node of it is nearer, the goal centre itself.
         """
-        E = len(points)
-        entry = self.entry_nodes(points, self.goal_nodes)
-        chain = self.chains[self.map_of, entry]                     # (E, L)
-        positions = self.chain_positions[self.map_of, entry]        # (E, L, 2)
-        far = (np.linalg.norm(positions - points[:, None, :], axis=-1) > min_distance) & (chain >= 0)
-        first = np.argmax(far, axis=1)
-        goal = self.nodes[self.map_of, self.goal_nodes]
-        chosen = positions[np.arange(E), first]
-        return np.where(far.any(axis=1)[:, None], chosen, goal)
+        return goal_milestones(np.ascontiguousarray(points, dtype=np.float64), float(min_distance),
+                               *self.kernel_arrays())
 
     def waypoint(self, points: np.ndarray, targets: np.ndarray, reached: float) -> np.ndarray:
         """(E, 2) where to head from ``points`` to reach ``targets`` around obstacles.
@@ -385,37 +428,5 @@ class RoadmapBatch:
         node visible from the target → target, ignoring nodes already within ``reached``.
         Where no route exists the target itself.
         """
-        E = len(points)
-        nodes = self.nodes[self.map_of]                              # (E, M, 2)
-        from_point = self._visible(points)
-        from_target = self._visible(targets)
-        near = np.linalg.norm(nodes - points[:, None, :], axis=-1)
-        first_leg = np.where(from_point & (near > reached), near, np.inf)
-        last_leg = np.where(from_target, np.linalg.norm(nodes - targets[:, None, :], axis=-1), np.inf)
-        best = best_first_node(first_leg, last_leg, self.distance, self.map_of)
-        ok = best >= 0
-        return np.where(ok[:, None], nodes[np.arange(E), np.maximum(best, 0)], targets)
-
-
-@nb.njit(cache=True)
-def best_first_node(first_leg, last_leg, distance, map_of):
-    """(E,) the node n minimising first_leg[n] + distance[n, m] + last_leg[m] (−1: no route)."""
-    E, M = first_leg.shape
-    out = np.full(E, -1, dtype=np.int64)
-    for e in range(E):
-        d = distance[map_of[e]]
-        # Cheapest finish from every node: min over m of distance[n, m] + last_leg[m].
-        best_cost = np.inf
-        for n in range(M):
-            if not np.isfinite(first_leg[e, n]):
-                continue
-            finish = np.inf
-            for m in range(M):
-                c = d[n, m] + last_leg[e, m]
-                if c < finish:
-                    finish = c
-            total = first_leg[e, n] + finish
-            if total < best_cost:
-                best_cost = total
-                out[e] = n
-    return out
+        return waypoints(np.ascontiguousarray(points, dtype=np.float64),
+                         np.ascontiguousarray(targets, dtype=np.float64), float(reached), *self.kernel_arrays())

@@ -1,9 +1,9 @@
-"""Batched line-of-sight tests against each episode's obstacle edges (compiled).
+"""Line-of-sight tests against a map's obstacle edges (compiled).
 
-The rule shepherds ask the same geometric question many times per step — does the
-straight segment p→q cross (or pass within ``margin`` of) an obstacle? — for every
-episode at once. These kernels answer it over flat arrays, in the layout of
-:class:`herdflow.sim.simulator.ObstacleArrays` (``segments (E, S, 4)``, ``count (E,)``).
+Does the straight segment p→q cross (or pass within ``margin`` of) an obstacle edge? The
+roadmap asks it when it connects its nodes and checks the start; the per-step planning
+(:mod:`herdflow.shepherds.planning`) builds on the same two primitives. Edges are flat
+arrays ``segs (S, 4)`` of (ax, ay, bx, by).
 """
 
 from __future__ import annotations
@@ -39,14 +39,27 @@ def _segments_cross(px, py, qx, qy, ax, ay, bx, by):
     return t >= 0.0 and t <= 1.0 and u >= 0.0 and u <= 1.0
 
 
+# Edges whose bounding box misses the query's, grown by the margin and this slack, are
+# skipped: they can neither cross it nor come within the margin (the slack keeps round-off
+# from skipping an edge that counts).
+BOX_SLACK = 1e-9
+
+
 @nb.njit(cache=True)
 def segment_blocked(px, py, qx, qy, segs, nseg, margin):
     """True if p→q crosses one of the first ``nseg`` edges or passes within ``margin`` of one."""
+    grow = margin + BOX_SLACK
+    lo_x = min(px, qx) - grow
+    hi_x = max(px, qx) + grow
+    lo_y = min(py, qy) - grow
+    hi_y = max(py, qy) + grow
     for s in range(nseg):
         ax = segs[s, 0]
         ay = segs[s, 1]
         bx = segs[s, 2]
         by = segs[s, 3]
+        if max(ax, bx) < lo_x or min(ax, bx) > hi_x or max(ay, by) < lo_y or min(ay, by) > hi_y:
+            continue
         if _segments_cross(px, py, qx, qy, ax, ay, bx, by):
             return True
         if margin > 0.0:
@@ -58,17 +71,6 @@ def segment_blocked(px, py, qx, qy, segs, nseg, margin):
             if d < margin:
                 return True
     return False
-
-
-@nb.njit(cache=True)
-def blocked_batch(p, q, segs, count, margin):
-    """For p, q (E, M, 2): (E, M) True where segment p→q is blocked in its episode."""
-    E, M = p.shape[0], p.shape[1]
-    out = np.zeros((E, M), dtype=np.bool_)
-    for e in range(E):
-        for m in range(M):
-            out[e, m] = segment_blocked(p[e, m, 0], p[e, m, 1], q[e, m, 0], q[e, m, 1], segs[e], count[e], margin)
-    return out
 
 
 @nb.njit(cache=True)
@@ -118,43 +120,3 @@ def clearance_matrix(points, targets, segs, nseg, cap):
                     best = d
             out[i, j] = best
     return out
-
-
-@nb.njit(cache=True)
-def sheep_links(pos, alive, link_distance, segs, count):
-    """(E, N, N) True where two live sheep are within ``link_distance`` and see each other."""
-    E, N = alive.shape
-    out = np.zeros((E, N, N), dtype=np.bool_)
-    l2 = link_distance * link_distance
-    for e in range(E):
-        for i in range(N):
-            if not alive[e, i]:
-                continue
-            out[e, i, i] = True
-            for j in range(i + 1, N):
-                if not alive[e, j]:
-                    continue
-                dx = pos[e, j, 0] - pos[e, i, 0]
-                dy = pos[e, j, 1] - pos[e, i, 1]
-                if dx * dx + dy * dy > l2:
-                    continue
-                if segment_blocked(pos[e, i, 0], pos[e, i, 1], pos[e, j, 0], pos[e, j, 1], segs[e], count[e], 0.0):
-                    continue
-                out[e, i, j] = True
-                out[e, j, i] = True
-    return out
-
-
-def segments_blocked(p: np.ndarray, q: np.ndarray, segments: np.ndarray, count: np.ndarray,
-                     margin: float = 0.0) -> np.ndarray:
-    """(E, M) or (E,) True where p→q is blocked; ``p``, ``q`` are (E, M, 2) or (E, 2).
-
-    :param segments: (E, S, 4) obstacle edges per episode
-    :param count: (E,) valid edges per episode
-    :param margin: also blocked when the segment passes closer than this to an edge
-    """
-    single = np.ndim(p) == 2
-    p3 = np.ascontiguousarray(np.asarray(p, dtype=np.float64).reshape(len(segments), -1, 2))
-    q3 = np.ascontiguousarray(np.broadcast_to(np.asarray(q, dtype=np.float64), np.shape(p)).reshape(p3.shape))
-    out = blocked_batch(p3, q3, segments, count, float(margin))
-    return out[:, 0] if single else out
