@@ -17,9 +17,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from herdflow.sim import SUCCESS, TIMEOUT, FlockState
+from herdflow.sim.kernel import flock_center_radius
 
 # Two-sided 95 % standard-normal quantile (Φ⁻¹(0.975)).
 Z_95 = 1.959963984540054
@@ -90,19 +92,9 @@ class MetricsAccumulator:
 
     def update(self, state: FlockState) -> None:
         """Add the step just taken by the episodes that were still running before it."""
-        running = self._running
-        moved = np.linalg.norm(state.shepherd_position - self._shepherd, axis=-1)
-        self.path_length += np.where(running, moved, 0.0)
-        radius = state.flock_radius()
-        self.max_radius = np.where(running, np.maximum(self.max_radius, radius), self.max_radius)
-        center = state.flock_center()
-        speed = np.linalg.norm(center - self._center, axis=-1) / self.dt
-        self.flock_speed_sum += np.where(running, speed, 0.0)
-        self.flock_radius_sum += np.where(running, radius, 0.0)
-        self.nearest_sheep_sum += np.where(running, nearest_sheep_distance(state), 0.0)
-        self.counted_steps += running
-        self._shepherd[...] = state.shepherd_position
-        self._center[...] = center
+        _accumulate_step(state.positions, state.alive, state.shepherd_position, self._running, self.dt,
+                         self._shepherd, self._center, self.path_length, self.max_radius, self.flock_speed_sum,
+                         self.flock_radius_sum, self.nearest_sheep_sum, self.counted_steps)
         self._running = ~state.done
 
     def _per_step(self, total: np.ndarray) -> np.ndarray:
@@ -128,6 +120,32 @@ class MetricsAccumulator:
                 mean_flock_speed_mps=float(speed[e]), mean_flock_radius_m=float(radius[e]),
                 mean_shepherd_nearest_sheep_m=float(nearest[e])))
         return out
+
+
+@nb.njit(cache=True)
+def _accumulate_step(positions, alive, shepherd, running, dt, last_shepherd, last_centre, path_length, max_radius,
+                     speed_sum, radius_sum, nearest_sum, counted_steps):
+    """One step of every episode into the sums (in place); the episodes that were not
+    running add nothing, but their last shepherd position and flock centre move on."""
+    for e in range(positions.shape[0]):
+        cx, cy, radius, _count = flock_center_radius(positions, alive, e)
+        if running[e]:
+            path_length[e] += math.sqrt((shepherd[e, 0] - last_shepherd[e, 0]) ** 2
+                                        + (shepherd[e, 1] - last_shepherd[e, 1]) ** 2)
+            max_radius[e] = max(max_radius[e], radius)
+            speed_sum[e] += math.sqrt((cx - last_centre[e, 0]) ** 2 + (cy - last_centre[e, 1]) ** 2) / dt
+            radius_sum[e] += radius
+            nearest = np.inf
+            for i in range(alive.shape[1]):
+                if alive[e, i]:
+                    d = math.sqrt((positions[e, i, 0] - shepherd[e, 0]) ** 2 + (positions[e, i, 1] - shepherd[e, 1]) ** 2)
+                    nearest = min(nearest, d)
+            nearest_sum[e] += nearest
+            counted_steps[e] += 1
+        last_shepherd[e, 0] = shepherd[e, 0]
+        last_shepherd[e, 1] = shepherd[e, 1]
+        last_centre[e, 0] = cx
+        last_centre[e, 1] = cy
 
 
 def nearest_sheep_distance(state: FlockState) -> np.ndarray:

@@ -330,14 +330,21 @@ def default_shepherd_start(scenario: Scenario, rng: np.random.Generator | None =
     return start.copy()
 
 
+# Batches of at least this many episodes step on threads. Below it one thread is faster:
+# measured on 2 cores, 7 sheep, lattice goal 5, one step of E episodes took 68 vs 181 µs
+# (E = 20), 151 vs 265 (50), 304 vs 370 (100) on one thread vs two, and 708 vs 607 (200),
+# 1200 vs 869 (400). Results do not depend on it.
+PARALLEL_THRESHOLD = 128
+
+
 class FlockSimulator:
-    """Batched Reynolds-boids flock with fear of a force-driven shepherd (DESIGN §2).
+    """Batched Reynolds-boids flock with fear of a force-driven shepherd.
 
     :param params: physical constants shared by the batch
     :param parallel_threshold: batches at least this big run episodes on threads
     """
 
-    def __init__(self, params: SimParams | None = None, parallel_threshold: int = 8) -> None:
+    def __init__(self, params: SimParams | None = None, parallel_threshold: int = PARALLEL_THRESHOLD) -> None:
         self.params = params or SimParams()
         self.parallel_threshold = parallel_threshold
         self._packed = self.params.pack()
