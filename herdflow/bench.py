@@ -81,12 +81,49 @@ def bench_field(seconds: float = 1.0) -> list[dict]:
     return run(seconds)
 
 
-def bench_rollout(seconds: float = 1.0) -> list[dict]:
-    """50 episodes x 6000 steps x 7 sheep with the complex rule (issue 4); ``seconds`` is
-    ignored: the figure is the time of that whole batch."""
+# Rows of the rollout benchmark: (map, rule, episodes, steps, sheep). The first four are
+# the comparison with the authors' C++ simulator (50 episodes x 6000 steps x 7 sheep,
+# herding for real); the others show how planning scales with the flock (fewer steps:
+# a 128-sheep flock costs ~30x a 7-sheep one per step).
+ROLLOUT_ROWS = (
+    ("lattice-goal5", "simple-rule", 50, 6000, 7),
+    ("lattice-goal5", "complex-rule", 50, 6000, 7),
+    ("pachinko-goal1", "simple-rule", 50, 6000, 7),
+    ("pachinko-goal1", "complex-rule", 50, 6000, 7),
+    ("lattice-goal5", "simple-rule", 50, 2000, 32),
+    ("lattice-goal5", "complex-rule", 50, 2000, 32),
+    ("lattice-goal5", "simple-rule", 50, 1000, 128),
+    ("lattice-goal5", "complex-rule", 50, 1000, 128),
+)
+
+
+def _bench_map(name: str):
+    from herdflow.scenario.layouts import lattice, pachinko
+
+    family, goal = name.rsplit("-goal", 1)
+    return (lattice if family == "lattice" else pachinko)(int(goal))
+
+
+def bench_rollout(seconds: float = 1.0, rows=ROLLOUT_ROWS) -> list[dict]:
+    """Rule rollouts: env-steps per second and the split between simulator and planning
+    (:data:`ROLLOUT_ROWS`), then the complex rule on 50 x 6000 steps x 7 sheep that ignore
+    it (no episode ends early). ``seconds`` is ignored: each figure is one whole batch."""
     from herdflow.evaluate.runner import bench_rollout as run
 
-    return [run()]
+    out = [run(_bench_map(name), method, episodes=episodes, max_steps=steps, n_sheep=sheep, fear=True)
+           for name, method, episodes, steps, sheep in rows]
+    return out + [run()]
+
+
+def with_authors_figures(results: dict[str, list[dict]], authors: dict[str, float]) -> dict[str, list[dict]]:
+    """Add the authors' C++ env-steps/s (measured by hand, one core, one episode at a time)
+    and our ratio to every 7-sheep rollout row of a map in ``authors``."""
+    for row in results.get("rollout", []):
+        reference = authors.get(row.get("map"))
+        if reference and row["name"].endswith("x7 sheep"):
+            row["authors_cpp_steps_per_s"] = float(reference)
+            row["x_authors_cpp"] = round(row["episode_steps_per_s"] / float(reference), 1)
+    return results
 
 
 def bench_env(seconds: float = 1.0) -> list[dict]:

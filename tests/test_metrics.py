@@ -237,3 +237,34 @@ def test_bench_rollout_reports_a_row():
     row = bench_rollout(episodes=2, max_steps=50, n_sheep=3)
     assert row["episode_steps"] == 100 and row["seconds"] > 0
     assert np.isfinite(row["episode_steps_per_s"])
+    # Where the time went: simulator and planning are both measured, and within the whole.
+    assert row["simulation_s"] > 0 and row["planning_s"] > 0
+    assert row["simulation_s"] + row["planning_s"] + row["reset_s"] <= row["seconds"] + 1e-6
+
+
+def test_bench_rollout_list_compares_with_the_authors_figures(tmp_path, monkeypatch, capsys):
+    from herdflow import bench
+
+    monkeypatch.setattr(bench, "ROLLOUT_ROWS", (("lattice-goal5", "simple-rule", 2, 30, 7),
+                                                ("pachinko-goal1", "complex-rule", 2, 30, 4)))
+    monkeypatch.setattr(bench, "BENCHES", {**bench.BENCHES, "rollout": lambda seconds: bench.bench_rollout(
+        seconds, rows=bench.ROLLOUT_ROWS)[:-1]})
+    figures = tmp_path / "authors.yaml"
+    figures.write_text("maps:\n  lattice-goal5: {env_steps_per_s: 1000}\n  pachinko-goal1: {env_steps_per_s: 100}\n")
+    out = tmp_path / "bench.json"
+    code, _out, err = _run_main(["bench", "--only", "rollout", "--authors", str(figures), "--json", str(out)],
+                                monkeypatch, capsys)
+    assert code == 0, err
+    rows = json.loads(out.read_text())["rollout"]
+    lattice, pachinko = rows
+    assert lattice["map"] == "lattice-goal5" and lattice["authors_cpp_steps_per_s"] == 1000.0
+    assert lattice["x_authors_cpp"] == pytest.approx(lattice["episode_steps_per_s"] / 1000.0, abs=0.06)
+    # Only rows of the authors' setting (7 sheep) are compared.
+    assert "x_authors_cpp" not in pachinko
+
+
+def test_bench_authors_figures_file_errors_name_the_field(tmp_path, monkeypatch, capsys):
+    figures = tmp_path / "authors.yaml"
+    figures.write_text("maps:\n  lattice-goal5: {env_steps_per_s: -3}\n")
+    code, _out, err = _run_main(["bench", "--only", "rollout", "--authors", str(figures)], monkeypatch, capsys)
+    assert code == 2 and "maps.lattice-goal5.env_steps_per_s" in err and len(err.strip().splitlines()) == 1

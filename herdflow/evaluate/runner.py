@@ -18,7 +18,7 @@ under 2 000 of its 11 000 steps). The numbers are the same either way (tested).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
@@ -44,6 +44,9 @@ class RolloutResult:
     :param wall_seconds: how long the rollout took
     :param traces: one :class:`~herdflow.record.EpisodeTrace` per episode when the rollout
         was recorded (``record_every``), else None
+    :param seconds: where the wall time went: ``reset`` (the simulator's and the
+        controller's, roadmaps included), ``planning`` (the controller's ``act``),
+        ``simulation`` (the simulator's steps), ``metrics`` (and callbacks)
     """
 
     scenario: str
@@ -52,6 +55,7 @@ class RolloutResult:
     summary: Aggregate
     wall_seconds: float
     traces: list | None = None
+    seconds: dict[str, float] = field(default_factory=dict)
 
 
 def run_rollout(
@@ -97,13 +101,22 @@ def run_rollout(
         raise HerdflowError(f"--max-steps must be at least 1, got {max_steps}")
     if control_interval < 1:
         raise HerdflowError(f"control interval must be at least 1, got {control_interval}")
-    started = time.perf_counter()
+    started = clock = time.perf_counter()
+    seconds = dict.fromkeys(("reset", "planning", "simulation", "metrics"), 0.0)
+
+    def lap(part: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        seconds[part] += now - clock
+        clock = now
+
     sim_params = sim_params or SimParams()
     simulator = FlockSimulator(sim_params)
     seeds = [int(seed) + k for k in range(episodes)]
     state = simulator.reset(scenarios, seeds=seeds, n_sheep=n_sheep, coefficients=coefficients,
                             max_steps=max_steps)
     shepherd.reset(state, seed=int(seed))
+    lap("reset")
     metrics = MetricsAccumulator(state, sim_params.dt)
     collector = None
     if record_every:
@@ -128,16 +141,21 @@ def run_rollout(
             running = np.flatnonzero(~state.done)
             if len(running) <= compact_fraction * len(planned):
                 planned = running
+                lap("metrics")
                 shepherd.reset(state.take(planned), seed=int(seed))
+                lap("reset")
         if len(planned) == state.n_episodes:
             command = shepherd.act(state)
         else:
             command = _scatter(shepherd.act(state.take(planned)), planned, state)
+        lap("planning")
         for _ in range(control_interval):
             simulator.step(state, command.shepherd_force, command.external_force)
+            lap("simulation")
             metrics.update(state)
             if on_step is not None:
                 on_step(state)
+            lap("metrics")
             if state.done.all():
                 break
         if progress is not None:
@@ -145,8 +163,9 @@ def run_rollout(
     records = metrics.episodes(state, seeds)
     traces = collector.traces(state, termination=[ep.termination for ep in records]) if collector else None
     first = scenarios if isinstance(scenarios, Scenario) else scenarios[0]
+    lap("metrics")
     return RolloutResult(first.name, shepherd.name, records, aggregate(records), time.perf_counter() - started,
-                         traces)
+                         traces, seconds)
 
 
 def _scatter(command: ShepherdCommand, planned: np.ndarray, state: FlockState) -> ShepherdCommand:
@@ -195,13 +214,15 @@ def rollout_json(result: RolloutResult) -> dict:
 
 
 def bench_rollout(scenario: Scenario | None = None, method: str = "complex-rule", episodes: int = 50,
-                  max_steps: int = 6000, n_sheep: int = 7, seed: int = 0,
+                  max_steps: int = 6000, n_sheep: int = 7, seed: int = 0, fear: bool = False,
                   sim_params: SimParams | None = None, shepherd_params=None) -> dict:
-    """Time one rollout batch (the issue's figure: 50 × 6000 steps × 7 sheep, complex rule).
+    """Time one rollout batch and say where the time went. Returns a row for ``herdflow bench``.
 
-    The sheep ignore the shepherd (fear 0), so no episode ends early: every one runs its
-    full ``max_steps`` while the controller does all its per-step work, and the figure
-    does not depend on how well the rule herds. Returns a row for ``herdflow bench``.
+    With ``fear`` False the sheep ignore the shepherd, so no episode ends early: every one
+    runs its full ``max_steps`` while the controller does all its per-step work, and the
+    figure does not depend on how well the rule herds. With ``fear`` the rule herds for
+    real (episodes end on success) and an env-step is one simulation step of one running
+    episode, as the authors' simulator counts them.
     """
     from herdflow.shepherds import make_shepherd
     from herdflow.shepherds.params import ShepherdsParams
@@ -215,17 +236,24 @@ def bench_rollout(scenario: Scenario | None = None, method: str = "complex-rule"
                 max_steps=20, sim_params=sim_params, control_interval=params.control_interval)
     cpu_before = time.process_time()
     result = run_rollout(scenario, shepherd, episodes=episodes, seed=seed, n_sheep=n_sheep, max_steps=max_steps,
-                         coefficients=Coefficients(fear=0.0), sim_params=sim_params,
+                         coefficients=None if fear else Coefficients(fear=0.0), sim_params=sim_params,
                          control_interval=params.control_interval)
     cpu_seconds = time.process_time() - cpu_before
     steps = sum(ep.steps for ep in result.episodes)
+    split = result.seconds
     return {
-        "name": f"rollout {method} {episodes}x{max_steps} steps x{n_sheep} sheep",
+        "name": f"rollout {method} {episodes}x{max_steps} steps x{n_sheep} sheep" + ("" if fear else " (fear 0)"),
+        "map": scenario.name,
         "seconds": result.wall_seconds,
         # CPU time of the process (all threads): steadier than wall time on a shared machine.
         "cpu_seconds": cpu_seconds,
         "episode_steps_per_s": steps / result.wall_seconds,
+        "episode_steps_per_cpu_s": steps / max(cpu_seconds, 1e-9),
         "episode_steps": steps,
+        "simulation_s": split["simulation"],
+        "planning_s": split["planning"],
+        "reset_s": split["reset"],
+        "planning_vs_simulation": round(split["planning"] / max(split["simulation"], 1e-9), 2),
         "success_rate": result.summary.success_rate,
     }
 
