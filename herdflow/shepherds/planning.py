@@ -32,6 +32,7 @@ import numba as nb
 import numpy as np
 
 from herdflow.shepherds.visibility import _point_segment_distance, _segments_cross
+from herdflow.sim.kernel import RUNNING, closest_on_segment
 
 # Indices into the packed rule parameters (see :func:`pack_rule_params`).
 R_LINK_DISTANCE = 0
@@ -190,6 +191,22 @@ def _blocked(px, py, qx, qy, segs, boxes, n_boxes):
 
 
 @nb.njit(cache=True)
+def _blocked_in_order(px, py, qx, qy, segs, boxes, order):
+    """:func:`_blocked`, trying the boxes in ``order`` (the answer does not depend on it)."""
+    lo_x = min(px, qx) - BOX_SLACK
+    hi_x = max(px, qx) + BOX_SLACK
+    lo_y = min(py, qy) - BOX_SLACK
+    hi_y = max(py, qy) + BOX_SLACK
+    for b in order:
+        if boxes[b, B_XMAX] < lo_x or boxes[b, B_XMIN] > hi_x or boxes[b, B_YMAX] < lo_y or boxes[b, B_YMIN] > hi_y:
+            continue
+        for s in range(int(boxes[b, B_FIRST]), int(boxes[b, B_LAST])):
+            if _segments_cross(px, py, qx, qy, segs[s, 0], segs[s, 1], segs[s, 2], segs[s, 3]):
+                return True
+    return False
+
+
+@nb.njit(cache=True)
 def _inside(px, py, segs, boxes, n_boxes):
     """True where (px, py) lies inside an obstacle (even-odd rule per polygon)."""
     for b in range(n_boxes):
@@ -218,24 +235,41 @@ def _own_row(sees, c, px, py, nodes, n_nodes, segs, boxes, n_boxes, margin):
 
     A segment's clearance is capped at ``margin``; edges (and boxes of edges) whose
     bounding box, grown by the cap, misses the segment's are skipped: they cannot come
-    nearer than the cap.
+    nearer than the cap. Only whether a clearance reaches the margin, or is above 0,
+    matters, so once one is below the margin only touching edges are looked at.
     """
     clearance = np.empty(n_nodes)
     any_strict = False
     any_plain = False
+    # Boxes nearest the cell first: the obstacle that hides a node is most often a near one.
+    box_gap = np.empty(n_boxes)
+    for b in range(n_boxes):
+        dx = max(boxes[b, B_XMIN] - px, 0.0, px - boxes[b, B_XMAX])
+        dy = max(boxes[b, B_YMIN] - py, 0.0, py - boxes[b, B_YMAX])
+        box_gap[b] = dx * dx + dy * dy
+    near_first = np.argsort(box_gap)
     for j in range(n_nodes):
         qx = nodes[j, 0]
         qy = nodes[j, 1]
         # A crossing anywhere makes the clearance 0: look for one first (most far nodes
         # are hidden), and measure distances only for a clear line.
-        if _blocked(px, py, qx, qy, segs, boxes, n_boxes):
+        if _blocked_in_order(px, py, qx, qy, segs, boxes, near_first):
             clearance[j] = 0.0
             continue
         lo_x = min(px, qx) - margin
         hi_x = max(px, qx) + margin
         lo_y = min(py, qy) - margin
         hi_y = max(py, qy) + margin
-        best = margin
+        # Squared distances, one square root at the end: the root of the smallest is the
+        # smallest root (the root is monotonic and correctly rounded).
+        best2 = np.inf
+        below = False
+        # An edge wholly on one side of the line through p and q, farther than the margin,
+        # is farther than the margin from the segment too.
+        line_x = qx - px
+        line_y = qy - py
+        length = math.sqrt(line_x * line_x + line_y * line_y)
+        far = margin + BOX_SLACK
         for b in range(n_boxes):
             if (boxes[b, B_XMAX] < lo_x - BOX_SLACK or boxes[b, B_XMIN] > hi_x + BOX_SLACK
                     or boxes[b, B_YMAX] < lo_y - BOX_SLACK or boxes[b, B_YMIN] > hi_y + BOX_SLACK):
@@ -247,12 +281,22 @@ def _own_row(sees, c, px, py, nodes, n_nodes, segs, boxes, n_boxes, margin):
                 by = segs[s, 3]
                 if max(ax, bx) < lo_x or min(ax, bx) > hi_x or max(ay, by) < lo_y or min(ay, by) > hi_y:
                     continue
-                d = min(_point_segment_distance(px, py, ax, ay, bx, by),
-                        _point_segment_distance(qx, qy, ax, ay, bx, by),
-                        _point_segment_distance(ax, ay, px, py, qx, qy),
-                        _point_segment_distance(bx, by, px, py, qx, qy))
-                if d < best:
-                    best = d
+                if below and (max(ax, bx) < lo_x + margin - BOX_SLACK or min(ax, bx) > hi_x - margin + BOX_SLACK
+                              or max(ay, by) < lo_y + margin - BOX_SLACK or min(ay, by) > hi_y - margin + BOX_SLACK):
+                    # Already nearer than the margin: only a touching edge (distance 0,
+                    # so inside the segment's own box) still changes what the row holds.
+                    continue
+                if length > 0.0:
+                    side_a = (line_x * (ay - py) - line_y * (ax - px)) / length
+                    side_b = (line_x * (by - py) - line_y * (bx - px)) / length
+                    if (side_a > far and side_b > far) or (side_a < -far and side_b < -far):
+                        continue
+                d2 = min(closest_on_segment(px, py, ax, ay, bx, by)[2], closest_on_segment(qx, qy, ax, ay, bx, by)[2],
+                         closest_on_segment(ax, ay, px, py, qx, qy)[2], closest_on_segment(bx, by, px, py, qx, qy)[2])
+                if d2 < best2:
+                    best2 = d2
+                    below = math.sqrt(best2) < margin
+        best = min(margin, math.sqrt(best2))
         clearance[j] = best
         any_strict |= best >= margin
         any_plain |= best > 0.0
@@ -296,18 +340,38 @@ def lookup_visible(sees, state, c, cols, cell, nodes, n_nodes, segs, boxes, n_bo
     _ensure_own(sees, state, c, cols, cell, nodes, n_nodes, segs, boxes, n_boxes, margin)
     if state[c] != CELL_BLIND_OPEN:
         return
+    # The nearest seeing cell (ties: the lowest index), searched ring by ring round the
+    # cell: ring k holds the cells k rows or columns away, all at least k cells off, so
+    # the search ends at the first ring farther than the best cell found.
     n_cells = state.shape[0]
+    rows = n_cells // cols
+    row0 = c // cols
+    col0 = c % cols
     cx, cy = _cell_centre(c, cols, cell)
-    gap = np.empty(n_cells)
-    for k in range(n_cells):
-        kx, ky = _cell_centre(k, cols, cell)
-        gap[k] = math.sqrt((cx - kx) ** 2 + (cy - ky) ** 2)
-    order = np.argsort(gap, kind="mergesort")
-    for k in order:
-        if k != c and _ensure_own(sees, state, k, cols, cell, nodes, n_nodes, segs, boxes, n_boxes, margin):
-            for j in range(sees.shape[1]):
-                sees[c, j] = sees[k, j]
+    best = -1
+    best_gap = np.inf
+    for k in range(1, max(rows, cols) + 1):
+        if k * cell > best_gap * (1.0 + 1e-9) + 1e-12:
             break
+        for dr in range(-k, k + 1):
+            r = row0 + dr
+            if r < 0 or r >= rows:
+                continue
+            step = 1 if abs(dr) == k else 2 * k
+            for dc in range(-k, k + 1, step):
+                q = col0 + dc
+                if q < 0 or q >= cols:
+                    continue
+                other = r * cols + q
+                kx, ky = _cell_centre(other, cols, cell)
+                gap = math.sqrt((cx - kx) ** 2 + (cy - ky) ** 2)
+                if gap < best_gap or (gap == best_gap and other < best):
+                    if _ensure_own(sees, state, other, cols, cell, nodes, n_nodes, segs, boxes, n_boxes, margin):
+                        best = other
+                        best_gap = gap
+    if best >= 0:
+        for j in range(sees.shape[1]):
+            sees[c, j] = sees[best, j]
     state[c] = CELL_BLIND
 
 
@@ -392,7 +456,8 @@ def _waypoint(u, px, py, tx, ty, reached, r_from, r_to, sees, nodes, distance, n
         if not sees[r_from, n]:
             continue
         first_leg = _norm(nodes[u, n, 0] - px, nodes[u, n, 1] - py)
-        if not first_leg > reached:
+        # Legs are never negative: a first leg as long as the best route cannot beat it.
+        if not first_leg > reached or first_leg >= best_cost:
             continue
         finish = np.inf
         for k in range(n_last):
@@ -514,13 +579,17 @@ def _find_groups(e, positions, velocities, alive, link_distance, compact_factor,
 # --------------------------------------------------------------------------- the rules
 
 @nb.njit(cache=True)
-def _route(e, sx, sy, tx, ty, segs, boxes, n_boxes, reached, map_of, r_from_shepherd, r_target, sees, nodes,
-           distance, n_nodes):
-    """Straight for the target, or the roadmap waypoint where the line crosses an obstacle."""
+def _route(e, sx, sy, tx, ty, segs, boxes, n_boxes, reached, map_of, sees, cell_state, cell_offset, rows, cols, cell,
+           nodes, n_nodes, distance, map_segs, map_boxes, map_box_count, lookup_margin):
+    """Straight for the target, or the roadmap waypoint where the line crosses an obstacle
+    (the lookup rows are only needed, and so only filled, then)."""
     if not _blocked(sx, sy, tx, ty, segs[e], boxes, n_boxes):
         return tx, ty, False
-    wx, wy = _waypoint(map_of[e], sx, sy, tx, ty, reached, r_from_shepherd, r_target, sees, nodes, distance,
-                       n_nodes)
+    r_from = _visible_row(e, sx, sy, map_of, sees, cell_state, cell_offset, rows, cols, cell, nodes, n_nodes,
+                          map_segs, map_boxes, map_box_count, lookup_margin)
+    r_to = _visible_row(e, tx, ty, map_of, sees, cell_state, cell_offset, rows, cols, cell, nodes, n_nodes,
+                        map_segs, map_boxes, map_box_count, lookup_margin)
+    wx, wy = _waypoint(map_of[e], sx, sy, tx, ty, reached, r_from, r_to, sees, nodes, distance, n_nodes)
     return wx, wy, True
 
 
@@ -550,14 +619,15 @@ def _usable(e, sx, sy, px, py, world, wall_margin, segs, boxes, n_boxes):
 
 
 @nb.njit(cache=True)
-def plan_batch(positions, velocities, alive, shepherd, running, world, segs, segpoly, count,
+def plan_batch(positions, velocities, alive, shepherd, status, world, segs, segpoly, count,
                map_of, goal_nodes, nodes, n_nodes, distance, chains, sees, cell_state, cell_offset, rows, cols,
                cell, map_segs, map_boxes, map_box_count, lookup_margin, p, complex_rule, arc_fractions):
     """One step's plan for every episode (the simple rule, or the complex one).
 
     :param positions, velocities: (E, N, 2) sheep; ``alive`` (E, N)
     :param shepherd: (E, 2) shepherd positions; ``world`` (E, 2)
-    :param running: (E,) the episodes to plan for (the others get an all-zero plan)
+    :param status: (E,) the episodes' status; only RUNNING ones are planned for (the others
+        get an all-zero plan)
     :param segs, segpoly, count: each episode's obstacle edges, their polygons, how many
     :param map_of, goal_nodes: (E,) roadmap of each episode and its goal node
     :param nodes, n_nodes, distance, chains: the batch's roadmaps (U, M, …), padded
@@ -597,7 +667,7 @@ def plan_batch(positions, velocities, alive, shepherd, running, world, segs, seg
     clearance = p[R_WALL_CLEARANCE]
 
     for e in range(E):
-        if not running[e]:
+        if status[e] != RUNNING:
             labels[e, :] = -1
             continue
         u = map_of[e]
@@ -648,12 +718,9 @@ def plan_batch(positions, velocities, alive, shepherd, running, world, segs, seg
         pull = p[R_PULL_FORCE]
 
         if not complex_rule:
-            r_shepherd = _visible_row(e, sx, sy, map_of, sees, cell_state, cell_offset, rows, cols, cell, nodes,
-                                      n_nodes, map_segs, map_boxes, map_box_count, lookup_margin)
-            r_steer = _visible_row(e, px, py, map_of, sees, cell_state, cell_offset, rows, cols, cell, nodes,
-                                   n_nodes, map_segs, map_boxes, map_box_count, lookup_margin)
-            tx, ty, via = _route(e, sx, sy, px, py, segs, boxes, n_boxes, reached, map_of, r_shepherd, r_steer,
-                                 sees, nodes, distance, n_nodes)
+            tx, ty, via = _route(e, sx, sy, px, py, segs, boxes, n_boxes, reached, map_of, sees, cell_state,
+                                 cell_offset, rows, cols, cell, nodes, n_nodes, distance, map_segs, map_boxes,
+                                 map_box_count, lookup_margin)
             how = ROADMAP if via else DIRECT
         else:
             # Stop-turn: a compact flock heading well off course is headed off from the front.
@@ -738,12 +805,9 @@ def _approach(e, sx, sy, px, py, cx, cy, safe_radius, p, world, segs, boxes, n_b
             return fx, fy, TANGENT
         # No collision-free tangent either way (a flock pressed against a wall or a fence
         # leaves no room to pass): head for the steering point as the simple rule would.
-    r_shepherd = _visible_row(e, sx, sy, map_of, sees, cell_state, cell_offset, rows, cols, cell, nodes, n_nodes,
-                              map_segs, map_boxes, map_box_count, lookup_margin)
-    r_steer = _visible_row(e, px, py, map_of, sees, cell_state, cell_offset, rows, cols, cell, nodes, n_nodes,
-                           map_segs, map_boxes, map_box_count, lookup_margin)
-    tx, ty, via = _route(e, sx, sy, px, py, segs, boxes, n_boxes, p[R_WAYPOINT_REACHED], map_of, r_shepherd, r_steer,
-                         sees, nodes, distance, n_nodes)
+    tx, ty, via = _route(e, sx, sy, px, py, segs, boxes, n_boxes, p[R_WAYPOINT_REACHED], map_of, sees, cell_state,
+                         cell_offset, rows, cols, cell, nodes, n_nodes, distance, map_segs, map_boxes, map_box_count,
+                         lookup_margin)
     return tx, ty, ROADMAP if via else DIRECT
 
 

@@ -374,6 +374,10 @@ class RoadmapBatch:
             self.lookup_state[first:last] = r.lookup_state
             r.lookup_rows = self.lookup_rows[first:last]
             r.lookup_state = self.lookup_state[first:last]
+        #: What :func:`herdflow.shepherds.planning.plan_batch` reads of the roadmaps, in its order.
+        self.kernel_arrays = (self.map_of, self.goal_nodes, self.nodes, self.n_nodes, self.distance, self.chains,
+                              self.lookup_rows, self.lookup_state, self.cell_offset, self.rows, self.cols, self.cell,
+                              self.segments, self.boxes, self.box_count, self.lookup_margin)
 
     @classmethod
     def for_scenarios(cls, scenarios: Sequence[Scenario], params: RoadmapParams | None = None,
@@ -397,12 +401,6 @@ class RoadmapBatch:
             map_of[e] = index[key]
         return cls(distinct, map_of)
 
-    def kernel_arrays(self) -> tuple:
-        """What :func:`herdflow.shepherds.planning.plan_batch` reads of the roadmaps, in its order."""
-        return (self.map_of, self.goal_nodes, self.nodes, self.n_nodes, self.distance, self.chains,
-                self.lookup_rows, self.lookup_state, self.cell_offset, self.rows, self.cols, self.cell,
-                self.segments, self.boxes, self.box_count, self.lookup_margin)
-
     def entry_nodes(self, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """(E,) the visible node minimising straight distance + roadmap distance to ``targets``.
 
@@ -410,7 +408,7 @@ class RoadmapBatch:
         :param targets: (E,) target node index per episode
         """
         return entry_nodes(np.ascontiguousarray(points, dtype=np.float64), np.asarray(targets, dtype=np.int64),
-                           *self.kernel_arrays())
+                           *self.kernel_arrays)
 
     def goal_milestone(self, points: np.ndarray, min_distance: float) -> np.ndarray:
         """(E, 2) the first node of the goal path farther than ``min_distance`` from the point.
@@ -419,7 +417,7 @@ class RoadmapBatch:
         where every node of it is nearer, the goal centre itself.
         """
         return goal_milestones(np.ascontiguousarray(points, dtype=np.float64), float(min_distance),
-                               *self.kernel_arrays())
+                               *self.kernel_arrays)
 
     def waypoint(self, points: np.ndarray, targets: np.ndarray, reached: float) -> np.ndarray:
         """(E, 2) where to head from ``points`` to reach ``targets`` around obstacles.
@@ -429,4 +427,4 @@ class RoadmapBatch:
         Where no route exists the target itself.
         """
         return waypoints(np.ascontiguousarray(points, dtype=np.float64),
-                         np.ascontiguousarray(targets, dtype=np.float64), float(reached), *self.kernel_arrays())
+                         np.ascontiguousarray(targets, dtype=np.float64), float(reached), *self.kernel_arrays)

@@ -114,9 +114,9 @@ class SimpleRule:
             self.reset(state)
         (labels, size, centre, radius, velocity, main, group, group_centre, group_radius, milestone, steer_point,
          regrouping, target, strength, mode, stop_turn, force) = plan_batch(
-            state.positions, state.velocities, state.alive, state.shepherd_position, ~state.done, state.world,
+            state.positions, state.velocities, state.alive, state.shepherd_position, state.status, state.world,
             state.obstacles.segments, state.obstacles.polygon_of, state.obstacles.count,
-            *self.roadmaps.kernel_arrays(), self._packed, self.complex_rule, ARC_FRACTIONS)
+            *self.roadmaps.kernel_arrays, self._packed, self.complex_rule, ARC_FRACTIONS)
         groups = FlockGroups(labels, size, centre, radius, velocity, main)
         return SteeringPlan(groups, group, group_centre, group_radius, milestone, steer_point, regrouping, target,
                             strength, mode, stop_turn, force)
