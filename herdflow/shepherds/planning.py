@@ -18,8 +18,8 @@ computed the first time a query lands in it (:func:`lookup_visible`), with the s
 values the full grid would hold.
 
 Cost per episode and step: group finding is O(N²·S) for N sheep and S obstacle edges
-(every pair within ``link_distance`` is tested for line of sight; the components are a
-depth-first search over the N × N link matrix, O(N²)); each roadmap query is O(M²) for M
+(every pair within ``link_distance`` whose sheep are not yet known to share a component
+is tested for line of sight; the components are a union–find over those links)); each roadmap query is O(M²) for M
 roadmap nodes (the best-first search over the all-pairs distances) plus, the first time a
 lookup cell is used, O(M·S).
 """
@@ -506,17 +506,30 @@ def _group_stats(e, labels, positions, velocities, size, centre, radius, velocit
                 radius[e, g] = d
 
 
+@nb.njit(cache=True, inline="always")
+def _root(parent, i):
+    """The root of i's tree (path halving)."""
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
 @nb.njit(cache=True)
 def _find_groups(e, positions, velocities, alive, link_distance, compact_factor, segs, boxes, n_boxes,
-                 labels, size, centre, radius, velocity, linked, stack):
+                 labels, size, centre, radius, velocity, parent, scratch):
     """Groups of episode e: labels (dead slots −1), size, centre, radius, velocity; returns
-    the biggest group (ties: the lowest slot)."""
+    the biggest group (ties: the lowest slot).
+
+    :param parent: (N,) int work array (the union–find forest)
+    :param scratch: (N, 3) float work array (component sizes and centres)
+    """
     N = alive.shape[1]
-    unassigned = 2 * N
     l2 = link_distance * link_distance
+    # Components by union–find over the links; a root is always its component's lowest
+    # slot (the lower root wins every union), so that is the component's label.
     for i in range(N):
-        for j in range(N):
-            linked[i, j] = False
+        parent[i] = i
     for i in range(N):
         if not alive[e, i]:
             continue
@@ -527,48 +540,43 @@ def _find_groups(e, positions, velocities, alive, link_distance, compact_factor,
             dy = positions[e, j, 1] - positions[e, i, 1]
             if dx * dx + dy * dy > l2:
                 continue
+            ri = _root(parent, i)
+            rj = _root(parent, j)
+            if ri == rj:
+                continue
             if _blocked(positions[e, i, 0], positions[e, i, 1], positions[e, j, 0], positions[e, j, 1], segs[e],
                         boxes, n_boxes):
                 continue
-            linked[i, j] = True
-            linked[j, i] = True
-    # Components, each labelled by its lowest slot (the first one a scan in slot order meets).
+            if ri < rj:
+                parent[rj] = ri
+            else:
+                parent[ri] = rj
+    # Component sizes and centres (mean of 1/n-weighted positions, as the groups' below).
     for i in range(N):
-        labels[e, i] = unassigned
+        scratch[i, 0] = 0.0
+        scratch[i, 1] = 0.0
+        scratch[i, 2] = 0.0
     for i in range(N):
-        if not alive[e, i] or labels[e, i] != unassigned:
-            continue
-        labels[e, i] = i
-        top = 0
-        stack[top] = i
-        top += 1
-        while top > 0:
-            top -= 1
-            k = stack[top]
-            for j in range(N):
-                if linked[k, j] and labels[e, j] == unassigned:
-                    labels[e, j] = i
-                    stack[top] = j
-                    top += 1
-    _group_stats(e, labels, positions, velocities, size, centre, radius, velocity)
+        if alive[e, i]:
+            labels[e, i] = _root(parent, i)
+            scratch[labels[e, i], 0] += 1.0
+    for i in range(N):
+        if alive[e, i]:
+            g = labels[e, i]
+            w = 1.0 / scratch[g, 0]
+            scratch[g, 1] += w * positions[e, i, 0]
+            scratch[g, 2] += w * positions[e, i, 1]
     # The compact split: a sheep farther than compact_factor·√(2n) from its n-sheep
     # component's centre becomes a group of its own (slot N + its own slot).
     for i in range(N):
         if not alive[e, i]:
+            labels[e, i] = -1
             continue
         g = labels[e, i]
-        limit = compact_factor * math.sqrt(2.0 * size[e, g])
-        if _norm(positions[e, i, 0] - centre[e, g, 0], positions[e, i, 1] - centre[e, g, 1]) > limit:
-            stack[i] = N + i
-        else:
-            stack[i] = g
-    for i in range(N):
-        if alive[e, i]:
-            labels[e, i] = stack[i]
+        limit = compact_factor * math.sqrt(2.0 * scratch[g, 0])
+        if _norm(positions[e, i, 0] - scratch[g, 1], positions[e, i, 1] - scratch[g, 2]) > limit:
+            labels[e, i] = N + i
     _group_stats(e, labels, positions, velocities, size, centre, radius, velocity)
-    for i in range(N):
-        if not alive[e, i]:
-            labels[e, i] = -1
     main = 0
     for g in range(size.shape[1]):
         if size[e, g] > size[e, main]:
@@ -619,7 +627,7 @@ def _usable(e, sx, sy, px, py, world, wall_margin, segs, boxes, n_boxes):
 
 
 @nb.njit(cache=True)
-def plan_batch(positions, velocities, alive, shepherd, status, world, segs, segpoly, count,
+def plan_batch(positions, velocities, alive, shepherd, status, world, segs, episode_boxes, episode_box_count,
                map_of, goal_nodes, nodes, n_nodes, distance, chains, sees, cell_state, cell_offset, rows, cols,
                cell, map_segs, map_boxes, map_box_count, lookup_margin, p, complex_rule, arc_fractions):
     """One step's plan for every episode (the simple rule, or the complex one).
@@ -628,7 +636,8 @@ def plan_batch(positions, velocities, alive, shepherd, status, world, segs, segp
     :param shepherd: (E, 2) shepherd positions; ``world`` (E, 2)
     :param status: (E,) the episodes' status; only RUNNING ones are planned for (the others
         get an all-zero plan)
-    :param segs, segpoly, count: each episode's obstacle edges, their polygons, how many
+    :param segs, episode_boxes, episode_box_count: each episode's obstacle edges, and its
+        obstacles' table (:func:`obstacle_boxes`)
     :param map_of, goal_nodes: (E,) roadmap of each episode and its goal node
     :param nodes, n_nodes, distance, chains: the batch's roadmaps (U, M, …), padded
     :param sees, cell_state, cell_offset: the lookup grids, one block of rows per roadmap
@@ -660,9 +669,8 @@ def plan_batch(positions, velocities, alive, shepherd, status, world, segs, segp
     mode = np.zeros(E, dtype=np.int64)
     stop_turn = np.zeros(E, dtype=np.bool_)
     force = np.zeros((E, 2))
-    linked = np.zeros((N, N), dtype=np.bool_)
-    stack = np.zeros(N, dtype=np.int64)
-    boxes = np.zeros((max(segs.shape[1], 1), 6))
+    parent = np.zeros(N, dtype=np.int64)
+    scratch = np.zeros((N, 3))
     reached = p[R_WAYPOINT_REACHED]
     clearance = p[R_WALL_CLEARANCE]
 
@@ -671,9 +679,10 @@ def plan_batch(positions, velocities, alive, shepherd, status, world, segs, segp
             labels[e, :] = -1
             continue
         u = map_of[e]
-        n_boxes = _obstacle_boxes(segs[e], segpoly[e], count[e], boxes)
+        boxes = episode_boxes[e]
+        n_boxes = episode_box_count[e]
         main[e] = _find_groups(e, positions, velocities, alive, p[R_LINK_DISTANCE], p[R_COMPACT_FACTOR], segs,
-                               boxes, n_boxes, labels, size, centre, radius, velocity, linked, stack)
+                               boxes, n_boxes, labels, size, centre, radius, velocity, parent, scratch)
         sx = shepherd[e, 0]
         sy = shepherd[e, 1]
         # Which group: the biggest, or (several groups) the straggler nearest the shepherd.
@@ -859,6 +868,18 @@ def waypoints(points, targets, reached, map_of, goal_nodes, nodes, n_nodes, dist
 
 
 @nb.njit(cache=True)
+def obstacle_boxes(segs, segpoly, count):
+    """Every episode's obstacle table: (E, S, 6) rows of :data:`B_FIRST` … :data:`B_YMAX`
+    and (E,) how many (obstacles do not move, so a rule builds it once per batch)."""
+    E = segs.shape[0]
+    boxes = np.zeros((E, max(segs.shape[1], 1), 6))
+    n_boxes = np.zeros(E, dtype=np.int64)
+    for e in range(E):
+        n_boxes[e] = _obstacle_boxes(segs[e], segpoly[e], count[e], boxes[e])
+    return boxes, n_boxes
+
+
+@nb.njit(cache=True)
 def groups_batch(positions, velocities, alive, link_distance, compact_factor, segs, segpoly, count):
     """The groups of every episode: labels (E, N), size (E, 2N), centre (E, 2N, 2),
     radius (E, 2N), velocity (E, 2N, 2) and the biggest group (E,)."""
@@ -870,11 +891,11 @@ def groups_batch(positions, velocities, alive, link_distance, compact_factor, se
     radius = np.zeros((E, G))
     velocity = np.zeros((E, G, 2))
     main = np.zeros(E, dtype=np.int64)
-    linked = np.zeros((N, N), dtype=np.bool_)
-    stack = np.zeros(N, dtype=np.int64)
+    parent = np.zeros(N, dtype=np.int64)
+    scratch = np.zeros((N, 3))
     boxes = np.zeros((max(segs.shape[1], 1), 6))
     for e in range(E):
         n_boxes = _obstacle_boxes(segs[e], segpoly[e], count[e], boxes)
         main[e] = _find_groups(e, positions, velocities, alive, link_distance, compact_factor, segs, boxes, n_boxes,
-                               labels, size, centre, radius, velocity, linked, stack)
+                               labels, size, centre, radius, velocity, parent, scratch)
     return labels, size, centre, radius, velocity, main

@@ -23,7 +23,7 @@ import numpy as np
 from herdflow.shepherds.base import ShepherdCommand
 from herdflow.shepherds.flock import FlockGroups
 from herdflow.shepherds.params import ShepherdsParams
-from herdflow.shepherds.planning import pack_rule_params, plan_batch
+from herdflow.shepherds.planning import obstacle_boxes, pack_rule_params, plan_batch
 from herdflow.shepherds.roadmap import RoadmapBatch
 from herdflow.sim import FlockState
 
@@ -85,6 +85,7 @@ class SimpleRule:
         self.last_plan: SteeringPlan | None = None
         self._cache: dict = {}
         self._packed: np.ndarray | None = None
+        self._obstacles: tuple[np.ndarray, np.ndarray] | None = None
 
     def reset(self, state: FlockState, seed: int = 0) -> None:
         """Build (or reuse) the roadmaps of the batch.
@@ -97,6 +98,7 @@ class SimpleRule:
         seeds = state.episode_seed if self.params.roadmap.per_episode else 0
         self.roadmaps = RoadmapBatch.for_scenarios(state.scenarios, self.params.roadmap, seeds, self._cache)
         self._packed = pack_rule_params(self.params, self.milestone_distance())
+        self._obstacles = obstacle_boxes(state.obstacles.segments, state.obstacles.polygon_of, state.obstacles.count)
 
     def act(self, state: FlockState) -> ShepherdCommand:
         plan = self.plan(state)
@@ -115,7 +117,7 @@ class SimpleRule:
         (labels, size, centre, radius, velocity, main, group, group_centre, group_radius, milestone, steer_point,
          regrouping, target, strength, mode, stop_turn, force) = plan_batch(
             state.positions, state.velocities, state.alive, state.shepherd_position, state.status, state.world,
-            state.obstacles.segments, state.obstacles.polygon_of, state.obstacles.count,
+            state.obstacles.segments, *self._obstacles,
             *self.roadmaps.kernel_arrays, self._packed, self.complex_rule, ARC_FRACTIONS)
         groups = FlockGroups(labels, size, centre, radius, velocity, main)
         return SteeringPlan(groups, group, group_centre, group_radius, milestone, steer_point, regrouping, target,
