@@ -330,21 +330,23 @@ def default_shepherd_start(scenario: Scenario, rng: np.random.Generator | None =
     return start.copy()
 
 
-# Batches of at least this many episodes step on threads. Below it one thread is faster:
-# measured on 2 cores, 7 sheep, lattice goal 5, one step of E episodes took 68 vs 181 µs
-# (E = 20), 151 vs 265 (50), 304 vs 370 (100) on one thread vs two, and 708 vs 607 (200),
-# 1200 vs 869 (400). Results do not depend on it.
-PARALLEL_THRESHOLD = 128
+# By default a batch steps on threads once it holds at least this many sheep slots
+# (episodes x sheep). Below it one thread is faster: measured on 2 cores with 7 sheep on
+# lattice goal 5, one step of E episodes took 68 vs 181 µs (E = 20), 151 vs 265 (50) and
+# 304 vs 370 (100) on one thread vs two, and 708 vs 607 (200), 1200 vs 869 (400).
+# Results do not depend on it.
+PARALLEL_MIN_SHEEP = 1024
 
 
 class FlockSimulator:
     """Batched Reynolds-boids flock with fear of a force-driven shepherd.
 
     :param params: physical constants shared by the batch
-    :param parallel_threshold: batches at least this big run episodes on threads
+    :param parallel_threshold: batches of at least this many episodes run them on threads;
+        None (the default): batches of at least :data:`PARALLEL_MIN_SHEEP` sheep slots
     """
 
-    def __init__(self, params: SimParams | None = None, parallel_threshold: int = PARALLEL_THRESHOLD) -> None:
+    def __init__(self, params: SimParams | None = None, parallel_threshold: int | None = None) -> None:
         self.params = params or SimParams()
         self.parallel_threshold = parallel_threshold
         self._packed = self.params.pack()
@@ -452,7 +454,8 @@ class FlockSimulator:
         else:
             ext = _EMPTY_EXT
         force, acc = self._scratch(E, N)
-        advance = K.advance_parallel if E >= self.parallel_threshold else K.advance_serial
+        threads = E * N >= PARALLEL_MIN_SHEEP if self.parallel_threshold is None else E >= self.parallel_threshold
+        advance = K.advance_parallel if threads else K.advance_serial
         advance(
             int(n_steps), state.positions, state.velocities, state.alive, state.shepherd_position,
             state.shepherd_velocity, shepherd_force, ext, use_ext, state.coefficients,
