@@ -53,6 +53,20 @@ R_MIN_HEADING_SPEED = 14
 R_WALL_MARGIN = 15
 N_RULE_PARAMS = 16
 
+# Columns of the plan that plan_batch returns (one row per episode).
+P_GROUP = 0          # the group pushed
+P_CENTRE = 1         # its centre (2 columns)
+P_RADIUS = 3         # its radius
+P_MILESTONE = 4      # where it should go next (2)
+P_STEER = 6          # the steering point behind it (2)
+P_REGROUPING = 8     # 1 where a straggler group is pushed toward the biggest
+P_TARGET = 9         # where the shepherd heads (2)
+P_STRENGTH = 11      # the pull, newtons
+P_MODE = 12          # how it heads there (DIRECT, ROADMAP, ESCAPE, TANGENT)
+P_STOP_TURN = 13     # 1 where stop-turn steering is on
+P_FORCE = 14         # the pull on the shepherd (2)
+N_PLAN = 16
+
 # Modes of the plan (the complex rule's names; the simple rule uses the first two).
 DIRECT, ROADMAP, ESCAPE, TANGENT = 0, 1, 2, 3
 
@@ -646,29 +660,34 @@ def plan_batch(positions, velocities, alive, shepherd, status, world, segs, epis
     :param p: packed rule constants (:func:`pack_rule_params`)
     :param complex_rule: add stop-turn steering and the safe-zone approach
     :param arc_fractions: where the arc check samples each way round the safe circle
-    :returns: labels, size, centre, radius, velocity, main (the groups); group,
-        group_centre, group_radius, milestone, steer_point, regrouping, target, strength,
-        mode, stop_turn, force (the plan)
+    :returns: ``group_ints`` (E, N + 2N + 1): each sheep's group, each group's size, the
+        biggest group; ``group_floats`` (E, 2N, 5): each group's centre, radius and mean
+        velocity; ``plan`` (E, N_PLAN) in the P_* columns
     """
     E, N = alive.shape
     G = 2 * N
-    labels = np.empty((E, N), dtype=np.int64)
-    size = np.zeros((E, G), dtype=np.int64)
-    centre = np.zeros((E, G, 2))
-    radius = np.zeros((E, G))
-    velocity = np.zeros((E, G, 2))
-    main = np.zeros(E, dtype=np.int64)
-    group = np.zeros(E, dtype=np.int64)
-    group_centre = np.zeros((E, 2))
-    group_radius = np.zeros(E)
-    milestone = np.zeros((E, 2))
-    steer = np.zeros((E, 2))
-    regrouping = np.zeros(E, dtype=np.bool_)
-    target = np.zeros((E, 2))
-    strength = np.zeros(E)
-    mode = np.zeros(E, dtype=np.int64)
-    stop_turn = np.zeros(E, dtype=np.bool_)
-    force = np.zeros((E, 2))
+    # Three buffers, returned as they are (returning an array costs more than the work of
+    # a small batch); the names below are views into them (see the P_* and G_* columns).
+    group_ints = np.zeros((E, N + G + 1), dtype=np.int64)
+    group_floats = np.zeros((E, G, 5))
+    plan = np.zeros((E, N_PLAN))
+    labels = group_ints[:, :N]
+    size = group_ints[:, N:N + G]
+    main = group_ints[:, N + G]
+    centre = group_floats[:, :, 0:2]
+    radius = group_floats[:, :, 2]
+    velocity = group_floats[:, :, 3:5]
+    group = plan[:, P_GROUP]
+    group_centre = plan[:, P_CENTRE:P_CENTRE + 2]
+    group_radius = plan[:, P_RADIUS]
+    milestone = plan[:, P_MILESTONE:P_MILESTONE + 2]
+    steer = plan[:, P_STEER:P_STEER + 2]
+    regrouping = plan[:, P_REGROUPING]
+    target = plan[:, P_TARGET:P_TARGET + 2]
+    strength = plan[:, P_STRENGTH]
+    mode = plan[:, P_MODE]
+    stop_turn = plan[:, P_STOP_TURN]
+    force = plan[:, P_FORCE:P_FORCE + 2]
     parent = np.zeros(N, dtype=np.int64)
     scratch = np.zeros((N, 3))
     reached = p[R_WAYPOINT_REACHED]
@@ -676,7 +695,8 @@ def plan_batch(positions, velocities, alive, shepherd, status, world, segs, epis
 
     for e in range(E):
         if status[e] != RUNNING:
-            labels[e, :] = -1
+            for i in range(N):
+                labels[e, i] = -1
             continue
         u = map_of[e]
         boxes = episode_boxes[e]
@@ -697,8 +717,9 @@ def plan_batch(positions, velocities, alive, shepherd, status, world, segs, epis
                     if gap < nearest:
                         nearest = gap
                         straggler = g
-        regrouping[e] = n_groups > 1
-        g = straggler if regrouping[e] else main[e]
+        regrouping_e = n_groups > 1
+        regrouping[e] = 1.0 if regrouping_e else 0.0
+        g = straggler if regrouping_e else main[e]
         group[e] = g
         cx = centre[e, g, 0]
         cy = centre[e, g, 1]
@@ -708,7 +729,7 @@ def plan_batch(positions, velocities, alive, shepherd, status, world, segs, epis
         # Where it should go next: the goal milestone, or toward the biggest group.
         r_centre = _visible_row(e, cx, cy, map_of, sees, cell_state, cell_offset, rows, cols, cell, nodes,
                                 n_nodes, map_segs, map_boxes, map_box_count, lookup_margin)
-        if regrouping[e]:
+        if regrouping_e:
             mx = centre[e, main[e], 0]
             my = centre[e, main[e], 1]
             r_main = _visible_row(e, mx, my, map_of, sees, cell_state, cell_offset, rows, cols, cell, nodes,
@@ -739,10 +760,11 @@ def plan_batch(positions, velocities, alive, shepherd, status, world, segs, epis
             hx, hy = _unit(vx, vy)
             dx, dy = _unit(mx - cx, my - cy)
             error = math.acos(_clip(hx * dx + hy * dy, -1.0, 1.0))
-            stop_turn[e] = (not regrouping[e] and group_radius[e] <= p[R_STOP_TURN_MAX_RADIUS]
-                            and speed >= p[R_MIN_HEADING_SPEED] and error > p[R_STOP_TURN_ANGLE])
+            stopping = (not regrouping_e and group_radius[e] <= p[R_STOP_TURN_MAX_RADIUS]
+                        and speed >= p[R_MIN_HEADING_SPEED] and error > p[R_STOP_TURN_ANGLE])
+            stop_turn[e] = 1.0 if stopping else 0.0
             safe_radius = group_radius[e] + p[R_SAFE_MARGIN]
-            if stop_turn[e]:
+            if stopping:
                 px = _clip(cx + hx * safe_radius, clearance, world[e, 0] - clearance)
                 py = _clip(cy + hy * safe_radius, clearance, world[e, 1] - clearance)
                 pull = p[R_STOP_TURN_FORCE]
@@ -762,8 +784,7 @@ def plan_batch(positions, velocities, alive, shepherd, status, world, segs, epis
             fx, fy = _unit(ox, oy)
             force[e, 0] = pull * fx
             force[e, 1] = pull * fy
-    return (labels, size, centre, radius, velocity, main, group, group_centre, group_radius, milestone, steer,
-            regrouping, target, strength, mode, stop_turn, force)
+    return group_ints, group_floats, plan
 
 
 @nb.njit(cache=True)

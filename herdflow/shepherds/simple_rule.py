@@ -23,7 +23,9 @@ import numpy as np
 from herdflow.shepherds.base import ShepherdCommand
 from herdflow.shepherds.flock import FlockGroups
 from herdflow.shepherds.params import ShepherdsParams
-from herdflow.shepherds.planning import obstacle_boxes, pack_rule_params, plan_batch
+from herdflow.shepherds.planning import (P_CENTRE, P_FORCE, P_GROUP, P_MILESTONE, P_MODE, P_RADIUS,
+                                          P_REGROUPING, P_STEER, P_STOP_TURN, P_STRENGTH, P_TARGET, obstacle_boxes,
+                                          pack_rule_params, plan_batch)
 from herdflow.shepherds.roadmap import RoadmapBatch
 from herdflow.sim import FlockState
 
@@ -82,7 +84,8 @@ class SimpleRule:
     def __init__(self, params: ShepherdsParams | None = None) -> None:
         self.params = params or ShepherdsParams()
         self.roadmaps: RoadmapBatch | None = None
-        self.last_plan: SteeringPlan | None = None
+        self._planned: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._last_plan: SteeringPlan | None = None
         self._cache: dict = {}
         self._packed: np.ndarray | None = None
         self._obstacles: tuple[np.ndarray, np.ndarray] | None = None
@@ -101,9 +104,16 @@ class SimpleRule:
         self._obstacles = obstacle_boxes(state.obstacles.segments, state.obstacles.polygon_of, state.obstacles.count)
 
     def act(self, state: FlockState) -> ShepherdCommand:
-        plan = self.plan(state)
-        self.last_plan = plan
-        return ShepherdCommand(plan.force)
+        self._planned = self._plan_arrays(state)
+        self._last_plan = None
+        return ShepherdCommand(np.ascontiguousarray(self._planned[2][:, P_FORCE:P_FORCE + 2]))
+
+    @property
+    def last_plan(self) -> SteeringPlan | None:
+        """The plan of the last :meth:`act` (None before the first)."""
+        if self._last_plan is None and self._planned is not None:
+            self._last_plan = _steering_plan(*self._planned)
+        return self._last_plan
 
     def milestone_distance(self) -> float:
         """M1 is the first path node farther than this from the flock centre, m."""
@@ -112,13 +122,24 @@ class SimpleRule:
     def plan(self, state: FlockState) -> SteeringPlan:
         """This step's decision for every running episode of ``state`` (finished ones get
         an all-zero plan and no force)."""
+        return _steering_plan(*self._plan_arrays(state))
+
+    def _plan_arrays(self, state: FlockState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.roadmaps is None:
             self.reset(state)
-        (labels, size, centre, radius, velocity, main, group, group_centre, group_radius, milestone, steer_point,
-         regrouping, target, strength, mode, stop_turn, force) = plan_batch(
+        return plan_batch(
             state.positions, state.velocities, state.alive, state.shepherd_position, state.status, state.world,
-            state.obstacles.segments, *self._obstacles,
-            *self.roadmaps.kernel_arrays, self._packed, self.complex_rule, ARC_FRACTIONS)
-        groups = FlockGroups(labels, size, centre, radius, velocity, main)
-        return SteeringPlan(groups, group, group_centre, group_radius, milestone, steer_point, regrouping, target,
-                            strength, mode, stop_turn, force)
+            state.obstacles.segments, *self._obstacles, *self.roadmaps.kernel_arrays, self._packed, self.complex_rule,
+            ARC_FRACTIONS)
+
+
+def _steering_plan(group_ints: np.ndarray, group_floats: np.ndarray, plan: np.ndarray) -> SteeringPlan:
+    """The plan from :func:`~herdflow.shepherds.planning.plan_batch`'s three arrays."""
+    N = (group_ints.shape[1] - 1) // 3
+    G = 2 * N
+    groups = FlockGroups(group_ints[:, :N], group_ints[:, N:N + G], group_floats[:, :, 0:2], group_floats[:, :, 2],
+                         group_floats[:, :, 3:5], group_ints[:, N + G])
+    return SteeringPlan(groups, plan[:, P_GROUP].astype(np.int64), plan[:, P_CENTRE:P_CENTRE + 2], plan[:, P_RADIUS],
+                        plan[:, P_MILESTONE:P_MILESTONE + 2], plan[:, P_STEER:P_STEER + 2], plan[:, P_REGROUPING] > 0.5,
+                        plan[:, P_TARGET:P_TARGET + 2], plan[:, P_STRENGTH], plan[:, P_MODE].astype(np.int64),
+                        plan[:, P_STOP_TURN] > 0.5, plan[:, P_FORCE:P_FORCE + 2])
