@@ -31,8 +31,8 @@ import math
 import numba as nb
 import numpy as np
 
-from herdflow.shepherds.visibility import _point_segment_distance, _segments_cross
-from herdflow.sim.kernel import RUNNING, closest_on_segment
+from herdflow.shepherds.visibility import _segments_cross, edge_outside_box
+from herdflow.sim.kernel import RUNNING, closest_on_segment, ray_crosses
 
 # Indices into the packed rule parameters (see :func:`pack_rule_params`).
 R_LINK_DISTANCE = 0
@@ -205,22 +205,6 @@ def _blocked(px, py, qx, qy, segs, boxes, n_boxes):
 
 
 @nb.njit(cache=True)
-def _blocked_in_order(px, py, qx, qy, segs, boxes, order):
-    """:func:`_blocked`, trying the boxes in ``order`` (the answer does not depend on it)."""
-    lo_x = min(px, qx) - BOX_SLACK
-    hi_x = max(px, qx) + BOX_SLACK
-    lo_y = min(py, qy) - BOX_SLACK
-    hi_y = max(py, qy) + BOX_SLACK
-    for b in order:
-        if boxes[b, B_XMAX] < lo_x or boxes[b, B_XMIN] > hi_x or boxes[b, B_YMAX] < lo_y or boxes[b, B_YMIN] > hi_y:
-            continue
-        for s in range(int(boxes[b, B_FIRST]), int(boxes[b, B_LAST])):
-            if _segments_cross(px, py, qx, qy, segs[s, 0], segs[s, 1], segs[s, 2], segs[s, 3]):
-                return True
-    return False
-
-
-@nb.njit(cache=True)
 def _inside(px, py, segs, boxes, n_boxes):
     """True where (px, py) lies inside an obstacle (even-odd rule per polygon)."""
     for b in range(n_boxes):
@@ -229,12 +213,8 @@ def _inside(px, py, segs, boxes, n_boxes):
             continue
         parity = False
         for s in range(int(boxes[b, B_FIRST]), int(boxes[b, B_LAST])):
-            y0 = segs[s, 1]
-            y1 = segs[s, 3]
-            if (y0 > py) != (y1 > py):
-                x_at = segs[s, 0] + (py - y0) * (segs[s, 2] - segs[s, 0]) / (y1 - y0)
-                if px < x_at:
-                    parity = not parity
+            if ray_crosses(px, py, segs, s):
+                parity = not parity
         if parity:
             return True
     return False
@@ -255,19 +235,12 @@ def _own_row(sees, c, px, py, nodes, n_nodes, segs, boxes, n_boxes, margin):
     clearance = np.empty(n_nodes)
     any_strict = False
     any_plain = False
-    # Boxes nearest the cell first: the obstacle that hides a node is most often a near one.
-    box_gap = np.empty(n_boxes)
-    for b in range(n_boxes):
-        dx = max(boxes[b, B_XMIN] - px, 0.0, px - boxes[b, B_XMAX])
-        dy = max(boxes[b, B_YMIN] - py, 0.0, py - boxes[b, B_YMAX])
-        box_gap[b] = dx * dx + dy * dy
-    near_first = np.argsort(box_gap)
     for j in range(n_nodes):
         qx = nodes[j, 0]
         qy = nodes[j, 1]
         # A crossing anywhere makes the clearance 0: look for one first (most far nodes
         # are hidden), and measure distances only for a clear line.
-        if _blocked_in_order(px, py, qx, qy, segs, boxes, near_first):
+        if _blocked(px, py, qx, qy, segs, boxes, n_boxes):
             clearance[j] = 0.0
             continue
         lo_x = min(px, qx) - margin
@@ -289,17 +262,17 @@ def _own_row(sees, c, px, py, nodes, n_nodes, segs, boxes, n_boxes, margin):
                     or boxes[b, B_YMAX] < lo_y - BOX_SLACK or boxes[b, B_YMIN] > hi_y + BOX_SLACK):
                 continue
             for s in range(int(boxes[b, B_FIRST]), int(boxes[b, B_LAST])):
+                if edge_outside_box(segs, s, lo_x, hi_x, lo_y, hi_y):
+                    continue
+                inner = margin - BOX_SLACK
+                if below and edge_outside_box(segs, s, lo_x + inner, hi_x - inner, lo_y + inner, hi_y - inner):
+                    # Already nearer than the margin: only a touching edge (distance 0,
+                    # so inside the segment's own box) still changes what the row holds.
+                    continue
                 ax = segs[s, 0]
                 ay = segs[s, 1]
                 bx = segs[s, 2]
                 by = segs[s, 3]
-                if max(ax, bx) < lo_x or min(ax, bx) > hi_x or max(ay, by) < lo_y or min(ay, by) > hi_y:
-                    continue
-                if below and (max(ax, bx) < lo_x + margin - BOX_SLACK or min(ax, bx) > hi_x - margin + BOX_SLACK
-                              or max(ay, by) < lo_y + margin - BOX_SLACK or min(ay, by) > hi_y - margin + BOX_SLACK):
-                    # Already nearer than the margin: only a touching edge (distance 0,
-                    # so inside the segment's own box) still changes what the row holds.
-                    continue
                 if length > 0.0:
                     side_a = (line_x * (ay - py) - line_y * (ax - px)) / length
                     side_b = (line_x * (by - py) - line_y * (bx - px)) / length

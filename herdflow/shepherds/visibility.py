@@ -45,6 +45,13 @@ def _segments_cross(px, py, qx, qy, ax, ay, bx, by):
 BOX_SLACK = 1e-9
 
 
+@nb.njit(cache=True, inline="always")
+def edge_outside_box(segs, s, lo_x, hi_x, lo_y, hi_y):
+    """Whether edge ``s``'s bounding box misses the box [lo_x, hi_x] × [lo_y, hi_y]."""
+    return (max(segs[s, 0], segs[s, 2]) < lo_x or min(segs[s, 0], segs[s, 2]) > hi_x
+            or max(segs[s, 1], segs[s, 3]) < lo_y or min(segs[s, 1], segs[s, 3]) > hi_y)
+
+
 @nb.njit(cache=True)
 def segment_blocked(px, py, qx, qy, segs, nseg, margin):
     """True if p→q crosses one of the first ``nseg`` edges or passes within ``margin`` of one."""
@@ -54,12 +61,12 @@ def segment_blocked(px, py, qx, qy, segs, nseg, margin):
     lo_y = min(py, qy) - grow
     hi_y = max(py, qy) + grow
     for s in range(nseg):
+        if edge_outside_box(segs, s, lo_x, hi_x, lo_y, hi_y):
+            continue
         ax = segs[s, 0]
         ay = segs[s, 1]
         bx = segs[s, 2]
         by = segs[s, 3]
-        if max(ax, bx) < lo_x or min(ax, bx) > hi_x or max(ay, by) < lo_y or min(ay, by) > hi_y:
-            continue
         if _segments_cross(px, py, qx, qy, ax, ay, bx, by):
             return True
         if margin > 0.0:

@@ -152,13 +152,19 @@ def _inside_any(px, py, segs, segpoly, nseg):
                 return True
             parity = False
             current = segpoly[s]
-        y0 = segs[s, 1]
-        y1 = segs[s, 3]
-        if (y0 > py) != (y1 > py):
-            x_at = segs[s, 0] + (py - y0) * (segs[s, 2] - segs[s, 0]) / (y1 - y0)
-            if px < x_at:
-                parity = not parity
+        if ray_crosses(px, py, segs, s):
+            parity = not parity
     return parity
+
+
+@nb.njit(cache=True, inline="always")
+def ray_crosses(px, py, segs, s):
+    """Whether the ray from (px, py) toward +x crosses edge ``s`` (the even-odd rule's test)."""
+    y0 = segs[s, 1]
+    y1 = segs[s, 3]
+    if (y0 > py) != (y1 > py):
+        return px < segs[s, 0] + (py - y0) * (segs[s, 2] - segs[s, 0]) / (y1 - y0)
+    return False
 
 
 @nb.njit(cache=True, inline="always")
