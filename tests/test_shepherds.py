@@ -253,7 +253,6 @@ def test_params_section_rejects_unknown_keys():
 
 @pytest.mark.parametrize("name", ["pachinko-goal1", "lattice-goal3"])
 def test_lazily_filled_lookup_grid_equals_the_whole_grid(name):
-    from herdflow.scenario.layouts import lattice, pachinko
     from herdflow.scenario.grid import cell_centres
     from herdflow.shepherds.visibility import clearance_matrix
 
@@ -277,3 +276,19 @@ def test_lazily_filled_lookup_grid_equals_the_whole_grid(name):
     expected[blind] = expected[seeing[np.argmin(gap, axis=1)]]
     assert blind.any(), "the map should have cells inside obstacles"
     assert np.array_equal(roadmap.sees, expected)
+
+
+@pytest.mark.parametrize("rule_class", [SimpleRule, ComplexRule])
+def test_finished_episodes_get_no_plan_and_the_others_the_same(rule_class):
+    from herdflow.sim import SUCCESS
+
+    state = FlockSimulator(SIM).reset(lattice(3), seeds=range(4), n_sheep=7)
+    rule = rule_class()
+    rule.reset(state)
+    everyone = rule.plan(state)
+    state.status[1] = SUCCESS
+    some = rule.plan(state)
+    assert np.all(some.force[1] == 0.0) and np.all(some.groups.labels[1] == -1)
+    running = [0, 2, 3]
+    assert np.array_equal(some.target[running], everyone.target[running])
+    assert np.array_equal(some.force[running], everyone.force[running])
