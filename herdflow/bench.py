@@ -1,7 +1,7 @@
 """``herdflow bench``: throughput figures, one list per subsystem.
 
-Each list is a list of flat dict rows; :func:`format_tables` prints them. Later issues
-add their lists (``field``, ``env``, ``train``) by registering a function in ``BENCHES``.
+Each list is a list of flat dict rows; :func:`format_tables` prints them. A subsystem
+adds its list by registering a function in ``BENCHES``.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 
 from herdflow.sim import FlockSimulator, SimParams
 
-# (episodes, sheep) rows of the simulator benchmark (issue 2).
+# (episodes, sheep) rows of the simulator benchmark.
 SIM_ROWS = ((1, 8), (256, 8), (256, 32), (64, 128))
 
 
@@ -75,7 +75,7 @@ def bench_sim(seconds: float = 1.0, rows=SIM_ROWS) -> list[dict]:
 
 
 def bench_field(seconds: float = 1.0) -> list[dict]:
-    """Potential-field build time on the 100 x 100 grid and one optimisation (issue 3)."""
+    """Potential-field build time on the 100 x 100 grid and one optimisation."""
     from herdflow.field.bench import bench_field as run
 
     return run(seconds)
@@ -127,14 +127,14 @@ def with_authors_figures(results: dict[str, list[dict]], authors: dict[str, floa
 
 
 def bench_env(seconds: float = 1.0) -> list[dict]:
-    """Agent steps per second of herdflow/Herd-v0, single and vectorised (issue 5)."""
+    """Agent steps per second of herdflow/Herd-v0, single and vectorised."""
     from herdflow.env.bench import bench_env as run
 
     return run(seconds)
 
 
 def bench_train(seconds: float = 1.0) -> list[dict]:
-    """HerdDQN vs SB3 DQN agent steps per second while learning, and replay memory (issue 6)."""
+    """HerdDQN vs SB3 DQN agent steps per second while learning, and replay memory."""
     from herdflow.rl.bench import bench_train as run
 
     return run(seconds)
