@@ -19,7 +19,7 @@ import numpy as np
 from herdflow.env.observation import ObservationParams, PixelValues
 from herdflow.env.reward import RewardParams
 from herdflow.errors import ParamsError
-from herdflow.params import dataclass_from_section, load_params
+from herdflow.params import check_keys, dataclass_from_section, load_params
 from herdflow.sim import Coefficients, SimParams
 
 SECTION = "env"
@@ -167,12 +167,6 @@ def _pair(value: Any, source: str, where: str, kind: type) -> tuple:
     return tuple(kind(v) for v in value)
 
 
-def _check_keys(data: dict, allowed: set[str], source: str, where: str) -> None:
-    for key in data:
-        if key not in allowed:
-            raise ParamsError(source, f"{where}.{key}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
-
-
 def observation_params_from_dict(data: Any, px_per_m: float, source: str = "params.yaml",
                                  where: str = "env.observation") -> ObservationParams:
     """An :class:`ObservationParams` from its section (``values`` nested)."""
@@ -190,7 +184,7 @@ def randomization_from_dict(data: Any, source: str = "params.yaml",
                             where: str = "env.randomization") -> RandomizationParams:
     """A :class:`RandomizationParams` from its section."""
     data = _mapping(data, source, where)
-    _check_keys(data, {f.name for f in dataclasses.fields(RandomizationParams)}, source, where)
+    check_keys(data, {f.name for f in dataclasses.fields(RandomizationParams)}, source, where)
     kwargs: dict[str, Any] = {}
     for name in RANDOMISED_COEFFICIENTS:
         if name in data:
@@ -210,7 +204,7 @@ def env_params_from_params(params: Mapping, source: str = "params.yaml") -> EnvP
     env = _mapping(params.get(SECTION), source, SECTION)
     nested = {"observation", "action", "reward", "randomization"}
     flat = {"frame_skip", "frame_stack", "n_sheep", "render_px_per_m", "parallel_threshold"}
-    _check_keys(env, nested | flat, source, SECTION)
+    check_keys(env, nested | flat, source, SECTION)
     world = _mapping(params.get("world"), source, "world")
     px_per_m = world.get("px_per_m", ObservationParams.px_per_m)
     if isinstance(px_per_m, bool) or not isinstance(px_per_m, (int, float)) or not px_per_m > 0:

@@ -20,6 +20,7 @@ import numpy as np
 
 from herdflow.env.observation import MapLayer, ObservationParams, build_map_layer
 from herdflow.errors import HerdflowError, ParamsError
+from herdflow.params import check_keys
 from herdflow.field.potential import FieldParams, PotentialField
 from herdflow.scenario.grid import cell_centres
 from herdflow.scenario.layouts import (
@@ -107,10 +108,7 @@ def field_params_from(spec: FieldSpec, base: FieldParams, source: str = "field")
     if isinstance(spec, (str, os.PathLike)):
         return read_field_json(spec, base)
     if isinstance(spec, Mapping):
-        names = {f.name for f in fields(FieldParams)}
-        unknown = [k for k in spec if k not in names]
-        if unknown:
-            raise ParamsError(source, str(unknown[0]), f"unknown field parameter (allowed: {', '.join(sorted(names))})")
+        check_keys(spec, (f.name for f in fields(FieldParams)), source, "")
         merged = {f.name: getattr(base, f.name) for f in fields(FieldParams)}
         merged.update(spec)
         return FieldParams.from_dict(merged, source=source, where="field")

@@ -28,6 +28,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from herdflow.errors import ParamsError
+from herdflow.params import check_keys
 from herdflow.scenario.layouts import (
     LATTICE_GOALS,
     PACHINKO_GOALS,
@@ -202,12 +203,7 @@ def _fail(source: str, where: str, message: str) -> None:
 def _mapping(data: Any, keys: Sequence[str], source: str, where: str) -> dict:
     if not isinstance(data, dict):
         _fail(source, where, "expected a mapping")
-    for key in data:
-        if key not in keys:
-            _fail(source, f"{where}.{key}", f"unknown key (allowed: {', '.join(sorted(keys))})")
-    for key in keys:
-        if key not in data:
-            _fail(source, f"{where}.{key}", "missing key")
+    check_keys(data, keys, source, where, required=keys)
     return data
 
 
@@ -247,10 +243,9 @@ def _ranges(data: Any, source: str, where: str) -> dict[str, tuple[float, float]
         return {}
     if not isinstance(data, dict):
         _fail(source, where, "expected a mapping of coefficient: [low, high]")
+    check_keys(data, COEFFICIENT_NAMES, source, where)
     out = {}
     for name, pair in data.items():
-        if name not in COEFFICIENT_NAMES:
-            _fail(source, f"{where}.{name}", f"unknown coefficient (allowed: {', '.join(COEFFICIENT_NAMES)})")
         if not isinstance(pair, list) or len(pair) != 2:
             _fail(source, f"{where}.{name}", f"expected [low, high], got {pair!r}")
         low, high = (_number(v, source, f"{where}.{name}") for v in pair)

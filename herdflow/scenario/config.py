@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from herdflow.errors import ParamsError
-from herdflow.params import dataclass_from_section, load_params, section
+from herdflow.params import check_keys, dataclass_from_section, load_params, section
 from herdflow.scenario.layouts import (
     LATTICE_GOALS,
     PACHINKO_GOALS,
@@ -37,12 +37,7 @@ def _require_all_keys(cls: type, data: Any, source: str, where: str) -> dict:
     if not isinstance(data, dict):
         raise ParamsError(source, where, "expected a mapping")
     names = [f.name for f in dataclasses.fields(cls)]
-    for key in data:
-        if key not in names:
-            raise ParamsError(source, f"{where}.{key}", f"unknown key (allowed: {', '.join(sorted(names))})")
-    for key in names:
-        if key not in data:
-            raise ParamsError(source, f"{where}.{key}", "missing key")
+    check_keys(data, names, source, where, required=names)
     return data
 
 

@@ -19,6 +19,7 @@ import numpy as np
 import yaml
 
 from herdflow.errors import ScenarioError
+from herdflow.params import check_keys
 from herdflow.geometry import points_in_polygons, polygon_self_intersects
 
 SUPPORTED_VERSIONS = (1,)
@@ -118,13 +119,7 @@ def _point(value: Any, source: str, where: str) -> tuple[float, float]:
 def _mapping(value: Any, source: str, where: str, allowed: set[str], required: tuple[str, ...]) -> dict:
     if not isinstance(value, dict):
         raise ScenarioError(source, where or "(document)", f"expected a mapping, got {type(value).__name__}")
-    for key in value:
-        if key not in allowed:
-            raise ScenarioError(source, f"{where}.{key}" if where else str(key),
-                                f"unknown key (allowed: {', '.join(sorted(allowed))})")
-    for key in required:
-        if key not in value:
-            raise ScenarioError(source, f"{where}.{key}" if where else key, "missing required key")
+    check_keys(value, allowed, source, where, required=required, error=ScenarioError)
     return value
 
 

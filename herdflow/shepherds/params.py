@@ -143,7 +143,7 @@ class ShepherdsParams:
     @classmethod
     def from_dict(cls, data: dict | None, source: str = "params.yaml", where: str = "shepherds") -> "ShepherdsParams":
         """Build from the ``shepherds`` section, rejecting unknown keys and bad types."""
-        from herdflow.params import dataclass_from_section
+        from herdflow.params import check_keys, dataclass_from_section
 
         if data is None:
             data = {}
@@ -151,6 +151,7 @@ class ShepherdsParams:
             raise ParamsError(source, where, "expected a mapping")
         parts = {"pull": PullParams, "roadmap": RoadmapParams, "simple_rule": SimpleRuleParams,
                  "complex_rule": ComplexRuleParams, "strombom": StrombomParams}
+        check_keys(data, ["control_interval", *parts], source, where)
         kwargs: dict = {}
         for key, value in data.items():
             if key in parts:
@@ -159,7 +160,4 @@ class ShepherdsParams:
                 if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                     raise ParamsError(source, f"{where}.{key}", f"expected an integer >= 1, got {value!r}")
                 kwargs[key] = value
-            else:
-                allowed = ", ".join(sorted(["control_interval", *parts]))
-                raise ParamsError(source, f"{where}.{key}", f"unknown key (allowed: {allowed})")
         return cls(**kwargs)
