@@ -139,7 +139,7 @@ def test_the_complex_rule_plays_successful_demonstrations_of_the_training_env():
     from herdflow.shepherds import ShepherdsParams, make_shepherd
 
     params = load_params(ROOT / "params.yaml")
-    env = HerdVecEnv(4, **env_options(params, None))
+    env = HerdVecEnv.from_options(4, **env_options(params, None))
     env.seed(7)
     rule = make_shepherd("complex-rule", ShepherdsParams.from_dict(params["shepherds"]))
     seen = []  # every observation the env hands out, in order, per slot
@@ -373,7 +373,7 @@ def checkpoint_with(tmp_path, **env_overrides) -> Path:
 
     params = load_params(ROOT / "params.yaml")
     params["env"]["observation"].update(env_overrides)
-    env = HerdVecEnv(1, **env_options(params, None))
+    env = HerdVecEnv.from_options(1, **env_options(params, None))
     model = HerdDQN("NoisyCnnPolicy", env, buffer_size=16, learning_starts=0, device="cpu",
                     **{k: v for k, v in learner_params_from(params).herd_dqn_kwargs().items()
                        if k not in ("buffer_size", "learning_starts")})
@@ -408,7 +408,7 @@ def test_rule_labels_tag_each_transition_with_the_rules_action_for_its_state():
     from herdflow.shepherds import ShepherdsParams, make_shepherd
 
     params = load_params(ROOT / "params.yaml")
-    env = HerdVecEnv(3, **env_options(params, None))
+    env = HerdVecEnv.from_options(3, **env_options(params, None))
     env.seed(11)
     labelled = demo_io.RuleLabels(env, make_shepherd("complex-rule", ShepherdsParams.from_dict(params["shepherds"])))
     twin = make_shepherd("complex-rule", ShepherdsParams.from_dict(params["shepherds"]))

@@ -1,4 +1,4 @@
-"""The learning environment herdflow/Herd-v0 (issue 5, DESIGN §5)."""
+"""The learning environment herdflow/Herd-v0 (``docs/env.md``)."""
 
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ def open_map(**kw):
 
 @pytest.fixture(scope="module")
 def open_env():
-    env = HerdEnv(open_map(), n_sheep=6, render_mode="rgb_array")
+    env = HerdEnv.from_scenario(open_map(), n_sheep=6, render_mode="rgb_array")
     env.reset(seed=0)
     return env
 
@@ -93,7 +93,7 @@ def test_sb3_check_env():
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        check_env(HerdEnv(open_map(), n_sheep=5), warn=True)
+        check_env(HerdEnv.from_scenario(open_map(), n_sheep=5), warn=True)
 
 
 def test_importing_herdflow_registers_without_torch():
@@ -161,7 +161,7 @@ def test_blob_density_and_sub_groups(open_env):
 
 def test_obstacle_and_wall_pixels():
     fence = [[10.0, 20.0], [30.0, 20.0], [30.0, 22.0], [10.0, 22.0]]
-    env = HerdEnv(open_map(name="fence", obstacles=[{"polygon": fence}]), n_sheep=3)
+    env = HerdEnv.from_scenario(open_map(name="fence", obstacles=[{"polygon": fence}]), n_sheep=3)
     env.reset(seed=0)
     shepherd = np.array([20.0, 17.0])
     frame = place(env, [[20.0, 15.0]], shepherd)
@@ -227,7 +227,7 @@ def _step_from(env, sheep, shepherd, action):
 
 
 def test_projection_reward_sign():
-    env = HerdEnv(open_map(), n_sheep=4)
+    env = HerdEnv.from_scenario(open_map(), n_sheep=4)
     env.reset(seed=1)
     flock = np.array([[24.0, 24.0], [25.0, 24.0], [24.0, 25.0], [25.0, 25.0]])
     centre = flock.mean(axis=0)
@@ -278,7 +278,7 @@ PAPER_THRESHOLDS = {"radius_penalty_m": 6.0, "radius_terminate_m": 8.0, "distanc
 
 
 def test_terminations_end_the_episode_with_failure():
-    env = HerdEnv(open_map(), n_sheep=3, reward=PAPER_THRESHOLDS)
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3, reward=PAPER_THRESHOLDS)
     env.reset(seed=2)
     _, reward, terminated, truncated, info = _step_from(env, [[25, 25], [25.5, 25], [25, 25.5]], [5.0, 5.0], 0)
     assert terminated and not truncated and not info["is_success"]
@@ -290,7 +290,7 @@ def test_terminations_end_the_episode_with_failure():
 
 
 def test_reaching_the_goal_gives_20_and_success():
-    env = HerdEnv(open_map(), n_sheep=3)
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3)
     env.reset(seed=4)
     _, reward, terminated, truncated, info = _step_from(env, [[42, 42], [42.5, 42], [42, 42.5]], [38.0, 38.0], 1)
     assert terminated and not truncated and info["is_success"] and info["termination"] == "success"
@@ -298,14 +298,14 @@ def test_reaching_the_goal_gives_20_and_success():
 
 
 def test_reward_constants_are_options():
-    env = HerdEnv(open_map(), n_sheep=3, reward={"distance_terminate_m": 30.0})
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3, reward={"distance_terminate_m": 30.0})
     env.reset(seed=2)
     _, _, terminated, _, info = _step_from(env, [[25, 25], [25.5, 25], [25, 25.5]], [5.0, 5.0], 0)
     assert not terminated and info["reward_terms"]["distance"] == RewardParams().distance_penalty
 
 
 def test_time_limit_truncates():
-    env = HerdEnv(open_map(), n_sheep=3, max_steps=10)
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3, max_steps=10)
     env.reset(seed=0)
     env.step(0)
     _, reward, terminated, truncated, info = env.step(0)
@@ -320,8 +320,8 @@ def test_time_limit_truncates():
 def test_vec_env_equals_single_envs():
     options = dict(scenario=open_map(), n_sheep=(4, 6), randomize_coefficients=True, max_steps=60)
     E, seed = 3, 11
-    venv = HerdVecEnv(E, **options)
-    singles = [HerdEnv(**options) for _ in range(E)]
+    venv = HerdVecEnv.from_options(E, **options)
+    singles = [HerdEnv.from_options(**options) for _ in range(E)]
     venv.seed(seed)
     obs = venv.reset()
     for e, env in enumerate(singles):
@@ -345,7 +345,7 @@ def test_vec_env_equals_single_envs():
 
 
 def test_perturbed_family_draws_a_new_map_per_episode():
-    env = HerdEnv(family="three-layer", perturb=True, family_variants=[2], n_sheep=5)
+    env = HerdEnv.from_family("three-layer", variants=[2], perturb=True, n_sheep=5)
     fences = []
     for seed in (0, 1):
         env.reset(seed=seed)
@@ -363,20 +363,20 @@ def test_field_parameters_from_a_field_stage_file(tmp_path):
                                 "field": {"alpha": 1.0, "beta": 0.35, "gamma": 21.0, "delta": 0.4, "cell": 0.5,
                                           "grad_radius": 1.0, "force_scale": 0.05, "max_force": 10.0,
                                           "d_goal_max_cells": 120.0}}))
-    env = HerdEnv(open_map(), n_sheep=3, field=str(path))
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3, field=str(path))
     env.reset(seed=0)
     params = env.batch.maps[0].field.params
     assert (params.beta, params.gamma, params.delta) == (0.35, 21.0, 0.4)
-    env = HerdEnv(open_map(), n_sheep=3, field={"beta": 0.8})
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3, field={"beta": 0.8})
     env.reset(seed=0)
     assert env.batch.maps[0].field.params.beta == 0.8
     path.write_text(json.dumps({"alpha": 1.0, "beta": 0.3}))
     with pytest.raises(HerdflowError, match="gamma: missing"):
-        HerdEnv(open_map(), field=str(path))
+        HerdEnv.from_scenario(open_map(), field=str(path))
 
 
 def test_reset_options_change_one_episode():
-    env = HerdEnv(open_map(), n_sheep=5)
+    env = HerdEnv.from_scenario(open_map(), n_sheep=5)
     _, info = env.reset(seed=0, options={"n_sheep": 3, "scenario": open_map(name="other")})
     assert info["n_sheep"] == 3 and info["scenario"] == "other" and env.state.alive[0].sum() == 3
     _, info = env.reset(seed=0)
@@ -385,10 +385,10 @@ def test_reset_options_change_one_episode():
 
 def test_bad_options_are_typed_errors():
     with pytest.raises(HerdflowError, match="n_sheep"):
-        HerdEnv(open_map(), n_sheep=(6, 4))
+        HerdEnv.from_scenario(open_map(), n_sheep=(6, 4))
     with pytest.raises(HerdflowError, match="perturb"):
-        HerdEnv(family="lattice", perturb=True)
-    env = HerdEnv(open_map(), n_sheep=3)
+        HerdEnv.from_family("lattice", perturb=True)
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3)
     env.reset(seed=0)
     with pytest.raises(HerdflowError, match="action"):
         env.step(8)
@@ -444,7 +444,7 @@ def test_the_field_line_of_a_wide_flock_starts_at_its_circle(from_circle):
     defaults = EnvParams()
     params = dataclasses.replace(defaults, observation=dataclasses.replace(defaults.observation,
                                                                          lines_from_circle=from_circle))
-    env = HerdEnv(open_map(), n_sheep=3, params=params)
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3, params=params)
     env.reset(seed=0)
     flock = np.array([[15.0, 25.0], [25.0, 25.0], [35.0, 25.0]])  # 10 m radius: an 11 m bounding circle
     centre = flock.mean(axis=0)

@@ -32,7 +32,7 @@ SHEEP = 5
 
 @pytest.fixture(scope="module")
 def model_path(tmp_path_factory):
-    env = HerdEnv(make_scenario(), n_sheep=SHEEP)
+    env = HerdEnv.from_scenario(make_scenario(), n_sheep=SHEEP)
     model = HerdDQN("NoisyCnnPolicy", env, **TINY)
     path = tmp_path_factory.mktemp("model") / "model.zip"
     model.save(path)
@@ -50,7 +50,7 @@ def test_first_observation_equals_the_env_observation(model_path):
     scenario = make_scenario()
     shepherd = LearnedShepherd(model_path)
     for seed in (0, 7):
-        env = HerdEnv(scenario, n_sheep=SHEEP)
+        env = HerdEnv.from_scenario(scenario, n_sheep=SHEEP)
         obs, info = env.reset(seed=seed)
         _sim, state = _rollout_state(env, info, scenario)
         shepherd.reset(state)
@@ -64,7 +64,7 @@ def test_held_action_and_next_observation_follow_the_env(model_path):
     decision held for frame_skip steps the next observation is the env's, bit for bit."""
     params = dataclasses.replace(EnvParams(), action=ActionParams(angle_noise_std_deg=0.0))
     scenario = make_scenario()
-    env = HerdEnv(scenario, n_sheep=SHEEP, params=params)
+    env = HerdEnv.from_scenario(scenario, n_sheep=SHEEP, params=params)
     obs, info = env.reset(seed=3)
     sim, state = _rollout_state(env, info, scenario)
     shepherd = LearnedShepherd(model_path, env_params=params)

@@ -216,9 +216,9 @@ def test_recording_vec_env_traces_each_slots_first_episode_to_its_end(tmp_path, 
     slots = 3
     # 400 steps: a random shepherd strays too far (the env's "distance" failure at the paper's
     # 16 m, which the simulator knows nothing of) at a different step in each slot (seed 5).
-    recorder = RecordingVecEnv(HerdVecEnv(slots, family="three-layer", perturb=True, randomize_coefficients=True,
-                                          max_steps=400, reward={"distance_penalty_m": 12.0,
-                                                                 "distance_terminate_m": 16.0}), every=EVERY)
+    venv = HerdVecEnv.from_family(slots, "three-layer", perturb=True, randomize_coefficients=True, max_steps=400,
+                                  reward={"distance_penalty_m": 12.0, "distance_terminate_m": 16.0})
+    recorder = RecordingVecEnv(venv, every=EVERY)
     recorder.seed(5)
     first_end: dict[int, int] = {}
     causes: dict[int, str] = {}

@@ -1,4 +1,4 @@
-"""The learning environment (DESIGN §5): ``herdflow/Herd-v0`` and its vectorised twin.
+"""The learning environment ``herdflow/Herd-v0`` (``docs/env.md``) and its vectorised twin.
 
 Kept light on purpose: ``import herdflow`` imports this package to register the id, so
 the heavy modules load lazily, on first use of the names below.
@@ -13,6 +13,8 @@ from herdflow.env.registration import ENV_ID, register_envs
 
 _LAZY = {
     "HerdEnv": "herdflow.env.herd_env",
+    "EnvSettings": "herdflow.env.herd_env",
+    "make_herd_env": "herdflow.env.herd_env",
     "env_settings": "herdflow.env.herd_env",
     "HerdVecEnv": "herdflow.env.vec_env",
     "EnvParams": "herdflow.env.config",

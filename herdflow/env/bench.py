@@ -46,7 +46,7 @@ def bench_env(seconds: float = 1.0, rows=ENV_ROWS) -> list[dict]:
         rng = np.random.default_rng(BENCH_SEED)
         resets = [0]
         if kind == "single":
-            env = HerdEnv(n_sheep=BENCH_SHEEP)
+            env = HerdEnv.from_options(n_sheep=BENCH_SHEEP)
             env.reset(seed=BENCH_SEED)
             frame_skip = env.params.frame_skip
 
@@ -58,7 +58,7 @@ def bench_env(seconds: float = 1.0, rows=ENV_ROWS) -> list[dict]:
                         resets[0] += 1
                 return 200
         else:
-            venv = HerdVecEnv(episodes, n_sheep=BENCH_SHEEP)
+            venv = HerdVecEnv.from_options(episodes, n_sheep=BENCH_SHEEP)
             venv.seed(BENCH_SEED)
             venv.reset()
             frame_skip = venv.params.frame_skip

@@ -1,4 +1,4 @@
-"""``herdflow/Herd-v0``: the learning environment of DESIGN §5 as a ``gymnasium.Env``.
+"""``herdflow/Herd-v0``: the learning environment as a ``gymnasium.Env``.
 
 Typical use::
 
@@ -7,15 +7,15 @@ Typical use::
     obs, info = env.reset(seed=0)                    # obs: uint8 (4, 84, 84)
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
-- **observation**: the last ``frame_stack`` (4) frames of :mod:`herdflow.env.observation`,
-  channel-first uint8, stacked by :class:`herdflow.env.stack.FrameStacker`;
-- **action**: ``Discrete(8)``: direction k * 45 degrees (counter-clockwise from +x), a fixed
-  force plus clipped Gaussian angle noise, held for ``frame_skip`` (5) simulation steps;
-- **reward**: :mod:`herdflow.env.reward`; ``terminated`` on success or a radius/distance
-  failure, ``truncated`` on the episode's step limit (counted in simulation steps).
+or, without the registry, through a named constructor::
 
-The keyword options (all optional) choose the maps, the flock and the field; see
-:func:`env_settings`. The vectorised twin is :class:`herdflow.env.vec_env.HerdVecEnv`.
+    env = HerdEnv.from_scenario("map.yaml", n_sheep=7)
+    env = HerdEnv.from_family("three-layer", perturb=True, randomize_coefficients=True)
+
+:class:`HerdEnv` documents the MDP (``docs/env.md`` has the full specification). The
+keyword options of ``gymnasium.make`` are resolved by :func:`env_settings` into one typed
+:class:`EnvSettings`; the env classes take its typed fields. The vectorised twin,
+:class:`herdflow.env.vec_env.HerdVecEnv`, resolves its options through the same function.
 """
 
 from __future__ import annotations
@@ -53,33 +53,54 @@ from herdflow.sim import Coefficients, SimParams
 # paper's robustness experiments (ours: any map would do; this one needs every skill).
 DEFAULT_FAMILY = "three-layer"
 DEFAULT_VARIANTS = (3,)
+RENDER_MODES = ("rgb_array",)
+
+# The forms the keyword options take (resolved by env_settings).
+ParamsSpec = EnvParams | Mapping[str, Any] | str | os.PathLike | None
+SheepSpec = int | Sequence[int] | None
+RandomizeSpec = bool | Mapping[str, Sequence[float]]
+CoefficientsSpec = Coefficients | Mapping[str, float] | None
+RewardSpec = RewardParams | Mapping[str, float] | None
 
 
-@dataclass
+@dataclass(frozen=True)
 class EnvSettings:
-    """Everything resolved from the keyword options, shared by the single and vec envs.
+    """What the episodes of an env are drawn from: the typed form of every option,
+    shared by :class:`HerdEnv` and :class:`herdflow.env.vec_env.HerdVecEnv`.
 
-    :param source: where each episode's map comes from
+    :param source: where each episode's map comes from (and its field parameters)
     :param params: environment parameters
-    :param n_sheep: (low, high) sheep per episode
-    :param randomize: randomise the behaviour coefficients per episode
-    :param max_steps: episode limit for all episodes (None: each map's own)
-    :param base_field: field parameters used for maps given through ``reset(options=)``
+    :param n_sheep: (low, high) sheep per episode, drawn uniformly; None: ``params.n_sheep``
+    :param randomize_coefficients: draw the behaviour coefficients per episode from
+        ``params.randomization`` (else ``params.coefficients`` every episode)
+    :param max_steps: episode limit in simulation steps for every episode (None: each map's own)
+    :param reset_field: field parameters of a map given through ``reset(options={"scenario": ...})``
+    :raises HerdflowError: on a bad sheep range
     """
 
     source: ScenarioSource
-    params: EnvParams
-    n_sheep: tuple[int, int]
-    randomize: bool
-    max_steps: int | None
-    base_field: FieldParams
+    params: EnvParams = EnvParams()
+    n_sheep: tuple[int, int] | None = None
+    randomize_coefficients: bool = False
+    max_steps: int | None = None
+    reset_field: FieldParams = FieldParams()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "n_sheep", _sheep_range(self.n_sheep, self.params.n_sheep))
 
     def make_batch(self, n_slots: int) -> HerdBatch:
-        return HerdBatch(n_slots, self.source, self.params, self.n_sheep, self.randomize, self.max_steps,
-                         option_field_params=self.base_field)
+        """The batched engine of ``n_slots`` episodes."""
+        return HerdBatch(n_slots, self.source, self.params, self.n_sheep, self.randomize_coefficients,
+                         self.max_steps, option_field_params=self.reset_field)
 
 
-def _params_mapping(params: EnvParams | Mapping | str | os.PathLike | None) -> tuple[EnvParams, Mapping]:
+def check_render_mode(render_mode: str | None) -> None:
+    """:raises HerdflowError: unless ``render_mode`` is None or ``"rgb_array"``"""
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise HerdflowError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
+
+
+def _params_mapping(params: ParamsSpec) -> tuple[EnvParams, Mapping]:
     """The env parameters and the raw params mapping (empty when given an EnvParams)."""
     if params is None:
         return EnvParams(), {}
@@ -104,7 +125,7 @@ def _layout_settings(raw: Mapping) -> tuple[PerturbationBounds, LayoutGeometry, 
     return cfg.perturbation, cfg.geometry, cfg.max_steps
 
 
-def _sheep_range(n_sheep: int | Sequence[int] | None, default: tuple[int, int]) -> tuple[int, int]:
+def _sheep_range(n_sheep: SheepSpec, default: tuple[int, int]) -> tuple[int, int]:
     if n_sheep is None:
         return default
     if isinstance(n_sheep, (int, np.integer)) and not isinstance(n_sheep, bool):
@@ -125,15 +146,16 @@ def env_settings(
     family_variants: Sequence[int] | None = None,
     perturb: bool = False,
     keep_gap_count: bool = False,
-    n_sheep: int | Sequence[int] | None = None,
-    randomize_coefficients: bool | Mapping[str, Sequence[float]] = False,
-    coefficients: Coefficients | Mapping[str, float] | None = None,
+    n_sheep: SheepSpec = None,
+    randomize_coefficients: RandomizeSpec = False,
+    coefficients: CoefficientsSpec = None,
     field: FieldSpec | Sequence[FieldSpec] = None,
     max_steps: int | None = None,
-    reward: RewardParams | Mapping[str, float] | None = None,
-    params: EnvParams | Mapping | str | os.PathLike | None = None,
+    reward: RewardSpec = None,
+    params: ParamsSpec = None,
 ) -> EnvSettings:
-    """Resolve the environment's keyword options.
+    """Resolve the keyword options of ``gymnasium.make("herdflow/Herd-v0", ...)`` (and of
+    the named constructors) into :class:`EnvSettings`: the one place they are read.
 
     :param scenario: one map (a :class:`Scenario` or a scenario file) or a list of maps,
         one drawn uniformly per episode
@@ -141,7 +163,8 @@ def env_settings(
         ``"three-layer"``; default (neither given) the six-fence three-layer map
     :param family_variants: goal numbers (lattice, pachinko) or gap counts (three-layer);
         default all
-    :param perturb: three-layer only: a new perturbed map every episode (DESIGN §3)
+    :param perturb: three-layer only: a new perturbed map every episode (the paper's
+        training maps; ``docs/env.md``)
     :param keep_gap_count: with ``perturb``: keep each variant's gap count (test maps)
         instead of letting short fences appear and vanish (training maps)
     :param n_sheep: a fixed count, or [low, high] drawn uniformly per episode; default
@@ -157,6 +180,10 @@ def env_settings(
     :param reward: reward constants replacing ``params.reward`` (a :class:`RewardParams`
         or a mapping of some of its keys, e.g. ``{"radius_terminate_m": 10.0}``)
     :param params: an :class:`EnvParams`, a parsed params mapping, or a params.yaml path
+        (a mapping or file also gives the ``field.potential`` defaults and the
+        ``scenarios`` layout sizes, perturbation bounds and family step limits)
+    :raises HerdflowError: on a bad option (a :class:`~herdflow.errors.ParamsError`
+        naming the key for a bad params value)
     """
     env_params, raw = _params_mapping(params)
     base_field = FieldParams()
@@ -212,7 +239,7 @@ def env_settings(
             per_map = field_params_from(field, base_field)
         source = FixedScenarios(maps, per_map)
     return EnvSettings(source=source, params=env_params, n_sheep=_sheep_range(n_sheep, env_params.n_sheep),
-                       randomize=randomize, max_steps=max_steps, base_field=base_field)
+                       randomize_coefficients=randomize, max_steps=max_steps, reset_field=base_field)
 
 
 def observation_space(params: EnvParams) -> spaces.Box:
@@ -222,6 +249,7 @@ def observation_space(params: EnvParams) -> spaces.Box:
 
 
 def action_space(params: EnvParams) -> spaces.Discrete:
+    """One action per direction (plus the stop action when ``params.action.stop``)."""
     return spaces.Discrete(params.action.n_actions)
 
 
@@ -237,26 +265,201 @@ def render_world(batch: HerdBatch, view: WorldView, e: int) -> np.ndarray:
 
 
 class HerdEnv(gymnasium.Env):
-    """Herding a flock to the goal with a fear-driven shepherd (DESIGN §5).
+    """Herd a flock of sheep through an obstacle field into a goal with one shepherd.
 
-    :param scenario: the map(s); see :func:`env_settings` for every keyword option
-    :param render_mode: None or ``"rgb_array"`` (the whole world, for people)
+    ## Description
+
+    The robotic shepherding task of Zhi & Lien, *Learning to Herd Amongst Obstacles from
+    an Optimized Surrogate* (paper section IV-B). A flock of 5-6 simulated sheep
+    (Reynolds boids: separation, alignment, cohesion, obstacle avoidance, and a fear force
+    away from the shepherd within ``sim.fear_range`` = 6 m) stands in a walled world with
+    polygonal obstacles. The agent is the shepherd: it picks the direction of a fixed force
+    on itself and must drive the flock, which only flees from it, into the goal disc. A
+    potential field over the map, optimised offline (the "surrogate"), shapes the reward
+    and is drawn in the observation. The maps come from a scenario file, a list of them,
+    or a family of the paper (``lattice``, ``pachinko``, ``three-layer``, optionally a new
+    perturbed three-layer map every episode, the paper's training distribution). The
+    full specification, with every constant, is ``docs/env.md``.
+
+    ## Action Space
+
+    ``Discrete(8)`` (``env.action.directions``); ``Discrete(9)`` with ``env.action.stop``.
+
+    | Action     | Force on the shepherd                                         |
+    |------------|---------------------------------------------------------------|
+    | k in 0..7  | 15 N towards k * 45 degrees, counter-clockwise from +x (east) |
+    | 8 (stop)   | none (only with ``env.action.stop``; the paper has none)      |
+
+    Gaussian angle noise (std 11.25 degrees, clipped to +-22.5 degrees) is added to the
+    direction, one draw per agent step, and the force is held for ``frame_skip`` = 5
+    simulation steps of 0.05 s (one agent step = 0.25 s).
+
+    ## Observation Space
+
+    ``Box(0, 255, (4, 84, 84), uint8)``: the last ``frame_stack`` = 4 frames, channel-first,
+    oldest first (after a reset every position holds the first frame). A frame is the
+    84 x 84 crop of the world at 5 px/m (16.8 m across), centred on the shepherd, north up.
+    Each kind of thing has its own value (``env.observation.values``):
+
+    | Value        | Kind                                                              |
+    |--------------|-------------------------------------------------------------------|
+    | 0            | free space                                                        |
+    | 20 k, k<=8   | group blob: 20 per sheep whose 1 m disc covers the pixel          |
+    | 50           | field line: flock centre towards the lowest potential within 5 m, |
+    |              | doubled, drawn outward from the bounding circle                   |
+    | 110          | velocity line: the flock's mean velocity x 2 s, doubled, likewise |
+    | 170          | bounding circle: flock radius + 1 m                               |
+    | 190          | flock centre, on the border towards it (only when out of view)    |
+    | 210          | goal centre (on the border towards it when out of view)           |
+    | 230          | obstacles                                                         |
+    | 240          | walls (everything outside the world)                              |
+    | 255          | the shepherd, the 3 x 3 centre block                              |
+
+    ## Rewards
+
+    The sum of five terms (``info["reward_terms"]``), from the state at the end of the
+    frame skip (defaults of ``env.reward``; the paper's thresholds in brackets):
+
+    - ``projection``: the fear force the shepherd puts on each sheep, projected on the
+      field force at the sheep, flock mean in [-1, 1], times 2: in [-2, +2];
+    - ``no_push``: -0.1 when no sheep is within the fear range;
+    - ``radius``: -2 while the flock radius exceeds 12 m (6 m);
+    - ``distance``: -1 while the shepherd is over 20 m (12 m) from the flock centre;
+    - ``terminal``: +20 on success, -20 on a failure or a time-out.
+
+    ## Starting State
+
+    Each ``reset`` draws, in this order and from the episode's generator (``np_random``):
+    the map (per the source), the sheep count (uniform in ``n_sheep``, default [5, 6]),
+    the behaviour coefficients when ``randomize_coefficients`` (clipped Gaussians of
+    ``env.randomization``, e.g. alignment in [8, 12]; else ``behaviour``), and the
+    simulator's seed. The sheep are placed around the map's start centre (Gaussian, the
+    start radius as standard deviation, each where its body fits and the centre sees it),
+    with random headings at 1 m/s; the shepherd at rest, at the map's shepherd start when it
+    gives one, else behind the flock, away from the goal.
+
+    ## Episode End
+
+    - Termination: success, every sheep inside the goal disc; or failure, the flock radius
+      above 25 m (8 m) or the shepherd over 35 m (16 m) from the flock centre;
+    - Truncation: the episode's step limit, counted in simulation steps (``max_steps``,
+      else the map's own, else ``sim.default_max_steps``).
+
+    ``info["termination"]`` says which (``"success"``, ``"radius"``, ``"distance"``,
+    ``"timeout"``; ``"running"`` before the end) and ``info["is_success"]`` whether it
+    succeeded. ``reset`` infos hold the map name, ``n_sheep``, ``coefficients``, ``sim_seed``
+    and ``max_steps``; ``step`` infos the reward terms, ``flock_radius_m``,
+    ``shepherd_distance_m`` and ``sim_step``. ``reset(options=...)`` takes ``scenario`` and
+    ``n_sheep`` for one episode.
+
+    ## Arguments
+
+    The constructor takes the resolved, typed settings; the named constructors build them
+    for the usual cases, and ``gymnasium.make`` takes the keyword options of
+    :func:`env_settings`::
+
+        HerdEnv.from_scenario("map.yaml", n_sheep=7)               # one map, or a list
+        HerdEnv.from_family("lattice", variants=[1, 5])            # the paper's maps
+        HerdEnv.from_family("three-layer", perturb=True, randomize_coefficients=True,
+                            params="params.yaml")                   # the training distribution
+        gymnasium.make("herdflow/Herd-v0", family="pachinko", n_sheep=[5, 6])
+
+    :param source: where each episode's map comes from (a
+        :class:`~herdflow.env.maps.ScenarioSource`: ``FixedScenarios`` or ``PerturbedThreeLayer``)
+    :param params: environment parameters (default: params.yaml's defaults)
+    :param n_sheep: (low, high) sheep per episode, drawn uniformly; None: ``params.n_sheep``
+    :param randomize_coefficients: draw the behaviour coefficients per episode from
+        ``params.randomization``
+    :param max_steps: episode limit in simulation steps (None: each map's own)
+    :param reset_field: field parameters of a map given through ``reset(options=)``
+        (default :class:`FieldParams` defaults)
+    :param render_mode: None or ``"rgb_array"`` (a picture of the whole world, for people)
+
+    ## Version History
+
+    - v0: the paper's environment, with the reward thresholds widened for our flock
+      (``params.yaml: env.reward``) and the lines drawn from the bounding circle
+      (``env.observation.lines_from_circle``).
     """
 
-    metadata = {"render_modes": ["rgb_array"],
+    metadata = {"render_modes": list(RENDER_MODES),
                 "render_fps": round(1.0 / (SimParams.dt * EnvParams.frame_skip))}
 
-    def __init__(self, scenario: ScenarioSpec | Sequence[ScenarioSpec] | None = None, *,
-                 render_mode: str | None = None, **options: Any) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise HerdflowError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
-        self.settings = env_settings(scenario, **options)
+    def __init__(self, source: ScenarioSource, params: EnvParams = EnvParams(), *,
+                 n_sheep: tuple[int, int] | None = None, randomize_coefficients: bool = False,
+                 max_steps: int | None = None, reset_field: FieldParams = FieldParams(),
+                 render_mode: str | None = None) -> None:
+        check_render_mode(render_mode)
+        self.settings = EnvSettings(source, params, n_sheep, randomize_coefficients, max_steps, reset_field)
         self.params = self.settings.params
         self.batch = self.settings.make_batch(1)
         self.observation_space = observation_space(self.params)
         self.action_space = action_space(self.params)
         self.render_mode = render_mode
         self._view: WorldView | None = None
+
+    # -- named constructors ---------------------------------------------------------------
+
+    @classmethod
+    def from_settings(cls, settings: EnvSettings, render_mode: str | None = None) -> HerdEnv:
+        """The env of resolved :class:`EnvSettings`."""
+        return cls(settings.source, settings.params, n_sheep=settings.n_sheep,
+                   randomize_coefficients=settings.randomize_coefficients, max_steps=settings.max_steps,
+                   reset_field=settings.reset_field, render_mode=render_mode)
+
+    @classmethod
+    def from_scenario(cls, scenario: ScenarioSpec | Sequence[ScenarioSpec], *,
+                      field: FieldSpec | Sequence[FieldSpec] = None, n_sheep: SheepSpec = None,
+                      randomize_coefficients: RandomizeSpec = False, coefficients: CoefficientsSpec = None,
+                      reward: RewardSpec = None, max_steps: int | None = None, params: ParamsSpec = None,
+                      render_mode: str | None = None) -> HerdEnv:
+        """Episodes on one map, or on a list of maps drawn uniformly per episode.
+
+        :param scenario: a :class:`~herdflow.scenario.Scenario` or a scenario file, or a list
+        :param field: one set of field parameters, or one per map of a list (a
+            :class:`FieldParams`, a mapping of some of its keys, or a ``field.json``)
+        :param n_sheep: a count, or (low, high) drawn per episode
+        :param render_mode: None or ``"rgb_array"``
+
+        The other keywords are those of :func:`env_settings`, with the same meaning.
+        """
+        settings = env_settings(scenario, field=field, n_sheep=n_sheep, randomize_coefficients=randomize_coefficients,
+                                coefficients=coefficients, reward=reward, max_steps=max_steps, params=params)
+        return cls.from_settings(settings, render_mode)
+
+    @classmethod
+    def from_family(cls, family: str, variants: Sequence[int] | None = None, *, perturb: bool = False,
+                    keep_gap_count: bool = False, field: FieldSpec | Sequence[FieldSpec] = None,
+                    n_sheep: SheepSpec = None, randomize_coefficients: RandomizeSpec = False, coefficients: CoefficientsSpec = None,
+                    reward: RewardSpec = None, max_steps: int | None = None, params: ParamsSpec = None,
+                    render_mode: str | None = None) -> HerdEnv:
+        """Episodes on the maps of one of the paper's families, drawn uniformly per episode.
+
+        :param family: ``"lattice"``, ``"pachinko"`` or ``"three-layer"``
+        :param variants: goal numbers (lattice, pachinko) or gap counts (three-layer); default all
+        :param perturb: three-layer only: a new perturbed map every episode (the training maps)
+        :param keep_gap_count: with ``perturb``: keep each variant's gap count (the test maps)
+        :param field: the field parameters of every map, or one per variant (not with ``perturb``)
+        :param render_mode: None or ``"rgb_array"``
+
+        The other keywords are those of :func:`env_settings`, with the same meaning (with
+        ``params`` a params.yaml, its ``scenarios`` section sizes the maps).
+        """
+        settings = env_settings(family=family, family_variants=variants, perturb=perturb,
+                                keep_gap_count=keep_gap_count, field=field, n_sheep=n_sheep,
+                                randomize_coefficients=randomize_coefficients, coefficients=coefficients,
+                                reward=reward, max_steps=max_steps, params=params)
+        return cls.from_settings(settings, render_mode)
+
+    @classmethod
+    def from_options(cls, **options: Any) -> HerdEnv:
+        """The env of ``gymnasium.make("herdflow/Herd-v0", **options)``: every keyword of
+        :func:`env_settings`, and ``render_mode``."""
+        options = dict(options)
+        render_mode = options.pop("render_mode", None)
+        return cls.from_settings(env_settings(**options), render_mode)
+
+    # -- the Gymnasium API ----------------------------------------------------------------
 
     @property
     def state(self):
@@ -286,3 +489,16 @@ class HerdEnv(gymnasium.Env):
         if self._view is None:
             self._view = WorldView(self.params.render_px_per_m, self.params.observation)
         return render_world(self.batch, self._view, 0)
+
+
+def make_herd_env(**options: Any) -> HerdEnv:
+    """The registered entry point of ``herdflow/Herd-v0``: :meth:`HerdEnv.from_options`.
+
+    Every keyword accepted by ``gymnasium.make("herdflow/Herd-v0", ...)`` is one of
+    :func:`env_settings` (or ``render_mode``), with the same meaning as there.
+    """
+    return HerdEnv.from_options(**options)
+
+
+# gymnasium.make reads the creator's metadata to handle render modes (as for a class).
+make_herd_env.metadata = HerdEnv.metadata  # type: ignore[attr-defined]

@@ -67,8 +67,7 @@ def save_env_picture(scenario: str | os.PathLike, out: str | os.PathLike, seed: 
     """
     if steps < 0:
         raise HerdflowError(f"--steps: must be >= 0, got {steps}")
-    env = HerdEnv(scenario, render_mode="rgb_array", n_sheep=n_sheep, field=None if field is None else field,
-                  params=params)
+    env = HerdEnv.from_scenario(scenario, render_mode="rgb_array", n_sheep=n_sheep, field=field, params=params)
     observation, _ = env.reset(seed=seed)
     env.action_space.seed(seed)
     for _ in range(steps):

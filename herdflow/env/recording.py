@@ -9,7 +9,7 @@ exactly the set SB3's ``evaluate_policy`` counts when ``n_eval_episodes == num_e
 
 Typical use (what the train stage does for its periodic evaluations)::
 
-    eval_env = RecordingVecEnv(HerdVecEnv(4, **options), every=5)
+    eval_env = RecordingVecEnv(HerdVecEnv.from_options(4, **options), every=5)
     evaluate_policy(model, eval_env, n_eval_episodes=4)
     eval_env.write("eval-5000.rrd", RecordParams())
 """

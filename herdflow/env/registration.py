@@ -7,7 +7,7 @@ own modules (OpenCV, numba kernels) load on the first ``gymnasium.make``, and to
 from __future__ import annotations
 
 ENV_ID = "herdflow/Herd-v0"
-ENTRY_POINT = "herdflow.env.herd_env:HerdEnv"
+ENTRY_POINT = "herdflow.env.herd_env:make_herd_env"
 
 
 def register_envs() -> None:

@@ -17,7 +17,7 @@ around E :class:`herdflow.env.herd_env.HerdEnv`:
 
 Typical use::
 
-    venv = HerdVecEnv(16, family="three-layer", perturb=True, randomize_coefficients=True)
+    venv = HerdVecEnv.from_family(16, "three-layer", perturb=True, randomize_coefficients=True)
     venv.seed(0)
     obs = venv.reset()
     obs, rewards, dones, infos = venv.step(actions)
@@ -31,26 +31,46 @@ import numpy as np
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from herdflow.env.herd_env import HerdEnv, action_space, env_settings, observation_space, render_world
+from herdflow.env.config import EnvParams
+from herdflow.env.herd_env import (
+    EnvSettings,
+    action_space,
+    check_render_mode,
+    env_settings,
+    observation_space,
+    render_world,
+)
+from herdflow.env.maps import ScenarioSource, ScenarioSpec
 from herdflow.env.reward import RewardOutcome
 from herdflow.env.world_view import WorldView
 from herdflow.errors import HerdflowError
+from herdflow.field.potential import FieldParams
 from herdflow.sim import FlockState
 
 
 class HerdVecEnv(VecEnv):
     """E episodes of ``herdflow/Herd-v0`` in one process, one batched simulator.
 
+    Takes the arguments of :class:`herdflow.env.herd_env.HerdEnv` after ``num_envs`` and
+    has the same named constructors (``from_scenario``, ``from_family``, ``from_options``),
+    resolved by the same :func:`herdflow.env.herd_env.env_settings`.
+
     :param num_envs: E
+    :param source: where each episode's map comes from
+    :param params: environment parameters
+    :param n_sheep: (low, high) sheep per episode; None: ``params.n_sheep``
+    :param randomize_coefficients: draw the behaviour coefficients per episode
+    :param max_steps: episode limit in simulation steps (None: each map's own)
+    :param reset_field: field parameters of a map given through reset options
     :param render_mode: None or ``"rgb_array"``
-    :param options: the keyword options of :class:`HerdEnv` (see
-        :func:`herdflow.env.herd_env.env_settings`)
     """
 
-    def __init__(self, num_envs: int, render_mode: str | None = None, **options: Any) -> None:
-        if render_mode is not None and render_mode not in HerdEnv.metadata["render_modes"]:
-            raise HerdflowError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
-        self.settings = env_settings(**options)
+    def __init__(self, num_envs: int, source: ScenarioSource, params: EnvParams = EnvParams(), *,
+                 n_sheep: tuple[int, int] | None = None, randomize_coefficients: bool = False,
+                 max_steps: int | None = None, reset_field: FieldParams = FieldParams(),
+                 render_mode: str | None = None) -> None:
+        check_render_mode(render_mode)
+        self.settings = EnvSettings(source, params, n_sheep, randomize_coefficients, max_steps, reset_field)
         self.params = self.settings.params
         self.batch = self.settings.make_batch(int(num_envs))
         self.render_mode = render_mode
@@ -61,6 +81,37 @@ class HerdVecEnv(VecEnv):
         #: slots that ended are reset (their terminal state is still in ``state``).
         self.on_step: Callable[[FlockState, RewardOutcome, np.ndarray], None] | None = None
         super().__init__(int(num_envs), observation_space(self.params), action_space(self.params))
+
+    # -- named constructors (as HerdEnv's, with num_envs first) ---------------------------
+
+    @classmethod
+    def from_settings(cls, num_envs: int, settings: EnvSettings, render_mode: str | None = None) -> HerdVecEnv:
+        """E episodes of resolved :class:`~herdflow.env.herd_env.EnvSettings`."""
+        return cls(num_envs, settings.source, settings.params, n_sheep=settings.n_sheep,
+                   randomize_coefficients=settings.randomize_coefficients, max_steps=settings.max_steps,
+                   reset_field=settings.reset_field, render_mode=render_mode)
+
+    @classmethod
+    def from_scenario(cls, num_envs: int, scenario: ScenarioSpec | Sequence[ScenarioSpec], *,
+                      render_mode: str | None = None, **options: Any) -> HerdVecEnv:
+        """As :meth:`HerdEnv.from_scenario <herdflow.env.herd_env.HerdEnv.from_scenario>`."""
+        return cls.from_settings(num_envs, env_settings(scenario, **options), render_mode)
+
+    @classmethod
+    def from_family(cls, num_envs: int, family: str, variants: Sequence[int] | None = None, *,
+                    perturb: bool = False, keep_gap_count: bool = False, render_mode: str | None = None,
+                    **options: Any) -> HerdVecEnv:
+        """As :meth:`HerdEnv.from_family <herdflow.env.herd_env.HerdEnv.from_family>`."""
+        return cls.from_settings(num_envs, env_settings(family=family, family_variants=variants, perturb=perturb,
+                                                        keep_gap_count=keep_gap_count, **options), render_mode)
+
+    @classmethod
+    def from_options(cls, num_envs: int, **options: Any) -> HerdVecEnv:
+        """E episodes of the ``gymnasium.make("herdflow/Herd-v0", **options)`` keywords
+        (those of :func:`~herdflow.env.herd_env.env_settings`, and ``render_mode``)."""
+        options = dict(options)
+        render_mode = options.pop("render_mode", None)
+        return cls.from_settings(num_envs, env_settings(**options), render_mode)
 
     @property
     def state(self):

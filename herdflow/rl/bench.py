@@ -260,7 +260,7 @@ def bench_learned_shepherd(seconds: float = 1.0) -> list[dict]:
     from herdflow.shepherds.learned import LearnedShepherd
 
     env_params = EnvParams()
-    model = HerdDQN("NoisyCnnPolicy", HerdVecEnv(1, params=env_params), buffer_size=1, learning_starts=0,
+    model = HerdDQN("NoisyCnnPolicy", HerdVecEnv.from_options(1, params=env_params), buffer_size=1, learning_starts=0,
                     seed=SEED, device="cpu")
     rows = []
     for episodes in LEARNED_BATCHES:

@@ -169,7 +169,7 @@ def demonstrations_for(stage: TrainStageParams, params: dict, options: dict[str,
     if stage.demos in RULE_METHODS:
         from herdflow.env.vec_env import HerdVecEnv
 
-        env = HerdVecEnv(DEMO_ENVS, **options)
+        env = HerdVecEnv.from_options(DEMO_ENVS, **options)
         env.seed(stage.demo_seed)
         return demo_io.collect(env, _rule(stage.demos, params, source), stage.demo_episodes)
     return demo_io.load(Path(stage.demos), observation_shape).take_episodes(stage.demo_episodes)
@@ -324,7 +324,7 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     options = env_options(params, field, stage.max_steps)
 
-    env = HerdVecEnv(stage.n_envs, **options)
+    env = HerdVecEnv.from_options(stage.n_envs, **options)
     env.seed(stage.seed)
     observation_shape = env.observation_space.shape
     start = last_checkpoint(checkpoints) if resume else None
@@ -339,7 +339,7 @@ def train(
 
         env = RuleLabels(env, _rule(stage.expert, params, source))
     env = VecMonitor(env, str(out / "monitor.csv"), info_keywords=("is_success",))
-    eval_env = HerdVecEnv(stage.eval_episodes, **options)
+    eval_env = HerdVecEnv.from_options(stage.eval_episodes, **options)
     eval_env.seed(stage.seed + HELD_OUT_SEED_OFFSET)
     recorder = None
     if record is not None:
