@@ -96,6 +96,66 @@ def test_sb3_check_env():
         check_env(HerdEnv.from_scenario(open_map(), n_sheep=5), warn=True)
 
 
+def _rollout(env, seed, steps=40):
+    """Observations, rewards and infos of ``steps`` fixed actions from ``reset(seed=seed)``."""
+    obs, info = env.reset(seed=seed)
+    out = [(obs, None, info)]
+    for a in np.random.default_rng(seed).integers(8, size=steps).tolist():
+        obs, reward, terminated, truncated, info = env.step(a)
+        out.append((obs, reward, info))
+        if terminated or truncated:
+            out.append(env.reset() + (None,))
+    return out
+
+
+def _same_rollouts(a, b):
+    assert len(a) == len(b)
+    for (obs_a, reward_a, info_a), (obs_b, reward_b, info_b) in zip(a, b):
+        assert obs_a.dtype == obs_b.dtype and np.array_equal(obs_a, obs_b)
+        assert reward_a == reward_b and info_a == info_b  # bit for bit, the floats too
+
+
+@pytest.mark.parametrize("make_keywords, constructor", [
+    (dict(scenario=open_map(), n_sheep=[3, 5], randomize_coefficients=True, max_steps=150,
+          reward={"distance_terminate_m": 30.0}),
+     lambda: HerdEnv.from_scenario(open_map(), n_sheep=(3, 5), randomize_coefficients=True, max_steps=150,
+                                   reward={"distance_terminate_m": 30.0})),
+    (dict(family="three-layer", perturb=True, family_variants=[1, 2], n_sheep=5, field={"beta": 0.8}),
+     lambda: HerdEnv.from_family("three-layer", variants=[1, 2], perturb=True, n_sheep=5, field={"beta": 0.8})),
+    (dict(family="lattice", family_variants=[2], coefficients={"fear": 9.0}, params="params.yaml"),
+     lambda: HerdEnv.from_family("lattice", variants=[2], coefficients={"fear": 9.0}, params="params.yaml")),
+])
+def test_make_keywords_and_named_constructors_are_the_same_env(make_keywords, constructor):
+    made = _rollout(gymnasium.make("herdflow/Herd-v0", **make_keywords), seed=5)
+    _same_rollouts(made, _rollout(constructor(), seed=5))
+    # The typed constructor of the resolved settings is the same env again.
+    settings = constructor().settings
+    typed = HerdEnv(settings.source, settings.params, n_sheep=settings.n_sheep,
+                    randomize_coefficients=settings.randomize_coefficients, max_steps=settings.max_steps,
+                    reset_field=settings.reset_field)
+    _same_rollouts(made, _rollout(typed, seed=5))
+
+
+def test_default_env_is_the_three_gap_map():
+    settings = HerdEnv.from_options().settings
+    three_gaps = HerdEnv.from_family("three-layer", [3]).settings
+    assert [s.name for s in settings.source.scenarios] == [s.name for s in three_gaps.source.scenarios]
+    assert settings.n_sheep == EnvParams().n_sheep and not settings.randomize_coefficients
+
+
+def test_bad_make_keywords_are_typed_errors():
+    with pytest.raises(HerdflowError, match="n_sheep"):
+        gymnasium.make("herdflow/Herd-v0", scenario=open_map(), n_sheep=(6, 4))
+    with pytest.raises(HerdflowError, match="perturb"):
+        gymnasium.make("herdflow/Herd-v0", family="lattice", perturb=True)
+    with pytest.raises(HerdflowError, match="either scenario= or family="):
+        gymnasium.make("herdflow/Herd-v0", scenario=open_map(), family="lattice")
+    with pytest.raises(HerdflowError, match="render_mode"):
+        HerdEnv.from_scenario(open_map(), render_mode="human")
+    with pytest.raises(ParamsError, match="reward"):
+        HerdEnv.from_scenario(open_map(), reward={"radius_penalty_m": 30.0, "radius_terminate_m": 20.0})
+
+
 def test_importing_herdflow_registers_without_torch():
     code = "import sys, gymnasium, herdflow; assert 'herdflow/Herd-v0' in gymnasium.registry; " \
            "assert 'torch' not in sys.modules and 'cv2' not in sys.modules"
