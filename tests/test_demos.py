@@ -18,7 +18,7 @@ from herdflow.rl import demos as demo_io
 from herdflow.rl.bc import action_agreement, clone_behaviour
 from herdflow.rl.buffers import DemoPrioritizedReplayBuffer
 from herdflow.rl.config import apply_preset, learner_params_from
-from herdflow.rl.cue_env import CueEnv
+from herdflow.bench.cue_env import CueEnv
 from herdflow.rl.dqn import HerdDQN
 
 th.set_num_threads(1)

@@ -511,7 +511,7 @@ def test_compiled_rasteriser_equals_the_scenario_occupancy_grid(fence_scenario):
 
 
 def test_bench_field_rows_have_the_figures(monkeypatch):
-    from herdflow.field import bench
+    from herdflow.bench import field as bench
 
     monkeypatch.setattr(bench, "BENCH_MAPS", (("lattice", 1),))
     monkeypatch.setattr(bench, "OptimizerParams", lambda: TINY)

@@ -196,7 +196,7 @@ def test_rollout_dqn_record_logs_the_learners_observation(tmp_path, scenario_fil
 
 def test_bench_learned_reports_decisions_per_second(monkeypatch):
     from herdflow.bench import BENCHES
-    from herdflow.rl import bench
+    from herdflow.bench import learned as bench
 
     monkeypatch.setattr(bench, "LEARNED_BATCHES", (2, 3))
     monkeypatch.setattr(bench, "LEARNED_STEPS", 10)

@@ -232,9 +232,9 @@ def test_invalid_scenario_is_one_line_exit_2_nothing_written(tmp_path, monkeypat
 
 
 def test_bench_rollout_reports_a_row():
-    from herdflow.evaluate import bench_rollout
+    from herdflow.bench.rollout import time_rollout
 
-    row = bench_rollout(episodes=2, max_steps=50, n_sheep=3)
+    row = time_rollout(episodes=2, max_steps=50, n_sheep=3)
     assert row["episode_steps"] == 100 and row["seconds"] > 0
     assert np.isfinite(row["episode_steps_per_s"])
     # Where the time went: simulator and planning are both measured, and within the whole.
@@ -244,11 +244,12 @@ def test_bench_rollout_reports_a_row():
 
 def test_bench_rollout_list_compares_with_the_authors_figures(tmp_path, monkeypatch, capsys):
     from herdflow import bench
+    from herdflow.bench.rollout import bench_rollout
 
-    monkeypatch.setattr(bench, "ROLLOUT_ROWS", (("lattice-goal5", "simple-rule", 2, 30, 7),
-                                                ("pachinko-goal1", "complex-rule", 2, 30, 4)))
-    monkeypatch.setattr(bench, "BENCHES", {**bench.BENCHES, "rollout": lambda seconds: bench.bench_rollout(
-        seconds, rows=bench.ROLLOUT_ROWS)[:-1]})
+    small_rows = (("lattice-goal5", "simple-rule", 2, 30, 7), ("pachinko-goal1", "complex-rule", 2, 30, 4))
+    # Small rows; the list's last row (fear 0, not compared with the authors) is dropped.
+    monkeypatch.setattr(bench, "BENCHES", {**bench.BENCHES, "rollout": lambda seconds: bench_rollout(
+        seconds, rows=small_rows)[:-1]})
     figures = tmp_path / "authors.yaml"
     figures.write_text("maps:\n  lattice-goal5: {env_steps_per_s: 1000}\n  pachinko-goal1: {env_steps_per_s: 100}\n")
     out = tmp_path / "bench.json"

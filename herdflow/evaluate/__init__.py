@@ -1,7 +1,8 @@
-"""Evaluation: per-episode metrics, aggregates and the batched rollout runner (DESIGN §8)."""
+"""Evaluation: per-episode metrics, aggregates and the batched rollout runner (the paper's
+evaluation protocol; docs/paper-scale.md shows it at the paper's scale)."""
 
 from herdflow.evaluate.metrics import Aggregate, EpisodeMetrics, MetricsAccumulator, aggregate, wilson_interval
-from herdflow.evaluate.runner import RolloutResult, bench_rollout, rollout_json, run_rollout
+from herdflow.evaluate.runner import RolloutResult, rollout_json, run_rollout
 
 __all__ = [
     "Aggregate",
@@ -9,7 +10,6 @@ __all__ = [
     "MetricsAccumulator",
     "RolloutResult",
     "aggregate",
-    "bench_rollout",
     "rollout_json",
     "run_rollout",
     "wilson_interval",

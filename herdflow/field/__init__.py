@@ -1,9 +1,9 @@
-"""The potential-field surrogate of DESIGN §4: grid distances, potentials, gradient,
+"""The potential-field surrogate of the paper: grid distances, potentials, gradient,
 field-flow (sheep following the field with no shepherd) and the two-step optimiser.
 
 Modules: :mod:`~herdflow.field.potential` (the field), :mod:`~herdflow.field.flow`
 (field-flow runner and controller), :mod:`~herdflow.field.optimize` (the paper's search),
-:mod:`~herdflow.field.draw` (pictures), :mod:`~herdflow.field.bench` (``bench`` figures).
+:mod:`~herdflow.field.draw` (pictures). Its ``bench`` figures are in :mod:`herdflow.bench.field`.
 """
 
 from herdflow.field.flow import FieldFlowController, FlowResult, field_flow_force, run_field_flow

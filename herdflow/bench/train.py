@@ -1,4 +1,4 @@
-"""``herdflow bench`` list ``train``: learner throughput and replay memory (issue 6).
+"""``herdflow bench --only train``: learner throughput and replay memory.
 
 Agent steps per second of :class:`~herdflow.rl.dqn.HerdDQN` (noisy head, prioritized replay,
 double Q) next to HerdDQN without noise and PER and to plain SB3 ``DQN("CnnPolicy")``, all
@@ -13,7 +13,7 @@ HerdDQN's own ``train`` step on its filled replay, and ``grad_step_cost_vs_bare`
 of their costs, HerdDQN's overhead on the bare network.
 
 The environment is ``herdflow/Herd-v0`` when it can be built, else the 84×84 cue task of
-:mod:`herdflow.rl.cue_env`; the ``env`` column says which.
+:mod:`herdflow.bench.cue_env`; the ``env`` column says which.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 
-# The paper's replay capacity and batch (DESIGN §6).
+# The paper's replay capacity and batch.
 REPLAY_SIZE = 25_000
 BATCH_SIZE = 32
 # SB3's DQN default: one gradient step every 4 agent steps.
@@ -43,14 +43,14 @@ FUSED_ADAM = {"fused": True}
 def _make_env() -> tuple[Callable[[], gym.Env], str]:
     """A factory for the herd env if it builds here, else for the 84×84 cue task."""
     import herdflow  # noqa: F401  (registers herdflow/Herd-v0 once the env package exists)
-    from herdflow.rl.cue_env import CueEnv
+    from herdflow.bench.cue_env import CueEnv
 
     herd_id = "herdflow/Herd-v0"
     if herd_id in gym.registry:
         try:
             gym.make(herd_id).close()
             return (lambda: gym.make(herd_id)), herd_id
-        except Exception:  # the env is built by another issue; fall back, and say so
+        except Exception:  # the herd env cannot be built here; fall back, and say so
             pass
     return (lambda: CueEnv(size=84, n_actions=8)), "CueEnv 84x84 (Herd-v0 not available)"
 
@@ -233,44 +233,4 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
     rows[0]["grad_steps_per_s"] = round(herd_rate, 1)
     rows[0]["grad_step_cost_vs_bare"] = round(bare_rate / herd_rate, 2)
     rows[0]["replay_rss_gb_25k"] = round(_filled_replay_rss(space, actions) / 1e9, 3)
-    return rows
-
-
-# Batches of the learned-shepherd row: a small one and the paper-scale one (200 episodes).
-LEARNED_BATCHES = (20, 200)
-# Simulation steps each batch runs (100 decisions at the env's frame skip of 5).
-LEARNED_STEPS = 500
-
-
-def bench_learned_shepherd(seconds: float = 1.0) -> list[dict]:
-    """Decisions per second of the learned shepherd in rollouts of E episodes at once.
-
-    An untrained HerdDQN of the default settings drives E held-out perturbed 0-gap maps with
-    7 sheep for ``LEARNED_STEPS`` simulation steps (the cost of a decision does not depend
-    on the weights): frame rendering, stacking, one batched μ-only forward pass per
-    decision and the simulator. ``seconds`` is ignored (fixed work per row).
-    """
-    import torch as th
-
-    from herdflow.env.config import EnvParams
-    from herdflow.env.vec_env import HerdVecEnv
-    from herdflow.evaluate.runner import run_rollout
-    from herdflow.evaluate.suites import perturbed_maps
-    from herdflow.rl.dqn import HerdDQN
-    from herdflow.shepherds.learned import LearnedShepherd
-
-    env_params = EnvParams()
-    model = HerdDQN("NoisyCnnPolicy", HerdVecEnv(1, params=env_params), buffer_size=1, learning_starts=0,
-                    seed=SEED, device="cpu")
-    rows = []
-    for episodes in LEARNED_BATCHES:
-        maps = perturbed_maps(0, episodes, 2024)
-        shepherd = LearnedShepherd(model, env_params=env_params)
-        wall, cpu = time.perf_counter(), time.process_time()
-        run_rollout(maps, shepherd, episodes=episodes, n_sheep=7, max_steps=LEARNED_STEPS)
-        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-        decisions = episodes * LEARNED_STEPS // env_params.frame_skip
-        rows.append({"episodes": episodes, "steps": LEARNED_STEPS, "torch_threads": th.get_num_threads(),
-                     "decisions_per_s": round(decisions / wall, 1), "decisions_per_cpu_s": round(decisions / cpu, 1),
-                     "episode_steps_per_s": round(episodes * LEARNED_STEPS / wall, 1)})
     return rows

@@ -1,6 +1,6 @@
-"""The ``field`` list of ``herdflow bench``: field build time and optimisation time.
+"""``herdflow bench --only field``: field build time and optimisation time.
 
-Issue 3's targets: building the field of a 100 x 100 grid in at most 50 ms, and one full
+The targets: building the field of a 100 x 100 grid in at most 50 ms, and one full
 optimisation of one map at the paper's 100 runs per value in at most 10 minutes on 2
 cores. A full optimisation is minutes long, so by default the bench runs the complete
 two-step sweep (all 141 values) at ``2 x seconds`` runs per value (time is not linear in
@@ -10,11 +10,9 @@ the runs: at few runs the per-step overhead dominates, so no projection is given
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
-import numpy as np
-
+from herdflow.bench.timing import median_ms
 from herdflow.field.optimize import OptimizerParams, optimize_field
 from herdflow.field.potential import FieldGeometry, FieldParams, PotentialField
 
@@ -25,21 +23,15 @@ PAPER_RUNS = 100
 RUNS_PER_SECOND = 2
 
 
-def _median_ms(fn, seconds: float, min_repeats: int = 5) -> float:
-    fn()  # warm-up: compilation and caches
-    times = []
-    start = time.perf_counter()
-    while len(times) < min_repeats or time.perf_counter() - start < seconds:
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
-
-
 def bench_field(seconds: float = 1.0) -> list[dict]:
     """Rows: full field build (rasterise, both wavefronts, potential, gradient) and the
     parameter-only rebuild, in ms on the 100 x 100 grid; then one whole two-step
-    optimisation of the three-layer map, its runs per value scaled to ``seconds``."""
+    optimisation of the three-layer map, its runs per value scaled to ``seconds``.
+
+    :param seconds: measuring time of the build rows (a quarter each figure) and the scale
+        of the optimisation's runs per value (:data:`RUNS_PER_SECOND`)
+    :return: one build row per map of :data:`BENCH_MAPS`, then the optimisation row
+    """
     from herdflow.scenario import layouts
 
     params = FieldParams(beta=0.4, gamma=21.0, delta=0.4)
@@ -50,8 +42,8 @@ def bench_field(seconds: float = 1.0) -> list[dict]:
         rows.append({
             "what": "field build", "scenario": scenario.name,
             "grid": f"{geometry.shape[0]}x{geometry.shape[1]}",
-            "build_ms": round(_median_ms(lambda: PotentialField.build(scenario, params), seconds / 4), 2),
-            "params_only_ms": round(_median_ms(lambda: PotentialField(geometry, params), seconds / 4), 2),
+            "build_ms": round(median_ms(lambda: PotentialField.build(scenario, params), seconds / 4), 2),
+            "params_only_ms": round(median_ms(lambda: PotentialField(geometry, params), seconds / 4), 2),
             "target_ms": 50.0,
         })
     scenario = getattr(layouts, BENCH_MAPS[0][0])(BENCH_MAPS[0][1])
@@ -61,6 +53,6 @@ def bench_field(seconds: float = 1.0) -> list[dict]:
     row = {"what": "optimisation", "scenario": scenario.name, "values": len(result.rows), "runs": runs,
            "workers": settings.workers, "seconds": round(result.seconds, 2)}
     if runs == PAPER_RUNS:
-        row["target_s"] = 600.0  # the issue's target holds for the paper's run count only
+        row["target_s"] = 600.0  # the target holds for the paper's run count only
     rows.append(row)
     return rows

@@ -11,10 +11,9 @@ three-layer map, 7 sheep (the paper's evaluation flock); its field is built befo
 
 from __future__ import annotations
 
-import time
-from typing import Callable
-
 import numpy as np
+
+from herdflow.bench.timing import steps_per_second
 
 # Rows of the env list: (kind, episodes).
 ENV_ROWS = (("single", 1), ("vectorised", 16))
@@ -22,22 +21,14 @@ BENCH_SHEEP = 7
 BENCH_SEED = 0
 
 
-def _rate(run_chunk: Callable[[], int], seconds: float) -> tuple[float, float]:
-    """Agent steps per wall second and per CPU second of this process, of repeated
-    ``run_chunk`` calls (each returns the steps done). On a shared machine the CPU-time
-    figure is the steadier one: it leaves out the time other processes held the cores."""
-    run_chunk()  # warm-up: compilation and caches
-    done = 0
-    start, cpu_start = time.perf_counter(), time.process_time()
-    while True:
-        done += run_chunk()
-        elapsed = time.perf_counter() - start
-        if elapsed >= seconds:
-            return done / elapsed, done / max(time.process_time() - cpu_start, 1e-9)
-
-
 def bench_env(seconds: float = 1.0, rows=ENV_ROWS) -> list[dict]:
-    """One row per (kind, episodes): agent steps/s, simulation steps/s and episodes reset."""
+    """One row per (kind, episodes): agent steps/s, simulation steps/s and episodes reset.
+
+    :param seconds: measuring time of each row
+    :param rows: the (kind, episodes) rows: kind ``single`` (one HerdEnv) or anything else
+        (a HerdVecEnv of ``episodes`` environments)
+    :return: one row per entry of ``rows``
+    """
     from herdflow.env.herd_env import HerdEnv
     from herdflow.env.vec_env import HerdVecEnv
 
@@ -69,7 +60,7 @@ def bench_env(seconds: float = 1.0, rows=ENV_ROWS) -> list[dict]:
                     resets[0] += int(dones.sum())
                 return 20 * episodes
 
-        rate, cpu_rate = _rate(run_chunk, seconds)
+        rate, cpu_rate = steps_per_second(run_chunk, seconds)
         out.append({"env": kind, "episodes": episodes, "sheep": BENCH_SHEEP,
                     "agent_steps_per_s": round(rate, 1), "agent_steps_per_cpu_s": round(cpu_rate, 1),
                     "sim_steps_per_s": round(rate * frame_skip, 1), "episodes_reset": resets[0]})
