@@ -533,7 +533,7 @@ def _learner_section(training: dict | None, curve: Sequence[dict], ablation: Seq
         lines += ["### Ablation at equal wall-clock budget", "",
                   "Each row trained with the same `train.budget_s` on the same 2-core machine, then was "
                   "evaluated on held-out perturbed three-layer maps with 7 sheep "
-                  "(`examples/ablation/run.sh`; the table is its `ablation.csv`).", ""]
+                  "(`docs/ablation/run.sh`; the table is its `ablation.csv`).", ""]
         lines += _table(header, ([str(row.get(k, "")) for k in header] for row in ablation)) + [""]
     return lines
 

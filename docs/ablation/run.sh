@@ -6,10 +6,10 @@
 # maps (the evaluate stage's perturbed cells with 7 sheep: map and episode seeds the
 # training never used). Rows run one after another on the same machine.
 #
-#   examples/ablation/run.sh OUT [BUDGET_S] [EPISODES] [ROW ...]
+#   docs/ablation/run.sh OUT [BUDGET_S] [EPISODES] [ROW ...]
 #
 # OUT gets one folder per row (params.yaml, the run directory, the evaluation) and
-# ablation.csv / ablation.md (examples/ablation/table.py). ROW picks rows by name (default:
+# ablation.csv / ablation.md (docs/ablation/table.py). ROW picks rows by name (default:
 # all, in order); TORCH_THREADS sets each run's torch threads (e.g. 1 to run two rows at
 # once on two cores).
 set -euo pipefail

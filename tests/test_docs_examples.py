@@ -1,0 +1,55 @@
+"""The files under docs/ that users run or copy: the example maps, and the scripts that
+reproduce docs/benchmarks.md (docs/authors-cpp/) and the ablation of docs/learning.md
+(docs/ablation/). These tests keep them loadable and runnable as the code changes."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from herdflow.scenario import load_scenario
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+MAPS = sorted((DOCS / "maps").glob("*.yaml"))
+SCRIPTS = sorted(DOCS.glob("*/*.sh"))
+
+
+def test_the_docs_have_example_maps_and_scripts():
+    assert MAPS, "docs/maps/ has no example maps"
+    assert {p.name for p in SCRIPTS} >= {"run.sh", "side_by_side.sh", "time_runs.sh"}
+
+
+@pytest.mark.parametrize("path", MAPS, ids=lambda p: p.name)
+def test_every_example_map_passes_the_scenario_check(path):
+    # The loader validates as `herdflow scenario check` does (schema, geometry, reachable goal).
+    scenario = load_scenario(path)
+    assert scenario.name and scenario.obstacles and scenario.summary()
+
+
+@pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
+@pytest.mark.parametrize("path", SCRIPTS, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_every_docs_script_parses(path):
+    result = subprocess.run(["bash", "-n", str(path)], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+
+
+def test_to_authors_env_writes_an_environment_of_an_example_map(tmp_path):
+    out_sh, out_obj = tmp_path / "map.sh", tmp_path / "map.obj"
+    subprocess.run([sys.executable, str(DOCS / "authors-cpp" / "to_authors_env.py"), str(MAPS[0]),
+                    str(out_sh), str(out_obj), "env/objs/map.obj"], check=True)
+    assert "geo = env/objs/map.obj" in out_sh.read_text()
+    assert any(line.startswith("v ") for line in out_obj.read_text().splitlines())
+
+
+def test_ablation_params_for_writes_a_row_of_the_repository_params(tmp_path):
+    target = tmp_path / "params.yaml"
+    subprocess.run([sys.executable, str(DOCS / "ablation" / "params_for.py"), str(DOCS.parent / "params.yaml"),
+                    str(target), "480", "20", "expert=none", "torch_threads=null"], check=True)
+    params = yaml.safe_load(target.read_text())
+    assert params["train"]["budget_s"] == 480.0 and params["train"]["expert"] == "none"
+    assert params["eval"]["perturbed"]["sheep"] == [7] and params["eval"]["perturbed"]["episodes"] == 20
