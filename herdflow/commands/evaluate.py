@@ -26,15 +26,13 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import shutil
-import tempfile
 from dataclasses import replace
 from pathlib import Path
 
 import typer
 
-from herdflow.commands.files import replace_dir
+from herdflow.atomic import atomic_dir
 from herdflow.errors import HerdflowError
 
 CELLS_DIR = "cells"
@@ -225,14 +223,8 @@ def evaluate(
                 docs.append(documents[i])
             elif (previous / f"{i}.json").exists():  # --cell: keep the folder's other cells
                 docs.append(json.loads((previous / f"{i}.json").read_text(encoding="utf-8")))
-        tmp = Path(tempfile.mkdtemp(prefix=f".{name}.tmp-", dir=out))
-        try:
+        with atomic_dir(out / name) as tmp:
             _write_folder(tmp, docs)
             _write_recordings(tmp, [c for c in cells if c.id in ids], results, context, record_params,
                               out / name / RECORDINGS_DIR, [i for i in ids if i not in documents])
-            os.chmod(tmp, 0o755)  # mkdtemp makes it private; outputs get ordinary permissions
-            replace_dir(tmp, out / name)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
     typer.echo(f"evaluated {len(cells)} cells ({config.scale} scale) -> {out}")

@@ -10,13 +10,11 @@ from __future__ import annotations
 import csv
 import json
 import math
-import shutil
-import tempfile
 from pathlib import Path
 
 import typer
 
-from herdflow.commands.files import replace_dir
+from herdflow.atomic import atomic_dir
 
 field_app = typer.Typer(help="Potential-field surrogate: optimise its parameters, draw it.", no_args_is_help=True)
 
@@ -97,8 +95,7 @@ def optimize(
     result = optimize_field(scenario, settings, base, sim_params, coefficients, progress=progress)
 
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
+    with atomic_dir(out) as tmp:
         (tmp / FIELD_JSON).write_text(json.dumps(result.to_json(scenario.name), indent=2) + "\n", encoding="utf-8")
         rows = [r.as_dict() for r in result.rows]
         _write_csv(tmp / SWEEP_CSV, rows, SWEEP_COLUMNS)
@@ -106,10 +103,6 @@ def optimize(
         _write_csv(tmp / SWEEP_REPULSION_CSV, [r for r in rows if r["step"] == 2], SWEEP_COLUMNS)
         result.field.save(tmp / FIELD_NPZ)
         save_field_png(result.field, scenario, tmp / FIELD_PNG)
-        replace_dir(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     b = result.best
     typer.echo(f"{scenario.name}: alpha={b.alpha:g} beta={b.beta:g} gamma={b.gamma:g} delta={b.delta:g} "
                f"success {result.best_row.success_rate:.2f} objective {result.best_row.objective:.4f} "

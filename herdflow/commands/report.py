@@ -11,14 +11,11 @@ viewer-deps``), the report says so in place of the picture and a warning is prin
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import typer
 
-from herdflow.commands.files import replace_dir
+from herdflow.atomic import atomic_dir
 from herdflow.errors import HerdflowError
 
 REPORT_MD = "report.md"
@@ -97,8 +94,7 @@ def report(
         figures["learning_curve"] = figure_learning_curve(curve)
     ablation_rows = _csv_rows(ablation, "--ablation") if ablation is not None else []
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
+    with atomic_dir(out) as tmp:
         names = []
         for stem, figure in figures.items():
             figure.savefig(tmp / f"{stem}.png", dpi=FIGURE_DPI)
@@ -107,11 +103,6 @@ def report(
         pictures = _viewer_pictures(documents, eval_dir, tmp, settings) if settings.screenshots else []
         (tmp / REPORT_MD).write_text(report_markdown(documents, [n for n in names if n != "learning_curve.png"],
                                                      pictures, training, curve, ablation_rows), encoding="utf-8")
-        os.chmod(tmp, 0o755)  # mkdtemp makes it private; outputs get ordinary permissions
-        replace_dir(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     shots = sum(p.image is not None for p in pictures)
     typer.echo(f"wrote {REPORT_MD}, {len(names)} figures and {shots} viewer pictures from {len(documents)} cells -> {out}")
 

@@ -13,11 +13,11 @@ from __future__ import annotations
 import json
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import typer
 
+from herdflow.atomic import atomic_file
 from herdflow.errors import HerdflowError
 
 # Below this many episode-steps a run is over before a progress bar would help.
@@ -140,14 +140,8 @@ def write_recording_file(path: Path, scenario, traces, field, record_params, opt
 
 def _write_json_atomically(path: Path, document: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as stream:
-            stream.write(json.dumps(document, indent=2) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_file(path, "w", encoding="utf-8") as stream:
+        stream.write(json.dumps(document, indent=2) + "\n")
 
 
 def _fmt(mean, std, digits: int) -> str:

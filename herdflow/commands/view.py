@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import typer
 
+from herdflow.atomic import atomic_file
 from herdflow.errors import HerdflowError
 
 DEFAULT_WINDOW_SIZE = "1200x800"
@@ -136,9 +137,8 @@ def screenshot(recording: Path, out: Path, window_size: str = DEFAULT_WINDOW_SIZ
         finally:
             _stop(viewer)
     out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    partial.write_bytes(png)
-    os.replace(partial, out)
+    with atomic_file(out, "wb") as stream:
+        stream.write(png)
     return out
 
 

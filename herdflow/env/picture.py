@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from herdflow.atomic import atomic_file
 from herdflow.env.herd_env import HerdEnv
 from herdflow.errors import HerdflowError
 
@@ -81,6 +82,5 @@ def save_env_picture(scenario: str | os.PathLike, out: str | os.PathLike, seed: 
         raise HerdflowError(f"{Path(out).name}: could not encode the PNG")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_bytes(data.tobytes())
-    os.replace(tmp, out)
+    with atomic_file(out, "wb") as stream:
+        stream.write(data.tobytes())

@@ -16,6 +16,7 @@ matplotlib.use("Agg")  # headless: the pipeline runs on servers and in CI
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from herdflow.atomic import atomic_path  # noqa: E402
 from herdflow.field.potential import PotentialField  # noqa: E402
 from herdflow.scenario.draw import draw_scenario  # noqa: E402
 from herdflow.scenario.schema import Scenario  # noqa: E402
@@ -64,8 +65,7 @@ def save_field_png(field: PotentialField, scenario: Scenario, path: str | os.Pat
     try:
         draw_field(ax, field, scenario, title=title)
         fig.tight_layout()
-        tmp = path.with_name(path.name + ".tmp.png")
-        fig.savefig(tmp)
-        os.replace(tmp, path)
+        with atomic_path(path, suffix=".png") as tmp:  # savefig takes the format from the suffix
+            fig.savefig(tmp)
     finally:
         plt.close(fig)

@@ -25,6 +25,7 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
+from herdflow.atomic import atomic_path
 from herdflow.errors import HerdflowError
 from herdflow.scenario.grid import (  # noqa: F401  (rasterise: re-exported, the field's occupancy grid)
     DEFAULT_CELL_M,
@@ -616,22 +617,21 @@ class PotentialField:
     def save(self, path: str | os.PathLike) -> None:
         """Write an ``.npz`` (potential, gradient, distances, parameters), atomically."""
         path = Path(path)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(
-            tmp,
-            version=np.int64(FIELD_FILE_VERSION),
-            params=np.array(json.dumps(asdict(self.params))),
-            world=np.asarray(self.geometry.world, dtype=float),
-            goal_cell=np.asarray(self.geometry.goal_cell, dtype=np.int64),
-            blocked=self.blocked,
-            goal_distance=self.goal_distance,
-            obstacle_distance=self.obstacle_distance,
-            potential=self.potential,
-            direction=self.direction,
-            magnitude=self.magnitude,
-            force=self.force_grid,
-        )
-        os.replace(tmp, path)
+        with atomic_path(path, suffix=".npz") as tmp:  # np.savez would append .npz to any other name
+            np.savez_compressed(
+                tmp,
+                version=np.int64(FIELD_FILE_VERSION),
+                params=np.array(json.dumps(asdict(self.params))),
+                world=np.asarray(self.geometry.world, dtype=float),
+                goal_cell=np.asarray(self.geometry.goal_cell, dtype=np.int64),
+                blocked=self.blocked,
+                goal_distance=self.goal_distance,
+                obstacle_distance=self.obstacle_distance,
+                potential=self.potential,
+                direction=self.direction,
+                magnitude=self.magnitude,
+                force=self.force_grid,
+            )
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "PotentialField":

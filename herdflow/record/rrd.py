@@ -60,6 +60,7 @@ from typing import Sequence
 
 import numpy as np
 
+from herdflow.atomic import atomic_path
 from herdflow.errors import HerdflowError
 from herdflow.record.trace import EpisodeTrace
 from herdflow.scenario.schema import Scenario
@@ -411,12 +412,11 @@ def write_recording(
     traces = [t.subsample(every) for t in traces]
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     blueprint = make_blueprint(scenario, traces, params)
     # A fresh recording id per file: the default one is shared by the whole process.
     stream = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
-    try:
-        with stream:
+    with atomic_path(path) as tmp:
+        with stream:  # closing the stream finishes the file before it is renamed into place
             stream.save(tmp, default_blueprint=blueprint)
             _log_static_map(rr, stream, scenario, field, params, shared_map=episode_scenarios is None)
             for k, trace in enumerate(traces):
@@ -424,8 +424,4 @@ def write_recording(
                 if episode_scenarios is not None:
                     # Under the episode's flipped world transform, like its sheep.
                     _log_map(rr, stream, episode_scenarios[k], f"{episode_path(trace.episode)}/world/map")
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path

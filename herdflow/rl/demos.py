@@ -37,6 +37,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
+from herdflow.atomic import atomic_path
 from herdflow.errors import HerdflowError
 
 # The info key under which :class:`RuleLabels` hands the rule's action to the replay buffer.
@@ -242,9 +243,8 @@ def save(demos: Demonstrations, path: str | os.PathLike) -> None:
     """Write ``demos`` as an uncompressed ``.npz`` (written aside, then renamed into place)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + ".partial.npz")
-    np.savez(partial, **{key: getattr(demos, key) for key in FILE_KEYS})
-    os.replace(partial, path)
+    with atomic_path(path, suffix=".npz") as tmp:  # np.savez would append .npz to any other name
+        np.savez(tmp, **{key: getattr(demos, key) for key in FILE_KEYS})
 
 
 def load(path: str | os.PathLike, observation_shape: tuple[int, ...] | None = None) -> Demonstrations:

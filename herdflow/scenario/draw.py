@@ -21,6 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402  (after choosing the backend)
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
 
+from herdflow.atomic import atomic_path  # noqa: E402
 from herdflow.scenario.schema import Scenario  # noqa: E402
 
 # Colours of the map elements (the same in single pictures and contact sheets).
@@ -68,15 +69,11 @@ def draw_scenario(ax: Axes, scenario: Scenario, title: str | None = None, labels
 
 def _save_figure(fig, path: str | os.PathLike) -> None:
     """Save as PNG through a temporary file renamed into place; always close the figure."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
     try:
-        fig.savefig(tmp, format="png", dpi=DPI)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=DPI)
     finally:
         plt.close(fig)
-        if tmp.exists():
-            tmp.unlink()
 
 
 def save_scenario_png(scenario: Scenario, path: str | os.PathLike) -> None:

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from herdflow.atomic import atomic_file
 from herdflow.errors import ScenarioError
 from herdflow.geometry import points_in_polygons, polygon_self_intersects
 
@@ -307,8 +308,6 @@ def save_scenario(scenario: Scenario, path: str | os.PathLike) -> None:
 
     Floats are written with full ``repr`` precision, so the file loads back equal.
     """
-    path = Path(path)
     text = dump_scenario(scenario)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    with atomic_file(path, "w", encoding="utf-8") as stream:
+        stream.write(text)
