@@ -45,6 +45,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Check
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecMonitor
 
+from herdflow.atomic import atomic_file, atomic_path
 from herdflow.errors import HerdflowError, ParamsError
 from herdflow.params import dataclass_from_section
 from herdflow.rl.config import SECTION, STAGE_KEYS, apply_preset, learner_params_from
@@ -400,7 +401,8 @@ def train(
         model.learn(remaining, callback=callbacks, reset_num_timesteps=start is None, progress_bar=progress)
     learn_wall = time.perf_counter() - learn_started
     stepped = model.num_timesteps - before
-    model.save(out / "model.zip")
+    with atomic_path(out / "model.zip") as tmp:  # an interrupted save keeps the previous model whole
+        model.save(tmp)  # SB3 appends .zip to a name without it: the temporary ends in .zip
     wall = time.perf_counter() - started
 
     rows = list(csv.DictReader((out / "learning_curve.csv").open(encoding="utf-8"))) \
@@ -421,7 +423,8 @@ def train(
         "learner": asdict(learner),
         "stage": asdict(stage),
     }
-    (out / "train.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    with atomic_file(out / "train.json", "w", encoding="utf-8") as stream:
+        stream.write(json.dumps(summary, indent=2) + "\n")
     env.close()
     eval_env.close()
     return model
