@@ -117,7 +117,7 @@ def test_demonstrations_store_each_observation_once_and_round_trip(tmp_path):
     back = demo_io.load(path, observation_shape=(4, 4, 4))
     for key in demo_io.FILE_KEYS:
         assert np.array_equal(getattr(back, key), getattr(demos, key)), key
-    assert not list(tmp_path.glob("*.partial*"))
+    assert [p.name for p in tmp_path.iterdir()] == ["demos.npz"]  # no temporary left beside it
     assert len(back.take_episodes(2)) == 10 and back.take_episodes(2).n_episodes == 2
 
 

@@ -375,7 +375,7 @@ def test_scenario_show_writes_a_png(tmp_path):
     result = CliRunner().invoke(cli.app, ["scenario", "show", str(path), "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert out.read_bytes().startswith(PNG_MAGIC)
-    assert not list(out.parent.glob("*.tmp"))
+    assert [p.name for p in out.parent.iterdir()] == ["map.png"]  # no temporary left beside it
 
 
 def test_scenario_show_of_an_invalid_file_exits_2_without_a_picture(tmp_path, monkeypatch, capsys):
