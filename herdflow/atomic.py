@@ -1,7 +1,8 @@
 """Outputs that appear whole or not at all.
 
-Every file and folder herdflow writes goes through one of three context managers. Each
-hands out a temporary sibling of the output (same folder, so the final rename stays on one
+Every file and folder that herdflow writes in one go goes through one of three context
+managers (logs that grow during a run, such as the learning curve, are appended to instead).
+Each hands out a temporary sibling of the output (same folder, so the final rename stays on one
 file system and is atomic), and puts it in place only when the ``with`` block finishes.
 On any exception — ``KeyboardInterrupt`` included — the temporary is removed and the
 exception re-raised, so an older output is left exactly as it was and no partial file is
@@ -9,7 +10,7 @@ left behind.
 
 * :func:`atomic_file` opens the temporary file as a stream (``"w"`` or ``"wb"``);
 * :func:`atomic_path` yields the temporary's path, for third-party writers that take a
-  path (``np.savez``, ``Figure.savefig``, Rerun's ``RecordingStream.save``);
+  path (``np.savez``, ``Figure.savefig``, Rerun's ``RecordingStream.save``, SB3's ``save``);
 * :func:`atomic_dir` creates a temporary folder and swaps it in for the output folder.
 
 Temporaries are hidden and unique per process and call: ``.NAME.tmp-PID-RANDOM`` for a

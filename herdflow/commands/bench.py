@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from herdflow.atomic import atomic_file
+
 
 def bench(
     json_out: Path = typer.Option(None, "--json", help="Also write the figures to this JSON file."),
@@ -25,7 +27,8 @@ def bench(
     typer.echo(format_tables(results))
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
-        json_out.write_text(json.dumps(results, indent=2) + "\n")
+        with atomic_file(json_out, "w", encoding="utf-8") as stream:
+            stream.write(json.dumps(results, indent=2) + "\n")
 
 
 def _authors_figures(path: Path) -> dict[str, float]:
