@@ -38,7 +38,7 @@ _TOKEN_BYTES = 4
 
 
 def _sibling(path: Path, kind: str, suffix: str = "") -> Path:
-    """A hidden, unused-looking name next to ``path``: ``.STEM.KIND-PID-RANDOM[SUFFIX]``.
+    """A hidden name next to ``path``, unique to this process and call: ``.STEM.KIND-PID-RANDOM[SUFFIX]``.
 
     :param path: the output the name stands beside
     :param kind: ``tmp`` for a temporary being written, ``old`` for an output moved aside
