@@ -16,7 +16,7 @@ from herdflow.atomic import atomic_dir, atomic_file, atomic_path
 from herdflow.field import FieldParams, PotentialField
 from herdflow.scenario import load_scenario, save_scenario
 from herdflow.scenario.config import scenarios_config_from_params
-from herdflow.scenario.writer import write_scenario_set
+from stages.scenarios import write_scenario_set
 
 from conftest import make_scenario
 

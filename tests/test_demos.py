@@ -135,7 +135,7 @@ def test_demonstrations_file_errors_name_the_file(tmp_path):
 def test_the_complex_rule_plays_successful_demonstrations_of_the_training_env():
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.params import load_params
-    from herdflow.rl.train import env_options
+    from stages.train import env_options
     from herdflow.shepherds import ShepherdsParams, make_shepherd
 
     params = load_params(ROOT / "params.yaml")
@@ -318,7 +318,7 @@ def test_an_unknown_preset_names_the_field():
 
 def test_every_preset_of_params_yaml_resolves_to_valid_settings():
     from herdflow.params import load_params
-    from herdflow.rl.train import stage_params_from
+    from stages.train import stage_params_from
 
     params = load_params(ROOT / "params.yaml")
     for name in ["default", *(params["train"].get("presets") or {})]:
@@ -348,7 +348,7 @@ def run_train(tmp_path, overrides: dict, *extra: str):
     path = tmp_path / "bad-params.yaml"
     path.write_text(yaml.safe_dump(params))
     out = tmp_path / "run"
-    result = subprocess.run([sys.executable, "-m", "herdflow.cli", "train", "--params", str(path), "--out", str(out),
+    result = subprocess.run([sys.executable, "-m", "stages.cli", "train", "--params", str(path), "--out", str(out),
                              "--no-progress", *extra], capture_output=True, text=True, cwd=tmp_path)
     return result, out
 
@@ -369,7 +369,7 @@ def checkpoint_with(tmp_path, **env_overrides) -> Path:
     """A checkpoint of an untrained HerdDQN on the training env with some env settings changed."""
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.params import load_params
-    from herdflow.rl.train import CHECKPOINT_PREFIX, env_options
+    from stages.train import CHECKPOINT_PREFIX, env_options
 
     params = load_params(ROOT / "params.yaml")
     params["env"]["observation"].update(env_overrides)
@@ -404,7 +404,7 @@ def test_resume_refuses_a_checkpoint_with_other_network_settings(tmp_path):
 def test_rule_labels_tag_each_transition_with_the_rules_action_for_its_state():
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.params import load_params
-    from herdflow.rl.train import env_options
+    from stages.train import env_options
     from herdflow.shepherds import ShepherdsParams, make_shepherd
 
     params = load_params(ROOT / "params.yaml")

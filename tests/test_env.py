@@ -461,7 +461,7 @@ def test_bad_options_are_typed_errors():
 def test_env_show_writes_world_and_observation(tmp_path):
     from typer.testing import CliRunner
 
-    from herdflow.cli import app
+    from stages.cli import app
     from herdflow.scenario import save_scenario
 
     scenario = tmp_path / "open.yaml"
@@ -478,12 +478,12 @@ def test_env_show_writes_world_and_observation(tmp_path):
 def test_env_show_bad_scenario_is_a_typed_error(tmp_path):
     from typer.testing import CliRunner
 
-    from herdflow.cli import app
+    from stages.cli import app
 
     bad = tmp_path / "bad.yaml"
     bad.write_text("version: 1\nname: [unclosed\n")
     out = tmp_path / "x.png"
-    # herdflow.cli.main turns this error into one "error: ..." line and exit code 2.
+    # stages.cli.main turns this error into one "error: ..." line and exit code 2.
     result = CliRunner().invoke(app, ["env", "show", str(bad), "--out", str(out)])
     assert isinstance(result.exception, HerdflowError) and str(result.exception).startswith("bad.yaml:")
     assert not out.exists()

@@ -17,7 +17,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from herdflow.cli import app
+from stages.cli import app
 from herdflow.errors import ParamsError
 from herdflow.evaluate.cells import CellContext, _Worker, chunks, run_cells
 from herdflow.evaluate.metrics import wilson_interval
@@ -318,7 +318,7 @@ def test_report_embeds_one_viewer_picture_per_group(tmp_path):
 
 
 def test_report_without_a_working_viewer_says_why_and_still_writes(tmp_path, monkeypatch):
-    from herdflow.commands import view
+    from herdflow.record import viewer as view
     from herdflow.errors import HerdflowError
 
     def no_viewer(recording, out, window_size="1200x800", timeout_s=1.0):

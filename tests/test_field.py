@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from herdflow.cli import app
+from stages.cli import app
 from herdflow.field import FieldGeometry, FieldParams, PotentialField
 from herdflow.field.flow import (
     FieldFlowController,
@@ -468,7 +468,7 @@ def test_cli_show_draws_a_field(tmp_path):
 
 
 def _run_main(args, monkeypatch, capsys):
-    from herdflow import cli
+    from stages import cli
 
     monkeypatch.setattr("sys.argv", ["herdflow", *args])
     with pytest.raises(SystemExit) as exc:

@@ -91,7 +91,7 @@ def test_make_shepherd_dqn_needs_a_model():
 
 
 def _run_main(args, monkeypatch, capsys):
-    from herdflow import cli
+    from stages import cli
 
     monkeypatch.setattr("sys.argv", ["herdflow", *args])
     with pytest.raises(SystemExit) as exc:

@@ -154,7 +154,7 @@ def test_runner_uses_consecutive_seeds_and_the_documented_json():
 # --- the command line -------------------------------------------------------------------
 
 def _run_main(args, monkeypatch, capsys):
-    from herdflow import cli
+    from stages import cli
 
     monkeypatch.setattr("sys.argv", ["herdflow", *args])
     with pytest.raises(SystemExit) as exc:
@@ -166,7 +166,7 @@ def _run_main(args, monkeypatch, capsys):
 def _invoke(args):
     from typer.testing import CliRunner
 
-    from herdflow.cli import app
+    from stages.cli import app
 
     return CliRunner().invoke(app, args)
 

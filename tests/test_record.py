@@ -215,7 +215,7 @@ def test_write_recording_needs_traces(tmp_path, fence_scenario):
 
 
 def test_view_missing_file_is_a_one_line_error(tmp_path, monkeypatch, capsys):
-    from herdflow import cli
+    from stages import cli
 
     monkeypatch.setattr(sys, "argv", ["herdflow", "view", str(tmp_path / "missing.rrd"),
                                       "--screenshot", str(tmp_path / "x.png")])
@@ -231,7 +231,7 @@ def test_view_missing_file_is_a_one_line_error(tmp_path, monkeypatch, capsys):
 def test_headless_screenshot_shows_the_map(recording, tmp_path):
     from PIL import Image
 
-    from herdflow.commands.view import screenshot
+    from herdflow.record.viewer import screenshot
 
     path, _ = recording
     png = screenshot(path, tmp_path / "shot.png", window_size="640x400")  # small: software rendering

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from herdflow.cli import app
+from stages.cli import app
 from herdflow.evaluate.suites import EXPERIMENTS
 from herdflow.record import episode_path
 from herdflow.record.rrd import TIMELINE
@@ -105,7 +105,7 @@ def test_rollout_record_writes_the_whole_batch(tmp_path, rerun_env):
 
 @pytest.mark.parametrize("bad", ["out.txt", "dir", "file.rrd/x.rrd"])
 def test_rollout_record_bad_path_is_one_line_exit_2(tmp_path, monkeypatch, capsys, bad):
-    from herdflow import cli
+    from stages import cli
 
     scenario = tmp_path / "fence.yaml"
     save_scenario(make_scenario(), scenario)

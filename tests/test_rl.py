@@ -401,7 +401,7 @@ def test_train_stage_params_and_last_checkpoint(tmp_path):
     from pathlib import Path
 
     from herdflow.params import load_params
-    from herdflow.rl.train import TrainStageParams, last_checkpoint, stage_params_from
+    from stages.train import TrainStageParams, last_checkpoint, stage_params_from
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
     assert stage_params_from(params) == TrainStageParams()  # the code defaults are the file's
@@ -417,7 +417,7 @@ def test_train_writes_the_run_directory_and_resumes(tmp_path):
     from pathlib import Path
 
     from herdflow.params import load_params
-    from herdflow.rl.train import train
+    from stages.train import train
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
     params["train"].update(timesteps=32, n_envs=2, learning_starts=8, buffer_size=200, batch_size=8,

@@ -7,7 +7,7 @@ import sys
 import pytest
 import yaml
 
-from herdflow.cli import main
+from stages.cli import main
 from herdflow.scenario import load_scenario, save_scenario, scenario_to_dict
 
 from conftest import make_scenario

@@ -11,7 +11,8 @@ from herdflow.params import dataclass_from_section
 SECTION = "train"
 # Keys of the section that belong to the train stage (budget, logging), not to the learner.
 STAGE_KEYS = ("timesteps", "seed", "n_envs", "checkpoint_every", "eval_every", "eval_episodes", "max_steps",
-              "budget_s", "demos", "expert", "demo_episodes", "demo_seed", "pretrain_steps", "pretrain_loss", "torch_threads")
+              "budget_s", "demos", "expert", "demo_episodes", "demo_seed", "pretrain_steps", "pretrain_loss", "torch_threads",
+              "record_every")
 # Keys that choose and define presets (resolved by :func:`apply_preset` before anything reads the section).
 PRESET_KEYS = ("preset", "presets")
 

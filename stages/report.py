@@ -1,4 +1,4 @@
-"""``herdflow report``: the DVC stage ``report`` — figures (paper Figs. 5–10) and report.md.
+"""Stage ``report`` (``herdflow report``): figures (paper Figs. 5–10) and report.md.
 
 Reads every cell document under ``--eval`` (``<experiment>-<method>/cells/*.json``, as
 ``herdflow evaluate`` writes them), draws the figures, renders one cell's recording per
@@ -49,7 +49,7 @@ def recording_of(eval_dir: Path, document: dict) -> Path:
 
 def _viewer_pictures(documents: list[dict], eval_dir: Path, folder: Path, settings) -> list:
     """Render the chosen recordings into ``folder``; a viewer failure becomes the picture's problem."""
-    from herdflow.commands.view import screenshot
+    from herdflow.record.viewer import screenshot
     from herdflow.evaluate.report import ViewerPicture, pick_recordings
 
     chosen = pick_recordings(documents, settings.methods, lambda d: recording_of(eval_dir, d).is_file())
@@ -81,10 +81,9 @@ def report(
     import matplotlib.pyplot as plt
 
     from herdflow.evaluate.report import FIGURE_DPI, ReportParams, all_figures, report_markdown
-    from herdflow.params import load_params
+    from herdflow.params import read_params
 
-    settings = ReportParams.from_dict(load_params(params).get("report"), params.name) if params.exists() \
-        else ReportParams()
+    settings = read_params(params).report if params.exists() else ReportParams()
     documents = load_documents(eval_dir)
     figures = all_figures(documents)
     training, curve = _training(model_dir)

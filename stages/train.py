@@ -1,6 +1,6 @@
-"""Training HerdDQN on the perturbed three-layer family (``docs/method.md``).
+"""Stage ``train`` (``herdflow train``): HerdDQN on the perturbed three-layer family (``docs/method.md``).
 
-:func:`train` is the whole run behind ``herdflow train``: the environment with the domain
+:func:`train` is the whole run: the environment with the domain
 randomisation of the paper (a new perturbed three-layer map every episode, 5–6 sheep,
 behaviour coefficients drawn per episode), HerdDQN with the ``train`` section's
 hyper-parameters, and the outputs of one run directory::
@@ -12,7 +12,8 @@ hyper-parameters, and the outputs of one run directory::
     DIR/learning_curve.csv        periodic evaluation on held-out seeds (``dvc plots``)
     DIR/eval/evaluations.npz      the same evaluations, per episode (SB3's EvalCallback)
     DIR/eval/recordings/eval-<steps>.rrd  each evaluation's episodes as one Rerun recording
-                                  (``record`` section; none with ``record.train: false``)
+                                  (``record`` section, sampled every ``train.record_every``
+                                  steps; none with ``record.train: false``)
     DIR/train.json                the run's summary (``dvc metrics``)
 
 Before the first env step a run may learn from **demonstrations** (``train.demos``): a
@@ -41,13 +42,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import typer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecMonitor
 
 from herdflow.atomic import atomic_file, atomic_path
 from herdflow.errors import HerdflowError, ParamsError
-from herdflow.params import dataclass_from_section
+from herdflow.params import dataclass_from_section, read_params
 from herdflow.rl.config import SECTION, STAGE_KEYS, apply_preset, learner_params_from
 from herdflow.rl.dqn import HerdDQN
 
@@ -88,6 +90,9 @@ class TrainStageParams:
     :param pretrain_steps: gradient steps on the demonstrations alone before the first env step
     :param pretrain_loss: ``dqfd`` (TD + large margin) or ``bc`` (cross-entropy)
     :param torch_threads: torch's intra-op threads (None: torch's default)
+    :param record_every: simulation steps between two samples of the evaluations'
+        recordings (the train stage's own, so that ``record.every`` of the evaluation's
+        recordings does not re-run the training)
     """
 
     timesteps: int = 2_000_000
@@ -105,6 +110,7 @@ class TrainStageParams:
     pretrain_steps: int = 3_000
     pretrain_loss: str = "dqfd"
     torch_threads: int | None = None
+    record_every: int = 5
 
     @property
     def uses_demos(self) -> bool:
@@ -135,6 +141,8 @@ def stage_params_from(params: dict, source: str = "params.yaml") -> TrainStagePa
     if stage.expert not in ("none", *RULE_METHODS):
         raise ParamsError(source, f"{SECTION}.expert",
                           f"expected none or a rule ({', '.join(RULE_METHODS)}), got {stage.expert!r}")
+    if stage.record_every < 1:
+        raise ParamsError(source, f"{SECTION}.record_every", f"must be at least 1, got {stage.record_every}")
     if stage.budget_s is not None and not stage.budget_s > 0:
         raise ParamsError(source, f"{SECTION}.budget_s", f"expected a positive number of seconds, got {stage.budget_s!r}")
     return stage
@@ -449,3 +457,23 @@ def load_checkpoint(path: Path, env, kwargs: dict[str, Any], device: str) -> Her
     for key in ("margin_loss_weight", "margin"):
         setattr(model, key, kwargs[key])
     return model
+
+
+def train_command(
+    params: Path = typer.Option(Path("params.yaml"), "--params", help="The params file (section train, env, ...)."),
+    timesteps: int = typer.Option(None, "--timesteps", help="Agent steps of training (default: train.timesteps)."),
+    out: Path = typer.Option(Path("data/models/dqn"), "--out", help="Run directory."),
+    field: Path = typer.Option(None, "--field", help="field.json of the three-layer map (stage field)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint in OUT/checkpoints."),
+    device: str = typer.Option("auto", "--device", help="Torch device; auto uses CUDA when present."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """Train the DQN shepherd and write OUT/model.zip, checkpoints, logs and the learning curve."""
+    from dataclasses import replace
+
+    settings = read_params(params)
+    stage = stage_params_from(apply_preset(settings.raw, settings.source), settings.source)
+    record = replace(settings.record, every=stage.record_every)
+    model = train(settings.raw, out, timesteps=timesteps, field=field, resume=resume, device=device,
+                  progress=progress, source=settings.source, record=record if record.train else None)
+    typer.echo(f"trained {model.num_timesteps} agent steps on {model.device}: {out / 'model.zip'}")

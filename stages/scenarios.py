@@ -1,4 +1,4 @@
-"""Writing the generated scenario set to a folder, all or nothing.
+"""Stage ``scenarios``: every generated map of params.yaml ``scenarios`` as ``OUT/<name>.yaml``.
 
 The maps are generated (and validated) first; only then is a temporary folder created
 next to the destination, filled, and renamed into place. A failure at any point leaves
@@ -11,6 +11,7 @@ import os
 from pathlib import Path
 
 from herdflow.atomic import atomic_dir
+from herdflow.params import read_params
 from herdflow.scenario.layouts import ScenariosConfig, generate_all
 from herdflow.scenario.schema import save_scenario
 
@@ -36,3 +37,14 @@ def write_scenario_set(cfg: ScenariosConfig, out: str | os.PathLike, seed: int |
             save_scenario(scenario, staged / f"{stem}.yaml")
         contact_sheet(maps, staged / CONTACT_SHEET)
     return list(maps)
+
+
+def run(params_path: str | os.PathLike, out: str | os.PathLike) -> list[str]:
+    """The stage: read section ``scenarios`` (and ``world``), write the maps and the contact sheet.
+
+    :param params_path: the params file
+    :param out: the stage's output folder (replaced as a whole)
+    :returns: the map names written
+    """
+    cfg = read_params(params_path).scenarios  # bad params fail here, before anything is written
+    return write_scenario_set(cfg, out)

@@ -1,7 +1,7 @@
-"""``herdflow view FILE.rrd [--screenshot OUT.png]``: open a recording in the Rerun viewer.
+"""The Rerun viewer, on a screen or headless: open a recording, or render it to a PNG.
 
-Without ``--screenshot`` it starts the viewer that ships with rerun-sdk (``rerun FILE``)
-and returns when the viewer is closed. With ``--screenshot`` it runs the same viewer
+:func:`open_viewer` starts the viewer that ships with rerun-sdk (``rerun FILE``) and
+returns when the viewer is closed. :func:`screenshot` runs the same viewer
 without a screen (``--headless --renderer vulkan``; on a machine without a GPU that
 needs a software Vulkan driver such as Debian's ``mesa-vulkan-drivers``), lets it render
 the recording with its blueprint and writes a PNG. ``HOME`` and ``XDG_RUNTIME_DIR`` point
@@ -24,7 +24,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import typer
 
 from herdflow.atomic import atomic_file
 from herdflow.errors import HerdflowError
@@ -214,18 +213,8 @@ def _capture(viewer: subprocess.Popen, url: str, deadline: float, scratch: str) 
     raise HerdflowError("the headless viewer's picture did not settle in time")
 
 
-def view(
-    recording: Path = typer.Argument(..., metavar="FILE.rrd", help="Recording to open."),
-    screenshot_out: Path = typer.Option(None, "--screenshot", metavar="OUT.png",
-                                        help="Render without a screen and save a PNG instead of opening a window."),
-    window_size: str = typer.Option(DEFAULT_WINDOW_SIZE, "--window-size", metavar="WxH",
-                                    help="Viewer window size in logical points (with --screenshot)."),
-) -> None:
-    """Open a recording in the Rerun viewer (or save a headless screenshot of it)."""
-    if screenshot_out is not None:
-        written = screenshot(recording, screenshot_out, window_size)
-        typer.echo(f"wrote {written}")
-        return
+def open_viewer(recording: Path) -> None:
+    """Open ``recording`` in the Rerun viewer and return when the viewer is closed."""
     _check_recording(recording)
     try:
         done = subprocess.run([rerun_executable(), str(recording)], check=False)

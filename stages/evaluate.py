@@ -1,4 +1,4 @@
-"""``herdflow evaluate``: the paper's experiments (DESIGN §8), the DVC stage ``evaluate``.
+"""Stage ``evaluate`` (``herdflow evaluate``): the paper's experiments (its Sec. V, Figs. 5–10).
 
 Reads the ``eval`` section (which experiments, methods, counts; see params.yaml), the
 fixed maps of the scenarios stage and, for field-flow, the field stage's ``field.json``
@@ -10,7 +10,7 @@ scenarios stage writing them.
 Output, one folder per (experiment, method) — the unit of one DVC stage instance
 ``evaluate@<experiment>-<method>``, replaced as a whole (temporary folder, then rename)::
 
-    OUT/<experiment>-<method>/cells/<cell>.json   DESIGN §10's rollout JSON + cell info
+    OUT/<experiment>-<method>/cells/<cell>.json   the rollout JSON (docs/method.md) + cell info
     OUT/<experiment>-<method>/metrics.json        success rate and 95 % Wilson bounds per condition
     OUT/<experiment>-<method>/summary.csv         one row per cell (for `dvc plots` and the report)
     OUT/<experiment>-<method>/recordings/<cell>.rrd  the cell's episodes as one Rerun recording
@@ -78,7 +78,7 @@ def _write_folder(tmp: Path, documents: list[dict]) -> None:
 def _write_recordings(tmp: Path, cells, results, context, record_params, previous: Path, keep: list[str]) -> None:
     """One ``.rrd`` per cell of ``results`` in ``tmp/recordings``; ``keep``: other cells' files
     copied from ``previous`` (``--cell`` rewrites only its own)."""
-    from herdflow.commands.rollout import write_recording_file
+    from herdflow.record.output import write_recording_file
     from herdflow.evaluate.suites import perturbed_maps
     from herdflow.field.potential import PotentialField
 
@@ -100,22 +100,21 @@ def _write_recordings(tmp: Path, cells, results, context, record_params, previou
                                   context.geometry)
             scenario = maps[0]
         write_recording_file(folder / f"{cell.id}.rrd", scenario, traces, field, record_params,
-                             option="evaluate", episode_scenarios=maps)
+                             "evaluate", episode_scenarios=maps)
     for cell_id in keep:
         old = previous / f"{cell_id}.rrd"
         if old.exists():
             shutil.copy2(old, folder / old.name)
 
 
-def _load_inputs(cells, params_path: Path, scenarios_dir: Path, fields_dir: Path):
+def _load_inputs(cells, settings, scenarios_dir: Path, fields_dir: Path):
     """The fixed maps and field parameters the cells need (errors before any episode runs)."""
-    from herdflow.commands.rollout import field_params_for, load_run_settings
     from herdflow.evaluate.cells import CellContext
     from herdflow.scenario import load_scenario
-    from herdflow.scenario.config import load_scenarios_config
+    from herdflow.shepherds import field_params_for
 
-    sim_params, _coefficients, shepherd_params, field_settings = load_run_settings(params_path)
-    scenarios_cfg = load_scenarios_config(params_path)
+    sim_params, shepherd_params = settings.sim, settings.shepherds
+    scenarios_cfg = settings.scenarios
     fixed = {}
     for name in sorted({c.scenario for c in cells if c.scenario is not None}):
         path = scenarios_dir / f"{name}.yaml"
@@ -129,7 +128,7 @@ def _load_inputs(cells, params_path: Path, scenarios_dir: Path, fields_dir: Path
         if not path.exists():
             raise HerdflowError(f"{path}: no such file: field-flow and dqn need the field stage's parameters "
                                 f"(run `dvc repro field@{env}`, or pass --fields)")
-        field_params[env] = field_params_for(field_settings, path)
+        field_params[env] = field_params_for(settings.field_potential, path)
     return CellContext(sim_params, shepherd_params, fixed, field_params, scenarios_cfg.perturbation,
                        scenarios_cfg.geometry)
 
@@ -174,15 +173,13 @@ def evaluate(
                                help="dqn: the trained model (the train stage's output)."),
     workers: int = typer.Option(None, "--workers", help="Processes (default: eval.workers)."),
 ) -> None:
-    """Run the paper's experiments (DESIGN §8) and write metrics per cell."""
-    from herdflow.commands.rollout import load_record_params, load_run_settings
+    """Run the paper's experiments (its Sec. V) and write metrics per cell."""
     from herdflow.evaluate.cells import cell_json, run_cells
-    from herdflow.evaluate.suites import load_eval_config
-    from herdflow.params import load_params
+    from herdflow.params import read_params
 
-    config = load_eval_config(load_params(params), params.name)
-    _sim, behaviour, _shepherds, _field = load_run_settings(params)
-    cells, folder_cells = _select(config, behaviour, group, method, cell)
+    settings = read_params(params)
+    config = settings.eval
+    cells, folder_cells = _select(config, settings.behaviour, group, method, cell)
     if workers is not None and workers < 1:
         raise HerdflowError(f"--workers must be at least 1, got {workers}")
     env_params = None
@@ -190,14 +187,13 @@ def evaluate(
         if not model.is_file():
             raise HerdflowError(f"method dqn needs a trained model: {model} does not exist (run `dvc repro train`, "
                                 "pass --model PATH, or leave dqn out of eval.methods)")
-        from herdflow.commands.rollout import build_controller
-        from herdflow.shepherds.learned import env_params_for
+        from herdflow.shepherds import controller_for
 
-        env_params = env_params_for(params)
+        env_params = settings.with_preset().env
         # Fails here, before any episode, if it cannot load or does not fit params env.
-        build_controller("dqn", _shepherds, _field, model, env_params=env_params)
-    record_params = load_record_params(params)
-    context = replace(_load_inputs(cells, params, scenarios, fields), model=str(model), env_params=env_params,
+        controller_for("dqn", settings, model, env_params=env_params)
+    record_params = settings.record
+    context = replace(_load_inputs(cells, settings, scenarios, fields), model=str(model), env_params=env_params,
                       record_every=record_params.every if record_params.evaluate else 0)
 
     def progress(done_cell, result) -> None:

@@ -1,8 +1,9 @@
-"""``herdflow field optimize|show``: the DVC stage ``field`` and pictures of any field.
+"""Stage ``field`` (``herdflow field optimize``), and ``herdflow field show`` to draw any field.
 
 The library (:mod:`herdflow.field`) knows nothing of files; this module reads the params
-sections, writes the stage's outputs into a temporary folder and renames it into place,
-so a failed run leaves nothing half-written.
+sections (``field.potential``, ``field.optimize``, ``sim``, ``behaviour``), writes the
+stage's outputs into a temporary folder and renames it into place, so a failed run leaves
+nothing half-written.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from pathlib import Path
 import typer
 
 from herdflow.atomic import atomic_dir
+from herdflow.params import read_params
 
 field_app = typer.Typer(help="Potential-field surrogate: optimise its parameters, draw it.", no_args_is_help=True)
 
@@ -25,27 +27,6 @@ SWEEP_BETA_CSV = "sweep_beta.csv"          # step 1 only, for `dvc plots` (x = b
 SWEEP_REPULSION_CSV = "sweep_repulsion.csv"  # step 2 only, for `dvc plots` (x = gamma)
 FIELD_NPZ = "field.npz"
 FIELD_PNG = "field.png"
-
-
-def _load_settings(params_path: Path):
-    """(FieldParams, OptimizerParams, SimParams, Coefficients) from the params file."""
-    from herdflow.errors import ParamsError
-    from herdflow.field.optimize import OptimizerParams
-    from herdflow.field.potential import FieldParams
-    from herdflow.params import dataclass_from_section, load_params, section
-    from herdflow.sim import Coefficients, SimParams
-
-    params = load_params(params_path)
-    source = params_path.name
-    field_section = section(params, "field", source)
-    for key in field_section:
-        if key not in ("potential", "optimize"):
-            raise ParamsError(source, f"field.{key}", "unknown key (allowed: optimize, potential)")
-    base = FieldParams.from_dict(field_section.get("potential") or {}, source, "field.potential")
-    settings = OptimizerParams.from_dict(field_section.get("optimize") or {}, source, "field.optimize")
-    sim_params = SimParams.from_dict(params.get("sim") or {}, source, "sim")
-    coefficients = dataclass_from_section(Coefficients, params.get("behaviour") or {}, source, "behaviour")
-    return base, settings, sim_params, coefficients
 
 
 def _write_csv(path: Path, rows: list[dict], columns) -> None:
@@ -78,7 +59,9 @@ def optimize(
     from herdflow.scenario import load_scenario
 
     scenario = load_scenario(scenario_file)
-    base, settings, sim_params, coefficients = _load_settings(params)
+    settings_file = read_params(params)
+    base, settings = settings_file.field_potential, settings_file.field_optimize
+    sim_params, coefficients = settings_file.sim, settings_file.behaviour
     overrides = {k: v for k, v in (("runs", runs), ("workers", workers)) if v is not None}
     if overrides:
         try:
@@ -127,7 +110,7 @@ def show(
     from herdflow.scenario import load_scenario
 
     scenario = load_scenario(scenario_file)
-    base, _settings, _sim, _coefficients = _load_settings(params)
+    base = read_params(params).field_potential
     if field_json is not None:
         base = load_field_params(field_json, base)
     values = {k: v for k, v in (("alpha", alpha), ("beta", beta), ("gamma", gamma), ("delta", delta)) if v is not None}

@@ -1,1 +1,0 @@
-"""Command groups of the ``herdflow`` CLI; each module is thin over the library."""

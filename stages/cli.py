@@ -1,0 +1,288 @@
+"""The ``herdflow`` command line: one Typer app, thin over the stages and the library.
+
+The pipeline's stages have their own modules in this package (``stages/scenarios.py``,
+``field.py``, ``train.py``, ``evaluate.py``, ``report.py``), each with its command; this
+module assembles them, adds the user's tools (``rollout``, ``view``, ``env show``,
+``scenario check|show``, ``bench``) and turns the library's typed errors into one
+``error: FILE: FIELD: message`` line, exit 2.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import typer
+
+from herdflow.atomic import atomic_file
+from herdflow.errors import HerdflowError
+from herdflow.record.viewer import DEFAULT_WINDOW_SIZE
+from stages import evaluate, field, report, scenarios, train
+
+# Below this many episode-steps a run is over before a progress bar would help.
+PROGRESS_MIN_EPISODE_STEPS = 100_000
+
+app = typer.Typer(
+    name="herdflow",
+    help="Learning to herd amongst obstacles from an optimized surrogate: the pipeline's commands.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+scenario_app = typer.Typer(help="Check or draw one scenario file.", no_args_is_help=True)
+
+
+@scenario_app.command("check")
+def check(file: Path = typer.Argument(..., help="Scenario YAML file.")) -> None:
+    """Validate FILE; print a one-line summary, or one error line and exit 2."""
+    from herdflow.scenario import load_scenario
+
+    typer.echo(f"ok: {file.name}: {load_scenario(file).summary()}")
+
+
+@scenario_app.command("show")
+def show(
+    file: Path = typer.Argument(..., help="Scenario YAML file."),
+    out: Path = typer.Option(..., "--out", help="PNG to write."),
+) -> None:
+    """Draw FILE (walls, obstacles, start and goal discs, shepherd start) to a PNG."""
+    from herdflow.scenario import load_scenario
+    from herdflow.scenario.draw import save_scenario_png
+
+    scenario = load_scenario(file)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_scenario_png(scenario, out)
+    typer.echo(f"wrote {out}")
+
+
+
+
+scenarios_app = typer.Typer(help="Generate the scenario set (the DVC stage `scenarios`).", no_args_is_help=True)
+
+
+@scenarios_app.command("generate")
+def generate(
+    params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file (its `scenarios` section)."),
+    out: Path = typer.Option(Path("data/scenarios"), "--out", help="Folder to write (replaced as a whole)."),
+) -> None:
+    """Write every map of the `scenarios` section as OUT/<name>.yaml, plus OUT/contact-sheet.png."""
+    names = scenarios.run(params, out)
+    typer.echo(f"wrote {len(names)} scenarios and contact-sheet.png to {out}")
+
+
+env_app = typer.Typer(help="Look at the learning environment (herdflow/Herd-v0).", no_args_is_help=True)
+
+
+@env_app.command("show")
+def show(
+    scenario: Path = typer.Argument(..., help="Scenario YAML file."),
+    out: Path = typer.Option(..., "--out", help="PNG to write."),
+    seed: int = typer.Option(0, "--seed", help="Episode seed (flock, coefficients, noise)."),
+    sheep: int = typer.Option(None, "--sheep", help="Number of sheep (default: params env.n_sheep)."),
+    steps: int = typer.Option(0, "--steps", help="Agent steps to take first, each a random action from the seed."),
+    field: Path = typer.Option(None, "--field", help="field.json of the `field` stage (default: field parameters "
+                                                     "of --params, else the defaults)."),
+    params: Path = typer.Option(None, "--params", help="Parameters file (sections env, world, sim, behaviour, field)."),
+) -> None:
+    """Write the whole world (left) and the current observation (right, newest frame enlarged,
+    the stacked frames below) of one episode of SCENARIO to a PNG."""
+    from herdflow.env.picture import save_env_picture
+
+    save_env_picture(scenario, out, seed=seed, n_sheep=sheep, steps=steps, field=field, params=params)
+    typer.echo(f"wrote {out}")
+
+
+def _fmt(mean, std, digits: int) -> str:
+    if mean is None:
+        return "-"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def _fmt_all(mean, digits: int) -> str:
+    """A mean over every episode (the flock statistics have no std in the summary)."""
+    if mean is None:
+        return "-"
+    return f"{mean:.{digits}f}  (all runs)"
+
+
+def format_table(result, n_sheep: int, seed: int) -> str:
+    """The short terminal summary of a rollout."""
+    s = result.summary
+    lo, hi = s.success_ci95
+    rows = [
+        ("success rate", f"{s.success_rate:.2f}  [{lo:.2f}, {hi:.2f}] (95 % Wilson)  {s.successes}/{s.episodes}"),
+        ("completion steps", _fmt(s.mean_completion_steps, s.std_completion_steps, 0)),
+        ("path length (m)", _fmt(s.mean_path_length_m, s.std_path_length_m, 1)),
+        ("max radius (m)", _fmt(s.mean_max_radius_m, s.std_max_radius_m, 2)),
+        ("energy (m/s)", _fmt(s.mean_energy_per_s, s.std_energy_per_s, 2)),
+        ("flock speed (m/s)", _fmt_all(s.mean_flock_speed_mps, 3)),
+        ("flock radius (m)", _fmt_all(s.mean_flock_radius_m, 2)),
+        ("shepherd-nearest sheep (m)", _fmt_all(s.mean_shepherd_nearest_sheep_m, 2)),
+        ("wall time (s)", f"{result.wall_seconds:.1f}"),
+    ]
+    head = (f"{result.scenario} · {result.method} · {s.episodes} episodes · {n_sheep} sheep · "
+            f"seeds {seed}..{seed + s.episodes - 1}  (means ± std over successes)")
+    width = max(len(name) for name, _ in rows)
+    return "\n".join([head] + [f"  {name:<{width}}  {value}" for name, value in rows])
+
+
+def rollout(
+    scenario_file: Path = typer.Argument(..., metavar="SCENARIO", help="Scenario YAML file."),
+    method: str = typer.Option(..., "--method",
+                               help="strombom, simple-rule, complex-rule, field-flow or dqn."),
+    model: Path = typer.Option(None, "--model",
+                               help="dqn: the trained model; field-flow: the optimiser's field.json "
+                                    "(default: params.yaml field.potential)."),
+    sheep: int = typer.Option(7, "--sheep", help="Sheep per episode."),
+    episodes: int = typer.Option(10, "--episodes", help="Episodes K, run as one batch."),
+    seed: int = typer.Option(0, "--seed", help="Seed S; episode k uses seed S + k."),
+    max_steps: int = typer.Option(None, "--max-steps", help="Episode limit in simulation steps "
+                                                            "(default: the scenario's)."),
+    record: Path = typer.Option(None, "--record", help="Write a Rerun recording (.rrd)."),
+    json_out: Path = typer.Option(None, "--json", help="Write the results as JSON (docs/method.md, *Metrics*)."),
+    field: Path = typer.Option(None, "--field", help="dqn: field.json of the observation's field line "
+                                                     "(default: params.yaml field.potential)."),
+    params: Path = typer.Option(None, "--params", help="Parameters file (default: ./params.yaml if present)."),
+) -> None:
+    """Run K episodes of METHOD on SCENARIO and report success rate and control quality."""
+    from herdflow.evaluate.runner import rollout_json, run_rollout
+    from herdflow.params import read_params
+    from herdflow.record.output import check_recording_path, recording_field, write_recording_file
+    from herdflow.scenario import load_scenario
+    from herdflow.shepherds import METHODS, controller_for
+
+    # Every check before any work, so a bad option costs nothing and writes nothing.
+    if method not in METHODS:
+        raise HerdflowError(f"--method: unknown method {method!r} (choose from: {', '.join(METHODS)})")
+    if record is not None:
+        check_recording_path(record, "--record")
+    if model is not None and method not in ("dqn", "field-flow"):
+        raise HerdflowError(f"--model is only used by --method dqn or field-flow, not {method}")
+    if field is not None and method != "dqn":
+        raise HerdflowError(f"--field is only used by --method dqn (field-flow takes its field.json as --model), "
+                            f"not {method}")
+    if sheep < 1:
+        raise HerdflowError(f"--sheep must be at least 1, got {sheep}")
+    if episodes < 1:
+        raise HerdflowError(f"--episodes must be at least 1, got {episodes}")
+    if max_steps is not None and max_steps < 1:
+        raise HerdflowError(f"--max-steps must be at least 1, got {max_steps}")
+    if json_out is not None and json_out.exists() and json_out.is_dir():
+        raise HerdflowError(f"--json: {json_out} is a directory")
+    settings = read_params(params)
+    sim_params, coefficients, shepherd_params = settings.sim, settings.behaviour, settings.shepherds
+    record_params = settings.record if record is not None else None
+    scenario = load_scenario(scenario_file)
+    env_params = settings.with_preset().env if method == "dqn" else None
+    shepherd = controller_for(method, settings, model, field, env_params)
+
+    limit = max_steps or scenario.max_steps or sim_params.default_max_steps
+    show_progress = episodes * limit >= PROGRESS_MIN_EPISODE_STEPS and sys.stderr.isatty()
+    with typer.progressbar(length=limit, label=f"{method} x{episodes}", file=sys.stderr,
+                           hidden=not show_progress) as bar:
+        last = [0]
+
+        def progress(done: int, total: int) -> None:
+            bar.update(done - last[0])
+            last[0] = done
+
+        result = run_rollout(scenario, shepherd, episodes=episodes, seed=seed, n_sheep=sheep,
+                             coefficients=coefficients, max_steps=max_steps, sim_params=sim_params,
+                             control_interval=shepherd_params.control_interval, progress=progress,
+                             record_every=record_params.every if record_params else 0)
+    typer.echo(format_table(result, sheep, seed))
+    if json_out is not None:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_file(json_out, "w", encoding="utf-8") as stream:
+            stream.write(json.dumps(rollout_json(result), indent=2) + "\n")
+    if record is not None:
+        write_recording_file(record, scenario, result.traces, recording_field(shepherd, scenario), record_params,
+                             "--record")
+        typer.echo(f"recording ({episodes} episodes) -> {record}")
+
+
+def view(
+    recording: Path = typer.Argument(..., metavar="FILE.rrd", help="Recording to open."),
+    screenshot_out: Path = typer.Option(None, "--screenshot", metavar="OUT.png",
+                                        help="Render without a screen and save a PNG instead of opening a window."),
+    window_size: str = typer.Option(DEFAULT_WINDOW_SIZE, "--window-size", metavar="WxH",
+                                    help="Viewer window size in logical points (with --screenshot)."),
+) -> None:
+    """Open a recording in the Rerun viewer (or save a headless screenshot of it)."""
+    from herdflow.record.viewer import open_viewer, screenshot
+
+    if screenshot_out is not None:
+        written = screenshot(recording, screenshot_out, window_size)
+        typer.echo(f"wrote {written}")
+        return
+    open_viewer(recording)
+
+
+def bench(
+    json_out: Path = typer.Option(None, "--json", help="Also write the figures to this JSON file."),
+    only: list[str] = typer.Option(None, "--only", help="Run only these lists (sim, field, rollout, env, train, learned)."),
+    seconds: float = typer.Option(1.0, help="Approximate measuring time per row, seconds."),
+    authors: Path = typer.Option(None, "--authors", help="YAML of the authors' C++ env-steps/s per map "
+                                 "(e.g. docs/authors-cpp.yaml): the rollout rows show our ratio to it."),
+) -> None:
+    """Measure throughput and print it as tables (and JSON with --json)."""
+    from herdflow.bench import format_tables, run_benchmarks, with_authors_figures
+
+    reference = _authors_figures(authors) if authors is not None else None
+    results = run_benchmarks(only=only or None, seconds=seconds)
+    if reference:
+        results = with_authors_figures(results, reference)
+    typer.echo(format_tables(results))
+    if json_out is not None:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_file(json_out, "w", encoding="utf-8") as stream:
+            stream.write(json.dumps(results, indent=2) + "\n")
+
+
+def _authors_figures(path: Path) -> dict[str, float]:
+    """The ``env_steps_per_s`` of each map in the authors' figures file."""
+    import yaml
+
+    from herdflow.errors import ParamsError
+
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise ParamsError(str(path), "file", f"cannot read: {error}") from error
+    maps = data.get("maps") if isinstance(data, dict) else None
+    if not isinstance(maps, dict):
+        raise ParamsError(str(path), "maps", "expected a mapping of map name to figures")
+    out = {}
+    for name, figures in maps.items():
+        rate = figures.get("env_steps_per_s") if isinstance(figures, dict) else None
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or rate <= 0:
+            raise ParamsError(str(path), f"maps.{name}.env_steps_per_s", f"expected a positive number, got {rate!r}")
+        out[str(name)] = float(rate)
+    return out
+
+
+app.add_typer(scenario_app, name="scenario")
+app.add_typer(scenarios_app, name="scenarios")
+app.add_typer(field.field_app, name="field")
+app.add_typer(env_app, name="env")
+app.command("bench")(bench)
+app.command("rollout")(rollout)
+app.command("evaluate")(evaluate.evaluate)
+app.command("report")(report.report)
+app.command("view")(view)
+app.command("train")(train.train_command)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    try:
+        app()
+    except HerdflowError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()
