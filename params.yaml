@@ -1,4 +1,4 @@
-# herdflow parameters: one section per stage (DESIGN §1-§11). Values marked "ours" are
+# herdflow parameters: one section per stage (docs/method.md). Values marked "ours" are
 # not from the paper; everything else is the paper's (or the authors' simulator's).
 
 world:
@@ -50,14 +50,14 @@ scenarios:
     lattice: 6000          # paper: 1000-6000
     pachinko: 6000         # paper: 1000-6000
     three_layer: 11000     # paper: 11000 for perturbed maps with 7-8 sheep
-  geometry:                # sizes shared by the layouts (obstacle shapes: DESIGN section 3)
-    start_radius_m: 3.0    # ours (DESIGN example file): sheep spawn disc radius
-    goal_radius_m: 5.0     # DESIGN: goal circle radius 5 m by default
-    fence_thickness_m: 1.5 # DESIGN: three-layer fences ~1.5 m thick
+  geometry:                # sizes shared by the layouts (obstacle shapes: the paper's Figs. 3-4)
+    start_radius_m: 3.0    # ours: sheep spawn disc radius
+    goal_radius_m: 5.0     # ours: goal circle radius
+    fence_thickness_m: 1.5 # ours, from the paper's Fig. 4: three-layer fences ~1.5 m thick
     wall_overlap_m: 1.0    # ours: wall-side fence ends reach this far past the wall (then clipped), so noise never opens a crack
     disc_clearance_m: 0.5  # ours: perturbed start/goal discs keep this far from every fence
 
-field:                     # DESIGN section 4: the potential-field surrogate (stage `field`)
+field:                     # the potential-field surrogate, stage `field` (docs/method.md)
   potential:               # distances in grid cells, as the paper's wavefront counts them
     alpha: 1.0             # paper: fixed to 1 (a linear factor)
     beta: 0.5              # ours: `field show` default only; the stage searches beta
@@ -80,7 +80,7 @@ field:                     # DESIGN section 4: the potential-field surrogate (st
     max_steps: 0           # ours: 0 = each scenario's own limit
     workers: 2             # ours: processes sharing one step's values (a 2-core laptop)
 
-shepherds:                 # DESIGN section 7: the rule-based baselines (herdflow rollout)
+shepherds:                 # the rule-based baselines of herdflow rollout (docs/method.md)
   control_interval: 1      # ours: simulation steps a command is held (1 = re-plan every step)
   pull:
     force: 15.0            # authors' simulator: command force 15 * unit(target - p)
@@ -121,7 +121,7 @@ shepherds:                 # DESIGN section 7: the rule-based baselines (herdflo
     collect_offset_factor: 1.0 # Strömbom 2014: collecting point r_a behind the straggler
     stop_factor: 0.0           # ours: Strömbom's "stop within 3 r_a of a sheep" off (our shepherd has inertia)
 
-env:                       # DESIGN section 5: the learning environment herdflow/Herd-v0 (issue 5)
+env:                       # the learning environment herdflow/Herd-v0 (docs/env.md)
   frame_skip: 5            # paper: an action is held for k = 5 simulation steps
   frame_stack: 4           # paper: four stacked frames form the state
   n_sheep: [5, 6]          # paper: 5-6 sheep on the perturbed training maps ([n, n]: a fixed count)
@@ -132,10 +132,10 @@ env:                       # DESIGN section 5: the learning environment herdflow
     force: 15.0            # ours: fixed force on the shepherd, newtons (the rule shepherds' pull strength)
     angle_noise_std_deg: 11.25  # ours: std of the Gaussian angle noise before clipping
     angle_noise_max_deg: 22.5   # paper: noise clipped to +-22.5 degrees
-    stop: false            # ours: one more action with no force (the paper has none; it did not help cloning, see README)
+    stop: false            # ours: one more action with no force (the paper has none; it did not help cloning, docs/learning.md)
   observation:             # the pixel scale is world.px_per_m (84 px = 16.8 m)
     size_px: 84            # paper: 84 x 84 frames
-    blob_radius_m: 1.0     # DESIGN: radius of a sheep's pixel blob (paper: the sheep's "sensor range"; tune it)
+    blob_radius_m: 1.0     # ours: radius of a sheep's pixel blob (paper: the sheep's "sensor range"; tune it)
     blob_step: 20          # ours: pixel value added per sheep blob covering a pixel (the density)
     blob_max_count: 8      # ours: overlaps counted up to 8 sheep (8 x 20 = 160)
     field_search_m: 5.0    # ours: circle searched for the field line's lowest-potential point, metres
@@ -175,7 +175,7 @@ env:                       # DESIGN section 5: the learning environment herdflow
     fear: [8.0, 12.0]      # paper
     std_fraction: 0.25     # ours: std = a quarter of the range width, mean its middle
 
-train:                     # DESIGN section 6: the learner HerdDQN (herdflow.rl, issue 6)
+train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
   learning_rate: 1.0e-4    # paper: Adam, lr 1e-4
   gamma: 0.99              # paper
   buffer_size: 25000       # paper: replay memory of 25 000 transitions
@@ -229,7 +229,7 @@ train:                     # DESIGN section 6: the learner HerdDQN (herdflow.rl,
       env.reward.distance_penalty_m: 12.0   # paper: 60 px
       env.reward.distance_terminate_m: 16.0 # paper: 80 px
 
-record:                    # DESIGN section 9: Rerun recordings of rollouts (herdflow.record)
+record:                    # Rerun recordings of rollouts (herdflow.record, docs/recordings.md)
   every: 5                 # ours: write one sample every 5 simulation steps (0.25 s); the final step always.
                            # This bounds a file's size: ~N_steps / every samples per episode (raise it for
                            # the paper's 11000-step episodes, e.g. 20)
@@ -242,10 +242,10 @@ record:                    # DESIGN section 9: Rerun recordings of rollouts (her
   evaluate: true           # ours: the evaluate stage writes data/eval/<experiment>-<method>/recordings/<cell>.rrd (false: none)
   train: true              # ours: the train stage writes data/models/dqn/eval/recordings/eval-<steps>.rrd, one per periodic evaluation (false: none)
 
-eval:                      # DESIGN section 8: the paper's experiments (stages `evaluate` and `report`, issue 7)
+eval:                      # the paper's experiments (stages `evaluate` and `report`, docs/method.md)
   scale: laptop            # ours: "laptop" = the episodes/max_steps below (20 runs per cell); "paper" = each experiment's `paper` counts
   methods: [simple-rule, complex-rule, field-flow]  # paper's rows (field-flow: the surrogate's reference row); dqn gets its own stage (dvc.yaml evaluate-dqn, which depends on the model)
-  experiments: [lattice, pachinko, perturbed, fear, alignment, separation-cohesion]  # DESIGN section 8, groups 1-3
+  experiments: [lattice, pachinko, perturbed, fear, alignment, separation-cohesion]  # groups 1-3 (paper Figs. 5-10)
   seed: 0                  # ours: episode k of every cell uses seed + k (the same episodes for every method)
   workers: 2               # ours: processes a stage spreads its episodes over (results do not depend on it)
   lattice:                 # group 1 (paper Fig. 5)
@@ -292,7 +292,7 @@ eval:                      # DESIGN section 8: the paper's experiments (stages `
     max_steps: 5000        # ours
     paper: {episodes: 50, max_steps: 11000}  # ours: 50 tests; paper: 11000 steps for 8 sheep
 
-report:                    # the report stage (DESIGN sections 9 and 11): figures, report.md, viewer pictures
+report:                    # the report stage: figures, report.md, viewer pictures
   screenshots: true        # ours: embed one headless Rerun viewer picture per experiment group (needs a Vulkan driver, `make viewer-deps`; without one the report says why)
   methods: [complex-rule, simple-rule, dqn, field-flow, strombom]  # ours: a group's picture shows a recorded cell of the first of these that has one
-  window_size: 1200x800    # DESIGN section 9: the viewer window of the pictures
+  window_size: 1200x800    # ours: the viewer window of the pictures

@@ -1,4 +1,4 @@
-"""The learning environment herdflow/Herd-v0 (issue 5, DESIGN §5)."""
+"""The learning environment herdflow/Herd-v0 (docs/env.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Evaluation (issue 7): Wilson intervals and aggregates, the experiment suites, the cell
+"""Evaluation: Wilson intervals and aggregates, the experiment suites, the cell
 runner, ``herdflow evaluate`` / ``herdflow report``, and a tiny end-to-end ``dvc repro``."""
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ def repo_params() -> dict:
     return load_params(REPO / "params.yaml")
 
 
-def test_suites_build_every_cell_of_design_section_8(repo_params):
+def test_suites_build_every_cell_of_the_papers_experiments(repo_params):
     config = load_eval_config(repo_params)
     cells = build_cells(config, Coefficients())
     s = config.settings

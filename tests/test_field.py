@@ -1,4 +1,4 @@
-"""Potential field (DESIGN §4, issue 3): distances, potentials, gradient, field-flow, optimiser, CLI."""
+"""Potential field (docs/method.md): distances, potentials, gradient, field-flow, optimiser, CLI."""
 
 from __future__ import annotations
 

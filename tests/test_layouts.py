@@ -1,4 +1,4 @@
-"""Layout generators, the scenarios stage and `scenario show` (issue 2, DESIGN §3)."""
+"""Layout generators, the scenarios stage and `scenario show` (the paper's Figs. 3-4)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Recordings (DESIGN §9, issue 8): trace collection, the .rrd file, its read-back, the viewer.
+"""Recordings (docs/recordings.md): trace collection, the .rrd file, its read-back, the viewer.
 
 A short batched rollout is driven here with a plain "push from behind" shepherd force, so
 the tests depend on nothing but the simulator.

@@ -1,4 +1,4 @@
-"""Recordings wired into the commands (issue 8, item 2): ``rollout --record`` and the
+"""Recordings wired into the commands: ``rollout --record`` and the
 ``evaluate`` stage's one ``.rrd`` per cell. Every file written must pass ``rerun rrd
 verify`` and read back with the episodes' entities and steps."""
 

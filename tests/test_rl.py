@@ -1,4 +1,4 @@
-"""herdflow.rl: noisy layers, prioritized replay, double-Q HerdDQN (issue 6, library part)."""
+"""herdflow.rl: noisy layers, prioritized replay, double-Q HerdDQN (the library part)."""
 
 from __future__ import annotations
 
@@ -369,7 +369,7 @@ def test_train_section_of_params_yaml_builds_a_herd_dqn():
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
     learner = learner_params_from(params)
-    # The paper's values (DESIGN §6).
+    # The paper's values (Sec. V).
     assert (learner.learning_rate, learner.gamma, learner.buffer_size, learner.batch_size) == (1e-4, 0.99, 25_000, 32)
     assert learner == LearnerParams()  # the code defaults are the file's
     kwargs = learner.herd_dqn_kwargs()

@@ -1,4 +1,4 @@
-"""The scenario file contract (DESIGN §3): every invalid case is one line, exit 2."""
+"""The scenario file contract (docs/method.md): every invalid case is one line, exit 2."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Rule-based shepherds (DESIGN §7): Strömbom, the roadmap, the simple and complex rules."""
+"""Rule-based shepherds (docs/method.md): Strömbom, the roadmap, the simple and complex rules."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Behaviour of the batched flock simulator (DESIGN §2)."""
+"""Behaviour of the batched flock simulator (docs/method.md, the sheep)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The learning environment (DESIGN §5): ``herdflow/Herd-v0`` and its vectorised twin.
+"""The learning environment (docs/env.md): ``herdflow/Herd-v0`` and its vectorised twin.
 
 Kept light on purpose: ``import herdflow`` imports this package to register the id, so
 the heavy modules load lazily, on first use of the names below.

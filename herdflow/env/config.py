@@ -23,7 +23,7 @@ from herdflow.params import dataclass_from_section, load_params
 from herdflow.sim import Coefficients, SimParams
 
 SECTION = "env"
-# The randomised behaviour coefficients (DESIGN §2); obstacle repulsion stays fixed.
+# The randomised behaviour coefficients (docs/method.md, the sheep); obstacle repulsion stays fixed.
 RANDOMISED_COEFFICIENTS = ("separation", "alignment", "cohesion", "fear")
 
 

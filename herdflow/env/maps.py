@@ -2,7 +2,7 @@
 
 A :class:`ScenarioSource` draws one map per episode from the episode's generator:
 :class:`FixedScenarios` (one map, or several drawn uniformly, e.g. every lattice goal) or
-:class:`PerturbedThreeLayer` (a new perturbed three-layer map every episode, DESIGN §3).
+:class:`PerturbedThreeLayer` (a new perturbed three-layer map every episode, the paper's Fig. 4).
 Each map gets a :class:`MapData`: its potential field, the field line's target for every
 cell (the lowest-potential point within the search radius, looked up per step instead of
 searched), and the observation's static layer. Fixed maps are built once and cached.

@@ -1,4 +1,4 @@
-"""The learner's observation (DESIGN §5, paper §IV-B.2): an 84 x 84 uint8 frame on the shepherd.
+"""The learner's observation (docs/env.md, the paper's Sec. IV-B.2): an 84 x 84 uint8 frame on the shepherd.
 
 One frame shows, at the world's pixel scale (5 px/m, so 84 px = 16.8 m):
 
@@ -75,7 +75,7 @@ class ObservationParams:
 
     :param size_px: frame width and height (paper: 84)
     :param px_per_m: world pixel scale (paper: 5 px per metre)
-    :param blob_radius_m: radius of one sheep's pixel blob, metres (DESIGN: 1 m)
+    :param blob_radius_m: radius of one sheep's pixel blob, metres (default 1 m)
     :param blob_step: pixel value added per sheep blob covering a pixel
     :param blob_max_count: overlapping blobs counted up to this many
     :param field_search_m: radius of the circle searched for the field line's

@@ -1,4 +1,4 @@
-"""The surrogate reward (DESIGN §5, paper §IV-B.4), batched over episodes.
+"""The surrogate reward (docs/env.md, the paper's Sec. IV-B.4), batched over episodes.
 
 Per agent step, from the state at the end of its frame skip:
 
@@ -179,7 +179,7 @@ class RewardOutcome:
 @nb.njit(cache=True)
 def _combine(projection, pushed, flock_radius, shepherd_distance, success, timed_out, c, total, projection_term,
              no_push, radius, distance, terminal, terminated, truncated, cause):
-    """The terms of DESIGN §5 per episode (``c`` is :meth:`RewardParams.pack`)."""
+    """The reward terms per episode (``c`` is :meth:`RewardParams.pack`)."""
     for e in range(projection.shape[0]):
         projection_term[e] = c[0] * projection[e]
         no_push[e] = c[1] if pushed[e] == 0 else 0.0
@@ -205,7 +205,7 @@ def _combine(projection, pushed, flock_radius, shepherd_distance, success, timed
 
 def evaluate_reward(params: RewardParams, projection: np.ndarray, pushed: np.ndarray, flock_radius: np.ndarray,
                     shepherd_distance: np.ndarray, success: np.ndarray, timed_out: np.ndarray) -> RewardOutcome:
-    """Combine the terms of DESIGN §5 for a batch of episodes.
+    """Combine the reward terms for a batch of episodes.
 
     Success wins over everything; then a radius failure, a distance failure, a time-out.
 

@@ -216,7 +216,7 @@ def run_cells(cells: Sequence[Cell], context: CellContext, workers: int = 1,
 
 
 def cell_json(cell: Cell, result: CellResult) -> dict:
-    """A cell's metrics document: DESIGN §10's rollout JSON plus the cell's description."""
+    """A cell's metrics document: the ``rollout --json`` document (docs/method.md) plus the cell's description."""
     s = result.summary
     document = {**cell.info(), **rollout_json(result)}
     document.update({

@@ -1,4 +1,4 @@
-"""Per-episode metrics of DESIGN §8, accumulated batched while a rollout runs, and aggregates.
+"""Per-episode metrics (docs/method.md, evaluation), accumulated batched while a rollout runs, and aggregates.
 
 Per episode: success, completion steps, shepherd path length (m), maximum group radius
 over the episode (m), energy per unit time (path length / elapsed time, m/s) and the
@@ -58,7 +58,7 @@ class EpisodeMetrics:
     mean_shepherd_nearest_sheep_m: float
 
     def as_json(self) -> dict:
-        """The run record of DESIGN §10, plus the flock statistics."""
+        """A run record of the ``rollout --json`` document, plus the flock statistics."""
         return {"seed": self.seed, "success": self.success, "steps": self.steps,
                 "path_length_m": self.path_length_m, "max_radius_m": self.max_radius_m,
                 "energy_per_s": self.energy_per_s, "termination": self.termination,

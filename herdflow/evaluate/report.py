@@ -1,6 +1,6 @@
-"""Figures and the markdown report of the evaluation (DESIGN §8, §11): the paper's Figs. 5–10.
+"""Figures and the markdown report of the evaluation (docs/method.md, evaluation): the paper's Figs. 5–10.
 
-Input: the cell documents ``herdflow evaluate`` writes (DESIGN §10's rollout JSON plus
+Input: the cell documents ``herdflow evaluate`` writes (the ``rollout --json`` document plus
 the cell's description), as a list of dicts. Output: matplotlib figures and markdown
 text; the caller saves them. Nothing here reads or writes files.
 
@@ -28,7 +28,7 @@ matplotlib.use("Agg")  # files only; never a window
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-# DESIGN §8: the paper's headline numbers (Zhi & Lien, IROS 2022).
+# The paper's headline numbers, Sec. VI and Figs. 5-7 (Zhi & Lien, IROS 2022).
 PAPER_LATTICE = {
     "dqn": (0.84, 0.86, 0.74, 0.78, 0.74),           # DRL+PF, goals 1-5
     "simple-rule": (0.68, 0.28, 0.10, 0.10, 0.16),
@@ -100,7 +100,7 @@ def _x_values(documents: Sequence[dict]) -> list:
 
 
 def _in_order(documents: Sequence[dict]) -> list[dict]:
-    """Documents by experiment (DESIGN §8's order), sheep count, then x value."""
+    """Documents by experiment (the paper's order), sheep count, then x value."""
     rank = {name: k for k, name in enumerate(EXPERIMENT_ORDER)}
     return sorted(documents, key=lambda d: (rank.get(d["experiment"], len(rank)), d["sheep"], _x_key(d["x_value"])))
 
@@ -533,7 +533,7 @@ def _learner_section(training: dict | None, curve: Sequence[dict], ablation: Seq
         lines += ["### Ablation at equal wall-clock budget", "",
                   "Each row trained with the same `train.budget_s` on the same 2-core machine, then was "
                   "evaluated on held-out perturbed three-layer maps with 7 sheep "
-                  "(`examples/ablation/run.sh`; the table is its `ablation.csv`).", ""]
+                  "(`docs/ablation/run.sh`; the table is `docs/ablation.csv`, discussed in `docs/learning.md`).", ""]
         lines += _table(header, ([str(row.get(k, "")) for k in header] for row in ablation)) + [""]
     return lines
 

@@ -79,7 +79,7 @@ def run_rollout(
     :param episodes: K, the batch size
     :param seed: S; episode k uses seed S + k
     :param n_sheep: sheep per episode (one number or one per episode)
-    :param coefficients: behaviour coefficients (one set or one per episode; default DESIGN §2's)
+    :param coefficients: behaviour coefficients (one set or one per episode; default the paper's)
     :param max_steps: episode limit in simulation steps (default: the scenario's)
     :param control_interval: simulation steps each command is held
     :param progress: called as ``progress(steps_done, total_steps)`` about every control step
@@ -193,7 +193,7 @@ def _chain(first: StepCallback, second: StepCallback | None) -> StepCallback:
 
 
 def rollout_json(result: RolloutResult) -> dict:
-    """The ``rollout --json`` document: DESIGN §10's keys, plus the flock statistics (means
+    """The ``rollout --json`` document (docs/method.md): its keys, plus the flock statistics (means
     over every episode, successes and failures alike; each run has its own)."""
     s = result.summary
     return {

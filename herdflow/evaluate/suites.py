@@ -1,4 +1,4 @@
-"""The paper's experiments (DESIGN §8) as data: every evaluation cell, built from params.
+"""The paper's experiments (the paper's Sec. VI) as data: every evaluation cell, built from params.
 
 Three groups, six experiments:
 
@@ -42,7 +42,7 @@ from herdflow.sim import Coefficients
 SECTION = "eval"
 SCALES = ("laptop", "paper")
 EXPERIMENTS = ("lattice", "pachinko", "perturbed", "fear", "alignment", "separation-cohesion")
-# DESIGN §8's three groups, by experiment.
+# The three experiment groups (docs/method.md, evaluation), by experiment.
 GROUP_OF = {"lattice": 1, "pachinko": 1, "perturbed": 2, "fear": 3, "alignment": 3, "separation-cohesion": 3}
 # The params key of each experiment's subsection is its name (DVC's `eval.${item.experiment}`).
 KEY_OF = {name: name for name in EXPERIMENTS}
@@ -129,7 +129,7 @@ class Cell:
 
     @property
     def group(self) -> int:
-        """DESIGN §8's experiment group (1, 2 or 3)."""
+        """The experiment group (1, 2 or 3)."""
         return GROUP_OF[self.experiment]
 
     def draw_coefficients(self) -> list[Coefficients]:
@@ -378,7 +378,7 @@ def build_cells(config: EvalConfig, behaviour: Coefficients | None = None,
     """Every cell of the chosen experiments and methods, in a stable order.
 
     :param config: the parsed ``eval`` section
-    :param behaviour: the base coefficients (params.yaml ``behaviour``; default DESIGN §2's)
+    :param behaviour: the base coefficients (params.yaml ``behaviour``; default the paper's)
     :param experiments: a subset of ``config.experiments`` (default: all of them)
     :param methods: a subset of ``config.methods`` (default: all of them)
     """

@@ -1,4 +1,4 @@
-"""The potential-field surrogate of DESIGN §4: grid distances, potentials, gradient,
+"""The potential-field surrogate (docs/method.md, the paper's Sec. IV-A): grid distances, potentials, gradient,
 field-flow (sheep following the field with no shepherd) and the two-step optimiser.
 
 Modules: :mod:`~herdflow.field.potential` (the field), :mod:`~herdflow.field.flow`

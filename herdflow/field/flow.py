@@ -1,4 +1,4 @@
-"""Field-flow: sheep follow the potential field with no shepherd (DESIGN §4, §7).
+"""Field-flow: sheep follow the potential field with no shepherd (docs/method.md, the potential field).
 
 The field force replaces fear: it is handed to the simulator as the per-sheep external
 force, recomputed from the sheep's cells at every simulation step, while the episodes'
@@ -158,7 +158,7 @@ class FlowResult:
 
     @property
     def time_for_objective(self) -> np.ndarray:
-        """Completion steps with failures counted as the time limit (DESIGN §4)."""
+        """Completion steps with failures counted as the time limit (the paper's Sec. IV-A.2)."""
         return np.where(self.success, self.steps, self.max_steps)
 
     def runs(self) -> list[dict]:

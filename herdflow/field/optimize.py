@@ -1,4 +1,4 @@
-"""The paper's two-step search for the field parameters of one environment (DESIGN §4).
+"""The paper's two-step search for the field parameters of one environment (the paper's Sec. IV-A.2).
 
 Step 1: α = 1, γ = δ = 0, β over its grid (paper: 0…1 step 0.05) → β*.
 Step 2: α = 1, β = β*, every (γ, δ) of the grid (paper: γ 1…100 step 5, δ 0…1 step 0.2,

@@ -1,4 +1,4 @@
-"""The potential field of DESIGN §4 (paper Eq. 1-5) on a grid rasterised from a scenario.
+"""The potential field (docs/method.md; the paper's Eq. 1-5) on a grid rasterised from a scenario.
 
 Distances are measured in **cells** (the paper's grid units: the wavefront counts cell
 steps, and its δ interval ``>= 1/d_obst_max`` only makes sense in integer cells), so α, β,

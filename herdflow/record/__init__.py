@@ -1,4 +1,4 @@
-"""Rerun recordings of rollouts (DESIGN §9): traces collected while a batch runs, written
+"""Rerun recordings of rollouts (docs/recordings.md): traces collected while a batch runs, written
 as one ``.rrd`` per batch with a default blueprint. See :mod:`herdflow.record.rrd` for the
 entity layout and :mod:`herdflow.record.trace` for how steps are sampled."""
 

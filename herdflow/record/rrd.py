@@ -1,4 +1,4 @@
-"""Writing episode traces as one Rerun recording (``.rrd``, rerun-sdk 0.41), DESIGN §9.
+"""Writing episode traces as one Rerun recording (``.rrd``, rerun-sdk 0.41); docs/recordings.md is the user's view.
 
 **One file per batch, one entity subtree per episode.** A rollout of K episodes on one
 scenario becomes one ``.rrd`` with one recording: the map is logged once, statically, at

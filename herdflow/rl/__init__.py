@@ -1,4 +1,4 @@
-"""Learner (DESIGN §6): noisy layers, prioritized replay and the double-Q DQN subclass on SB3."""
+"""Learner (docs/method.md, the learner): noisy layers, prioritized replay and the double-Q DQN subclass on SB3."""
 
 from herdflow.rl.buffers import PrioritizedReplayBuffer, PrioritizedReplayBufferSamples, SumTree
 from herdflow.rl.dqn import HerdDQN

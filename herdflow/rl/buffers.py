@@ -7,7 +7,7 @@ p = (|δ| + ε)^α from the batch's TD errors; importance weights are (N·P(i))^
 the batch's largest weight (as Dopamine does), β being set by the algorithm from its
 training progress.
 
-Memory (DESIGN §6): SB3 keeps ``observations`` *and* ``next_observations``, 2 × 0.7 GB for
+Memory: SB3 keeps ``observations`` *and* ``next_observations``, 2 × 0.7 GB for
 25 000 frame-stacked 84×84×4 images. With ``compact=True`` (default) each observation is
 stored once, as SB3's ``optimize_memory_usage`` does (the next observation of slot i is the
 observation of slot i + 1), but unlike SB3's variant time-outs stay correct: whenever the

@@ -18,7 +18,7 @@ PRESET_KEYS = ("preset", "presets")
 
 @dataclass(frozen=True)
 class LearnerParams:
-    """HerdDQN hyper-parameters (DESIGN §6); the defaults are those of ``params.yaml``.
+    """HerdDQN hyper-parameters (docs/method.md, the learner); the defaults are those of ``params.yaml``.
 
     :param learning_rate: Adam learning rate (paper: 1e-4)
     :param gamma: discount factor (paper: 0.99)

@@ -1,6 +1,6 @@
 """``HerdDQN``: SB3's DQN with double-Q targets, prioritized replay and noisy-net exploration.
 
-DESIGN §6. Only ``train`` (and the constructor defaults) differ from SB3's ``DQN``:
+docs/method.md describes the learner. Only ``train`` (and the constructor defaults) differ from SB3's ``DQN``:
 
 - double Q: a* = argmax_a Q_online(s′, a), target = r + γ·(1 − done)·Q_target(s′, a*);
 - loss = mean(w · Huber(δ)) with the buffer's importance weights w, then the sampled

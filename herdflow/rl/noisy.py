@@ -3,7 +3,7 @@
 The noise is switched by the layer's own flag, never by ``nn.Module.training``: SB3 calls
 ``policy.set_training_mode(False)`` before every ``predict`` and every rollout, so a layer
 that only adds noise in training mode would act greedily on μ and never explore
-(DESIGN §6, pitfall).
+(docs/method.md, the learner).
 """
 
 from __future__ import annotations

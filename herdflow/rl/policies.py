@@ -1,4 +1,4 @@
-"""Q-network with a Nature-DQN convolutional torso and a noisy fully connected head (DESIGN §6).
+"""Q-network with a Nature-DQN convolutional torso and a noisy fully connected head (the paper's Fig. 2).
 
 Three conv layers (32·8×8/4, 64·4×4/2, 64·3×3/1, ReLU) flatten to 3136 features on an
 84×84 input; two :class:`~herdflow.rl.noisy.NoisyLinear` layers (3136 → 512 → n_actions,

@@ -1,7 +1,7 @@
-"""Training HerdDQN on the perturbed three-layer family (issue 6, item 2; DESIGN §5–§6).
+"""Training HerdDQN on the perturbed three-layer family (docs/method.md, the learner).
 
 :func:`train` is the whole run behind ``herdflow train``: the environment with the domain
-randomisation of DESIGN §5 (a new perturbed three-layer map every episode, 5–6 sheep,
+randomisation of docs/env.md (a new perturbed three-layer map every episode, 5–6 sheep,
 behaviour coefficients drawn per episode), HerdDQN with the ``train`` section's
 hyper-parameters, and the outputs of one run directory::
 
@@ -190,7 +190,7 @@ class WallClockBudget(BaseCallback):
 
 
 def env_options(params: dict, field: str | Path | None, max_steps: int | None = None) -> dict[str, Any]:
-    """HerdVecEnv options of the training distribution (DESIGN §5, domain randomisation)."""
+    """HerdVecEnv options of the training distribution (docs/env.md, domain randomisation)."""
     options: dict[str, Any] = dict(family="three-layer", perturb=True, randomize_coefficients=True, params=params,
                                    max_steps=max_steps)
     if field is not None:

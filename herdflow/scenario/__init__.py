@@ -1,4 +1,4 @@
-"""Scenario files (DESIGN §3) and the layout generators."""
+"""Scenario files (docs/method.md, scenarios) and the layout generators."""
 
 from herdflow.scenario.schema import (
     Disc,

@@ -1,7 +1,7 @@
 """Occupancy grids of a scenario and reachability on them.
 
 The same rasterisation serves validation (is the goal reachable?) and the potential
-field of DESIGN §4 (cell 0.5 m, 4-connected wavefront).
+field (docs/method.md; cell 0.5 m, 4-connected wavefront).
 """
 
 from __future__ import annotations

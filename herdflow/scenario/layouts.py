@@ -1,4 +1,4 @@
-"""Layout generators: the paper's maps (DESIGN §3) as validated :class:`Scenario` objects.
+"""Layout generators: the paper's maps (its Figs. 3-4) as validated :class:`Scenario` objects.
 
 Three families, all in the paper's 50 m x 50 m world (origin bottom-left):
 
@@ -8,7 +8,7 @@ Three families, all in the paper's 50 m x 50 m world (origin bottom-left):
   S-shaped corridor, with 0–3 "gap patterns" and the seeded perturbation of the paper's
   training and test maps.
 
-The lattice and three-layer geometry is measured from the authors' figures (DESIGN §3).
+The lattice and three-layer geometry is measured from the authors' figures (the paper's Figs. 3-4).
 The pachinko pillars are those of the authors' simulator (jmlien/shepherding), stored as
 centre, radius and first-vertex angle, from which the 20 vertices are rebuilt: radii 1.5,
 2.36, 2.94 and 4.93 m, the narrowest passages between pillars 2.4–3.4 m wide. Its start
@@ -49,7 +49,7 @@ WORLD_SIZE: tuple[float, float] = (50.0, 50.0)
 COORD_DECIMALS = 4
 
 # ---------------------------------------------------------------------------------------
-# lattice (DESIGN §3): rows of bars as (y_bottom, y_top, ((x_left, x_right), ...)).
+# lattice (the paper's Fig. 3, left): rows of bars as (y_bottom, y_top, ((x_left, x_right), ...)).
 LATTICE_ROWS: tuple[tuple[float, float, tuple[tuple[float, float], ...]], ...] = (
     (10.5, 13.5, ((0.0, 10.2), (17.8, 32.2), (39.8, 50.0))),
     (23.5, 26.5, ((7.0, 21.2), (28.8, 43.3))),
@@ -112,7 +112,7 @@ PACHINKO_GOALS: dict[int, tuple[float, float]] = {
 }
 
 # ---------------------------------------------------------------------------------------
-# three-layer (DESIGN §3): three layers at y = 12, 24, 37; each has a long fence (35 m)
+# three-layer (the paper's Fig. 4): three layers at y = 12, 24, 37; each has a long fence (35 m)
 # against one wall and a short fence (6 m) against the other, leaving a 9 m gap.
 THREE_LAYER_Y: tuple[float, float, float] = (12.0, 24.0, 37.0)
 LONG_FENCE_M = 35.0
@@ -123,7 +123,7 @@ LONG_FENCE_SIDES: tuple[str, str, str] = ("left", "right", "left")
 # for each long/short fence pair: six fences = three gaps, and "removing one median shorter
 # fence" leaves two (Fig. 4). With one gap we keep the median short fence.
 SHORT_FENCES_FOR_GAPS: dict[int, tuple[int, ...]] = {0: (), 1: (1,), 2: (0, 2), 3: (0, 1, 2)}
-# The unperturbed map's start and goal (the DESIGN's example file): bottom right and top right.
+# The unperturbed map's start and goal (ours; the example scenario file of docs/method.md): bottom right and top right.
 THREE_LAYER_START: tuple[float, float] = (40.0, 5.0)
 THREE_LAYER_GOAL: tuple[float, float] = (42.0, 45.0)
 # Perturbed start/goal discs are placed by rejection sampling; this many tries is far more
@@ -312,7 +312,7 @@ def _check_choice(value: int, allowed, what: str) -> None:
 def lattice(goal: int, max_steps: int | None = 6000, geometry: LayoutGeometry = LayoutGeometry()) -> Scenario:
     """The lattice map with goal area ``goal`` (1..5), named ``lattice-goal<k>``.
 
-    Bars as in DESIGN §3 (rows at y 10.5–13.5, 23.5–26.5, 36.5–39.5). Our placement of
+    Bars measured from the paper's Fig. 3 (rows at y 10.5–13.5, 23.5–26.5, 36.5–39.5). Our placement of
     the start and goals, read from the paper's Fig. 3 (left): the start disc is at the
     bottom centre (25, 5), under the first row's middle bar; the goals are spread over the
     regions above, in rough order of difficulty — 1 (14, 18.5) just through row 1; 2
@@ -489,7 +489,7 @@ def _place_disc(rng: np.random.Generator, radius: float, y_range: tuple[float, f
 def perturbed_three_layer(gaps: int, rng: np.random.Generator, bounds: PerturbationBounds = PerturbationBounds(),
                           max_steps: int | None = 11000, geometry: LayoutGeometry = LayoutGeometry(),
                           name: str | None = None, keep_gap_count: bool = False) -> Scenario:
-    """A three-layer map perturbed as in the paper's training and test maps (DESIGN §3).
+    """A three-layer map perturbed as in the paper's training and test maps (its Fig. 4).
 
     Starting from the ``gaps`` variant of :func:`three_layer`:
 

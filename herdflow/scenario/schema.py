@@ -1,4 +1,4 @@
-"""Scenario files: the public YAML contract of DESIGN §3 — load, validate, save.
+"""Scenario files: the public YAML contract of docs/method.md — load, validate, save.
 
 A scenario is one map: the world rectangle (walls on its border), solid polygon
 obstacles, the sheep spawn disc, an optional shepherd start, the goal disc and an
@@ -59,7 +59,7 @@ class Obstacle:
 
 @dataclass(frozen=True)
 class Scenario:
-    """One map of DESIGN §3.
+    """One map (docs/method.md, scenarios).
 
     :param name: free text
     :param world: (width, height) in metres; walls on the border, origin bottom-left
@@ -142,7 +142,7 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
 
     :param data: the parsed document
     :param source: the name used in error messages (normally the file name)
-    :raises ScenarioError: for every invalid case of DESIGN §3
+    :raises ScenarioError: for every invalid case of docs/method.md (scenario files)
     """
     if data is None:
         raise ScenarioError(source, "(document)", "file is empty")

@@ -1,4 +1,4 @@
-"""Shepherd controllers behind one protocol (DESIGN §7): rules, field-flow, learned.
+"""Shepherd controllers behind one protocol (docs/method.md, the shepherds): rules, field-flow, learned.
 
 :func:`make_shepherd` builds a controller from its command-line method name.
 """

@@ -1,4 +1,4 @@
-"""Field-flow as a controller (DESIGN §4, §7): no shepherd, the sheep follow the field.
+"""Field-flow as a controller (docs/method.md): no shepherd, the sheep follow the field.
 
 A thin adapter over :mod:`herdflow.field.flow` (the potential-field developer's code):
 at reset it builds one :class:`~herdflow.field.PotentialField` per distinct map and

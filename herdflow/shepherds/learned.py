@@ -1,4 +1,4 @@
-"""The learned shepherd (DESIGN §7 ``dqn``): a trained :class:`~herdflow.rl.HerdDQN` as a controller.
+"""The learned shepherd (``--method dqn``): a trained :class:`~herdflow.rl.HerdDQN` as a controller.
 
 It sees exactly what the learner saw during training and acts exactly as the env's
 actions act, batched over the E episodes of a rollout:

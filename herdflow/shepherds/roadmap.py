@@ -1,4 +1,4 @@
-"""The rule shepherds' roadmap (DESIGN §7): a probabilistic roadmap with shortest paths.
+"""The rule shepherds' roadmap (docs/method.md, the shepherds): a probabilistic roadmap with shortest paths.
 
 Per map, once: ≈ 80 nodes — one third uniform in free space, one third on the medial
 axis, one third obstacle-based (just off obstacle boundaries) — plus the goal centre;

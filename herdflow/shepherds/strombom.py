@@ -1,4 +1,4 @@
-"""Strömbom et al. (2014) driving/collecting heuristic, for open fields (DESIGN §7).
+"""Strömbom et al. (2014) driving/collecting heuristic, for open fields (docs/method.md, the shepherds).
 
 With N sheep, centre of mass Γ and goal G: if some sheep is farther than
 f(N) = collect_factor · r_a · N^(2/3) from Γ, the shepherd *collects* it — it heads for

@@ -1,4 +1,4 @@
-"""Batched flock + shepherd physics (DESIGN §2)."""
+"""Batched flock + shepherd physics (docs/method.md, the sheep)."""
 
 from herdflow.sim.simulator import (
     RUNNING,

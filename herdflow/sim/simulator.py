@@ -1,4 +1,4 @@
-"""The batched flock simulator of DESIGN §2: E episodes x N sheep per call.
+"""The batched flock simulator (docs/method.md, the sheep): E episodes x N sheep per call.
 
 Typical use::
 
@@ -68,7 +68,7 @@ class SimParams:
     restitution: float = 0.1
     shepherd_mass: float = 0.2
     shepherd_damping: float = 1.0
-    # Calibrated against the paper's rule baselines (issue 4; params.yaml says why).
+    # Calibrated against the paper's rule baselines (docs/calibration.md; params.yaml says why).
     shepherd_max_speed: float = 15.0
     contact_offset: float = 1e-4
     min_heading_speed: float = 1e-3
@@ -109,7 +109,7 @@ class SimParams:
 
 @dataclass(frozen=True)
 class Coefficients:
-    """Behaviour coefficients of one episode (DESIGN §2); the shepherd never reads them.
+    """Behaviour coefficients of one episode (docs/method.md, the sheep); the shepherd never reads them.
 
     :param separation: S
     :param alignment: A
