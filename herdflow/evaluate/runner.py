@@ -193,7 +193,7 @@ def _chain(first: StepCallback, second: StepCallback | None) -> StepCallback:
 
 
 def rollout_json(result: RolloutResult) -> dict:
-    """The ``rollout --json`` document (docs/method.md): its keys, plus the flock statistics (means
+    """The ``rollout --json`` document (docs/method.md), with the flock statistics (means
     over every episode, successes and failures alike; each run has its own)."""
     s = result.summary
     return {
