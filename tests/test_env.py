@@ -1,4 +1,4 @@
-"""The learning environment herdflow/Herd-v0 (docs/env.md)."""
+"""The learning environment herdflow/Herd-v0 (``docs/env.md``)."""
 
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ def open_map(**kw):
 
 @pytest.fixture(scope="module")
 def open_env():
-    env = HerdEnv(open_map(), n_sheep=6, render_mode="rgb_array")
+    env = HerdEnv.from_scenario(open_map(), n_sheep=6, render_mode="rgb_array")
     env.reset(seed=0)
     return env
 
@@ -93,7 +93,67 @@ def test_sb3_check_env():
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        check_env(HerdEnv(open_map(), n_sheep=5), warn=True)
+        check_env(HerdEnv.from_scenario(open_map(), n_sheep=5), warn=True)
+
+
+def _rollout(env, seed, steps=40):
+    """Observations, rewards and infos of ``steps`` fixed actions from ``reset(seed=seed)``."""
+    obs, info = env.reset(seed=seed)
+    out = [(obs, None, info)]
+    for a in np.random.default_rng(seed).integers(8, size=steps).tolist():
+        obs, reward, terminated, truncated, info = env.step(a)
+        out.append((obs, reward, info))
+        if terminated or truncated:
+            out.append(env.reset() + (None,))
+    return out
+
+
+def _same_rollouts(a, b):
+    assert len(a) == len(b)
+    for (obs_a, reward_a, info_a), (obs_b, reward_b, info_b) in zip(a, b):
+        assert obs_a.dtype == obs_b.dtype and np.array_equal(obs_a, obs_b)
+        assert reward_a == reward_b and info_a == info_b  # bit for bit, the floats too
+
+
+@pytest.mark.parametrize("make_keywords, constructor", [
+    (dict(scenario=open_map(), n_sheep=[3, 5], randomize_coefficients=True, max_steps=150,
+          reward={"distance_terminate_m": 30.0}),
+     lambda: HerdEnv.from_scenario(open_map(), n_sheep=(3, 5), randomize_coefficients=True, max_steps=150,
+                                   reward={"distance_terminate_m": 30.0})),
+    (dict(family="three-layer", perturb=True, family_variants=[1, 2], n_sheep=5, field={"beta": 0.8}),
+     lambda: HerdEnv.from_family("three-layer", variants=[1, 2], perturb=True, n_sheep=5, field={"beta": 0.8})),
+    (dict(family="lattice", family_variants=[2], coefficients={"fear": 9.0}, params="params.yaml"),
+     lambda: HerdEnv.from_family("lattice", variants=[2], coefficients={"fear": 9.0}, params="params.yaml")),
+])
+def test_make_keywords_and_named_constructors_are_the_same_env(make_keywords, constructor):
+    made = _rollout(gymnasium.make("herdflow/Herd-v0", **make_keywords), seed=5)
+    _same_rollouts(made, _rollout(constructor(), seed=5))
+    # The typed constructor of the resolved settings is the same env again.
+    settings = constructor().settings
+    typed = HerdEnv(settings.source, settings.params, n_sheep=settings.n_sheep,
+                    randomize_coefficients=settings.randomize_coefficients, max_steps=settings.max_steps,
+                    reset_field=settings.reset_field)
+    _same_rollouts(made, _rollout(typed, seed=5))
+
+
+def test_default_env_is_the_three_gap_map():
+    settings = HerdEnv.from_options().settings
+    three_gaps = HerdEnv.from_family("three-layer", [3]).settings
+    assert [s.name for s in settings.source.scenarios] == [s.name for s in three_gaps.source.scenarios]
+    assert settings.n_sheep == EnvParams().n_sheep and not settings.randomize_coefficients
+
+
+def test_bad_make_keywords_are_typed_errors():
+    with pytest.raises(HerdflowError, match="n_sheep"):
+        gymnasium.make("herdflow/Herd-v0", scenario=open_map(), n_sheep=(6, 4))
+    with pytest.raises(HerdflowError, match="perturb"):
+        gymnasium.make("herdflow/Herd-v0", family="lattice", perturb=True)
+    with pytest.raises(HerdflowError, match="either scenario= or family="):
+        gymnasium.make("herdflow/Herd-v0", scenario=open_map(), family="lattice")
+    with pytest.raises(HerdflowError, match="render_mode"):
+        HerdEnv.from_scenario(open_map(), render_mode="human")
+    with pytest.raises(ParamsError, match="reward"):
+        HerdEnv.from_scenario(open_map(), reward={"radius_penalty_m": 30.0, "radius_terminate_m": 20.0})
 
 
 def test_importing_herdflow_registers_without_torch():
@@ -161,7 +221,7 @@ def test_blob_density_and_sub_groups(open_env):
 
 def test_obstacle_and_wall_pixels():
     fence = [[10.0, 20.0], [30.0, 20.0], [30.0, 22.0], [10.0, 22.0]]
-    env = HerdEnv(open_map(name="fence", obstacles=[{"polygon": fence}]), n_sheep=3)
+    env = HerdEnv.from_scenario(open_map(name="fence", obstacles=[{"polygon": fence}]), n_sheep=3)
     env.reset(seed=0)
     shepherd = np.array([20.0, 17.0])
     frame = place(env, [[20.0, 15.0]], shepherd)
@@ -227,7 +287,7 @@ def _step_from(env, sheep, shepherd, action):
 
 
 def test_projection_reward_sign():
-    env = HerdEnv(open_map(), n_sheep=4)
+    env = HerdEnv.from_scenario(open_map(), n_sheep=4)
     env.reset(seed=1)
     flock = np.array([[24.0, 24.0], [25.0, 24.0], [24.0, 25.0], [25.0, 25.0]])
     centre = flock.mean(axis=0)
@@ -278,7 +338,7 @@ PAPER_THRESHOLDS = {"radius_penalty_m": 6.0, "radius_terminate_m": 8.0, "distanc
 
 
 def test_terminations_end_the_episode_with_failure():
-    env = HerdEnv(open_map(), n_sheep=3, reward=PAPER_THRESHOLDS)
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3, reward=PAPER_THRESHOLDS)
     env.reset(seed=2)
     _, reward, terminated, truncated, info = _step_from(env, [[25, 25], [25.5, 25], [25, 25.5]], [5.0, 5.0], 0)
     assert terminated and not truncated and not info["is_success"]
@@ -290,7 +350,7 @@ def test_terminations_end_the_episode_with_failure():
 
 
 def test_reaching_the_goal_gives_20_and_success():
-    env = HerdEnv(open_map(), n_sheep=3)
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3)
     env.reset(seed=4)
     _, reward, terminated, truncated, info = _step_from(env, [[42, 42], [42.5, 42], [42, 42.5]], [38.0, 38.0], 1)
     assert terminated and not truncated and info["is_success"] and info["termination"] == "success"
@@ -298,14 +358,14 @@ def test_reaching_the_goal_gives_20_and_success():
 
 
 def test_reward_constants_are_options():
-    env = HerdEnv(open_map(), n_sheep=3, reward={"distance_terminate_m": 30.0})
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3, reward={"distance_terminate_m": 30.0})
     env.reset(seed=2)
     _, _, terminated, _, info = _step_from(env, [[25, 25], [25.5, 25], [25, 25.5]], [5.0, 5.0], 0)
     assert not terminated and info["reward_terms"]["distance"] == RewardParams().distance_penalty
 
 
 def test_time_limit_truncates():
-    env = HerdEnv(open_map(), n_sheep=3, max_steps=10)
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3, max_steps=10)
     env.reset(seed=0)
     env.step(0)
     _, reward, terminated, truncated, info = env.step(0)
@@ -320,8 +380,8 @@ def test_time_limit_truncates():
 def test_vec_env_equals_single_envs():
     options = dict(scenario=open_map(), n_sheep=(4, 6), randomize_coefficients=True, max_steps=60)
     E, seed = 3, 11
-    venv = HerdVecEnv(E, **options)
-    singles = [HerdEnv(**options) for _ in range(E)]
+    venv = HerdVecEnv.from_options(E, **options)
+    singles = [HerdEnv.from_options(**options) for _ in range(E)]
     venv.seed(seed)
     obs = venv.reset()
     for e, env in enumerate(singles):
@@ -345,7 +405,7 @@ def test_vec_env_equals_single_envs():
 
 
 def test_perturbed_family_draws_a_new_map_per_episode():
-    env = HerdEnv(family="three-layer", perturb=True, family_variants=[2], n_sheep=5)
+    env = HerdEnv.from_family("three-layer", variants=[2], perturb=True, n_sheep=5)
     fences = []
     for seed in (0, 1):
         env.reset(seed=seed)
@@ -363,20 +423,20 @@ def test_field_parameters_from_a_field_stage_file(tmp_path):
                                 "field": {"alpha": 1.0, "beta": 0.35, "gamma": 21.0, "delta": 0.4, "cell": 0.5,
                                           "grad_radius": 1.0, "force_scale": 0.05, "max_force": 10.0,
                                           "d_goal_max_cells": 120.0}}))
-    env = HerdEnv(open_map(), n_sheep=3, field=str(path))
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3, field=str(path))
     env.reset(seed=0)
     params = env.batch.maps[0].field.params
     assert (params.beta, params.gamma, params.delta) == (0.35, 21.0, 0.4)
-    env = HerdEnv(open_map(), n_sheep=3, field={"beta": 0.8})
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3, field={"beta": 0.8})
     env.reset(seed=0)
     assert env.batch.maps[0].field.params.beta == 0.8
     path.write_text(json.dumps({"alpha": 1.0, "beta": 0.3}))
     with pytest.raises(HerdflowError, match="gamma: missing"):
-        HerdEnv(open_map(), field=str(path))
+        HerdEnv.from_scenario(open_map(), field=str(path))
 
 
 def test_reset_options_change_one_episode():
-    env = HerdEnv(open_map(), n_sheep=5)
+    env = HerdEnv.from_scenario(open_map(), n_sheep=5)
     _, info = env.reset(seed=0, options={"n_sheep": 3, "scenario": open_map(name="other")})
     assert info["n_sheep"] == 3 and info["scenario"] == "other" and env.state.alive[0].sum() == 3
     _, info = env.reset(seed=0)
@@ -385,10 +445,10 @@ def test_reset_options_change_one_episode():
 
 def test_bad_options_are_typed_errors():
     with pytest.raises(HerdflowError, match="n_sheep"):
-        HerdEnv(open_map(), n_sheep=(6, 4))
+        HerdEnv.from_scenario(open_map(), n_sheep=(6, 4))
     with pytest.raises(HerdflowError, match="perturb"):
-        HerdEnv(family="lattice", perturb=True)
-    env = HerdEnv(open_map(), n_sheep=3)
+        HerdEnv.from_family("lattice", perturb=True)
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3)
     env.reset(seed=0)
     with pytest.raises(HerdflowError, match="action"):
         env.step(8)
@@ -444,7 +504,7 @@ def test_the_field_line_of_a_wide_flock_starts_at_its_circle(from_circle):
     defaults = EnvParams()
     params = dataclasses.replace(defaults, observation=dataclasses.replace(defaults.observation,
                                                                          lines_from_circle=from_circle))
-    env = HerdEnv(open_map(), n_sheep=3, params=params)
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3, params=params)
     env.reset(seed=0)
     flock = np.array([[15.0, 25.0], [25.0, 25.0], [35.0, 25.0]])  # 10 m radius: an 11 m bounding circle
     centre = flock.mean(axis=0)

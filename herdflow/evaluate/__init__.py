@@ -1,7 +1,7 @@
 """Evaluation: per-episode metrics, aggregates and the batched rollout runner (docs/method.md, evaluation)."""
 
 from herdflow.evaluate.metrics import Aggregate, EpisodeMetrics, MetricsAccumulator, aggregate, wilson_interval
-from herdflow.evaluate.runner import RolloutResult, bench_rollout, rollout_json, run_rollout
+from herdflow.evaluate.runner import RolloutResult, rollout_json, run_rollout
 
 __all__ = [
     "Aggregate",
@@ -9,7 +9,6 @@ __all__ = [
     "MetricsAccumulator",
     "RolloutResult",
     "aggregate",
-    "bench_rollout",
     "rollout_json",
     "run_rollout",
     "wilson_interval",

@@ -3,7 +3,7 @@ field-flow (sheep following the field with no shepherd) and the two-step optimis
 
 Modules: :mod:`~herdflow.field.potential` (the field), :mod:`~herdflow.field.flow`
 (field-flow runner and controller), :mod:`~herdflow.field.optimize` (the paper's search),
-:mod:`~herdflow.field.draw` (pictures), :mod:`~herdflow.field.bench` (``bench`` figures).
+:mod:`~herdflow.field.draw` (pictures). Its ``bench`` figures are in :mod:`herdflow.bench.field`.
 """
 
 from herdflow.field.flow import FieldFlowController, FlowResult, field_flow_force, run_field_flow
