@@ -1,7 +1,7 @@
-"""Stage ``train`` (``herdflow train``): HerdDQN on the perturbed three-layer family (``docs/method.md``).
+"""Stage ``train`` (``herdflow train``): HerdDQN on the perturbed three-layer family (docs/method.md).
 
 :func:`train` is the whole run: the environment with the domain
-randomisation of the paper (a new perturbed three-layer map every episode, 5–6 sheep,
+randomisation of docs/env.md (a new perturbed three-layer map every episode, 5–6 sheep,
 behaviour coefficients drawn per episode), HerdDQN with the ``train`` section's
 hyper-parameters, and the outputs of one run directory::
 

@@ -1,5 +1,4 @@
-"""Evaluation: per-episode metrics, aggregates and the batched rollout runner (the paper's
-evaluation protocol; docs/paper-scale.md shows it at the paper's scale)."""
+"""Evaluation: per-episode metrics, aggregates and the batched rollout runner (docs/method.md, evaluation)."""
 
 from herdflow.evaluate.metrics import Aggregate, EpisodeMetrics, MetricsAccumulator, aggregate, wilson_interval
 from herdflow.evaluate.runner import RolloutResult, rollout_json, run_rollout
