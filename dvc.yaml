@@ -1,20 +1,23 @@
-# The pipeline (DESIGN §11). Every stage's cmd calls the `herdflow` CLI; run with the
-# venv's bin first on PATH (the Makefile does this). Later issues append stages below.
+# The pipeline: one module per stage in stages/, each called through the `herdflow` CLI (run
+# with the venv's bin first on PATH; the Makefile does this). Each stage lists the leaf
+# params it really reads, so that it re-runs only for those.
 stages:
   scenarios:
     cmd: herdflow scenarios generate --params params.yaml --out data/scenarios
     deps:
       - herdflow/scenario
       - herdflow/geometry.py
-      - herdflow/commands/scenario.py
+      - herdflow/atomic.py
+      - stages/scenarios.py
     params:
       - scenarios
       - world
     outs:
       - data/scenarios
 
-  # Issue 3: optimise the potential field per environment (DESIGN §4). The unperturbed
-  # six-fence three-layer map's parameters serve all its perturbed variants (as the paper).
+  # Optimise the potential field per environment (docs/method.md, the paper's Sec. IV). The
+  # unperturbed six-fence three-layer map's parameters serve all its perturbed variants (as
+  # the paper). field.optimize.workers is left out: it changes how fast, not what.
   field:
     foreach:
       - lattice-goal1
@@ -35,9 +38,21 @@ stages:
         - herdflow/field/optimize.py
         - herdflow/field/draw.py
         - herdflow/sim
-        - herdflow/commands/field.py
+        - herdflow/params.py
+        - herdflow/atomic.py
+        - stages/field.py
       params:
-        - field
+        - field.potential
+        - field.optimize.runs
+        - field.optimize.n_sheep
+        - field.optimize.seed
+        - field.optimize.beta_grid
+        - field.optimize.gamma_grid
+        - field.optimize.delta_grid
+        - field.optimize.weight_time
+        - field.optimize.weight_radius
+        - field.optimize.radius_norm_m
+        - field.optimize.max_steps
         - sim
         - behaviour
       outs:
@@ -60,9 +75,10 @@ stages:
             template: scatter
             title: "${item}: step 2, objective over gamma (all delta) at beta*"
 
-  # Issue 6: train the DQN shepherd (HerdDQN: noisy nets, prioritized replay, double Q) on
-  # the perturbed three-layer family with the domain randomisation of DESIGN §5, using the
+  # Train the DQN shepherd (HerdDQN: noisy nets, prioritized replay, double Q) on the
+  # perturbed three-layer family with the domain randomisation of docs/env.md, using the
   # six-fence three-layer map's optimised field. ~15 min on 2 cores at the default budget.
+  # Its evaluations' recordings are sampled by train.record_every, not record.every.
   train:
     cmd: herdflow train --params params.yaml --field data/fields/three-layer-3gap/field.json --out data/models/dqn
     deps:
@@ -73,16 +89,28 @@ stages:
       - herdflow/field
       - herdflow/scenario
       - herdflow/record
-      - herdflow/commands/train.py
+      - herdflow/shepherds
+      - herdflow/params.py
+      - herdflow/atomic.py
+      - stages/train.py
     params:
       - train
       - env
       - sim
       - behaviour
-      - scenarios
-      - field
+      - shepherds
       - world
-      - record
+      - scenarios.perturbation
+      - scenarios.geometry
+      - scenarios.max_steps
+      - field.potential
+      - record.train
+      - record.trail_steps
+      - record.max_episode_views
+      - record.arrow_spacing_m
+      - record.field_opacity
+      - record.sheep_radius_m
+      - record.shepherd_radius_m
     outs:
       - data/models/dqn/model.zip
       - data/models/dqn/checkpoints
@@ -99,7 +127,7 @@ stages:
           y: success_rate
           title: "train: success rate on held-out seeds (perturbed three-layer maps)"
 
-  # Issue 7: the paper's experiments (DESIGN §8), one stage per (experiment, method), so
+  # The paper's experiments (its Sec. V), one stage per (experiment, method), so
   # `dvc repro evaluate@lattice-complex-rule` re-runs one alone (one cell alone, outside
   # DVC: `herdflow evaluate --cell lattice-goal3-complex-rule`). Experiments and methods
   # come from params eval.experiments / eval.methods. Perturbed maps are generated in the
@@ -118,9 +146,10 @@ stages:
       - herdflow/sim
       - herdflow/field
       - herdflow/scenario
-      - herdflow/commands/evaluate.py
-      - herdflow/commands/rollout.py
       - herdflow/record
+      - herdflow/params.py
+      - herdflow/atomic.py
+      - stages/evaluate.py
     params:
       - eval.scale
       - eval.seed
@@ -131,10 +160,17 @@ stages:
       - field.potential
       - scenarios.perturbation
       - scenarios.geometry
-      - record
+      - record.every
+      - record.evaluate
+      - record.trail_steps
+      - record.max_episode_views
+      - record.arrow_spacing_m
+      - record.field_opacity
+      - record.sheep_radius_m
+      - record.shepherd_radius_m
     outs:
       - data/eval/${item.experiment}-${item.method}/cells
-      # One Rerun recording per cell (issue 8; empty with record.evaluate: false).
+      # One Rerun recording per cell (empty with record.evaluate: false).
       - data/eval/${item.experiment}-${item.method}/recordings
     metrics:
       - data/eval/${item.experiment}-${item.method}/metrics.json:
@@ -146,7 +182,7 @@ stages:
           y: success_rate
           title: "${item.experiment}, ${item.method}: success rate (95 % Wilson bounds in ci95_low/ci95_high)"
 
-  # The learned shepherd (issue 6): its own stage, so it depends on the train stage's model
+  # The learned shepherd: its own stage, so it depends on the train stage's model
   # (keep dqn out of eval.methods). Its observation's field line uses the field stage's
   # field.json of each map family, as field-flow does (the model trained on three-layer-3gap's).
   evaluate-dqn:
@@ -164,9 +200,10 @@ stages:
         - herdflow/sim
         - herdflow/field
         - herdflow/scenario
-        - herdflow/commands/evaluate.py
-        - herdflow/commands/rollout.py
         - herdflow/record
+        - herdflow/params.py
+        - herdflow/atomic.py
+        - stages/evaluate.py
       params:
         - eval.scale
         - eval.seed
@@ -176,10 +213,19 @@ stages:
         - shepherds
         - env
         - world
+        - train.preset
+        - train.presets
         - field.potential
         - scenarios.perturbation
         - scenarios.geometry
-        - record
+        - record.every
+        - record.evaluate
+        - record.trail_steps
+        - record.max_episode_views
+        - record.arrow_spacing_m
+        - record.field_opacity
+        - record.sheep_radius_m
+        - record.shepherd_radius_m
       outs:
         - data/eval/${item}-dqn/cells
         - data/eval/${item}-dqn/recordings
@@ -193,7 +239,7 @@ stages:
             y: success_rate
             title: "${item}, dqn: success rate (95 % Wilson bounds in ci95_low/ci95_high)"
 
-  # Issue 7: figures mirroring the paper's Figs. 5-10 and report.md (our numbers beside the
+  # Figures mirroring the paper's Figs. 5-10 and report.md (our numbers beside the
   # paper's, the parameters used, how to re-run a cell), from every evaluate cell.
   report:
     cmd: herdflow report --eval data/eval --out data/report --params params.yaml --model-dir data/models/dqn --ablation docs/ablation.csv
@@ -203,8 +249,9 @@ stages:
       - data/models/dqn/learning_curve.csv
       - docs/ablation.csv
       - herdflow/evaluate/report.py
-      - herdflow/commands/report.py
-      - herdflow/commands/view.py
+      - herdflow/record/viewer.py
+      - herdflow/atomic.py
+      - stages/report.py
     params:
       - report
     outs:

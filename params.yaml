@@ -202,6 +202,7 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
   pretrain_steps: 3000     # ours: gradient steps on the demonstrations alone before the first env step
   pretrain_loss: dqfd      # ours: dqfd (TD + large margin, Hester et al. 2018) or bc (cross-entropy only)
   torch_threads: null      # ours: torch intra-op threads (null: torch's default, the machine's cores)
+  record_every: 5          # ours: simulation steps between two samples of the training evaluations' recordings (record.every is the evaluation stage's)
   margin_loss_weight: 1.0  # DQfD: lambda of the supervised loss on labelled samples (0: none)
   margin: 0.8              # DQfD (Hester et al. 2018): the demonstrator's action must lead by 0.8
   demo_bonus: 1.0          # DQfD: priority bonus epsilon_d of demonstration transitions
