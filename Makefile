@@ -22,6 +22,7 @@ repro: install
 	$(BIN)/dvc repro
 
 test: install
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
 bench: install

@@ -35,3 +35,18 @@ class ParamsError(HerdflowError):
         self.field = field
         self.message = message
         super().__init__(f"{source}: {field}: {message}")
+
+
+class OptionsError(HerdflowError):
+    """Keyword options given to a call are invalid.
+
+    :param source: what took the options (e.g. ``reset``)
+    :param field: the dotted path of the offending option
+    :param message: what is wrong with it
+    """
+
+    def __init__(self, source: str, field: str, message: str) -> None:
+        self.source = source
+        self.field = field
+        self.message = message
+        super().__init__(f"{source}: {field}: {message}")

@@ -43,7 +43,7 @@ def check(file: Path = typer.Argument(..., help="Scenario YAML file.")) -> None:
 
 
 @scenario_app.command("show")
-def show(
+def show_scenario(
     file: Path = typer.Argument(..., help="Scenario YAML file."),
     out: Path = typer.Option(..., "--out", help="PNG to write."),
 ) -> None:
@@ -76,7 +76,7 @@ env_app = typer.Typer(help="Look at the learning environment (herdflow/Herd-v0).
 
 
 @env_app.command("show")
-def show(
+def show_env(
     scenario: Path = typer.Argument(..., help="Scenario YAML file."),
     out: Path = typer.Option(..., "--out", help="PNG to write."),
     seed: int = typer.Option(0, "--seed", help="Episode seed (flock, coefficients, noise)."),

@@ -78,9 +78,9 @@ def _write_folder(tmp: Path, documents: list[dict]) -> None:
 def _write_recordings(tmp: Path, cells, results, context, record_params, previous: Path, keep: list[str]) -> None:
     """One ``.rrd`` per cell of ``results`` in ``tmp/recordings``; ``keep``: other cells' files
     copied from ``previous`` (``--cell`` rewrites only its own)."""
-    from herdflow.record.output import write_recording_file
     from herdflow.evaluate.suites import perturbed_maps
     from herdflow.field.potential import PotentialField
+    from herdflow.record.output import write_recording_file
 
     folder = tmp / RECORDINGS_DIR
     folder.mkdir(parents=True, exist_ok=True)

@@ -49,8 +49,8 @@ def recording_of(eval_dir: Path, document: dict) -> Path:
 
 def _viewer_pictures(documents: list[dict], eval_dir: Path, folder: Path, settings) -> list:
     """Render the chosen recordings into ``folder``; a viewer failure becomes the picture's problem."""
-    from herdflow.record.viewer import screenshot
     from herdflow.evaluate.report import ViewerPicture, pick_recordings
+    from herdflow.record.viewer import screenshot
 
     chosen = pick_recordings(documents, settings.methods, lambda d: recording_of(eval_dir, d).is_file())
     pictures = []

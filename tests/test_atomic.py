@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import make_scenario
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -17,8 +18,6 @@ from herdflow.field import FieldParams, PotentialField
 from herdflow.scenario import load_scenario, save_scenario
 from herdflow.scenario.config import scenarios_config_from_params
 from stages.scenarios import write_scenario_set
-
-from conftest import make_scenario
 
 REPO_PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 # tmp_path is reused across hypothesis examples; each example cleans up after itself.

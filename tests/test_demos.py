@@ -13,12 +13,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from stable_baselines3.common.env_util import make_vec_env
 
+from herdflow.bench.cue_env import CueEnv
 from herdflow.errors import HerdflowError, ParamsError
 from herdflow.rl import demos as demo_io
 from herdflow.rl.bc import action_agreement, clone_behaviour
 from herdflow.rl.buffers import DemoPrioritizedReplayBuffer
 from herdflow.rl.config import apply_preset, learner_params_from
-from herdflow.bench.cue_env import CueEnv
 from herdflow.rl.dqn import HerdDQN
 
 th.set_num_threads(1)
@@ -135,8 +135,8 @@ def test_demonstrations_file_errors_name_the_file(tmp_path):
 def test_the_complex_rule_plays_successful_demonstrations_of_the_training_env():
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.params import load_params
-    from stages.train import env_options
     from herdflow.shepherds import ShepherdsParams, make_shepherd
+    from stages.train import env_options
 
     params = load_params(ROOT / "params.yaml")
     env = HerdVecEnv.from_options(4, **env_options(params, None))
@@ -404,8 +404,8 @@ def test_resume_refuses_a_checkpoint_with_other_network_settings(tmp_path):
 def test_rule_labels_tag_each_transition_with_the_rules_action_for_its_state():
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.params import load_params
-    from stages.train import env_options
     from herdflow.shepherds import ShepherdsParams, make_shepherd
+    from stages.train import env_options
 
     params = load_params(ROOT / "params.yaml")
     env = HerdVecEnv.from_options(3, **env_options(params, None))

@@ -11,6 +11,7 @@ import cv2
 import gymnasium
 import numpy as np
 import pytest
+from conftest import make_scenario
 
 import herdflow  # noqa: F401  (registers herdflow/Herd-v0)
 from herdflow.env.config import EnvParams, load_env_params
@@ -19,8 +20,6 @@ from herdflow.env.observation import ObservationParams, PixelValues
 from herdflow.env.reward import RewardParams, evaluate_reward
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.errors import HerdflowError, ParamsError
-
-from conftest import make_scenario
 
 VALUES = PixelValues()
 OBS = ObservationParams()
@@ -461,8 +460,8 @@ def test_bad_options_are_typed_errors():
 def test_env_show_writes_world_and_observation(tmp_path):
     from typer.testing import CliRunner
 
-    from stages.cli import app
     from herdflow.scenario import save_scenario
+    from stages.cli import app
 
     scenario = tmp_path / "open.yaml"
     save_scenario(open_map(), scenario)

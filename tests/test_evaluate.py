@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import make_scenario, needs_vulkan, software_vulkan_present
 from typer.testing import CliRunner
 
-from stages.cli import app
 from herdflow.errors import ParamsError
 from herdflow.evaluate.cells import CellContext, _Worker, chunks, run_cells
 from herdflow.evaluate.metrics import wilson_interval
@@ -26,8 +26,7 @@ from herdflow.params import load_params
 from herdflow.scenario.layouts import ScenariosConfig, generate_all
 from herdflow.shepherds.params import ShepherdsParams
 from herdflow.sim import Coefficients, SimParams
-
-from conftest import make_scenario, needs_vulkan, software_vulkan_present
+from stages.cli import app
 
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
@@ -318,8 +317,8 @@ def test_report_embeds_one_viewer_picture_per_group(tmp_path):
 
 
 def test_report_without_a_working_viewer_says_why_and_still_writes(tmp_path, monkeypatch):
-    from herdflow.record import viewer as view
     from herdflow.errors import HerdflowError
+    from herdflow.record import viewer as view
 
     def no_viewer(recording, out, window_size="1200x800", timeout_s=1.0):
         raise HerdflowError(f"{recording}: no Vulkan adapter")

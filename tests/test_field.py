@@ -8,11 +8,11 @@ from collections import deque
 
 import numpy as np
 import pytest
+from conftest import make_scenario
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from stages.cli import app
 from herdflow.field import FieldGeometry, FieldParams, PotentialField
 from herdflow.field.flow import (
     FieldFlowController,
@@ -25,8 +25,7 @@ from herdflow.field.potential import attractive_potential, load_field_params, re
 from herdflow.scenario import save_scenario, scenario_from_dict
 from herdflow.scenario.grid import wavefront
 from herdflow.sim import FlockSimulator
-
-from conftest import make_scenario
+from stages.cli import app
 
 
 def reference_bfs(blocked: np.ndarray, sources: list[tuple[int, int]]) -> np.ndarray:

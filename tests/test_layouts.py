@@ -13,7 +13,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from stages import cli
 from herdflow.errors import ParamsError
 from herdflow.geometry import distance_to_segments, polygon_area, polygon_edges, polygon_self_intersects
 from herdflow.scenario import load_scenario, save_scenario
@@ -32,6 +31,7 @@ from herdflow.scenario.layouts import (
     perturbed_three_layer,
     three_layer,
 )
+from stages import cli
 from stages.scenarios import CONTACT_SHEET
 
 REPO_PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"

@@ -12,6 +12,7 @@ import json
 import numpy as np
 import pytest
 import torch as th
+from conftest import make_scenario
 
 from herdflow.env.config import ActionParams, EnvParams
 from herdflow.env.herd_env import HerdEnv
@@ -20,7 +21,6 @@ from herdflow.scenario import save_scenario
 from herdflow.shepherds import make_shepherd
 from herdflow.shepherds.learned import LearnedShepherd
 from herdflow.sim import FlockSimulator
-from conftest import make_scenario
 
 th.set_num_threads(1)
 

@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import make_scenario
+
 from herdflow.evaluate import EpisodeMetrics, MetricsAccumulator, aggregate, rollout_json, run_rollout, wilson_interval
 from herdflow.scenario import save_scenario
 from herdflow.shepherds import ComplexRule

@@ -13,14 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import needs_vulkan
 
 from herdflow.errors import HerdflowError
 from herdflow.field.potential import FieldParams, PotentialField
 from herdflow.record import RecordParams, TraceCollector, episode_path, write_recording
 from herdflow.record.rrd import OBSTACLE_COLOR, TIMELINE
 from herdflow.sim import FlockSimulator, SimParams
-
-from conftest import needs_vulkan
 
 RERUN = str(Path(sys.executable).with_name("rerun"))
 EPISODE_LIMITS = [100, 73, 88]  # different lengths: each episode must stop at its own end

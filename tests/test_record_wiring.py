@@ -11,15 +11,14 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import make_scenario
 
-from stages.cli import app
 from herdflow.evaluate.suites import EXPERIMENTS
 from herdflow.record import episode_path
 from herdflow.record.rrd import TIMELINE
 from herdflow.scenario import save_scenario
 from herdflow.scenario.layouts import ScenariosConfig, generate_all
-
-from conftest import make_scenario
+from stages.cli import app
 
 REPO = Path(__file__).resolve().parents[1]
 RERUN = str(Path(sys.executable).with_name("rerun"))

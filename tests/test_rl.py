@@ -16,8 +16,8 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from torch import nn
 from torch.nn import functional as F
 
-from herdflow.rl.buffers import PrioritizedReplayBuffer, SumTree
 from herdflow.bench.cue_env import CueEnv
+from herdflow.rl.buffers import PrioritizedReplayBuffer, SumTree
 from herdflow.rl.dqn import HerdDQN
 from herdflow.rl.noisy import NoisyLinear, noise_disabled
 from herdflow.rl.policies import NoisyCnnPolicy, NoisyQNetwork

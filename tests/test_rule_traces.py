@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from rule_traces.numpy_planning import NumpyComplexRule, NumpySimpleRule
 
 from herdflow.scenario.layouts import lattice, pachinko, three_layer
 from herdflow.shepherds import ComplexRule, SimpleRule
 from herdflow.sim import FlockSimulator, SimParams
-from rule_traces.numpy_planning import NumpyComplexRule, NumpySimpleRule
 
 MAPS = {"lattice-goal5": lambda: lattice(5), "pachinko-goal1": lambda: pachinko(1),
         "three-layer": lambda: three_layer(0)}

@@ -6,11 +6,10 @@ import sys
 
 import pytest
 import yaml
-
-from stages.cli import main
-from herdflow.scenario import load_scenario, save_scenario, scenario_to_dict
-
 from conftest import make_scenario
+
+from herdflow.scenario import load_scenario, save_scenario, scenario_to_dict
+from stages.cli import main
 
 VALID = scenario_to_dict(make_scenario())
 

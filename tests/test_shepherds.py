@@ -6,11 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import make_scenario
+
 from herdflow.evaluate import run_rollout
-from herdflow.params import load_params
 from herdflow.geometry import points_in_polygons, polygon_edges, segments_intersect
+from herdflow.params import load_params
 from herdflow.scenario.layouts import lattice, pachinko, perturbed_three_layer, three_layer
 from herdflow.shepherds import ComplexRule, Roadmap, ShepherdsParams, SimpleRule, Strombom, make_shepherd
 from herdflow.shepherds.base import Shepherd, pull_towards

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import make_scenario
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
@@ -11,8 +12,6 @@ from herdflow.errors import ScenarioError
 from herdflow.geometry import points_in_polygons, rotated_rectangle
 from herdflow.scenario import scenario_from_dict
 from herdflow.sim import SUCCESS, TIMEOUT, Coefficients, FlockSimulator, SimParams
-
-from conftest import make_scenario
 
 
 def open_field(**kw):

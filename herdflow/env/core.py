@@ -26,8 +26,9 @@ from herdflow.env.maps import MapData, ScenarioSource, build_map_data, load_scen
 from herdflow.env.observation import FrameInputs, ObservationRenderer
 from herdflow.env.reward import REWARD_TERMS, RewardOutcome, evaluate_reward, projection_terms
 from herdflow.env.stack import FrameStacker
-from herdflow.errors import HerdflowError
+from herdflow.errors import HerdflowError, OptionsError
 from herdflow.field.potential import FieldParams
+from herdflow.params import check_keys
 from herdflow.scenario.schema import Scenario
 from herdflow.sim import RUNNING, SUCCESS, TIMEOUT, FlockSimulator, FlockState
 from herdflow.sim.kernel import flock_center_radius
@@ -176,9 +177,7 @@ class HerdBatch:
             ``n_sheep`` (this episode's sheep count)
         """
         options = dict(options or {})
-        unknown = [k for k in options if k not in RESET_OPTIONS]
-        if unknown:
-            raise HerdflowError(f"reset options: unknown key {unknown[0]!r} (known: {', '.join(RESET_OPTIONS)})")
+        check_keys(options, RESET_OPTIONS, "reset", "options", error=OptionsError)
         # The source draws even when the options replace its map, so the stream stays put.
         key, scenario = self.source.draw(rng)
         field_params = self.source.field_params(key)

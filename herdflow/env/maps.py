@@ -19,9 +19,9 @@ from typing import Any, Mapping, Protocol, Sequence
 import numpy as np
 
 from herdflow.env.observation import MapLayer, ObservationParams, build_map_layer
-from herdflow.errors import HerdflowError, ParamsError
-from herdflow.params import check_keys
+from herdflow.errors import HerdflowError
 from herdflow.field.potential import FieldParams, PotentialField
+from herdflow.params import check_keys
 from herdflow.scenario.grid import cell_centres
 from herdflow.scenario.layouts import (
     LATTICE_GOALS,

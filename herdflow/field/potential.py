@@ -29,13 +29,13 @@ from herdflow.atomic import atomic_path
 from herdflow.errors import HerdflowError
 from herdflow.scenario.grid import (  # noqa: F401  (rasterise: re-exported, the field's occupancy grid)
     DEFAULT_CELL_M,
-    NEIGHBOURS as _NEIGHBOURS,
     cell_centres,
     grid_shape,
     rasterise,
-    wavefront_cells as _wavefront,
     world_to_cell,
 )
+from herdflow.scenario.grid import NEIGHBOURS as _NEIGHBOURS
+from herdflow.scenario.grid import wavefront_cells as _wavefront
 from herdflow.scenario.schema import Scenario
 
 FIELD_FILE_VERSION = 1

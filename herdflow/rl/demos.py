@@ -31,7 +31,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper
@@ -39,6 +39,10 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 
 from herdflow.atomic import atomic_path
 from herdflow.errors import HerdflowError
+
+if TYPE_CHECKING:
+    from herdflow.env.config import ActionParams
+    from herdflow.sim import SimParams
 
 # The info key under which :class:`RuleLabels` hands the rule's action to the replay buffer.
 EXPERT_ACTION = "expert_action"
@@ -226,7 +230,9 @@ def _pack(episodes: list[dict[str, list]], success: list[bool]) -> Demonstration
         episode_of.append(np.full(length, k))
         n_frames += length + 1
         n_obs += length + 1
-    concat = (lambda parts, dtype: np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype))
+    def concat(parts, dtype):
+        return np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
+
     return Demonstrations(
         frames=np.concatenate(frames).astype(np.uint8) if frames else np.zeros((0, 1, 1), np.uint8),
         stacks=np.concatenate(stacks).astype(np.int64) if stacks else np.zeros((0, 1), np.int64),

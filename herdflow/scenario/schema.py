@@ -20,8 +20,8 @@ import yaml
 
 from herdflow.atomic import atomic_file
 from herdflow.errors import ScenarioError
-from herdflow.params import check_keys
 from herdflow.geometry import points_in_polygons, polygon_self_intersects
+from herdflow.params import check_keys
 
 SUPPORTED_VERSIONS = (1,)
 TOP_LEVEL_KEYS = {"version", "name", "world", "obstacles", "start", "shepherd", "goal", "max_steps"}

@@ -23,9 +23,22 @@ import numpy as np
 from herdflow.shepherds.base import ShepherdCommand
 from herdflow.shepherds.flock import FlockGroups
 from herdflow.shepherds.params import ShepherdsParams
-from herdflow.shepherds.planning import (P_CENTRE, P_FORCE, P_GROUP, P_MILESTONE, P_MODE, P_RADIUS,
-                                          P_REGROUPING, P_STEER, P_STOP_TURN, P_STRENGTH, P_TARGET, obstacle_boxes,
-                                          pack_rule_params, plan_batch)
+from herdflow.shepherds.planning import (
+    P_CENTRE,
+    P_FORCE,
+    P_GROUP,
+    P_MILESTONE,
+    P_MODE,
+    P_RADIUS,
+    P_REGROUPING,
+    P_STEER,
+    P_STOP_TURN,
+    P_STRENGTH,
+    P_TARGET,
+    obstacle_boxes,
+    pack_rule_params,
+    plan_batch,
+)
 from herdflow.shepherds.roadmap import RoadmapBatch
 from herdflow.sim import FlockState
 

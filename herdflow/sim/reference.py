@@ -129,7 +129,7 @@ def reference_forces(state: FlockState, params: SimParams) -> np.ndarray:
     pos, alive = state.positions, state.alive
     vel = capped_velocities(state.velocities, params)
     E, N, _ = pos.shape
-    S, A, C, O, F = (state.coefficients[:, k, None, None] for k in range(5))
+    S, A, C, O, F = (state.coefficients[:, k, None, None] for k in range(5))  # noqa: E741 (the paper's letters)
     rv2 = params.view_range**2
 
     delta = pos[:, None, :, :] - pos[:, :, None, :]  # [e, i, j] = p_j - p_i
