@@ -83,8 +83,9 @@ def atomic_path(path: str | os.PathLike[str], suffix: str | None = None) -> Iter
 
 
 @contextmanager
-def atomic_file(path: str | os.PathLike[str], mode: str = "w", *, encoding: str = "utf-8",
-                newline: str | None = None) -> Iterator[IO[Any]]:
+def atomic_file(
+    path: str | os.PathLike[str], mode: str = "w", *, encoding: str = "utf-8", newline: str | None = None
+) -> Iterator[IO[Any]]:
     """Open a temporary file to write ``path`` through; close it and rename it into place.
 
     :param path: the output file (its parent folder must exist)

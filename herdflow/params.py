@@ -47,8 +47,15 @@ DEFAULT_PARAMS_FILE = "params.yaml"
 _PARSED: dict[tuple[str, int, int], dict] = {}
 
 
-def check_keys(data: Mapping, allowed: Iterable[str], source: str, where: str, *,
-               required: Iterable[str] = (), error: type[HerdflowError] = ParamsError) -> None:
+def check_keys(
+    data: Mapping,
+    allowed: Iterable[str],
+    source: str,
+    where: str,
+    *,
+    required: Iterable[str] = (),
+    error: type[HerdflowError] = ParamsError,
+) -> None:
     """Refuse a key of ``data`` outside ``allowed`` and a missing key of ``required``.
 
     The one place that says "unknown key" and "missing key", for params.yaml's sections and
@@ -64,8 +71,9 @@ def check_keys(data: Mapping, allowed: Iterable[str], source: str, where: str, *
     allowed = set(allowed)
     for key in data:
         if key not in allowed:
-            raise error(source, f"{where}.{key}" if where else str(key),
-                        f"unknown key (allowed: {', '.join(sorted(allowed))})")
+            raise error(
+                source, f"{where}.{key}" if where else str(key), f"unknown key (allowed: {', '.join(sorted(allowed))})"
+            )
     for key in required:
         if key not in data:
             raise error(source, f"{where}.{key}" if where else str(key), "missing key")
@@ -111,8 +119,7 @@ def dataclass_from_section(cls: type[T], data: Any, source: str, where: str) -> 
         raise ParamsError(source, where, "expected a mapping")
     hints = get_type_hints(cls)
     fields = dataclasses.fields(cls)
-    required = [f.name for f in fields
-                if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    required = [f.name for f in fields if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
     check_keys(data, (f.name for f in fields), source, where, required=required)
     kwargs = {}
     for key, value in data.items():

@@ -57,8 +57,6 @@ def show_scenario(
     typer.echo(f"wrote {out}")
 
 
-
-
 scenarios_app = typer.Typer(help="Generate the scenario set (the DVC stage `scenarios`).", no_args_is_help=True)
 
 
@@ -82,8 +80,11 @@ def show_env(
     seed: int = typer.Option(0, "--seed", help="Episode seed (flock, coefficients, noise)."),
     sheep: int = typer.Option(None, "--sheep", help="Number of sheep (default: params env.n_sheep)."),
     steps: int = typer.Option(0, "--steps", help="Agent steps to take first, each a random action from the seed."),
-    field: Path = typer.Option(None, "--field", help="field.json of the `field` stage (default: field parameters "
-                                                     "of --params, else the defaults)."),
+    field: Path = typer.Option(
+        None,
+        "--field",
+        help="field.json of the `field` stage (default: field parameters of --params, else the defaults).",
+    ),
     params: Path = typer.Option(None, "--params", help="Parameters file (sections env, world, sim, behaviour, field)."),
 ) -> None:
     """Write the whole world (left) and the current observation (right, newest frame enlarged,
@@ -122,28 +123,33 @@ def format_table(result, n_sheep: int, seed: int) -> str:
         ("shepherd-nearest sheep (m)", _fmt_all(s.mean_shepherd_nearest_sheep_m, 2)),
         ("wall time (s)", f"{result.wall_seconds:.1f}"),
     ]
-    head = (f"{result.scenario} · {result.method} · {s.episodes} episodes · {n_sheep} sheep · "
-            f"seeds {seed}..{seed + s.episodes - 1}  (means ± std over successes)")
+    head = (
+        f"{result.scenario} · {result.method} · {s.episodes} episodes · {n_sheep} sheep · "
+        f"seeds {seed}..{seed + s.episodes - 1}  (means ± std over successes)"
+    )
     width = max(len(name) for name, _ in rows)
     return "\n".join([head] + [f"  {name:<{width}}  {value}" for name, value in rows])
 
 
 def rollout(
     scenario_file: Path = typer.Argument(..., metavar="SCENARIO", help="Scenario YAML file."),
-    method: str = typer.Option(..., "--method",
-                               help="strombom, simple-rule, complex-rule, field-flow or dqn."),
-    model: Path = typer.Option(None, "--model",
-                               help="dqn: the trained model; field-flow: the optimiser's field.json "
-                                    "(default: params.yaml field.potential)."),
+    method: str = typer.Option(..., "--method", help="strombom, simple-rule, complex-rule, field-flow or dqn."),
+    model: Path = typer.Option(
+        None,
+        "--model",
+        help="dqn: the trained model; field-flow: the optimiser's field.json (default: params.yaml field.potential).",
+    ),
     sheep: int = typer.Option(7, "--sheep", help="Sheep per episode."),
     episodes: int = typer.Option(10, "--episodes", help="Episodes K, run as one batch."),
     seed: int = typer.Option(0, "--seed", help="Seed S; episode k uses seed S + k."),
-    max_steps: int = typer.Option(None, "--max-steps", help="Episode limit in simulation steps "
-                                                            "(default: the scenario's)."),
+    max_steps: int = typer.Option(
+        None, "--max-steps", help="Episode limit in simulation steps (default: the scenario's)."
+    ),
     record: Path = typer.Option(None, "--record", help="Write a Rerun recording (.rrd)."),
     json_out: Path = typer.Option(None, "--json", help="Write the results as JSON (docs/method.md, *Metrics*)."),
-    field: Path = typer.Option(None, "--field", help="dqn: field.json of the observation's field line "
-                                                     "(default: params.yaml field.potential)."),
+    field: Path = typer.Option(
+        None, "--field", help="dqn: field.json of the observation's field line (default: params.yaml field.potential)."
+    ),
     params: Path = typer.Option(None, "--params", help="Parameters file (default: ./params.yaml if present)."),
 ) -> None:
     """Run K episodes of METHOD on SCENARIO and report success rate and control quality."""
@@ -161,8 +167,9 @@ def rollout(
     if model is not None and method not in ("dqn", "field-flow"):
         raise HerdflowError(f"--model is only used by --method dqn or field-flow, not {method}")
     if field is not None and method != "dqn":
-        raise HerdflowError(f"--field is only used by --method dqn (field-flow takes its field.json as --model), "
-                            f"not {method}")
+        raise HerdflowError(
+            f"--field is only used by --method dqn (field-flow takes its field.json as --model), not {method}"
+        )
     if sheep < 1:
         raise HerdflowError(f"--sheep must be at least 1, got {sheep}")
     if episodes < 1:
@@ -180,35 +187,54 @@ def rollout(
 
     limit = max_steps or scenario.max_steps or sim_params.default_max_steps
     show_progress = episodes * limit >= PROGRESS_MIN_EPISODE_STEPS and sys.stderr.isatty()
-    with typer.progressbar(length=limit, label=f"{method} x{episodes}", file=sys.stderr,
-                           hidden=not show_progress) as bar:
+    with typer.progressbar(
+        length=limit, label=f"{method} x{episodes}", file=sys.stderr, hidden=not show_progress
+    ) as bar:
         last = [0]
 
         def progress(done: int, total: int) -> None:
             bar.update(done - last[0])
             last[0] = done
 
-        result = run_rollout(scenario, shepherd, episodes=episodes, seed=seed, n_sheep=sheep,
-                             coefficients=coefficients, max_steps=max_steps, sim_params=sim_params,
-                             control_interval=shepherd_params.control_interval, progress=progress,
-                             record_every=record_params.every if record_params else 0)
+        result = run_rollout(
+            scenario,
+            shepherd,
+            episodes=episodes,
+            seed=seed,
+            n_sheep=sheep,
+            coefficients=coefficients,
+            max_steps=max_steps,
+            sim_params=sim_params,
+            control_interval=shepherd_params.control_interval,
+            progress=progress,
+            record_every=record_params.every if record_params else 0,
+        )
     typer.echo(format_table(result, sheep, seed))
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         with atomic_file(json_out, "w", encoding="utf-8") as stream:
             stream.write(json.dumps(rollout_json(result), indent=2) + "\n")
     if record is not None:
-        write_recording_file(record, scenario, result.traces, recording_field(shepherd, scenario), record_params,
-                             "--record")
+        write_recording_file(
+            record, scenario, result.traces, recording_field(shepherd, scenario), record_params, "--record"
+        )
         typer.echo(f"recording ({episodes} episodes) -> {record}")
 
 
 def view(
     recording: Path = typer.Argument(..., metavar="FILE.rrd", help="Recording to open."),
-    screenshot_out: Path = typer.Option(None, "--screenshot", metavar="OUT.png",
-                                        help="Render without a screen and save a PNG instead of opening a window."),
-    window_size: str = typer.Option(DEFAULT_WINDOW_SIZE, "--window-size", metavar="WxH",
-                                    help="Viewer window size in logical points (with --screenshot)."),
+    screenshot_out: Path = typer.Option(
+        None,
+        "--screenshot",
+        metavar="OUT.png",
+        help="Render without a screen and save a PNG instead of opening a window.",
+    ),
+    window_size: str = typer.Option(
+        DEFAULT_WINDOW_SIZE,
+        "--window-size",
+        metavar="WxH",
+        help="Viewer window size in logical points (with --screenshot).",
+    ),
 ) -> None:
     """Open a recording in the Rerun viewer (or save a headless screenshot of it)."""
     from herdflow.record.viewer import open_viewer, screenshot
@@ -222,10 +248,16 @@ def view(
 
 def bench(
     json_out: Path = typer.Option(None, "--json", help="Also write the figures to this JSON file."),
-    only: list[str] = typer.Option(None, "--only", help="Run only these lists (sim, field, rollout, env, train, learned)."),
+    only: list[str] = typer.Option(
+        None, "--only", help="Run only these lists (sim, field, rollout, env, train, learned)."
+    ),
     seconds: float = typer.Option(1.0, help="Approximate measuring time per row, seconds."),
-    authors: Path = typer.Option(None, "--authors", help="YAML of the authors' C++ env-steps/s per map "
-                                 "(e.g. docs/authors-cpp.yaml): the rollout rows show our ratio to it."),
+    authors: Path = typer.Option(
+        None,
+        "--authors",
+        help="YAML of the authors' C++ env-steps/s per map "
+        "(e.g. docs/authors-cpp.yaml): the rollout rows show our ratio to it.",
+    ),
 ) -> None:
     """Measure throughput and print it as tables (and JSON with --json)."""
     from herdflow.bench import format_tables, run_benchmarks, with_authors_figures

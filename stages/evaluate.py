@@ -39,10 +39,29 @@ CELLS_DIR = "cells"
 RECORDINGS_DIR = "recordings"
 METRICS_JSON = "metrics.json"
 SUMMARY_CSV = "summary.csv"
-SUMMARY_COLUMNS = ("cell", "experiment", "group", "method", "condition", "x_name", "x_value", "sheep", "episodes",
-                   "successes", "success_rate", "ci95_low", "ci95_high",
-                   "mean_completion_steps", "std_completion_steps", "mean_path_length_m", "std_path_length_m",
-                   "mean_max_radius_m", "std_max_radius_m", "mean_energy_per_s", "std_energy_per_s")
+SUMMARY_COLUMNS = (
+    "cell",
+    "experiment",
+    "group",
+    "method",
+    "condition",
+    "x_name",
+    "x_value",
+    "sheep",
+    "episodes",
+    "successes",
+    "success_rate",
+    "ci95_low",
+    "ci95_high",
+    "mean_completion_steps",
+    "std_completion_steps",
+    "mean_path_length_m",
+    "std_path_length_m",
+    "mean_max_radius_m",
+    "std_max_radius_m",
+    "mean_energy_per_s",
+    "std_energy_per_s",
+)
 
 
 def folder_name(experiment: str, method: str) -> str:
@@ -64,15 +83,23 @@ def _write_folder(tmp: Path, documents: list[dict]) -> None:
     for doc in documents:
         (tmp / CELLS_DIR / f"{doc['cell']}.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
         lo, hi = doc["success_ci95"]
-        metrics[doc["condition"]] = {"success_rate": doc["success_rate"], "ci95_low": lo, "ci95_high": hi,
-                                     "episodes": doc["episodes"]}
+        metrics[doc["condition"]] = {
+            "success_rate": doc["success_rate"],
+            "ci95_low": lo,
+            "ci95_high": hi,
+            "episodes": doc["episodes"],
+        }
     (tmp / METRICS_JSON).write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     with (tmp / SUMMARY_CSV).open("w", newline="", encoding="utf-8") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(SUMMARY_COLUMNS))
         writer.writeheader()
         for doc in documents:
-            writer.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
-                             for k, v in summary_row(doc).items()})
+            writer.writerow(
+                {
+                    k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
+                    for k, v in summary_row(doc).items()
+                }
+            )
 
 
 def _write_recordings(tmp: Path, cells, results, context, record_params, previous: Path, keep: list[str]) -> None:
@@ -96,11 +123,13 @@ def _write_recordings(tmp: Path, cells, results, context, record_params, previou
                 field = PotentialField.build(scenario, context.field_params[cell.field_environment])
         else:
             # Perturbed cells: every episode has its own map (regenerated: the same seeds).
-            maps = perturbed_maps(cell.gaps, cell.episodes, cell.map_seed, context.bounds, cell.max_steps,
-                                  context.geometry)
+            maps = perturbed_maps(
+                cell.gaps, cell.episodes, cell.map_seed, context.bounds, cell.max_steps, context.geometry
+            )
             scenario = maps[0]
-        write_recording_file(folder / f"{cell.id}.rrd", scenario, traces, field, record_params,
-                             "evaluate", episode_scenarios=maps)
+        write_recording_file(
+            folder / f"{cell.id}.rrd", scenario, traces, field, record_params, "evaluate", episode_scenarios=maps
+        )
     for cell_id in keep:
         old = previous / f"{cell_id}.rrd"
         if old.exists():
@@ -126,11 +155,14 @@ def _load_inputs(cells, settings, scenarios_dir: Path, fields_dir: Path):
     for env in sorted({c.field_environment for c in cells if c.method in ("field-flow", "dqn")}):
         path = fields_dir / env / "field.json"
         if not path.exists():
-            raise HerdflowError(f"{path}: no such file: field-flow and dqn need the field stage's parameters "
-                                f"(run `dvc repro field@{env}`, or pass --fields)")
+            raise HerdflowError(
+                f"{path}: no such file: field-flow and dqn need the field stage's parameters "
+                f"(run `dvc repro field@{env}`, or pass --fields)"
+            )
         field_params[env] = field_params_for(settings.field_potential, path)
-    return CellContext(sim_params, shepherd_params, fixed, field_params, scenarios_cfg.perturbation,
-                       scenarios_cfg.geometry)
+    return CellContext(
+        sim_params, shepherd_params, fixed, field_params, scenarios_cfg.perturbation, scenarios_cfg.geometry
+    )
 
 
 def _select(config, behaviour, group: str | None, method: str | None, cell: str | None):
@@ -154,23 +186,32 @@ def _select(config, behaviour, group: str | None, method: str | None, cell: str 
         chosen = [c for c in cells if c.id == cell]
         if not chosen:
             known = ", ".join(c.id for c in cells[:6])
-            raise HerdflowError(f"--cell: no cell {cell!r} in the chosen experiments and methods "
-                                f"(e.g. {known}{', ...' if len(cells) > 6 else ''})")
+            raise HerdflowError(
+                f"--cell: no cell {cell!r} in the chosen experiments and methods "
+                f"(e.g. {known}{', ...' if len(cells) > 6 else ''})"
+            )
         cells = chosen
     return cells, build_cells(config, behaviour, experiments, methods)
 
 
 def evaluate(
     params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file (its `eval` section)."),
-    out: Path = typer.Option(Path("data/eval"), "--out", help="Output folder (one sub-folder per experiment and method)."),
-    group: str = typer.Option(None, "--group", help="Only this experiment (lattice, pachinko, perturbed, fear, "
-                                                     "alignment, separation-cohesion) or group (1, 2, 3)."),
+    out: Path = typer.Option(
+        Path("data/eval"), "--out", help="Output folder (one sub-folder per experiment and method)."
+    ),
+    group: str = typer.Option(
+        None,
+        "--group",
+        help="Only this experiment (lattice, pachinko, perturbed, fear, "
+        "alignment, separation-cohesion) or group (1, 2, 3).",
+    ),
     method: str = typer.Option(None, "--method", help="Only this method (default: eval.methods)."),
     cell: str = typer.Option(None, "--cell", help="Only this cell, e.g. lattice-goal3-complex-rule."),
     scenarios: Path = typer.Option(Path("data/scenarios"), "--scenarios", help="The scenarios stage's folder."),
     fields: Path = typer.Option(Path("data/fields"), "--fields", help="The field stage's folder."),
-    model: Path = typer.Option(Path("data/models/dqn/model.zip"), "--model",
-                               help="dqn: the trained model (the train stage's output)."),
+    model: Path = typer.Option(
+        Path("data/models/dqn/model.zip"), "--model", help="dqn: the trained model (the train stage's output)."
+    ),
     workers: int = typer.Option(None, "--workers", help="Processes (default: eval.workers)."),
 ) -> None:
     """Run the paper's experiments (its Sec. V) and write metrics per cell."""
@@ -185,21 +226,30 @@ def evaluate(
     env_params = None
     if any(c.method == "dqn" for c in cells):
         if not model.is_file():
-            raise HerdflowError(f"method dqn needs a trained model: {model} does not exist (run `dvc repro train`, "
-                                "pass --model PATH, or leave dqn out of eval.methods)")
+            raise HerdflowError(
+                f"method dqn needs a trained model: {model} does not exist (run `dvc repro train`, "
+                "pass --model PATH, or leave dqn out of eval.methods)"
+            )
         from herdflow.shepherds import controller_for
 
         env_params = settings.with_preset().env
         # Fails here, before any episode, if it cannot load or does not fit params env.
         controller_for("dqn", settings, model, env_params=env_params)
     record_params = settings.record
-    context = replace(_load_inputs(cells, settings, scenarios, fields), model=str(model), env_params=env_params,
-                      record_every=record_params.every if record_params.evaluate else 0)
+    context = replace(
+        _load_inputs(cells, settings, scenarios, fields),
+        model=str(model),
+        env_params=env_params,
+        record_every=record_params.every if record_params.evaluate else 0,
+    )
 
     def progress(done_cell, result) -> None:
         s = result.summary
-        typer.echo(f"{done_cell.id}: success {s.success_rate:.2f} [{s.success_ci95[0]:.2f}, {s.success_ci95[1]:.2f}] "
-                   f"({s.successes}/{s.episodes}, {result.wall_seconds:.1f} s, {result.cpu_seconds:.1f} s CPU)", err=True)
+        typer.echo(
+            f"{done_cell.id}: success {s.success_rate:.2f} [{s.success_ci95[0]:.2f}, {s.success_ci95[1]:.2f}] "
+            f"({s.successes}/{s.episodes}, {result.wall_seconds:.1f} s, {result.cpu_seconds:.1f} s CPU)",
+            err=True,
+        )
 
     results = run_cells(cells, context, workers or config.workers, progress)
     documents = {c.id: {**cell_json(c, results[c.id]), "scale": config.scale} for c in cells}
@@ -221,6 +271,13 @@ def evaluate(
                 docs.append(json.loads((previous / f"{i}.json").read_text(encoding="utf-8")))
         with atomic_dir(out / name) as tmp:
             _write_folder(tmp, docs)
-            _write_recordings(tmp, [c for c in cells if c.id in ids], results, context, record_params,
-                              out / name / RECORDINGS_DIR, [i for i in ids if i not in documents])
+            _write_recordings(
+                tmp,
+                [c for c in cells if c.id in ids],
+                results,
+                context,
+                record_params,
+                out / name / RECORDINGS_DIR,
+                [i for i in ids if i not in documents],
+            )
     typer.echo(f"evaluated {len(cells)} cells ({config.scale} scale) -> {out}")

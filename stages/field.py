@@ -23,7 +23,7 @@ field_app = typer.Typer(help="Potential-field surrogate: optimise its parameters
 # File names inside the optimiser's output folder (the stage's public layout).
 FIELD_JSON = "field.json"
 SWEEP_CSV = "sweep.csv"
-SWEEP_BETA_CSV = "sweep_beta.csv"          # step 1 only, for `dvc plots` (x = beta)
+SWEEP_BETA_CSV = "sweep_beta.csv"  # step 1 only, for `dvc plots` (x = beta)
 SWEEP_REPULSION_CSV = "sweep_repulsion.csv"  # step 2 only, for `dvc plots` (x = gamma)
 FIELD_NPZ = "field.npz"
 FIELD_PNG = "field.png"
@@ -71,9 +71,12 @@ def optimize(
 
     def progress(row, index, total) -> None:
         if not quiet:
-            typer.echo(f"[{index:3d}/{total}] step {row.step} beta={row.beta:g} gamma={row.gamma:g} "
-                       f"delta={row.delta:g}: success {row.success_rate:.2f}, objective {row.objective:.4f}"
-                       f"{' (same field, reused)' if row.reused else ''}", err=True)
+            typer.echo(
+                f"[{index:3d}/{total}] step {row.step} beta={row.beta:g} gamma={row.gamma:g} "
+                f"delta={row.delta:g}: success {row.success_rate:.2f}, objective {row.objective:.4f}"
+                f"{' (same field, reused)' if row.reused else ''}",
+                err=True,
+            )
 
     result = optimize_field(scenario, settings, base, sim_params, coefficients, progress=progress)
 
@@ -87,9 +90,11 @@ def optimize(
         result.field.save(tmp / FIELD_NPZ)
         save_field_png(result.field, scenario, tmp / FIELD_PNG)
     b = result.best
-    typer.echo(f"{scenario.name}: alpha={b.alpha:g} beta={b.beta:g} gamma={b.gamma:g} delta={b.delta:g} "
-               f"success {result.best_row.success_rate:.2f} objective {result.best_row.objective:.4f} "
-               f"({len(result.rows)} values x {settings.runs} runs in {result.seconds:.1f} s) -> {out}")
+    typer.echo(
+        f"{scenario.name}: alpha={b.alpha:g} beta={b.beta:g} gamma={b.gamma:g} delta={b.delta:g} "
+        f"success {result.best_row.success_rate:.2f} objective {result.best_row.objective:.4f} "
+        f"({len(result.rows)} values x {settings.runs} runs in {result.seconds:.1f} s) -> {out}"
+    )
 
 
 @field_app.command("show")

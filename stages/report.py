@@ -62,19 +62,29 @@ def _viewer_pictures(documents: list[dict], eval_dir: Path, folder: Path, settin
             pictures.append(ViewerPicture(group, document["cell"], str(recording), image))
         except HerdflowError as exc:
             typer.echo(f"warning: no viewer picture for group {group}: {exc}", err=True)
-            pictures.append(ViewerPicture(group, document["cell"], str(recording),
-                                          problem=f"the headless viewer failed ({exc}); with a Vulkan driver "
-                                                  "(`make viewer-deps`) re-run `dvc repro -f report`."))
+            pictures.append(
+                ViewerPicture(
+                    group,
+                    document["cell"],
+                    str(recording),
+                    problem=f"the headless viewer failed ({exc}); with a Vulkan driver "
+                    "(`make viewer-deps`) re-run `dvc repro -f report`.",
+                )
+            )
     return pictures
 
 
 def report(
     eval_dir: Path = typer.Option(Path("data/eval"), "--eval", help="The evaluate stage's folder."),
     out: Path = typer.Option(Path("data/report"), "--out", help="Folder to write (replaced as a whole)."),
-    params: Path = typer.Option(Path("params.yaml"), "--params",
-                                help="Parameters file (its `report` section; defaults when the file is absent)."),
-    model_dir: Path = typer.Option(None, "--model-dir",
-                                   help="The train stage's run directory (train.json, learning_curve.csv)."),
+    params: Path = typer.Option(
+        Path("params.yaml"),
+        "--params",
+        help="Parameters file (its `report` section; defaults when the file is absent).",
+    ),
+    model_dir: Path = typer.Option(
+        None, "--model-dir", help="The train stage's run directory (train.json, learning_curve.csv)."
+    ),
     ablation: Path = typer.Option(None, "--ablation", help="The learner's ablation table (a CSV)."),
 ) -> None:
     """Draw the paper's Figs. 5–10 from the evaluation and write report.md beside them."""
@@ -100,10 +110,16 @@ def report(
             plt.close(figure)
             names.append(f"{stem}.png")
         pictures = _viewer_pictures(documents, eval_dir, tmp, settings) if settings.screenshots else []
-        (tmp / REPORT_MD).write_text(report_markdown(documents, [n for n in names if n != "learning_curve.png"],
-                                                     pictures, training, curve, ablation_rows), encoding="utf-8")
+        (tmp / REPORT_MD).write_text(
+            report_markdown(
+                documents, [n for n in names if n != "learning_curve.png"], pictures, training, curve, ablation_rows
+            ),
+            encoding="utf-8",
+        )
     shots = sum(p.image is not None for p in pictures)
-    typer.echo(f"wrote {REPORT_MD}, {len(names)} figures and {shots} viewer pictures from {len(documents)} cells -> {out}")
+    typer.echo(
+        f"wrote {REPORT_MD}, {len(names)} figures and {shots} viewer pictures from {len(documents)} cells -> {out}"
+    )
 
 
 def _csv_rows(path: Path, option: str) -> list[dict]:

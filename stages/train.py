@@ -134,17 +134,23 @@ def stage_params_from(params: dict, source: str = "params.yaml") -> TrainStagePa
     data = {k: v for k, v in (params.get(SECTION) or {}).items() if k in STAGE_KEYS}
     stage = dataclass_from_section(TrainStageParams, data, source, SECTION)
     if stage.pretrain_loss not in PRETRAIN_LOSSES:
-        raise ParamsError(source, f"{SECTION}.pretrain_loss",
-                          f"expected one of {', '.join(PRETRAIN_LOSSES)}, got {stage.pretrain_loss!r}")
+        raise ParamsError(
+            source,
+            f"{SECTION}.pretrain_loss",
+            f"expected one of {', '.join(PRETRAIN_LOSSES)}, got {stage.pretrain_loss!r}",
+        )
     from herdflow.shepherds import RULE_METHODS
 
     if stage.expert not in ("none", *RULE_METHODS):
-        raise ParamsError(source, f"{SECTION}.expert",
-                          f"expected none or a rule ({', '.join(RULE_METHODS)}), got {stage.expert!r}")
+        raise ParamsError(
+            source, f"{SECTION}.expert", f"expected none or a rule ({', '.join(RULE_METHODS)}), got {stage.expert!r}"
+        )
     if stage.record_every < 1:
         raise ParamsError(source, f"{SECTION}.record_every", f"must be at least 1, got {stage.record_every}")
     if stage.budget_s is not None and not stage.budget_s > 0:
-        raise ParamsError(source, f"{SECTION}.budget_s", f"expected a positive number of seconds, got {stage.budget_s!r}")
+        raise ParamsError(
+            source, f"{SECTION}.budget_s", f"expected a positive number of seconds, got {stage.budget_s!r}"
+        )
     return stage
 
 
@@ -159,12 +165,15 @@ def check_demos_source(stage: TrainStageParams, source: str = "params.yaml") -> 
         return
     path = Path(stage.demos)
     if path.suffix != ".npz" or not path.is_file():
-        raise HerdflowError(f"{source}: {SECTION}.demos: {stage.demos!r} is neither a rule "
-                            f"({', '.join(RULE_METHODS)}, or none) nor an existing demonstrations .npz file")
+        raise HerdflowError(
+            f"{source}: {SECTION}.demos: {stage.demos!r} is neither a rule "
+            f"({', '.join(RULE_METHODS)}, or none) nor an existing demonstrations .npz file"
+        )
 
 
-def demonstrations_for(stage: TrainStageParams, params: dict, options: dict[str, Any], observation_shape,
-                       source: str = "params.yaml"):
+def demonstrations_for(
+    stage: TrainStageParams, params: dict, options: dict[str, Any], observation_shape, source: str = "params.yaml"
+):
     """The run's demonstrations (None for ``demos: none``): played now by a rule, or read from a file
     (:func:`check_demos_source` has vetted the name).
 
@@ -200,8 +209,9 @@ class WallClockBudget(BaseCallback):
 
 def env_options(params: dict, field: str | Path | None, max_steps: int | None = None) -> dict[str, Any]:
     """The options (``HerdVecEnv.from_options``) of the training distribution: the paper's domain randomisation."""
-    options: dict[str, Any] = dict(family="three-layer", perturb=True, randomize_coefficients=True, params=params,
-                                   max_steps=max_steps)
+    options: dict[str, Any] = dict(
+        family="three-layer", perturb=True, randomize_coefficients=True, params=params, max_steps=max_steps
+    )
     if field is not None:
         options["field"] = str(field)
     return options
@@ -243,14 +253,25 @@ class LearningCurveCallback(BaseCallback):
             if local["done"] and "is_success" in local["info"]:
                 successes.append(bool(local["info"]["is_success"]))
 
-        results, lengths = evaluate_policy(model, eval_env, n_eval_episodes=episodes, deterministic=True,
-                                           return_episode_rewards=True, callback=note_success)
+        results, lengths = evaluate_policy(
+            model,
+            eval_env,
+            n_eval_episodes=episodes,
+            deterministic=True,
+            return_episode_rewards=True,
+            callback=note_success,
+        )
         self.append(model.num_timesteps, results, lengths, successes or [np.nan])
 
     def append(self, timesteps: int, results, lengths, successes) -> None:
-        row = {"timesteps": timesteps, "mean_reward": round(float(np.mean(results)), 4),
-               "std_reward": round(float(np.std(results)), 4), "success_rate": round(float(np.mean(successes)), 4),
-               "mean_length": round(float(np.mean(lengths)), 1), "wall_s": round(time.perf_counter() - self.start, 1)}
+        row = {
+            "timesteps": timesteps,
+            "mean_reward": round(float(np.mean(results)), 4),
+            "std_reward": round(float(np.std(results)), 4),
+            "success_rate": round(float(np.mean(successes)), 4),
+            "mean_length": round(float(np.mean(lengths)), 1),
+            "wall_s": round(time.perf_counter() - self.start, 1),
+        }
         new = not self.path.exists()
         with self.path.open("a", newline="", encoding="utf-8") as stream:
             writer = csv.DictWriter(stream, fieldnames=CURVE_FIELDS)
@@ -396,12 +417,22 @@ def train(
     after_eval: list[BaseCallback] = [curve]
     if recorder is not None:
         after_eval.append(RecordEvaluationCallback(recorder, out / "eval" / "recordings", record))
-    callbacks = CallbackList([
-        WallClockBudget(deadline),
-        CheckpointCallback(max(stage.checkpoint_every // per_call, 1), str(checkpoints), name_prefix=CHECKPOINT_PREFIX),
-        EvalCallback(eval_env, n_eval_episodes=stage.eval_episodes, eval_freq=max(stage.eval_every // per_call, 1),
-                     log_path=str(out / "eval"), deterministic=True, callback_after_eval=CallbackList(after_eval)),
-    ])
+    callbacks = CallbackList(
+        [
+            WallClockBudget(deadline),
+            CheckpointCallback(
+                max(stage.checkpoint_every // per_call, 1), str(checkpoints), name_prefix=CHECKPOINT_PREFIX
+            ),
+            EvalCallback(
+                eval_env,
+                n_eval_episodes=stage.eval_episodes,
+                eval_freq=max(stage.eval_every // per_call, 1),
+                log_path=str(out / "eval"),
+                deterministic=True,
+                callback_after_eval=CallbackList(after_eval),
+            ),
+        ]
+    )
     before = model.num_timesteps
     remaining = max(total - model.num_timesteps, 0)
     learn_started = time.perf_counter()
@@ -413,8 +444,11 @@ def train(
         model.save(tmp)  # SB3 appends .zip to a name without it: the temporary ends in .zip
     wall = time.perf_counter() - started
 
-    rows = list(csv.DictReader((out / "learning_curve.csv").open(encoding="utf-8"))) \
-        if (out / "learning_curve.csv").exists() else []
+    rows = (
+        list(csv.DictReader((out / "learning_curve.csv").open(encoding="utf-8")))
+        if (out / "learning_curve.csv").exists()
+        else []
+    )
     summary = {
         "timesteps": int(model.num_timesteps),
         "wall_s": round(wall, 1),
@@ -422,9 +456,14 @@ def train(
         "device": str(model.device),
         "resumed_from": start.name if start is not None else None,
         "preset": (params.get(SECTION) or {}).get("preset", "default"),
-        "demonstrations": None if demos is None else {
-            "source": stage.demos, "episodes": demos.n_episodes, "transitions": len(demos),
-            "mean_return": round(float(demos.returns().mean()), 2) if demos.n_episodes else None},
+        "demonstrations": None
+        if demos is None
+        else {
+            "source": stage.demos,
+            "episodes": demos.n_episodes,
+            "transitions": len(demos),
+            "mean_return": round(float(demos.returns().mean()), 2) if demos.n_episodes else None,
+        },
         "pretrain_steps": pretrained,
         "final_eval_success_rate": float(rows[-1]["success_rate"]) if rows else None,
         "final_eval_mean_reward": float(rows[-1]["mean_reward"]) if rows else None,
@@ -447,13 +486,15 @@ def load_checkpoint(path: Path, env, kwargs: dict[str, Any], device: str) -> Her
     try:
         model = HerdDQN.load(path, env=env, device=device)
     except (ValueError, KeyError, RuntimeError) as exc:  # SB3: "Observation spaces do not match: ..."
-        raise HerdflowError(f"{path}: --resume: the checkpoint does not fit this run's settings: "
-                            f"{str(exc).splitlines()[0]}") from exc
+        raise HerdflowError(
+            f"{path}: --resume: the checkpoint does not fit this run's settings: {str(exc).splitlines()[0]}"
+        ) from exc
     wanted = dict(kwargs.get("policy_kwargs") or {})
     saved = {key: model.policy_kwargs.get(key) for key in wanted}
     if saved != wanted:
-        raise HerdflowError(f"{path}: --resume: the checkpoint's network settings {saved} differ from "
-                            f"this run's {wanted}")
+        raise HerdflowError(
+            f"{path}: --resume: the checkpoint's network settings {saved} differ from this run's {wanted}"
+        )
     for key in ("margin_loss_weight", "margin"):
         setattr(model, key, kwargs[key])
     return model
@@ -474,6 +515,15 @@ def train_command(
     settings = read_params(params)
     stage = stage_params_from(apply_preset(settings.raw, settings.source), settings.source)
     record = replace(settings.record, every=stage.record_every)
-    model = train(settings.raw, out, timesteps=timesteps, field=field, resume=resume, device=device,
-                  progress=progress, source=settings.source, record=record if record.train else None)
+    model = train(
+        settings.raw,
+        out,
+        timesteps=timesteps,
+        field=field,
+        resume=resume,
+        device=device,
+        progress=progress,
+        source=settings.source,
+        record=record if record.train else None,
+    )
     typer.echo(f"trained {model.num_timesteps} agent steps on {model.device}: {out / 'model.zip'}")

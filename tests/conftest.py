@@ -31,8 +31,12 @@ def fence_scenario():
 
 @pytest.fixture
 def open_scenario():
-    return make_scenario(name="open", obstacles=[], start={"center": [25.0, 25.0], "radius": 3.0},
-                         goal={"center": [42.0, 42.0], "radius": 5.0})
+    return make_scenario(
+        name="open",
+        obstacles=[],
+        start={"center": [25.0, 25.0], "radius": 3.0},
+        goal={"center": [42.0, 42.0], "radius": 5.0},
+    )
 
 
 def software_vulkan_present() -> bool:
@@ -42,8 +46,9 @@ def software_vulkan_present() -> bool:
     return bool(icds) and bool(libs)
 
 
-needs_vulkan = pytest.mark.skipif(not software_vulkan_present(),
-                                  reason="no Vulkan driver (make viewer-deps: apt-get install mesa-vulkan-drivers)")
+needs_vulkan = pytest.mark.skipif(
+    not software_vulkan_present(), reason="no Vulkan driver (make viewer-deps: apt-get install mesa-vulkan-drivers)"
+)
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -207,8 +207,10 @@ def test_a_failed_swap_puts_the_older_folder_back(tmp_path, monkeypatch):
 
 
 @REUSED_TMP_PATH
-@given(names=st.lists(st.text(alphabet="abcdefghij-_", min_size=1, max_size=8), unique=True, max_size=5),
-       fail=st.booleans())
+@given(
+    names=st.lists(st.text(alphabet="abcdefghij-_", min_size=1, max_size=8), unique=True, max_size=5),
+    fail=st.booleans(),
+)
 def test_a_folder_is_either_the_new_one_whole_or_the_old_one_untouched(tmp_path, names, fail):
     out = tmp_path / "out"
     out.mkdir()
@@ -236,8 +238,9 @@ def test_a_folder_is_either_the_new_one_whole_or_the_old_one_untouched(tmp_path,
 
 def small_scenarios_config():
     params = yaml.safe_load(REPO_PARAMS.read_text())
-    params["scenarios"].update({"lattice_goals": [1], "pachinko_goals": [], "three_layer_gaps": [],
-                                "perturbed_per_variant": 0})
+    params["scenarios"].update(
+        {"lattice_goals": [1], "pachinko_goals": [], "three_layer_gaps": [], "perturbed_per_variant": 0}
+    )
     return scenarios_config_from_params(params)
 
 

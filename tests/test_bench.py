@@ -12,13 +12,15 @@ def test_format_tables_gives_each_list_its_own_columns_and_keeps_every_figure():
             {"what": "field build", "grid": "100x100", "build_ms": 12.34},
             {"what": "optimisation", "values": 141, "seconds": 98.76},
         ],
-        "env": [{"env": "single", "agent_steps_per_s": 1234.5, "ratio": 0.75},
-                {"env": "vectorised", "agent_steps_per_s": 2345.6, "ratio": 0.79}],
+        "env": [
+            {"env": "single", "agent_steps_per_s": 1234.5, "ratio": 0.75},
+            {"env": "vectorised", "agent_steps_per_s": 2345.6, "ratio": 0.79},
+        ],
         "empty": [],
     }
     text = format_tables(results)
     blocks = text.split("\n\n")
-    assert [block.splitlines()[0] for block in blocks] == ["[field]", "[env]"]   # empty lists are left out
+    assert [block.splitlines()[0] for block in blocks] == ["[field]", "[env]"]  # empty lists are left out
 
     field_lines = blocks[0].splitlines()
     # The union of the rows' keys, in first-seen order.

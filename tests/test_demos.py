@@ -25,7 +25,9 @@ th.set_num_threads(1)
 ROOT = Path(__file__).parents[1]
 
 
-def fake_demos(episodes: int = 3, length: int = 5, shape=(4, 4), depth: int = 1, seed: int = 0) -> demo_io.Demonstrations:
+def fake_demos(
+    episodes: int = 3, length: int = 5, shape=(4, 4), depth: int = 1, seed: int = 0
+) -> demo_io.Demonstrations:
     """Episodes whose frames carry their own frame number (so gathers can be checked)."""
     rng = np.random.default_rng(seed)
     n = episodes * (length + 1)
@@ -37,11 +39,16 @@ def fake_demos(episodes: int = 3, length: int = 5, shape=(4, 4), depth: int = 1,
     index = np.concatenate([k * (length + 1) + np.arange(length) for k in range(episodes)])
     dones = np.zeros(episodes * length, dtype=bool)
     dones[length - 1 :: length] = True
-    return demo_io.Demonstrations(frames=frames, stacks=stacks, obs_index=index,
-                                  actions=rng.integers(0, 3, size=len(index)),
-                                  rewards=rng.normal(size=len(index)).astype(np.float32), dones=dones,
-                                  episode=np.repeat(np.arange(episodes), length),
-                                  episode_success=np.ones(episodes, dtype=bool))
+    return demo_io.Demonstrations(
+        frames=frames,
+        stacks=stacks,
+        obs_index=index,
+        actions=rng.integers(0, 3, size=len(index)),
+        rewards=rng.normal(size=len(index)).astype(np.float32),
+        dones=dones,
+        episode=np.repeat(np.arange(episodes), length),
+        episode_success=np.ones(episodes, dtype=bool),
+    )
 
 
 def demo_buffer(demos, size: int = 8, **kwargs) -> DemoPrioritizedReplayBuffer:
@@ -258,9 +265,16 @@ def cue_demos(model, count: int = 64) -> demo_io.Demonstrations:
         actions.append(answer)
         obs, _, _, _ = env.step(np.array([answer]))
     stacks = np.repeat(np.arange(2 * count)[:, None], depth, axis=1)
-    return demo_io.Demonstrations(np.stack(frames), stacks, np.array(index), np.array(actions),
-                                  np.ones(count, np.float32), np.ones(count, bool), np.arange(count),
-                                  np.ones(count, bool))
+    return demo_io.Demonstrations(
+        np.stack(frames),
+        stacks,
+        np.array(index),
+        np.array(actions),
+        np.ones(count, np.float32),
+        np.ones(count, bool),
+        np.arange(count),
+        np.ones(count, bool),
+    )
 
 
 def test_margin_loss_reaches_the_gradient_only_through_demonstration_samples():
@@ -280,8 +294,9 @@ def test_margin_loss_reaches_the_gradient_only_through_demonstration_samples():
 
 
 def test_pretraining_copies_the_target_network():
-    model = small_model(margin_loss_weight=1.0, replay_buffer_class=DemoPrioritizedReplayBuffer, batch_size=8,
-                        target_update_interval=2)
+    model = small_model(
+        margin_loss_weight=1.0, replay_buffer_class=DemoPrioritizedReplayBuffer, batch_size=8, target_update_interval=2
+    )
     model.replay_buffer.add_demonstrations(cue_demos(model, 16))
     from stable_baselines3.common.logger import configure
 
@@ -303,8 +318,14 @@ def test_behaviour_cloning_runs_and_agreement_is_a_fraction():
 
 
 def test_presets_override_train_keys_and_dotted_paths():
-    params = {"train": {"preset": "fast", "timesteps": 10, "presets": {
-        "fast": {"timesteps": 5, "env.reward.radius_terminate_m": 8.0}}}, "env": {"reward": {"radius_terminate_m": 25.0}}}
+    params = {
+        "train": {
+            "preset": "fast",
+            "timesteps": 10,
+            "presets": {"fast": {"timesteps": 5, "env.reward.radius_terminate_m": 8.0}},
+        },
+        "env": {"reward": {"radius_terminate_m": 25.0}},
+    }
     resolved = apply_preset(params)
     assert resolved["train"]["timesteps"] == 5 and resolved["env"]["reward"]["radius_terminate_m"] == 8.0
     assert params["train"]["timesteps"] == 10 and params["env"]["reward"]["radius_terminate_m"] == 25.0
@@ -348,15 +369,33 @@ def run_train(tmp_path, overrides: dict, *extra: str):
     path = tmp_path / "bad-params.yaml"
     path.write_text(yaml.safe_dump(params))
     out = tmp_path / "run"
-    result = subprocess.run([sys.executable, "-m", "stages.cli", "train", "--params", str(path), "--out", str(out),
-                             "--no-progress", *extra], capture_output=True, text=True, cwd=tmp_path)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "stages.cli",
+            "train",
+            "--params",
+            str(path),
+            "--out",
+            str(out),
+            "--no-progress",
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     return result, out
 
 
-@pytest.mark.parametrize("overrides, message", [
-    ({"train.preset": "no-such-preset"}, "bad-params.yaml: train.preset: unknown preset 'no-such-preset'"),
-    ({"train.demos": "missing-demos.npz"}, "bad-params.yaml: train.demos: 'missing-demos.npz' is neither a rule"),
-])
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"train.preset": "no-such-preset"}, "bad-params.yaml: train.preset: unknown preset 'no-such-preset'"),
+        ({"train.demos": "missing-demos.npz"}, "bad-params.yaml: train.demos: 'missing-demos.npz' is neither a rule"),
+    ],
+)
 def test_train_refuses_bad_presets_and_demonstration_sources_in_one_line(tmp_path, overrides, message):
     result, out = run_train(tmp_path, overrides)
     assert result.returncode == 2, result.stderr
@@ -374,9 +413,18 @@ def checkpoint_with(tmp_path, **env_overrides) -> Path:
     params = load_params(ROOT / "params.yaml")
     params["env"]["observation"].update(env_overrides)
     env = HerdVecEnv.from_options(1, **env_options(params, None))
-    model = HerdDQN("NoisyCnnPolicy", env, buffer_size=16, learning_starts=0, device="cpu",
-                    **{k: v for k, v in learner_params_from(params).herd_dqn_kwargs().items()
-                       if k not in ("buffer_size", "learning_starts")})
+    model = HerdDQN(
+        "NoisyCnnPolicy",
+        env,
+        buffer_size=16,
+        learning_starts=0,
+        device="cpu",
+        **{
+            k: v
+            for k, v in learner_params_from(params).herd_dqn_kwargs().items()
+            if k not in ("buffer_size", "learning_starts")
+        },
+    )
     folder = tmp_path / "run" / "checkpoints"
     folder.mkdir(parents=True)
     model.save(folder / f"{CHECKPOINT_PREFIX}_16_steps.zip")
@@ -418,8 +466,14 @@ def test_rule_labels_tag_each_transition_with_the_rules_action_for_its_state():
     for _ in range(5):
         twin.act(env.state)  # the rule's plan on the state the learner is about to act from
         s = env.state
-        expected = demo_io.rule_actions(twin.last_plan.target, s.shepherd_position, s.shepherd_velocity,
-                                        env.params.action, env.params.sim, env.params.frame_skip)
+        expected = demo_io.rule_actions(
+            twin.last_plan.target,
+            s.shepherd_position,
+            s.shepherd_velocity,
+            env.params.action,
+            env.params.sim,
+            env.params.frame_skip,
+        )
         _, _, _, infos = labelled.step(rng.integers(0, env.action_space.n, size=3))  # the learner's own actions
         assert [info[demo_io.EXPERT_ACTION] for info in infos] == expected.tolist()
 

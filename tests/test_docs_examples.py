@@ -40,16 +40,36 @@ def test_every_docs_script_parses(path):
 
 def test_to_authors_env_writes_an_environment_of_an_example_map(tmp_path):
     out_sh, out_obj = tmp_path / "map.sh", tmp_path / "map.obj"
-    subprocess.run([sys.executable, str(DOCS / "authors-cpp" / "to_authors_env.py"), str(MAPS[0]),
-                    str(out_sh), str(out_obj), "env/objs/map.obj"], check=True)
+    subprocess.run(
+        [
+            sys.executable,
+            str(DOCS / "authors-cpp" / "to_authors_env.py"),
+            str(MAPS[0]),
+            str(out_sh),
+            str(out_obj),
+            "env/objs/map.obj",
+        ],
+        check=True,
+    )
     assert "geo = env/objs/map.obj" in out_sh.read_text()
     assert any(line.startswith("v ") for line in out_obj.read_text().splitlines())
 
 
 def test_ablation_params_for_writes_a_row_of_the_repository_params(tmp_path):
     target = tmp_path / "params.yaml"
-    subprocess.run([sys.executable, str(DOCS / "ablation" / "params_for.py"), str(DOCS.parent / "params.yaml"),
-                    str(target), "480", "20", "expert=none", "torch_threads=null"], check=True)
+    subprocess.run(
+        [
+            sys.executable,
+            str(DOCS / "ablation" / "params_for.py"),
+            str(DOCS.parent / "params.yaml"),
+            str(target),
+            "480",
+            "20",
+            "expert=none",
+            "torch_threads=null",
+        ],
+        check=True,
+    )
     params = yaml.safe_load(target.read_text())
     assert params["train"]["budget_s"] == 480.0 and params["train"]["expert"] == "none"
     assert params["eval"]["perturbed"]["sheep"] == [7] and params["eval"]["perturbed"]["episodes"] == 20

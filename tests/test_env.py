@@ -27,8 +27,13 @@ C = OBS.center_px
 
 
 def open_map(**kw):
-    base = dict(name="open", obstacles=[], start={"center": [25.0, 25.0], "radius": 3.0},
-                goal={"center": [42.0, 42.0], "radius": 5.0}, max_steps=3000)
+    base = dict(
+        name="open",
+        obstacles=[],
+        start={"center": [25.0, 25.0], "radius": 3.0},
+        goal={"center": [42.0, 42.0], "radius": 5.0},
+        max_steps=3000,
+    )
     base.update(kw)
     return make_scenario(**base)
 
@@ -114,24 +119,48 @@ def _same_rollouts(a, b):
         assert reward_a == reward_b and info_a == info_b  # bit for bit, the floats too
 
 
-@pytest.mark.parametrize("make_keywords, constructor", [
-    (dict(scenario=open_map(), n_sheep=[3, 5], randomize_coefficients=True, max_steps=150,
-          reward={"distance_terminate_m": 30.0}),
-     lambda: HerdEnv.from_scenario(open_map(), n_sheep=(3, 5), randomize_coefficients=True, max_steps=150,
-                                   reward={"distance_terminate_m": 30.0})),
-    (dict(family="three-layer", perturb=True, family_variants=[1, 2], n_sheep=5, field={"beta": 0.8}),
-     lambda: HerdEnv.from_family("three-layer", variants=[1, 2], perturb=True, n_sheep=5, field={"beta": 0.8})),
-    (dict(family="lattice", family_variants=[2], coefficients={"fear": 9.0}, params="params.yaml"),
-     lambda: HerdEnv.from_family("lattice", variants=[2], coefficients={"fear": 9.0}, params="params.yaml")),
-])
+@pytest.mark.parametrize(
+    "make_keywords, constructor",
+    [
+        (
+            dict(
+                scenario=open_map(),
+                n_sheep=[3, 5],
+                randomize_coefficients=True,
+                max_steps=150,
+                reward={"distance_terminate_m": 30.0},
+            ),
+            lambda: HerdEnv.from_scenario(
+                open_map(),
+                n_sheep=(3, 5),
+                randomize_coefficients=True,
+                max_steps=150,
+                reward={"distance_terminate_m": 30.0},
+            ),
+        ),
+        (
+            dict(family="three-layer", perturb=True, family_variants=[1, 2], n_sheep=5, field={"beta": 0.8}),
+            lambda: HerdEnv.from_family("three-layer", variants=[1, 2], perturb=True, n_sheep=5, field={"beta": 0.8}),
+        ),
+        (
+            dict(family="lattice", family_variants=[2], coefficients={"fear": 9.0}, params="params.yaml"),
+            lambda: HerdEnv.from_family("lattice", variants=[2], coefficients={"fear": 9.0}, params="params.yaml"),
+        ),
+    ],
+)
 def test_make_keywords_and_named_constructors_are_the_same_env(make_keywords, constructor):
     made = _rollout(gymnasium.make("herdflow/Herd-v0", **make_keywords), seed=5)
     _same_rollouts(made, _rollout(constructor(), seed=5))
     # The typed constructor of the resolved settings is the same env again.
     settings = constructor().settings
-    typed = HerdEnv(settings.source, settings.params, n_sheep=settings.n_sheep,
-                    randomize_coefficients=settings.randomize_coefficients, max_steps=settings.max_steps,
-                    reset_field=settings.reset_field)
+    typed = HerdEnv(
+        settings.source,
+        settings.params,
+        n_sheep=settings.n_sheep,
+        randomize_coefficients=settings.randomize_coefficients,
+        max_steps=settings.max_steps,
+        reset_field=settings.reset_field,
+    )
     _same_rollouts(made, _rollout(typed, seed=5))
 
 
@@ -156,8 +185,10 @@ def test_bad_make_keywords_are_typed_errors():
 
 
 def test_importing_herdflow_registers_without_torch():
-    code = "import sys, gymnasium, herdflow; assert 'herdflow/Herd-v0' in gymnasium.registry; " \
-           "assert 'torch' not in sys.modules and 'cv2' not in sys.modules"
+    code = (
+        "import sys, gymnasium, herdflow; assert 'herdflow/Herd-v0' in gymnasium.registry; "
+        "assert 'torch' not in sys.modules and 'cv2' not in sys.modules"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -178,7 +209,7 @@ def test_pixel_values_must_be_distinct_kinds():
 
 def test_shepherd_is_the_centre_block(open_env):
     frame = place(open_env, [[25, 25], [26, 25]], [20.0, 20.0])
-    block = frame[C - 1: C + 2, C - 1: C + 2]
+    block = frame[C - 1 : C + 2, C - 1 : C + 2]
     assert (block == VALUES.shepherd).all()
     assert (frame == VALUES.shepherd).sum() == 9
 
@@ -303,18 +334,22 @@ def test_projection_reward_sign():
     assert info["reward_terms"]["no_push"] == RewardParams().no_push_penalty
 
 
-@pytest.mark.parametrize("term, threshold, penalty", [
-    ("radius", "radius_penalty_m", "radius_penalty"),
-    ("distance", "distance_penalty_m", "distance_penalty"),
-])
+@pytest.mark.parametrize(
+    "term, threshold, penalty",
+    [
+        ("radius", "radius_penalty_m", "radius_penalty"),
+        ("distance", "distance_penalty_m", "distance_penalty"),
+    ],
+)
 def test_violations_fire_at_their_thresholds(term, threshold, penalty):
     p = RewardParams()
     limit = getattr(p, threshold)
     values = np.array([limit - 1e-6, limit + 1e-6])
     other = np.zeros(2)
     radius, distance = (values, other) if term == "radius" else (other, values)
-    out = evaluate_reward(p, np.zeros(2), np.ones(2, dtype=np.int64), radius, distance, np.zeros(2, bool),
-                          np.zeros(2, bool))
+    out = evaluate_reward(
+        p, np.zeros(2), np.ones(2, dtype=np.int64), radius, distance, np.zeros(2, bool), np.zeros(2, bool)
+    )
     assert getattr(out, term).tolist() == [0.0, getattr(p, penalty)]
     assert not out.terminated.any()
 
@@ -326,14 +361,19 @@ def test_terminations_fire_at_their_thresholds(term, threshold):
     values = np.array([limit - 1e-6, limit + 1e-6])
     other = np.zeros(2)
     radius, distance = (values, other) if term == "radius" else (other, values)
-    out = evaluate_reward(p, np.zeros(2), np.ones(2, dtype=np.int64), radius, distance, np.zeros(2, bool),
-                          np.zeros(2, bool))
+    out = evaluate_reward(
+        p, np.zeros(2), np.ones(2, dtype=np.int64), radius, distance, np.zeros(2, bool), np.zeros(2, bool)
+    )
     assert out.terminated.tolist() == [False, True] and out.cause == ["running", term]
     assert out.terminal.tolist() == [0.0, p.failure_reward] and not out.success.any()
 
 
-PAPER_THRESHOLDS = {"radius_penalty_m": 6.0, "radius_terminate_m": 8.0, "distance_penalty_m": 12.0,
-                    "distance_terminate_m": 16.0}
+PAPER_THRESHOLDS = {
+    "radius_penalty_m": 6.0,
+    "radius_terminate_m": 8.0,
+    "distance_penalty_m": 12.0,
+    "distance_terminate_m": 16.0,
+}
 
 
 def test_terminations_end_the_episode_with_failure():
@@ -418,10 +458,27 @@ def test_field_parameters_from_a_field_stage_file(tmp_path):
     import json
 
     path = tmp_path / "field.json"
-    path.write_text(json.dumps({"alpha": 1.0, "beta": 0.35, "gamma": 21.0, "delta": 0.4,
-                                "field": {"alpha": 1.0, "beta": 0.35, "gamma": 21.0, "delta": 0.4, "cell": 0.5,
-                                          "grad_radius": 1.0, "force_scale": 0.05, "max_force": 10.0,
-                                          "d_goal_max_cells": 120.0}}))
+    path.write_text(
+        json.dumps(
+            {
+                "alpha": 1.0,
+                "beta": 0.35,
+                "gamma": 21.0,
+                "delta": 0.4,
+                "field": {
+                    "alpha": 1.0,
+                    "beta": 0.35,
+                    "gamma": 21.0,
+                    "delta": 0.4,
+                    "cell": 0.5,
+                    "grad_radius": 1.0,
+                    "force_scale": 0.05,
+                    "max_force": 10.0,
+                    "d_goal_max_cells": 120.0,
+                },
+            }
+        )
+    )
     env = HerdEnv.from_scenario(open_map(), n_sheep=3, field=str(path))
     env.reset(seed=0)
     params = env.batch.maps[0].field.params
@@ -501,8 +558,9 @@ def test_the_field_line_of_a_wide_flock_starts_at_its_circle(from_circle):
     import dataclasses
 
     defaults = EnvParams()
-    params = dataclasses.replace(defaults, observation=dataclasses.replace(defaults.observation,
-                                                                         lines_from_circle=from_circle))
+    params = dataclasses.replace(
+        defaults, observation=dataclasses.replace(defaults.observation, lines_from_circle=from_circle)
+    )
     env = HerdEnv.from_scenario(open_map(), n_sheep=3, params=params)
     env.reset(seed=0)
     flock = np.array([[15.0, 25.0], [25.0, 25.0], [35.0, 25.0]])  # 10 m radius: an 11 m bounding circle

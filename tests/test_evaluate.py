@@ -35,8 +35,9 @@ VENV_BIN = Path(sys.executable).parent
 # --------------------------------------------------------------------------------------
 # Wilson intervals (hand-computed values and aggregates: tests/test_metrics.py)
 
+
 def _binomial_pmf(k: int, n: int, p: float) -> float:
-    return math.comb(n, k) * p ** k * (1 - p) ** (n - k)
+    return math.comb(n, k) * p**k * (1 - p) ** (n - k)
 
 
 def test_wilson_interval_symmetry_and_narrowing():
@@ -54,13 +55,15 @@ def test_wilson_interval_symmetry_and_narrowing():
 def test_wilson_interval_covers_about_95_percent(p):
     # Exact coverage (sum of binomial probabilities of the k whose interval holds p).
     n = 50
-    coverage = sum(_binomial_pmf(k, n, p) for k in range(n + 1)
-                   if wilson_interval(k, n)[0] <= p <= wilson_interval(k, n)[1])
+    coverage = sum(
+        _binomial_pmf(k, n, p) for k in range(n + 1) if wilson_interval(k, n)[0] <= p <= wilson_interval(k, n)[1]
+    )
     assert 0.92 <= coverage <= 0.99
 
 
 # --------------------------------------------------------------------------------------
 # suites
+
 
 @pytest.fixture(scope="module")
 def repo_params() -> dict:
@@ -71,14 +74,24 @@ def test_suites_build_every_cell_of_the_papers_experiments(repo_params):
     config = load_eval_config(repo_params)
     cells = build_cells(config, Coefficients())
     s = config.settings
-    conditions = (len(s["lattice"].values) + len(s["pachinko"].values)
-                  + len(s["perturbed"].values) * len(s["perturbed"].sheep)
-                  + len(s["fear"].values) + len(s["alignment"].values) + len(s["separation-cohesion"].values))
+    conditions = (
+        len(s["lattice"].values)
+        + len(s["pachinko"].values)
+        + len(s["perturbed"].values) * len(s["perturbed"].sheep)
+        + len(s["fear"].values)
+        + len(s["alignment"].values)
+        + len(s["separation-cohesion"].values)
+    )
     assert len(cells) == conditions * len(config.methods)
     assert len({c.id for c in cells}) == len(cells)
     by_id = {c.id: c for c in cells}
     lattice = by_id["lattice-goal3-complex-rule"]
-    assert (lattice.group, lattice.scenario, lattice.sheep, lattice.field_environment) == (1, "lattice-goal3", 7, "lattice-goal3")
+    assert (lattice.group, lattice.scenario, lattice.sheep, lattice.field_environment) == (
+        1,
+        "lattice-goal3",
+        7,
+        "lattice-goal3",
+    )
     assert lattice.coefficients.uniform == (("alignment", 8.0, 12.0),)
     perturbed = by_id["perturbed-2gap-8sheep-simple-rule"]
     assert (perturbed.group, perturbed.scenario, perturbed.gaps, perturbed.sheep) == (2, None, 2, 8)
@@ -88,8 +101,10 @@ def test_suites_build_every_cell_of_the_papers_experiments(repo_params):
     assert {c.sheep for c in fear} == {3} and all(c.scenario == "three-layer-3gap" for c in fear)
     assert all(c.coefficients.base.fear == c.x_value for c in fear)
     pairs = [c for c in cells if c.experiment == "separation-cohesion"]
-    assert all((c.coefficients.base.separation, c.coefficients.base.cohesion) == tuple(map(float, c.x_value.split("/")))
-               for c in pairs)
+    assert all(
+        (c.coefficients.base.separation, c.coefficients.base.cohesion) == tuple(map(float, c.x_value.split("/")))
+        for c in pairs
+    )
     assert all(c.group == 3 and c.sheep == 8 for c in pairs)
 
 
@@ -128,14 +143,17 @@ def test_scale_paper_is_one_switch(repo_params):
     assert config.settings["fear"].max_steps == 8000
 
 
-@pytest.mark.parametrize("path, value, message", [
-    (("scale",), "huge", "eval.scale"),
-    (("methods",), ["complex-rule", "magic"], "eval.methods[1]"),
-    (("lattice", "values"), [1, 9], "eval.lattice.values[1]"),
-    (("perturbed", "ranges"), {"alignment": [17.0, 13.0]}, "eval.perturbed.ranges.alignment"),
-    (("fear", "episodes"), 0, "eval.fear.episodes"),
-    (("fear", "bogus"), 1, "eval.fear.bogus"),
-])
+@pytest.mark.parametrize(
+    "path, value, message",
+    [
+        (("scale",), "huge", "eval.scale"),
+        (("methods",), ["complex-rule", "magic"], "eval.methods[1]"),
+        (("lattice", "values"), [1, 9], "eval.lattice.values[1]"),
+        (("perturbed", "ranges"), {"alignment": [17.0, 13.0]}, "eval.perturbed.ranges.alignment"),
+        (("fear", "episodes"), 0, "eval.fear.episodes"),
+        (("fear", "bogus"), 1, "eval.fear.bogus"),
+    ],
+)
 def test_bad_eval_params_name_the_key(repo_params, path, value, message):
     params = json.loads(json.dumps(repo_params))
     target = params["eval"]
@@ -147,7 +165,9 @@ def test_bad_eval_params_name_the_key(repo_params, path, value, message):
 
 
 def test_perturbed_maps_follow_the_scenarios_stage_recipe():
-    cfg = ScenariosConfig(seed=2024, lattice_goals=(), pachinko_goals=(), three_layer_gaps=(2,), perturbed_per_variant=2)
+    cfg = ScenariosConfig(
+        seed=2024, lattice_goals=(), pachinko_goals=(), three_layer_gaps=(2,), perturbed_per_variant=2
+    )
     stage = generate_all(cfg)
     ours = perturbed_maps(2, 2, 2024, cfg.perturbation, cfg.max_steps.three_layer, cfg.geometry)
     for k, scenario in enumerate(ours):
@@ -158,6 +178,7 @@ def test_perturbed_maps_follow_the_scenarios_stage_recipe():
 
 # --------------------------------------------------------------------------------------
 # the cell runner
+
 
 def test_chunks_cover_every_episode_once():
     for episodes in (1, 3, 4, 9, 200):
@@ -216,8 +237,12 @@ runner = CliRunner()
 
 def test_evaluate_rejects_bad_options_and_writes_nothing(tmp_path):
     out = tmp_path / "eval"
-    for args, message in ((["--cell", "no-such-cell"], "--cell"), (["--group", "9"], "--group"),
-                          (["--method", "magic"], "--method"), (["--method", "dqn", "--group", "fear", "--model", str(tmp_path / "none.zip")], "dqn")):
+    for args, message in (
+        (["--cell", "no-such-cell"], "--cell"),
+        (["--group", "9"], "--group"),
+        (["--method", "magic"], "--method"),
+        (["--method", "dqn", "--group", "fear", "--model", str(tmp_path / "none.zip")], "dqn"),
+    ):
         result = runner.invoke(app, ["evaluate", "--params", str(REPO / "params.yaml"), "--out", str(out), *args])
         assert result.exit_code != 0 and message in str(result.exception or result.output)
     assert not out.exists()
@@ -227,23 +252,56 @@ def _cell_document(experiment, method, condition, x_name, x_value, sheep, rate, 
     successes = round(rate * episodes)
     lo, hi = wilson_interval(successes, episodes)
     quality = None if successes == 0 else 1.0
-    return {"cell": f"{condition}-{method}", "experiment": experiment, "group": 1, "method": method,
-            "condition": condition, "scenario": condition, "gaps": None, "field_environment": condition,
-            "sheep": sheep, "coefficients": "S 1, A 8-12, C 5, O 10, Fe 10", "max_steps": 100, "seed": 0,
-            "map_seed": None, "x_name": x_name, "x_value": x_value, "episodes": episodes,
-            "success_rate": successes / episodes, "success_ci95": [lo, hi], "successes": successes,
-            "mean_completion_steps": quality and 50.0, "std_completion_steps": quality and 5.0,
-            "mean_path_length_m": quality and 20.0, "std_path_length_m": quality and 2.0,
-            "mean_max_radius_m": quality and 3.0, "std_max_radius_m": quality and 0.5,
-            "mean_energy_per_s": quality and 2.0, "std_energy_per_s": quality and 0.2,
-            "worker_seconds": 1.0, "cpu_seconds": 0.5, "scale": "laptop", "runs": []}
+    return {
+        "cell": f"{condition}-{method}",
+        "experiment": experiment,
+        "group": 1,
+        "method": method,
+        "condition": condition,
+        "scenario": condition,
+        "gaps": None,
+        "field_environment": condition,
+        "sheep": sheep,
+        "coefficients": "S 1, A 8-12, C 5, O 10, Fe 10",
+        "max_steps": 100,
+        "seed": 0,
+        "map_seed": None,
+        "x_name": x_name,
+        "x_value": x_value,
+        "episodes": episodes,
+        "success_rate": successes / episodes,
+        "success_ci95": [lo, hi],
+        "successes": successes,
+        "mean_completion_steps": quality and 50.0,
+        "std_completion_steps": quality and 5.0,
+        "mean_path_length_m": quality and 20.0,
+        "std_path_length_m": quality and 2.0,
+        "mean_max_radius_m": quality and 3.0,
+        "std_max_radius_m": quality and 0.5,
+        "mean_energy_per_s": quality and 2.0,
+        "std_energy_per_s": quality and 0.2,
+        "worker_seconds": 1.0,
+        "cpu_seconds": 0.5,
+        "scale": "laptop",
+        "runs": [],
+    }
 
 
 def test_report_draws_every_figure_and_the_paper_side_by_side(tmp_path):
     eval_dir = tmp_path / "eval"
-    docs = [_cell_document("lattice", m, f"lattice-goal{g}", "goal", g, 7, 0.5) for g in (1, 2) for m in ("complex-rule", "field-flow")]
-    docs += [_cell_document("fear", "complex-rule", f"fear-{v:g}", "fear", v, 3, r) for v, r in ((5.0, 0.0), (25.0, 0.8))]
-    docs += [_cell_document("separation-cohesion", "simple-rule", "separation-cohesion-1-5", "separation/cohesion", "1/5", 8, 0.3)]
+    docs = [
+        _cell_document("lattice", m, f"lattice-goal{g}", "goal", g, 7, 0.5)
+        for g in (1, 2)
+        for m in ("complex-rule", "field-flow")
+    ]
+    docs += [
+        _cell_document("fear", "complex-rule", f"fear-{v:g}", "fear", v, 3, r) for v, r in ((5.0, 0.0), (25.0, 0.8))
+    ]
+    docs += [
+        _cell_document(
+            "separation-cohesion", "simple-rule", "separation-cohesion-1-5", "separation/cohesion", "1/5", 8, 0.3
+        )
+    ]
     for d in docs:
         folder = eval_dir / f"{d['experiment']}-{d['method']}" / "cells"
         folder.mkdir(parents=True, exist_ok=True)
@@ -252,8 +310,15 @@ def test_report_draws_every_figure_and_the_paper_side_by_side(tmp_path):
     result = runner.invoke(app, ["report", "--eval", str(eval_dir), "--out", str(out)])
     assert result.exit_code == 0, result.output
     names = {p.name for p in out.iterdir()}
-    assert {"report.md", "fig5_goals.png", "fig6_perturbed.png", "fig7_fear.png", "fig8_alignment.png",
-            "fig9_separation_cohesion.png", "fig10_quality.png"} <= names
+    assert {
+        "report.md",
+        "fig5_goals.png",
+        "fig6_perturbed.png",
+        "fig7_fear.png",
+        "fig8_alignment.png",
+        "fig9_separation_cohesion.png",
+        "fig10_quality.png",
+    } <= names
     text = (out / "report.md").read_text()
     assert "0.84" in text and "0.68" in text  # the paper's lattice goal 1 (DRL+PF, simple rule)
     assert "0.50 [" in text and "dvc repro evaluate@" in text and "fear > 20" in text
@@ -262,10 +327,16 @@ def test_report_draws_every_figure_and_the_paper_side_by_side(tmp_path):
 def test_pick_recordings_takes_the_preferred_method_of_each_group():
     from herdflow.evaluate.report import pick_recordings
 
-    docs = [{**_cell_document("lattice", m, f"lattice-goal{g}", "goal", g, 7, 0.5), "group": 1}
-            for g in (2, 1) for m in ("field-flow", "simple-rule", "complex-rule")]
-    docs += [{**_cell_document("fear", m, f"fear-{v:g}", "fear", v, 3, 0.5), "group": 3}
-             for v in (25.0, 5.0) for m in ("field-flow", "simple-rule")]
+    docs = [
+        {**_cell_document("lattice", m, f"lattice-goal{g}", "goal", g, 7, 0.5), "group": 1}
+        for g in (2, 1)
+        for m in ("field-flow", "simple-rule", "complex-rule")
+    ]
+    docs += [
+        {**_cell_document("fear", m, f"fear-{v:g}", "fear", v, 3, 0.5), "group": 3}
+        for v in (25.0, 5.0)
+        for m in ("field-flow", "simple-rule")
+    ]
     recorded = {d["cell"] for d in docs} - {"lattice-goal1-complex-rule"}
     chosen = pick_recordings(docs, ("complex-rule", "simple-rule"), lambda d: d["cell"] in recorded)
     # Group 1: complex rule's first recorded cell (goal 1 has none); group 3: no complex rule, so simple.
@@ -286,8 +357,9 @@ def _recorded_eval_dir(tmp_path: Path) -> Path:
         folder = eval_dir / f"{experiment}-complex-rule"
         (folder / "cells").mkdir(parents=True)
         (folder / "cells" / f"{doc['cell']}.json").write_text(json.dumps(doc))
-        result = run_rollout(scenario, make_shepherd("complex-rule"), episodes=2, n_sheep=5, max_steps=40,
-                             record_every=5)
+        result = run_rollout(
+            scenario, make_shepherd("complex-rule"), episodes=2, n_sheep=5, max_steps=40, record_every=5
+        )
         write_recording(folder / "recordings" / f"{doc['cell']}.rrd", scenario, result.traces)
     return eval_dir
 
@@ -305,8 +377,18 @@ def test_report_embeds_one_viewer_picture_per_group(tmp_path):
     from PIL import Image
 
     eval_dir, out = _recorded_eval_dir(tmp_path), tmp_path / "report"
-    result = runner.invoke(app, ["report", "--eval", str(eval_dir), "--out", str(out),
-                                 "--params", str(_report_params(tmp_path, window_size="640x400"))])
+    result = runner.invoke(
+        app,
+        [
+            "report",
+            "--eval",
+            str(eval_dir),
+            "--out",
+            str(out),
+            "--params",
+            str(_report_params(tmp_path, window_size="640x400")),
+        ],
+    )
     assert result.exit_code == 0, result.output
     text = (out / "report.md").read_text()
     for group, cell in ((1, "lattice-goal1-complex-rule"), (3, "fear-5-complex-rule")):
@@ -325,14 +407,25 @@ def test_report_without_a_working_viewer_says_why_and_still_writes(tmp_path, mon
 
     monkeypatch.setattr(view, "screenshot", no_viewer)
     eval_dir, out = _recorded_eval_dir(tmp_path), tmp_path / "report"
-    result = runner.invoke(app, ["report", "--eval", str(eval_dir), "--out", str(out),
-                                 "--params", str(_report_params(tmp_path))])
+    result = runner.invoke(
+        app, ["report", "--eval", str(eval_dir), "--out", str(out), "--params", str(_report_params(tmp_path))]
+    )
     assert result.exit_code == 0, result.output
     text = (out / "report.md").read_text()
     assert text.count("_No picture: the headless viewer failed") == 2 and "make viewer-deps" in text
     assert not list(out.glob("viewer-group*.png"))
-    off = runner.invoke(app, ["report", "--eval", str(eval_dir), "--out", str(out),
-                              "--params", str(_report_params(tmp_path, screenshots=False))])
+    off = runner.invoke(
+        app,
+        [
+            "report",
+            "--eval",
+            str(eval_dir),
+            "--out",
+            str(out),
+            "--params",
+            str(_report_params(tmp_path, screenshots=False)),
+        ],
+    )
     assert off.exit_code == 0 and "viewer" not in (out / "report.md").read_text().split("## Figures")[1]
 
 
@@ -344,6 +437,7 @@ def test_report_without_evaluation_is_one_error(tmp_path):
 # --------------------------------------------------------------------------------------
 # the whole pipeline on minute parameters
 
+
 def _minute_params(params: dict) -> dict:
     """Every stage at the smallest size that still exercises it."""
     s = params["scenarios"]
@@ -351,16 +445,38 @@ def _minute_params(params: dict) -> dict:
     s["perturbed_per_variant"] = 1
     s["max_steps"] = {"lattice": 200, "pachinko": 200, "three_layer": 200}
     f = params["field"]["optimize"]
-    f.update({"runs": 1, "beta_grid": [0.0, 1.0, 0.5], "gamma_grid": [1.0, 6.0, 5.0], "delta_grid": [0.0, 1.0, 1.0],
-              "max_steps": 100, "workers": 1})
+    f.update(
+        {
+            "runs": 1,
+            "beta_grid": [0.0, 1.0, 0.5],
+            "gamma_grid": [1.0, 6.0, 5.0],
+            "delta_grid": [0.0, 1.0, 1.0],
+            "max_steps": 100,
+            "workers": 1,
+        }
+    )
     if "train" in params:
-        params["train"].update({"timesteps": 64, "learning_starts": 16, "buffer_size": 256, "batch_size": 8,
-                                "target_update_interval": 32, "n_envs": 2, "checkpoint_every": 64,
-                                "eval_every": 64, "eval_episodes": 1, "budget_s": None, "gradient_steps": 1,
-                                # Rule labels on the learner's transitions; rule demonstrations
-                                # need won episodes, which 200-step maps do not give (their
-                                # collection has its own test).
-                                "demos": "none", "expert": "complex-rule", "pretrain_steps": 0})
+        params["train"].update(
+            {
+                "timesteps": 64,
+                "learning_starts": 16,
+                "buffer_size": 256,
+                "batch_size": 8,
+                "target_update_interval": 32,
+                "n_envs": 2,
+                "checkpoint_every": 64,
+                "eval_every": 64,
+                "eval_episodes": 1,
+                "budget_s": None,
+                "gradient_steps": 1,
+                # Rule labels on the learner's transitions; rule demonstrations
+                # need won episodes, which 200-step maps do not give (their
+                # collection has its own test).
+                "demos": "none",
+                "expert": "complex-rule",
+                "pretrain_steps": 0,
+            }
+        )
     e = params["eval"]
     e["experiments"] = ["lattice", "perturbed"]  # groups 1 and 2 (group 3's cells: the suite tests)
     e["methods"] = [m for m in e["methods"] if m in ("complex-rule", "field-flow")]
@@ -385,8 +501,15 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
     (copy / "dvc.lock").unlink(missing_ok=True)  # the main tree's state means nothing here
     params = _minute_params(yaml.safe_load((copy / "params.yaml").read_text()))
     (copy / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    env = {**os.environ, "PATH": f"{VENV_BIN}{os.pathsep}{os.environ.get('PATH', '')}", "DVC_NO_ANALYTICS": "1",
-           "GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t", "GIT_COMMITTER_EMAIL": "t@t"}
+    env = {
+        **os.environ,
+        "PATH": f"{VENV_BIN}{os.pathsep}{os.environ.get('PATH', '')}",
+        "DVC_NO_ANALYTICS": "1",
+        "GIT_AUTHOR_NAME": "t",
+        "GIT_AUTHOR_EMAIL": "t@t",
+        "GIT_COMMITTER_NAME": "t",
+        "GIT_COMMITTER_EMAIL": "t@t",
+    }
     env.setdefault("NUMBA_CACHE_DIR", str(VENV_BIN.parent / "numba-cache"))
     subprocess.run(["git", "init", "-q"], cwd=copy, check=True, env=env)
 
@@ -409,8 +532,9 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
     home = tmp_path / "home"
     (home / "run").mkdir(parents=True, mode=0o700)
     rerun_env = {**env, "HOME": str(home), "XDG_RUNTIME_DIR": str(home / "run")}
-    checked = subprocess.run([str(VENV_BIN / "rerun"), "rrd", "verify", *map(str, recordings)], env=rerun_env,
-                             capture_output=True, text=True)
+    checked = subprocess.run(
+        [str(VENV_BIN / "rerun"), "rrd", "verify", *map(str, recordings)], env=rerun_env, capture_output=True, text=True
+    )
     assert checked.returncode == 0, checked.stdout[-3000:] + checked.stderr[-3000:]
     for experiment in params["eval"]["experiments"]:
         for method in params["eval"]["methods"]:

@@ -66,21 +66,26 @@ U_TURN = grid_from_text("""
 def test_goal_wavefront_matches_hand_computed_distances():
     # Goal at the bottom-left corner cell (row 0, col 0).
     geometry = FieldGeometry.from_blocked(U_TURN, (0, 0))
-    expected = np.array([
-        # bottom row first (row 0 = y smallest)
-        [0, 1, 2, np.inf, 8, 9, 10],
-        [1, np.inf, 3, np.inf, 7, np.inf, 11],
-        [2, np.inf, 4, 5, 6, np.inf, 12],
-        [3, np.inf, np.inf, np.inf, np.inf, np.inf, 11],
-        [4, 5, 6, 7, 8, 9, 10],
-    ])
+    expected = np.array(
+        [
+            # bottom row first (row 0 = y smallest)
+            [0, 1, 2, np.inf, 8, 9, 10],
+            [1, np.inf, 3, np.inf, 7, np.inf, 11],
+            [2, np.inf, 4, 5, 6, np.inf, 12],
+            [3, np.inf, np.inf, np.inf, np.inf, np.inf, 11],
+            [4, 5, 6, 7, 8, 9, 10],
+        ]
+    )
     # The right column is reached over the top and through the inner U; the fronts meet at 12.
     assert np.array_equal(geometry.goal_distance, expected)
 
 
-@pytest.mark.parametrize("text, goal", [
-    (U_TURN, (0, 0)),
-    (grid_from_text("""
+@pytest.mark.parametrize(
+    "text, goal",
+    [
+        (U_TURN, (0, 0)),
+        (
+            grid_from_text("""
         ..........
         .########.
         .#......#.
@@ -88,14 +93,20 @@ def test_goal_wavefront_matches_hand_computed_distances():
         .#.#..#.#.
         .#.#..#...
         ...#......
-    """), (4, 4)),
-    (grid_from_text("""
+    """),
+            (4, 4),
+        ),
+        (
+            grid_from_text("""
         ....#....
         ....#....
         ....#....
         .........
-    """), (3, 8)),
-])
+    """),
+            (3, 8),
+        ),
+    ],
+)
 def test_wavefront_equals_reference_bfs_on_hand_made_grids(text, goal):
     geometry = FieldGeometry.from_blocked(text, goal)
     assert np.array_equal(geometry.goal_distance, reference_bfs(text, [goal]))
@@ -114,8 +125,8 @@ def test_obstacle_distance_counts_walls_and_obstacles():
     """)
     geometry = FieldGeometry.from_blocked(blocked, (0, 0))
     assert geometry.obstacle_distance[2, 3] == 0
-    assert geometry.obstacle_distance[0, 0] == 1      # next to the wall
-    assert geometry.obstacle_distance[2, 2] == 1      # next to the obstacle
+    assert geometry.obstacle_distance[0, 0] == 1  # next to the wall
+    assert geometry.obstacle_distance[2, 2] == 1  # next to the obstacle
     assert geometry.obstacle_distance[1, 1] == 2
     assert np.array_equal(geometry.obstacle_distance, _obstacle_reference(blocked))
 
@@ -129,8 +140,7 @@ def _obstacle_reference(blocked: np.ndarray) -> np.ndarray:
     return reference_bfs(np.zeros_like(padded), sources)[1:-1, 1:-1]
 
 
-@settings(max_examples=30, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=30, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, 2**32 - 1), st.integers(4, 25), st.integers(4, 25), st.floats(0.0, 0.45))
 def test_wavefront_equals_reference_bfs_on_random_grids(seed, rows, cols, density):
     rng = np.random.default_rng(seed)
@@ -194,7 +204,8 @@ def test_field_potential_is_sum_and_blocked_cells_are_infinite(fence_scenario):
     g = field.geometry
     free = ~g.blocked & g.reachable
     expected = attractive_potential(g.goal_distance, 1.0, 0.3 * g.d_goal_max) + repulsive_potential(
-        g.obstacle_distance, 30.0, 0.6 * g.d_obst_max)
+        g.obstacle_distance, 30.0, 0.6 * g.d_obst_max
+    )
     assert np.allclose(field.potential[free], expected[free])
     assert np.all(np.isinf(field.potential[g.blocked]))
 
@@ -209,18 +220,24 @@ def _random_map_geometry(seed: int, rows: int, cols: int, n_boxes: int) -> Field
     for _ in range(n_boxes):
         r0, c0 = rng.integers(rows), rng.integers(cols)
         h, w = rng.integers(1, max(2, rows // 3)), rng.integers(1, max(2, cols // 3))
-        blocked[r0:r0 + h, c0:c0 + w] = True
+        blocked[r0 : r0 + h, c0 : c0 + w] = True
     free = np.argwhere(~blocked)
     goal = tuple(free[rng.integers(len(free))])
     return FieldGeometry.from_blocked(blocked, goal, cell=0.5)
 
 
-@settings(max_examples=30, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow])
-@given(st.integers(0, 2**32 - 1), st.integers(8, 40), st.integers(8, 40), st.integers(0, 12),
-       st.floats(0.01, 1.0), st.sampled_from([0.5, 1.0, 1.5, 2.0]))
-def test_following_the_gradient_reaches_the_goal_from_every_reachable_cell(seed, rows, cols, n_boxes, beta,
-                                                                          grad_radius):
+@settings(max_examples=30, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(8, 40),
+    st.integers(8, 40),
+    st.integers(0, 12),
+    st.floats(0.01, 1.0),
+    st.sampled_from([0.5, 1.0, 1.5, 2.0]),
+)
+def test_following_the_gradient_reaches_the_goal_from_every_reachable_cell(
+    seed, rows, cols, n_boxes, beta, grad_radius
+):
     geometry = _random_map_geometry(seed, rows, cols, n_boxes)
     field = PotentialField(geometry, FieldParams(beta=beta, grad_radius=grad_radius))
     # (β = 0 is excluded: d* = 0 makes U_att identically 0, a flat field with no gradient.)
@@ -241,10 +258,15 @@ def test_following_the_gradient_reaches_the_goal_from_every_reachable_cell(seed,
     assert field.descend(far)[-1] == goal
 
 
-@settings(max_examples=20, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow])
-@given(st.integers(0, 2**32 - 1), st.integers(0, 12), st.floats(0.0, 1.0), st.floats(1.0, 100.0),
-       st.floats(0.0, 1.0), st.sampled_from([0.5, 1.0, 2.0]))
+@settings(max_examples=20, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(0, 12),
+    st.floats(0.0, 1.0),
+    st.floats(1.0, 100.0),
+    st.floats(0.0, 1.0),
+    st.sampled_from([0.5, 1.0, 2.0]),
+)
 def test_blocked_cells_never_attract(seed, n_boxes, beta, gamma, delta, grad_radius):
     geometry = _random_map_geometry(seed, 30, 30, n_boxes)
     field = PotentialField(geometry, FieldParams(beta=beta, gamma=gamma, delta=delta, grad_radius=grad_radius))
@@ -343,11 +365,17 @@ def _maze_scenario(name: str, seed: int):
         gap = rng.uniform(8.0, 40.0)
         obstacles.append({"polygon": [[0.0, y], [gap - 4.5, y], [gap - 4.5, y + 1.2], [0.0, y + 1.2]]})
         obstacles.append({"polygon": [[gap + 4.5, y], [50.0, y], [50.0, y + 1.2], [gap + 4.5, y + 1.2]]})
-    return scenario_from_dict({
-        "version": 1, "name": name, "world": [50.0, 50.0], "obstacles": obstacles,
-        "start": {"center": [float(rng.uniform(8, 42)), 6.0], "radius": 3.0},
-        "goal": {"center": [float(rng.uniform(8, 42)), 44.5], "radius": 5.0}, "max_steps": 6000,
-    })
+    return scenario_from_dict(
+        {
+            "version": 1,
+            "name": name,
+            "world": [50.0, 50.0],
+            "obstacles": obstacles,
+            "start": {"center": [float(rng.uniform(8, 42)), 6.0], "radius": 3.0},
+            "goal": {"center": [float(rng.uniform(8, 42)), 44.5], "radius": 5.0},
+            "max_steps": 6000,
+        }
+    )
 
 
 @pytest.mark.parametrize("seed", [1, 2])
@@ -361,13 +389,21 @@ def test_field_flow_succeeds_on_unseen_maps(seed):
 # --------------------------------------------------------------------------- optimiser
 
 
-TINY = OptimizerParams(runs=2, n_sheep=4, beta_grid=(0.0, 1.0, 0.25), gamma_grid=(1.0, 60.0, 25.0),
-                       delta_grid=(0.0, 1.0, 0.5), max_steps=1500, workers=1)
+TINY = OptimizerParams(
+    runs=2,
+    n_sheep=4,
+    beta_grid=(0.0, 1.0, 0.25),
+    gamma_grid=(1.0, 60.0, 25.0),
+    delta_grid=(0.0, 1.0, 0.5),
+    max_steps=1500,
+    workers=1,
+)
 
 
 def _short_scenario():
-    return make_scenario(name="short", start={"center": [25.0, 10.0], "radius": 2.5},
-                         goal={"center": [40.0, 32.0], "radius": 5.0})
+    return make_scenario(
+        name="short", start={"center": [25.0, 10.0], "radius": 2.5}, goal={"center": [40.0, 32.0], "radius": 5.0}
+    )
 
 
 def test_grid_values_match_the_paper_grids():
@@ -402,8 +438,15 @@ def test_optimiser_returns_values_inside_its_grids_and_one_row_per_value():
 
 
 def test_optimiser_is_deterministic_and_workers_do_not_change_results():
-    settings = OptimizerParams(runs=2, n_sheep=3, beta_grid=(0.5, 1.0, 0.5), gamma_grid=(1.0, 30.0, 25.0),
-                               delta_grid=(0.0, 1.0, 1.0), max_steps=800, workers=1)
+    settings = OptimizerParams(
+        runs=2,
+        n_sheep=3,
+        beta_grid=(0.5, 1.0, 0.5),
+        gamma_grid=(1.0, 30.0, 25.0),
+        delta_grid=(0.0, 1.0, 1.0),
+        max_steps=800,
+        workers=1,
+    )
     from dataclasses import replace
 
     a = optimize_field(_short_scenario(), settings)
@@ -432,7 +475,8 @@ def _params_file(tmp_path, text_extra: str = "") -> str:
         "field:\n"
         "  potential: {grad_radius: 1.0}\n"
         "  optimize: {runs: 2, n_sheep: 3, beta_grid: [0.0, 1.0, 0.5], gamma_grid: [1.0, 30.0, 25.0],\n"
-        "             delta_grid: [0.0, 1.0, 1.0], max_steps: 300, workers: 1}\n" + text_extra)
+        "             delta_grid: [0.0, 1.0, 1.0], max_steps: 300, workers: 1}\n" + text_extra
+    )
     return str(path)
 
 
@@ -440,8 +484,21 @@ def test_cli_optimize_writes_every_output(tmp_path):
     scenario_path = tmp_path / "short.yaml"
     save_scenario(_short_scenario(), scenario_path)
     out = tmp_path / "fields" / "short"
-    result = CliRunner().invoke(app, ["field", "optimize", str(scenario_path), "--out", str(out),
-                                      "--params", _params_file(tmp_path), "--runs", "2", "--quiet"])
+    result = CliRunner().invoke(
+        app,
+        [
+            "field",
+            "optimize",
+            str(scenario_path),
+            "--out",
+            str(out),
+            "--params",
+            _params_file(tmp_path),
+            "--runs",
+            "2",
+            "--quiet",
+        ],
+    )
     assert result.exit_code == 0, result.output
     for name in ("field.json", "sweep.csv", "field.npz", "field.png", "sweep_beta.csv", "sweep_repulsion.csv"):
         assert (out / name).is_file(), name
@@ -449,8 +506,9 @@ def test_cli_optimize_writes_every_output(tmp_path):
     assert {"alpha", "beta", "gamma", "delta", "objective"} <= set(data)
     rows = list(csv.DictReader((out / "sweep.csv").open()))
     assert len(rows) == 3 + 2 * 2 == data["values_tried"]
-    assert {"beta", "gamma", "delta", "success_rate", "mean_time_steps", "mean_max_radius_m",
-            "objective"} <= set(rows[0])
+    assert {"beta", "gamma", "delta", "success_rate", "mean_time_steps", "mean_max_radius_m", "objective"} <= set(
+        rows[0]
+    )
     assert load_field_params(out / "field.json").beta == data["beta"]
     assert PotentialField.load(out / "field.npz").params.beta == data["beta"]
     assert list(tmp_path.joinpath("fields").iterdir()) == [out]  # no temporary folder left
@@ -460,8 +518,24 @@ def test_cli_show_draws_a_field(tmp_path):
     scenario_path = tmp_path / "short.yaml"
     save_scenario(_short_scenario(), scenario_path)
     png = tmp_path / "f.png"
-    result = CliRunner().invoke(app, ["field", "show", str(scenario_path), "--out", str(png), "--beta", "0.3",
-                                      "--gamma", "20", "--delta", "0.4", "--params", _params_file(tmp_path)])
+    result = CliRunner().invoke(
+        app,
+        [
+            "field",
+            "show",
+            str(scenario_path),
+            "--out",
+            str(png),
+            "--beta",
+            "0.3",
+            "--gamma",
+            "20",
+            "--delta",
+            "0.4",
+            "--params",
+            _params_file(tmp_path),
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -482,17 +556,30 @@ def test_cli_bad_input_is_one_line_exit_2_nothing_written(tmp_path, monkeypatch,
     bad_params = _params_file(tmp_path, "")
     text = (tmp_path / "params.yaml").read_text().replace("runs: 2", "runs: two")
     (tmp_path / "params.yaml").write_text(text)
-    code, err = _run_main(["field", "optimize", str(scenario_path), "--out", str(out), "--params", bad_params],
-                          monkeypatch, capsys)
+    code, err = _run_main(
+        ["field", "optimize", str(scenario_path), "--out", str(out), "--params", bad_params], monkeypatch, capsys
+    )
     assert code == 2 and err.startswith("error: params.yaml: field.optimize.runs") and err.count("\n") == 1
     assert not out.exists()
 
-    code, err = _run_main(["field", "optimize", str(tmp_path / "missing.yaml"), "--out", str(out)],
-                          monkeypatch, capsys)
+    code, err = _run_main(["field", "optimize", str(tmp_path / "missing.yaml"), "--out", str(out)], monkeypatch, capsys)
     assert code == 2 and err.startswith("error: missing.yaml") and not out.exists()
 
-    code, err = _run_main(["field", "show", str(scenario_path), "--out", str(tmp_path / "x.png"), "--beta", "1.5",
-                           "--params", _params_file(tmp_path)], monkeypatch, capsys)
+    code, err = _run_main(
+        [
+            "field",
+            "show",
+            str(scenario_path),
+            "--out",
+            str(tmp_path / "x.png"),
+            "--beta",
+            "1.5",
+            "--params",
+            _params_file(tmp_path),
+        ],
+        monkeypatch,
+        capsys,
+    )
     assert code == 2 and "beta" in err and err.count("\n") == 1
     assert not (tmp_path / "x.png").exists()
 
@@ -502,8 +589,13 @@ def test_compiled_rasteriser_equals_the_scenario_occupancy_grid(fence_scenario):
     from herdflow.scenario import layouts
     from herdflow.scenario.grid import occupancy_grid
 
-    maps = [fence_scenario, layouts.lattice(2), layouts.pachinko(1), layouts.three_layer(3),
-            layouts.perturbed_three_layer(2, np.random.default_rng(7))]
+    maps = [
+        fence_scenario,
+        layouts.lattice(2),
+        layouts.pachinko(1),
+        layouts.three_layer(3),
+        layouts.perturbed_three_layer(2, np.random.default_rng(7)),
+    ]
     for scenario in maps:
         assert np.array_equal(rasterise(scenario), occupancy_grid(scenario)), scenario.name
     assert np.array_equal(rasterise(fence_scenario, 0.7), occupancy_grid(fence_scenario, 0.7))
@@ -525,12 +617,17 @@ def test_sheep_pressed_on_a_fence_corner_slide_off_it():
     blocked cell points at the lowest free cell it can see, around the corner."""
     fence = [[0.0, 35.972], [35.3514, 36.532], [35.3277, 38.0318], [0.0, 37.4722]]
     short = [[43.6111, 36.0926], [50.0, 35.6601], [50.0, 37.1635], [43.7124, 37.5891]]
-    scenario = scenario_from_dict({
-        "version": 1, "name": "corner", "world": [50.0, 50.0],
-        "obstacles": [{"polygon": fence}, {"polygon": short}],
-        "start": {"center": [45.8, 44.4], "radius": 3.0}, "goal": {"center": [39.8, 20.0], "radius": 5.0},
-        "max_steps": 3000,
-    })
+    scenario = scenario_from_dict(
+        {
+            "version": 1,
+            "name": "corner",
+            "world": [50.0, 50.0],
+            "obstacles": [{"polygon": fence}, {"polygon": short}],
+            "start": {"center": [45.8, 44.4], "radius": 3.0},
+            "goal": {"center": [39.8, 20.0], "radius": 5.0},
+            "max_steps": 3000,
+        }
+    )
     field = PotentialField.build(scenario, FieldParams(beta=0.65, gamma=96.0, delta=1.0))
     on_corner = np.array([35.05, 38.03])  # where the sheep used to stick
     r, c = field.cells_of(on_corner)

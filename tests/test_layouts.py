@@ -55,15 +55,18 @@ def generated(cfg):
 @pytest.fixture(scope="module")
 def family_maps(generated):
     """Every lattice and pachinko goal, built once (validation dominates the cost)."""
-    return {"lattice": {g: generated.get(f"lattice-goal{g}") or lattice(g) for g in LATTICE_GOALS},
-            "pachinko": {g: generated.get(f"pachinko-goal{g}") or pachinko(g) for g in PACHINKO_GOALS}}
+    return {
+        "lattice": {g: generated.get(f"lattice-goal{g}") or lattice(g) for g in LATTICE_GOALS},
+        "pachinko": {g: generated.get(f"pachinko-goal{g}") or pachinko(g) for g in PACHINKO_GOALS},
+    }
 
 
 def small_params_file(path: Path, **scenario_overrides) -> Path:
     """The repo's params with a smaller scenario set (keeps CLI tests fast)."""
     params = repo_params()
-    params["scenarios"].update({"lattice_goals": [1], "pachinko_goals": [], "three_layer_gaps": [1],
-                                "perturbed_per_variant": 1})
+    params["scenarios"].update(
+        {"lattice_goals": [1], "pachinko_goals": [], "three_layer_gaps": [1], "perturbed_per_variant": 1}
+    )
     params["scenarios"].update(scenario_overrides)
     path.write_text(yaml.safe_dump(params))
     return path
@@ -159,8 +162,9 @@ def test_pachinko_pillars_have_the_authors_radii_and_narrow_gaps():
     circles = _pillar_circles(pachinko(1))
     radii = sorted(round(r, 2) for _, r in circles)
     assert radii == [1.5, 2.36, 2.36] + [2.94] * 8 + [4.93, 4.93]
-    gaps = sorted(float(np.hypot(*(c1 - c2))) - r1 - r2
-                  for k, (c1, r1) in enumerate(circles) for c2, r2 in circles[k + 1:])
+    gaps = sorted(
+        float(np.hypot(*(c1 - c2))) - r1 - r2 for k, (c1, r1) in enumerate(circles) for c2, r2 in circles[k + 1 :]
+    )
     assert gaps[0] == pytest.approx(2.42, abs=0.02)  # the narrowest passage (pillar-3 / pillar-8)
     assert all(2.4 <= g <= 3.4 for g in gaps[:6])  # six passages of 2.4-3.4 m
     assert gaps[6] > 3.5  # the next (pillar-3 / pillar-4) is 3.6 m
@@ -209,8 +213,13 @@ def test_unknown_goal_or_gap_count_is_refused():
 
 
 @settings(max_examples=60, deadline=None)
-@given(cx=st.floats(-10, 60), cy=st.floats(-10, 60), length=st.floats(0.5, 80), thickness=st.floats(0.2, 5),
-       angle=st.floats(-math.pi, math.pi))
+@given(
+    cx=st.floats(-10, 60),
+    cy=st.floats(-10, 60),
+    length=st.floats(0.5, 80),
+    thickness=st.floats(0.2, 5),
+    angle=st.floats(-math.pi, math.pi),
+)
 def test_clipping_keeps_a_simple_polygon_inside_the_world(cx, cy, length, thickness, angle):
     from herdflow.geometry import rotated_rectangle
 
@@ -247,8 +256,7 @@ def _disc_clearance(scenario, disc) -> float:
 def test_perturbed_maps_respect_their_bounds(seed, gaps, keep):
     bounds = PerturbationBounds()
     geometry = LayoutGeometry()
-    scenario = perturbed_three_layer(gaps, np.random.default_rng(seed), bounds, geometry=geometry,
-                                     keep_gap_count=keep)
+    scenario = perturbed_three_layer(gaps, np.random.default_rng(seed), bounds, geometry=geometry, keep_gap_count=keep)
     meta = scenario.meta  # (the map itself went through scenario_from_dict: valid)
     for fence in meta["fences"]:
         assert math.hypot(*fence["offset_m"]) <= bounds.location_m + 1e-12
@@ -260,8 +268,11 @@ def test_perturbed_maps_respect_their_bounds(seed, gaps, keep):
         assert abs(_fence_angle_deg(ob.vertices)) <= bounds.orientation_deg + 1e-3
         layer = int(ob.name.split("-")[1]) - 1
         # Displacement <= location_m, tilt <= 8 degrees over half the (extended) fence, thickness.
-        reach = bounds.location_m + 0.5 * (35.0 + geometry.wall_overlap_m) * math.sin(
-            math.radians(bounds.orientation_deg)) + 0.5 * geometry.fence_thickness_m
+        reach = (
+            bounds.location_m
+            + 0.5 * (35.0 + geometry.wall_overlap_m) * math.sin(math.radians(bounds.orientation_deg))
+            + 0.5 * geometry.fence_thickness_m
+        )
         assert np.all(np.abs(ob.vertices[:, 1] - THREE_LAYER_Y[layer]) <= reach + 1e-3)
     short = [ob for ob in scenario.obstacles if ob.name.endswith("-short")]
     assert len(short) == meta["gaps"] == sum(meta["short_fences"])
@@ -279,8 +290,9 @@ def test_perturbed_maps_respect_their_bounds(seed, gaps, keep):
 @settings(max_examples=10, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), location=st.floats(0.0, 1.0), orientation=st.floats(0.0, 12.0))
 def test_perturbation_bounds_from_params_are_obeyed(seed, location, orientation):
-    bounds = PerturbationBounds(location_m=location, orientation_deg=orientation, location_std_m=1.0,
-                                orientation_std_deg=10.0)  # wide noise: the clipping does the work
+    bounds = PerturbationBounds(
+        location_m=location, orientation_deg=orientation, location_std_m=1.0, orientation_std_deg=10.0
+    )  # wide noise: the clipping does the work
     scenario = perturbed_three_layer(3, np.random.default_rng(seed), bounds)
     for fence in scenario.meta["fences"]:
         assert math.hypot(*fence["offset_m"]) <= location + 1e-12
@@ -305,23 +317,32 @@ def test_generate_all_is_reproducible_and_samples_do_not_depend_on_how_many(cfg,
     import dataclasses
 
     # A second run with fewer samples: the same maps for the samples both write.
-    fewer_cfg = dataclasses.replace(cfg, perturbed_per_variant=1, lattice_goals=(1,), pachinko_goals=(),
-                                    three_layer_gaps=(1, 3))
+    fewer_cfg = dataclasses.replace(
+        cfg, perturbed_per_variant=1, lattice_goals=(1,), pachinko_goals=(), three_layer_gaps=(1, 3)
+    )
     fewer = generate_all(fewer_cfg)
-    assert list(fewer) == ["lattice-goal1", "three-layer-1gap", "three-layer-3gap",
-                           "three-layer-1gap-p000", "three-layer-3gap-p000"]
+    assert list(fewer) == [
+        "lattice-goal1",
+        "three-layer-1gap",
+        "three-layer-3gap",
+        "three-layer-1gap-p000",
+        "three-layer-3gap-p000",
+    ]
     for stem, scenario in fewer.items():
         assert scenario == generated[stem] and scenario.meta == generated[stem].meta
-    other_seed = generate_all(dataclasses.replace(fewer_cfg, lattice_goals=(), three_layer_gaps=(1,)),
-                              seed=cfg.seed + 1)
+    other_seed = generate_all(
+        dataclasses.replace(fewer_cfg, lattice_goals=(), three_layer_gaps=(1,)), seed=cfg.seed + 1
+    )
     assert other_seed["three-layer-1gap-p000"] != generated["three-layer-1gap-p000"]
 
 
 def test_stage_names_are_stable(cfg, generated):
-    expected = ([f"lattice-goal{g}" for g in cfg.lattice_goals] + [f"pachinko-goal{g}" for g in cfg.pachinko_goals]
-                + [f"three-layer-{g}gap" for g in cfg.three_layer_gaps]
-                + [f"three-layer-{g}gap-p{n:03d}" for g in cfg.three_layer_gaps
-                   for n in range(cfg.perturbed_per_variant)])
+    expected = (
+        [f"lattice-goal{g}" for g in cfg.lattice_goals]
+        + [f"pachinko-goal{g}" for g in cfg.pachinko_goals]
+        + [f"three-layer-{g}gap" for g in cfg.three_layer_gaps]
+        + [f"three-layer-{g}gap-p{n:03d}" for g in cfg.three_layer_gaps for n in range(cfg.perturbed_per_variant)]
+    )
     assert list(generated) == expected
     for g in cfg.three_layer_gaps:
         assert generated[f"three-layer-{g}gap-p000"].meta["gaps"] == g  # test maps keep their variant
@@ -336,17 +357,20 @@ def test_repo_params_build_the_config(cfg):
     assert cfg.lattice_goals == (1, 2, 3, 4, 5)
 
 
-@pytest.mark.parametrize("change, field", [
-    (lambda s: s.update(colour="red"), "scenarios.colour"),
-    (lambda s: s.pop("seed"), "scenarios.seed"),
-    (lambda s: s.update(lattice_goals=[1, 9]), "scenarios.lattice_goals[1]"),
-    (lambda s: s.update(three_layer_gaps="all"), "scenarios.three_layer_gaps"),
-    (lambda s: s["perturbation"].update(wobble=1), "scenarios.perturbation.wobble"),
-    (lambda s: s["perturbation"].update(orientation_deg="8"), "scenarios.perturbation.orientation_deg"),
-    (lambda s: s["perturbation"].update(short_fence_flip=1.5), "scenarios.perturbation.short_fence_flip"),
-    (lambda s: s["geometry"].pop("goal_radius_m"), "scenarios.geometry.goal_radius_m"),
-    (lambda s: s["max_steps"].update(lattice=-3), "scenarios.max_steps.lattice"),
-])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (lambda s: s.update(colour="red"), "scenarios.colour"),
+        (lambda s: s.pop("seed"), "scenarios.seed"),
+        (lambda s: s.update(lattice_goals=[1, 9]), "scenarios.lattice_goals[1]"),
+        (lambda s: s.update(three_layer_gaps="all"), "scenarios.three_layer_gaps"),
+        (lambda s: s["perturbation"].update(wobble=1), "scenarios.perturbation.wobble"),
+        (lambda s: s["perturbation"].update(orientation_deg="8"), "scenarios.perturbation.orientation_deg"),
+        (lambda s: s["perturbation"].update(short_fence_flip=1.5), "scenarios.perturbation.short_fence_flip"),
+        (lambda s: s["geometry"].pop("goal_radius_m"), "scenarios.geometry.goal_radius_m"),
+        (lambda s: s["max_steps"].update(lattice=-3), "scenarios.max_steps.lattice"),
+    ],
+)
 def test_bad_scenarios_params_name_the_key(change, field):
     params = repo_params()
     change(params["scenarios"])
@@ -395,8 +419,7 @@ def test_scenarios_generate_writes_the_yamls_and_the_contact_sheet(tmp_path):
     (out / "stale-map.yaml").write_text("left over from an earlier run")
     result = CliRunner().invoke(cli.app, ["scenarios", "generate", "--params", str(params), "--out", str(out)])
     assert result.exit_code == 0, result.output
-    expected = {"lattice-goal1.yaml", "three-layer-1gap.yaml", "three-layer-1gap-p000.yaml",
-                CONTACT_SHEET}
+    expected = {"lattice-goal1.yaml", "three-layer-1gap.yaml", "three-layer-1gap-p000.yaml", CONTACT_SHEET}
     assert {p.name for p in out.iterdir()} == expected  # the stale file is gone
     assert (out / CONTACT_SHEET).read_bytes().startswith(PNG_MAGIC)
     for name in expected - {CONTACT_SHEET}:

@@ -42,8 +42,9 @@ def model_path(tmp_path_factory):
 def _rollout_state(env: HerdEnv, info: dict, scenario):
     """The rollout runner's state of the episode the env just reset (same simulator seed)."""
     sim = FlockSimulator(env.params.sim)
-    return sim, sim.reset(scenario, seeds=[info["sim_seed"]], n_sheep=info["n_sheep"],
-                          coefficients=env.params.coefficients)
+    return sim, sim.reset(
+        scenario, seeds=[info["sim_seed"]], n_sheep=info["n_sheep"], coefficients=env.params.coefficients
+    )
 
 
 def test_first_observation_equals_the_env_observation(model_path):
@@ -112,9 +113,28 @@ def test_rollout_dqn_json_is_reproducible(tmp_path, scenario_file, model_path, m
     outputs = []
     for name, seed in (("a", "2"), ("b", "2"), ("c", "5")):
         out = tmp_path / f"{name}.json"
-        code, stdout, err = _run_main(["rollout", str(scenario_file), "--method", "dqn", "--model", str(model_path),
-                                       "--episodes", "3", "--seed", seed, "--max-steps", "60", "--sheep", "4",
-                                       "--json", str(out)], monkeypatch, capsys)
+        code, stdout, err = _run_main(
+            [
+                "rollout",
+                str(scenario_file),
+                "--method",
+                "dqn",
+                "--model",
+                str(model_path),
+                "--episodes",
+                "3",
+                "--seed",
+                seed,
+                "--max-steps",
+                "60",
+                "--sheep",
+                "4",
+                "--json",
+                str(out),
+            ],
+            monkeypatch,
+            capsys,
+        )
         assert code in (0, None), err
         assert "success rate" in stdout
         outputs.append(out.read_bytes())
@@ -130,8 +150,24 @@ def test_rollout_dqn_json_is_reproducible(tmp_path, scenario_file, model_path, m
 def test_bad_model_is_one_line_exit_2(tmp_path, scenario_file, monkeypatch, capsys, bad):
     (tmp_path / "corrupt.zip").write_bytes(b"not a zip at all")
     out = tmp_path / "never.json"
-    code, _out, err = _run_main(["rollout", str(scenario_file), "--method", "dqn", "--model", str(tmp_path / bad),
-                                 "--episodes", "2", "--max-steps", "10", "--json", str(out)], monkeypatch, capsys)
+    code, _out, err = _run_main(
+        [
+            "rollout",
+            str(scenario_file),
+            "--method",
+            "dqn",
+            "--model",
+            str(tmp_path / bad),
+            "--episodes",
+            "2",
+            "--max-steps",
+            "10",
+            "--json",
+            str(out),
+        ],
+        monkeypatch,
+        capsys,
+    )
     assert code == 2
     assert err.startswith("error: --model") and len(err.strip().splitlines()) == 1
     assert not out.exists()
@@ -152,8 +188,13 @@ def _dqn_cell(model_path, episodes: int, max_steps: int):
     config = load_eval_config(load_params(Path(__file__).resolve().parents[1] / "params.yaml"))
     settings = {e: replace(s, episodes=episodes, max_steps=max_steps) for e, s in config.settings.items()}
     cell = build_cells(replace(config, settings=settings), experiments=["lattice"], methods=["dqn"])[0]
-    context = CellContext(SimParams(), ShepherdsParams(), {cell.scenario: make_scenario(name=cell.scenario)},
-                          {cell.field_environment: FieldParams()}, model=str(model_path))
+    context = CellContext(
+        SimParams(),
+        ShepherdsParams(),
+        {cell.scenario: make_scenario(name=cell.scenario)},
+        {cell.field_environment: FieldParams()},
+        model=str(model_path),
+    )
     return cell, context
 
 
@@ -185,9 +226,28 @@ def test_rollout_dqn_record_logs_the_learners_observation(tmp_path, scenario_fil
 
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "dqn.rrd"
-    code, _stdout, err = _run_main(["rollout", str(scenario_file), "--method", "dqn", "--model", str(model_path),
-                                    "--episodes", "2", "--seed", "1", "--max-steps", "40", "--sheep", "4",
-                                    "--record", str(out)], monkeypatch, capsys)
+    code, _stdout, err = _run_main(
+        [
+            "rollout",
+            str(scenario_file),
+            "--method",
+            "dqn",
+            "--model",
+            str(model_path),
+            "--episodes",
+            "2",
+            "--seed",
+            "1",
+            "--max-steps",
+            "40",
+            "--sheep",
+            "4",
+            "--record",
+            str(out),
+        ],
+        monkeypatch,
+        capsys,
+    )
     assert code in (0, None), err
     entities = {chunk.entity_path for chunk in RrdReader(out).stream()}
     for episode in ("000", "001"):

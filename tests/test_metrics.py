@@ -15,10 +15,20 @@ from herdflow.shepherds import ComplexRule
 from herdflow.sim import SUCCESS, FlockSimulator, SimParams
 
 FLOCK_KEYS = {"mean_flock_speed_mps", "mean_flock_radius_m", "mean_shepherd_nearest_sheep_m"}
-RUN_KEYS = {"seed", "success", "steps", "path_length_m", "max_radius_m", "energy_per_s", "termination",
-            *FLOCK_KEYS}
-TOP_KEYS = {"scenario", "method", "episodes", "success_rate", "success_ci95", "mean_completion_steps",
-            "mean_path_length_m", "mean_max_radius_m", "mean_energy_per_s", "runs", *FLOCK_KEYS}
+RUN_KEYS = {"seed", "success", "steps", "path_length_m", "max_radius_m", "energy_per_s", "termination", *FLOCK_KEYS}
+TOP_KEYS = {
+    "scenario",
+    "method",
+    "episodes",
+    "success_rate",
+    "success_ci95",
+    "mean_completion_steps",
+    "mean_path_length_m",
+    "mean_max_radius_m",
+    "mean_energy_per_s",
+    "runs",
+    *FLOCK_KEYS,
+}
 
 
 def test_wilson_interval_matches_a_hand_computation():
@@ -33,7 +43,7 @@ def test_wilson_interval_matches_a_hand_computation():
 
 
 def test_wilson_interval_edges():
-    z2 = 1.96 ** 2
+    z2 = 1.96**2
     lo, hi = wilson_interval(0, 10, z=1.96)
     assert lo == 0.0 and hi == pytest.approx(z2 / (10 + z2))
     lo, hi = wilson_interval(10, 10, z=1.96)
@@ -42,13 +52,26 @@ def test_wilson_interval_edges():
 
 
 def _episode(seed, success, steps, path=10.0, radius=2.0, speed=0.5, mean_radius=1.5, nearest=4.0):
-    return EpisodeMetrics(seed, success, steps, path, radius, path / (steps * 0.05),
-                          "success" if success else "timeout", speed, mean_radius, nearest)
+    return EpisodeMetrics(
+        seed,
+        success,
+        steps,
+        path,
+        radius,
+        path / (steps * 0.05),
+        "success" if success else "timeout",
+        speed,
+        mean_radius,
+        nearest,
+    )
 
 
 def test_aggregate_averages_over_successes_only():
-    episodes = [_episode(0, True, 100, path=10.0, radius=2.0), _episode(1, True, 300, path=30.0, radius=4.0),
-                _episode(2, False, 6000, path=500.0, radius=20.0)]
+    episodes = [
+        _episode(0, True, 100, path=10.0, radius=2.0),
+        _episode(1, True, 300, path=30.0, radius=4.0),
+        _episode(2, False, 6000, path=500.0, radius=20.0),
+    ]
     summary = aggregate(episodes)
     assert summary.success_rate == pytest.approx(2 / 3)
     assert summary.success_ci95 == wilson_interval(2, 3)
@@ -59,8 +82,10 @@ def test_aggregate_averages_over_successes_only():
 
 
 def test_aggregate_averages_flock_statistics_over_all_episodes():
-    episodes = [_episode(0, True, 100, speed=1.0, mean_radius=2.0, nearest=3.0),
-                _episode(1, False, 6000, speed=4.0, mean_radius=5.0, nearest=9.0)]
+    episodes = [
+        _episode(0, True, 100, speed=1.0, mean_radius=2.0, nearest=3.0),
+        _episode(1, False, 6000, speed=4.0, mean_radius=5.0, nearest=9.0),
+    ]
     summary = aggregate(episodes)
     # The failure counts too: (1 + 4) / 2, not the success's 1.
     assert summary.mean_flock_speed_mps == pytest.approx(2.5)
@@ -72,7 +97,7 @@ def test_aggregate_without_successes_has_no_means():
     summary = aggregate([_episode(0, False, 50)])
     assert summary.success_rate == 0.0
     assert summary.mean_completion_steps is None and summary.std_path_length_m is None
-    assert summary.mean_flock_radius_m == pytest.approx(1.5)   # over all episodes: still there
+    assert summary.mean_flock_radius_m == pytest.approx(1.5)  # over all episodes: still there
 
 
 def test_accumulator_sums_the_shepherd_path_and_stops_when_done():
@@ -81,10 +106,10 @@ def test_accumulator_sums_the_shepherd_path_and_stops_when_done():
     metrics = MetricsAccumulator(state, dt=0.05)
     start = state.shepherd_position.copy()
     for k in range(1, 5):
-        state.shepherd_position[:] = start + [3.0 * k, 4.0 * k]   # 5 m per step
+        state.shepherd_position[:] = start + [3.0 * k, 4.0 * k]  # 5 m per step
         state.step[:] = k
         if k == 2:
-            state.status[1] = 1                                   # episode 1 succeeds at step 2
+            state.status[1] = 1  # episode 1 succeeds at step 2
         metrics.update(state)
     assert metrics.path_length == pytest.approx([20.0, 10.0])
     records = metrics.episodes(state, [0, 1])
@@ -117,11 +142,11 @@ def test_accumulator_flock_statistics_of_a_hand_made_batch():
     metrics = MetricsAccumulator(state, dt=dt)
     for k in range(1, 5):
         place(k)
-        if k > 2:   # after its end, episode 1 jumps: nothing of it may count
+        if k > 2:  # after its end, episode 1 jumps: nothing of it may count
             state.positions[1, :2] += 100.0
         state.step[:] = k
         if k == 2:
-            state.status[1] = SUCCESS                       # episode 1 ends at step 2
+            state.status[1] = SUCCESS  # episode 1 ends at step 2
         metrics.update(state)
     assert list(metrics.counted_steps) == [4, 2]
     still_run, moving_run = metrics.episodes(state, [0, 1])
@@ -144,7 +169,7 @@ def test_runner_uses_consecutive_seeds_and_the_documented_json():
     assert all(math.isfinite(run["path_length_m"]) and run["path_length_m"] > 0 for run in document["runs"])
     for run in document["runs"]:
         assert all(math.isfinite(run[key]) and run[key] >= 0 for key in FLOCK_KEYS)
-        assert run["mean_flock_radius_m"] <= run["max_radius_m"] + 1e-9   # a mean never exceeds the max
+        assert run["mean_flock_radius_m"] <= run["max_radius_m"] + 1e-9  # a mean never exceeds the max
     # Every run timed out, yet the flock statistics are averaged (over all runs, not successes).
     for key in FLOCK_KEYS:
         assert document[key] == pytest.approx(np.mean([run[key] for run in document["runs"]]))
@@ -152,6 +177,7 @@ def test_runner_uses_consecutive_seeds_and_the_documented_json():
 
 
 # --- the command line -------------------------------------------------------------------
+
 
 def _run_main(args, monkeypatch, capsys):
     from stages import cli
@@ -182,8 +208,24 @@ def test_identical_seeds_give_identical_json(tmp_path, scenario_file):
     outputs = []
     for name, seed in (("a", "3"), ("b", "3"), ("c", "4")):
         out = tmp_path / f"{name}.json"
-        result = _invoke(["rollout", str(scenario_file), "--method", "complex-rule", "--episodes", "3",
-                          "--seed", seed, "--max-steps", "150", "--sheep", "5", "--json", str(out)])
+        result = _invoke(
+            [
+                "rollout",
+                str(scenario_file),
+                "--method",
+                "complex-rule",
+                "--episodes",
+                "3",
+                "--seed",
+                seed,
+                "--max-steps",
+                "150",
+                "--sheep",
+                "5",
+                "--json",
+                str(out),
+            ]
+        )
         assert result.exit_code == 0, result.output
         assert "success rate" in result.output and "flock speed (m/s)" in result.output
         outputs.append(out.read_bytes())
@@ -197,22 +239,37 @@ def test_identical_seeds_give_identical_json(tmp_path, scenario_file):
 
 def test_field_flow_rollout_has_no_shepherd(tmp_path, scenario_file):
     out = tmp_path / "flow.json"
-    result = _invoke(["rollout", str(scenario_file), "--method", "field-flow", "--episodes", "2",
-                      "--max-steps", "100", "--json", str(out)])
+    result = _invoke(
+        [
+            "rollout",
+            str(scenario_file),
+            "--method",
+            "field-flow",
+            "--episodes",
+            "2",
+            "--max-steps",
+            "100",
+            "--json",
+            str(out),
+        ]
+    )
     assert result.exit_code == 0, result.output
     document = json.loads(out.read_text())
     assert document["method"] == "field-flow"
     assert all(run["path_length_m"] == 0.0 for run in document["runs"])
 
 
-@pytest.mark.parametrize("extra, message", [
-    (["--method", "dqn"], "trained model"),
-    (["--method", "complex-rule", "--record", "out.txt"], "--record"),
-    (["--method", "wolf"], "unknown method"),
-    (["--method", "strombom", "--episodes", "0"], "--episodes"),
-    (["--method", "strombom", "--sheep", "0"], "--sheep"),
-    (["--method", "strombom", "--model", "m.zip"], "--model"),
-])
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--method", "dqn"], "trained model"),
+        (["--method", "complex-rule", "--record", "out.txt"], "--record"),
+        (["--method", "wolf"], "unknown method"),
+        (["--method", "strombom", "--episodes", "0"], "--episodes"),
+        (["--method", "strombom", "--sheep", "0"], "--sheep"),
+        (["--method", "strombom", "--model", "m.zip"], "--model"),
+    ],
+)
 def test_unsupported_or_bad_options_are_one_line_exit_2(tmp_path, scenario_file, monkeypatch, capsys, extra, message):
     out = tmp_path / "never.json"
     code, _out, err = _run_main(["rollout", str(scenario_file), *extra, "--json", str(out)], monkeypatch, capsys)
@@ -225,8 +282,9 @@ def test_invalid_scenario_is_one_line_exit_2_nothing_written(tmp_path, monkeypat
     bad = tmp_path / "bad.yaml"
     bad.write_text("version: 1\nname: x\nworld: [50, 50]\nobstacles: []\nstart: {center: [5, 5], radius: 1}\n")
     out = tmp_path / "never.json"
-    code, _out, err = _run_main(["rollout", str(bad), "--method", "complex-rule", "--json", str(out)],
-                                monkeypatch, capsys)
+    code, _out, err = _run_main(
+        ["rollout", str(bad), "--method", "complex-rule", "--json", str(out)], monkeypatch, capsys
+    )
     assert code == 2 and err.startswith("error: bad.yaml") and len(err.strip().splitlines()) == 1
     assert not out.exists()
 
@@ -248,13 +306,15 @@ def test_bench_rollout_list_compares_with_the_authors_figures(tmp_path, monkeypa
 
     small_rows = (("lattice-goal5", "simple-rule", 2, 30, 7), ("pachinko-goal1", "complex-rule", 2, 30, 4))
     # Small rows; the list's last row (fear 0, not compared with the authors) is dropped.
-    monkeypatch.setattr(bench, "BENCHES", {**bench.BENCHES, "rollout": lambda seconds: bench_rollout(
-        seconds, rows=small_rows)[:-1]})
+    monkeypatch.setattr(
+        bench, "BENCHES", {**bench.BENCHES, "rollout": lambda seconds: bench_rollout(seconds, rows=small_rows)[:-1]}
+    )
     figures = tmp_path / "authors.yaml"
     figures.write_text("maps:\n  lattice-goal5: {env_steps_per_s: 1000}\n  pachinko-goal1: {env_steps_per_s: 100}\n")
     out = tmp_path / "bench.json"
-    code, _out, err = _run_main(["bench", "--only", "rollout", "--authors", str(figures), "--json", str(out)],
-                                monkeypatch, capsys)
+    code, _out, err = _run_main(
+        ["bench", "--only", "rollout", "--authors", str(figures), "--json", str(out)], monkeypatch, capsys
+    )
     assert code == 0, err
     rows = json.loads(out.read_text())["rollout"]
     lattice, pachinko = rows

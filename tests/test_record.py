@@ -164,15 +164,30 @@ def test_read_back_shows_entities_and_every_sampled_step(recording):
             continue
         batch = chunk.to_record_batch()
         temporal_steps.setdefault(chunk.entity_path, []).extend(batch.column(TIMELINE).to_pylist())
-    for name in ("/world", "/world/border", "/world/obstacles", "/world/goal", "/world/start",
-                 "/world/field/potential", "/world/field/gradient"):
+    for name in (
+        "/world",
+        "/world/border",
+        "/world/obstacles",
+        "/world/goal",
+        "/world/start",
+        "/world/field/potential",
+        "/world/field/gradient",
+    ):
         assert name in static_entities, name
     for trace in traces:
         base = "/" + episode_path(trace.episode)
         steps = trace.steps.tolist()
-        for entity in ("world/sheep", "world/shepherd", "world/flock/center", "world/flock/circle",
-                       "agent/observation", "metrics/radius", "metrics/goal_distance", "metrics/reward",
-                       "metrics/return"):
+        for entity in (
+            "world/sheep",
+            "world/shepherd",
+            "world/flock/center",
+            "world/flock/circle",
+            "agent/observation",
+            "metrics/radius",
+            "metrics/goal_distance",
+            "metrics/reward",
+            "metrics/return",
+        ):
             assert sorted(temporal_steps[f"{base}/{entity}"]) == steps, entity
         # Trails start at the second sample (a segment needs a previous one).
         assert sorted(temporal_steps[f"{base}/world/trails/sheep"]) == steps[1:]
@@ -187,8 +202,9 @@ def test_same_rollout_gives_an_equal_recording(recording, rerun_env, tmp_path, f
     _, traces = run_batch(fence_scenario, EVERY, with_learner=True)
     field = PotentialField.build(fence_scenario, FieldParams(beta=0.4, gamma=20.0, delta=0.4))
     again = write_recording(tmp_path / "again.rrd", fence_scenario, traces, field=field, every=1)
-    done = subprocess.run([RERUN, "rrd", "compare", "--unordered", str(path), str(again)], env=rerun_env,
-                          capture_output=True, text=True)
+    done = subprocess.run(
+        [RERUN, "rrd", "compare", "--unordered", str(path), str(again)], env=rerun_env, capture_output=True, text=True
+    )
     assert done.returncode == 0, done.stdout + done.stderr
 
 
@@ -216,8 +232,9 @@ def test_write_recording_needs_traces(tmp_path, fence_scenario):
 def test_view_missing_file_is_a_one_line_error(tmp_path, monkeypatch, capsys):
     from stages import cli
 
-    monkeypatch.setattr(sys, "argv", ["herdflow", "view", str(tmp_path / "missing.rrd"),
-                                      "--screenshot", str(tmp_path / "x.png")])
+    monkeypatch.setattr(
+        sys, "argv", ["herdflow", "view", str(tmp_path / "missing.rrd"), "--screenshot", str(tmp_path / "x.png")]
+    )
     with pytest.raises(SystemExit) as exited:
         cli.main()
     assert exited.value.code == 2

@@ -85,9 +85,24 @@ def test_rollout_record_writes_the_whole_batch(tmp_path, rerun_env):
     scenario = tmp_path / "fence.yaml"
     save_scenario(make_scenario(), scenario)
     out = tmp_path / "sub" / "batch.rrd"
-    result = invoke(["rollout", str(scenario), "--method", "complex-rule", "--episodes", str(EPISODES),
-                     "--max-steps", str(MAX_STEPS), "--record", str(out), "--json", str(tmp_path / "r.json"),
-                     "--params", str(params_file(tmp_path, every=EVERY))])
+    result = invoke(
+        [
+            "rollout",
+            str(scenario),
+            "--method",
+            "complex-rule",
+            "--episodes",
+            str(EPISODES),
+            "--max-steps",
+            str(MAX_STEPS),
+            "--record",
+            str(out),
+            "--json",
+            str(tmp_path / "r.json"),
+            "--params",
+            str(params_file(tmp_path, every=EVERY)),
+        ]
+    )
     assert result.exit_code == 0, result.output
     assert out.is_file() and not list(out.parent.glob(".*tmp*"))
     verify([out], rerun_env)
@@ -114,8 +129,11 @@ def test_rollout_record_bad_path_is_one_line_exit_2(tmp_path, monkeypatch, capsy
     if bad == "dir":
         target = tmp_path / "dir.rrd"
         target.mkdir()
-    monkeypatch.setattr(sys, "argv", ["herdflow", "rollout", str(scenario), "--method", "complex-rule",
-                                      "--episodes", "1", "--record", str(target)])
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        ["herdflow", "rollout", str(scenario), "--method", "complex-rule", "--episodes", "1", "--record", str(target)],
+    )
     with pytest.raises(SystemExit) as exc:
         cli.main()
     err = capsys.readouterr().err
@@ -126,8 +144,9 @@ def test_rollout_record_bad_path_is_one_line_exit_2(tmp_path, monkeypatch, capsy
 def scenarios_dir(tmp_path_factory):
     """The one fixed map the tiny cells need (the scenarios stage's recipe)."""
     out = tmp_path_factory.mktemp("scenarios")
-    config = ScenariosConfig(seed=2024, lattice_goals=(1,), pachinko_goals=(), three_layer_gaps=(),
-                             perturbed_per_variant=1)
+    config = ScenariosConfig(
+        seed=2024, lattice_goals=(1,), pachinko_goals=(), three_layer_gaps=(), perturbed_per_variant=1
+    )
     for name, scenario in generate_all(config).items():
         if name.startswith("lattice"):
             save_scenario(scenario, out / f"{name}.yaml")
@@ -139,13 +158,27 @@ def test_evaluate_records_every_cell_and_every_file_verifies(tmp_path, scenarios
     out = tmp_path / "eval"
     params = params_file(tmp_path, every=EVERY)
     for group in ("lattice", "perturbed"):
-        result = invoke(["evaluate", "--params", str(params), "--out", str(out), "--group", group,
-                         "--method", "complex-rule", "--scenarios", str(scenarios_dir)])
+        result = invoke(
+            [
+                "evaluate",
+                "--params",
+                str(params),
+                "--out",
+                str(out),
+                "--group",
+                group,
+                "--method",
+                "complex-rule",
+                "--scenarios",
+                str(scenarios_dir),
+            ]
+        )
         assert result.exit_code == 0, result.output
     written = sorted(out.rglob("*.rrd"))
     assert [p.relative_to(out).as_posix() for p in written] == [
         "lattice-complex-rule/recordings/lattice-goal1-complex-rule.rrd",
-        "perturbed-complex-rule/recordings/perturbed-1gap-complex-rule.rrd"]
+        "perturbed-complex-rule/recordings/perturbed-1gap-complex-rule.rrd",
+    ]
     verify(written, rerun_env)
     static, steps = read_back(written[0])
     assert "/world/obstacles" in static and "/" + episode_path(1) + "/world/sheep" in steps
@@ -159,8 +192,21 @@ def test_evaluate_records_every_cell_and_every_file_verifies(tmp_path, scenarios
 
 def test_evaluate_record_switch_off_leaves_an_empty_folder(tmp_path, scenarios_dir):
     out = tmp_path / "eval"
-    result = invoke(["evaluate", "--params", str(params_file(tmp_path, evaluate=False)), "--out", str(out),
-                     "--group", "lattice", "--method", "complex-rule", "--scenarios", str(scenarios_dir)])
+    result = invoke(
+        [
+            "evaluate",
+            "--params",
+            str(params_file(tmp_path, evaluate=False)),
+            "--out",
+            str(out),
+            "--group",
+            "lattice",
+            "--method",
+            "complex-rule",
+            "--scenarios",
+            str(scenarios_dir),
+        ]
+    )
     assert result.exit_code == 0, result.output
     folder = out / "lattice-complex-rule" / "recordings"
     assert folder.is_dir() and not any(folder.iterdir())
@@ -182,8 +228,9 @@ def test_cell_traces_do_not_depend_on_workers():
     config = load_eval_config(load_params(REPO / "params.yaml"))
     config = replace(config, settings={e: replace(s, episodes=8, max_steps=30) for e, s in config.settings.items()})
     cell = build_cells(config, experiments=("lattice",), methods=("complex-rule",))[0]
-    context = CellContext(SimParams(), ShepherdsParams(), {cell.scenario: make_scenario(name=cell.scenario)}, {},
-                          record_every=EVERY)
+    context = CellContext(
+        SimParams(), ShepherdsParams(), {cell.scenario: make_scenario(name=cell.scenario)}, {}, record_every=EVERY
+    )
     alone = run_cells([cell], context, workers=1)[cell.id].traces
     spread = run_cells([cell], context, workers=2)[cell.id].traces
     assert [t.episode for t in spread] == list(range(8)) == [t.episode for t in alone]
@@ -215,8 +262,14 @@ def test_recording_vec_env_traces_each_slots_first_episode_to_its_end(tmp_path, 
     slots = 3
     # 400 steps: a random shepherd strays too far (the env's "distance" failure at the paper's
     # 16 m, which the simulator knows nothing of) at a different step in each slot (seed 5).
-    venv = HerdVecEnv.from_family(slots, "three-layer", perturb=True, randomize_coefficients=True, max_steps=400,
-                                  reward={"distance_penalty_m": 12.0, "distance_terminate_m": 16.0})
+    venv = HerdVecEnv.from_family(
+        slots,
+        "three-layer",
+        perturb=True,
+        randomize_coefficients=True,
+        max_steps=400,
+        reward={"distance_penalty_m": 12.0, "distance_terminate_m": 16.0},
+    )
     recorder = RecordingVecEnv(venv, every=EVERY)
     recorder.seed(5)
     first_end: dict[int, int] = {}

@@ -119,7 +119,10 @@ def test_q_network_shapes_on_84px_frames():
     assert [(m.in_features, m.out_features) for m in noisy] == [(3136, 512), (512, 8)]
     convs = [m for m in policy.q_net.features_extractor.modules() if isinstance(m, nn.Conv2d)]
     assert [(c.out_channels, c.kernel_size, c.stride) for c in convs] == [
-        (32, (8, 8), (4, 4)), (64, (4, 4), (2, 2)), (64, (3, 3), (1, 1))]
+        (32, (8, 8), (4, 4)),
+        (64, (4, 4), (2, 2)),
+        (64, (3, 3), (1, 1)),
+    ]
     obs = th.as_tensor(obs_space.sample()[None])
     assert policy.q_net(obs).shape == (1, 8)
 
@@ -127,8 +130,17 @@ def test_q_network_shapes_on_84px_frames():
 def test_noise_is_active_while_sb3_collects_rollouts():
     env = make_vec_env(lambda: ConstantObservation(CueEnv()), n_envs=1, seed=0)
     # gradient_steps=0: learn() only collects, through SB3's collect_rollouts -> predict.
-    model = HerdDQN("NoisyCnnPolicy", env, learning_starts=0, train_freq=1, gradient_steps=0,
-                    buffer_size=100, seed=0, device="cpu", policy_kwargs=dict(net_arch=[32]))
+    model = HerdDQN(
+        "NoisyCnnPolicy",
+        env,
+        learning_starts=0,
+        train_freq=1,
+        gradient_steps=0,
+        buffer_size=100,
+        seed=0,
+        device="cpu",
+        policy_kwargs=dict(net_arch=[32]),
+    )
     seen: list[tuple[bool, th.Tensor, th.Tensor]] = []
 
     def hook(module: nn.Module, inputs: tuple[th.Tensor], output: th.Tensor) -> None:
@@ -197,7 +209,7 @@ def test_prioritized_sampling_frequencies_match_priorities_chi_square():
     stat = chi2_statistic(counts, priorities / priorities.sum())
     assert stat < chi2_critical(len(priorities) - 1)
     # The invalid slot (compact storage: the one the next add writes) is never drawn.
-    assert counts[len(priorities):].sum() == 0
+    assert counts[len(priorities) :].sum() == 0
 
 
 def test_importance_weights_equal_the_formula_and_priority_update():
@@ -337,8 +349,18 @@ def test_learning_is_real_herd_dqn_beats_random_on_the_cue_task():
     """CueEnv: the reward is 1 when the action names the cell with the cue; random earns 1/4."""
     episode_length = 8
     env = make_vec_env(lambda: CueEnv(episode_length=episode_length), n_envs=1, seed=0)
-    model = HerdDQN("NoisyCnnPolicy", env, learning_rate=1e-3, learning_starts=100, train_freq=4,
-                    target_update_interval=100, gamma=0.9, buffer_size=5_000, seed=0, device="cpu")
+    model = HerdDQN(
+        "NoisyCnnPolicy",
+        env,
+        learning_rate=1e-3,
+        learning_starts=100,
+        train_freq=4,
+        target_update_interval=100,
+        gamma=0.9,
+        buffer_size=5_000,
+        seed=0,
+        device="cpu",
+    )
     model.learn(total_timesteps=500)
     eval_env = make_vec_env(lambda: CueEnv(episode_length=episode_length), n_envs=1, seed=123)
     learned, _ = evaluate_policy(model, eval_env, n_eval_episodes=20, deterministic=True)
@@ -420,9 +442,20 @@ def test_train_writes_the_run_directory_and_resumes(tmp_path):
     from stages.train import train
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
-    params["train"].update(timesteps=32, n_envs=2, learning_starts=8, buffer_size=200, batch_size=8,
-                           checkpoint_every=16, eval_every=16, eval_episodes=2, max_steps=50, budget_s=None,
-                           demos="none", pretrain_steps=0)
+    params["train"].update(
+        timesteps=32,
+        n_envs=2,
+        learning_starts=8,
+        buffer_size=200,
+        batch_size=8,
+        checkpoint_every=16,
+        eval_every=16,
+        eval_episodes=2,
+        max_steps=50,
+        budget_s=None,
+        demos="none",
+        pretrain_steps=0,
+    )
     model = train(params, tmp_path, device="cpu", progress=False)
     assert model.num_timesteps == 32
     for name in ("model.zip", "train.json", "learning_curve.csv", "monitor.csv", "checkpoints/herd_dqn_32_steps.zip"):

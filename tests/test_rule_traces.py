@@ -15,16 +15,29 @@ from herdflow.scenario.layouts import lattice, pachinko, three_layer
 from herdflow.shepherds import ComplexRule, SimpleRule
 from herdflow.sim import FlockSimulator, SimParams
 
-MAPS = {"lattice-goal5": lambda: lattice(5), "pachinko-goal1": lambda: pachinko(1),
-        "three-layer": lambda: three_layer(0)}
+MAPS = {
+    "lattice-goal5": lambda: lattice(5),
+    "pachinko-goal1": lambda: pachinko(1),
+    "three-layer": lambda: three_layer(0),
+}
 RULES = {"simple-rule": (SimpleRule, NumpySimpleRule), "complex-rule": (ComplexRule, NumpyComplexRule)}
 EPISODES = 6
 STEPS = 3000
 EVERY = 25
 N_SHEEP = 7
 SEED = 11
-PLAN = ("group", "centre", "radius", "milestone", "steer_point", "regrouping", "target", "strength", "mode",
-        "stop_turn")
+PLAN = (
+    "group",
+    "centre",
+    "radius",
+    "milestone",
+    "steer_point",
+    "regrouping",
+    "target",
+    "strength",
+    "mode",
+    "stop_turn",
+)
 TOLERANCE = 1e-9
 
 
@@ -50,9 +63,13 @@ def test_compiled_rules_decide_as_the_numpy_planning(map_name, rule_name):
     modes, regrouped, stop_turned = set(), False, False
     for step, running, plan, expected in _kept_plans(map_name, rule_name):
         for name in PLAN:
-            np.testing.assert_allclose(np.asarray(getattr(plan, name), dtype=float)[running],
-                                       np.asarray(getattr(expected, name), dtype=float)[running],
-                                       rtol=0, atol=TOLERANCE, err_msg=f"{name} at step {step}")
+            np.testing.assert_allclose(
+                np.asarray(getattr(plan, name), dtype=float)[running],
+                np.asarray(getattr(expected, name), dtype=float)[running],
+                rtol=0,
+                atol=TOLERANCE,
+                err_msg=f"{name} at step {step}",
+            )
         assert np.array_equal(plan.groups.labels[running], expected.groups.labels[running]), f"groups at step {step}"
         modes |= set(np.unique(plan.mode[running]).tolist())
         regrouped |= bool(plan.regrouping[running].any())

@@ -63,8 +63,11 @@ INVALID = [
     ("non-finite", variant(goal__center=[10.0, float("inf")]), "goal.center[1]"),
     ("nan", variant(start__radius=float("nan")), "start.radius"),
     ("too few vertices", variant(obstacles__0__polygon=[[0, 20], [35, 20]]), "obstacles[0].polygon"),
-    ("self-intersecting", variant(obstacles__0__polygon=[[0, 20], [35, 21.5], [35, 20], [0, 21.5]]),
-     "obstacles[0].polygon"),
+    (
+        "self-intersecting",
+        variant(obstacles__0__polygon=[[0, 20], [35, 21.5], [35, 20], [0, 21.5]]),
+        "obstacles[0].polygon",
+    ),
     ("vertex outside", variant(obstacles__0__polygon=[[0, 20], [55, 20], [35, 21.5]]), "obstacles[0].polygon[1]"),
     ("goal outside", variant(goal__center=[48.0, 40.0]), "goal"),
     ("start outside", variant(start__center=[-1.0, 8.0]), "start"),

@@ -23,26 +23,45 @@ SIM = SimParams.from_dict(load_params(PARAMS_FILE)["sim"])
 
 
 def _open_field():
-    return make_scenario(name="open-field", obstacles=[], start={"center": [15.0, 15.0], "radius": 4.0},
-                         goal={"center": [38.0, 38.0], "radius": 5.0})
+    return make_scenario(
+        name="open-field",
+        obstacles=[],
+        start={"center": [15.0, 15.0], "radius": 4.0},
+        goal={"center": [38.0, 38.0], "radius": 5.0},
+    )
 
 
 def _own_maps():
     """Maps nobody tuned the rules on: a zig-zag of fences, a box with a door, scattered posts."""
-    zigzag = make_scenario(name="zigzag", obstacles=[
-        {"polygon": [[0.0, 14.0], [38.0, 14.0], [38.0, 15.5], [0.0, 15.5]]},
-        {"polygon": [[12.0, 30.0], [50.0, 30.0], [50.0, 31.5], [12.0, 31.5]]},
-    ], start={"center": [10.0, 6.0], "radius": 3.0}, goal={"center": [8.0, 42.0], "radius": 5.0})
-    door = make_scenario(name="door", obstacles=[
-        {"polygon": [[15.0, 30.0], [22.0, 30.0], [22.0, 31.5], [15.0, 31.5]]},
-        {"polygon": [[30.0, 30.0], [37.0, 30.0], [37.0, 31.5], [30.0, 31.5]]},
-        {"polygon": [[15.0, 31.5], [16.5, 31.5], [16.5, 45.0], [15.0, 45.0]]},
-        {"polygon": [[35.5, 31.5], [37.0, 31.5], [37.0, 45.0], [35.5, 45.0]]},
-    ], start={"center": [26.0, 8.0], "radius": 3.0}, goal={"center": [26.0, 39.0], "radius": 4.0})
-    posts = make_scenario(name="posts", obstacles=[
-        {"polygon": [[x, y], [x + 3.0, y], [x + 3.0, y + 3.0], [x, y + 3.0]]}
-        for x, y in ((12.0, 15.0), (25.0, 20.0), (36.0, 14.0), (18.0, 30.0), (31.0, 33.0))
-    ], start={"center": [8.0, 6.0], "radius": 3.0}, goal={"center": [42.0, 43.0], "radius": 5.0})
+    zigzag = make_scenario(
+        name="zigzag",
+        obstacles=[
+            {"polygon": [[0.0, 14.0], [38.0, 14.0], [38.0, 15.5], [0.0, 15.5]]},
+            {"polygon": [[12.0, 30.0], [50.0, 30.0], [50.0, 31.5], [12.0, 31.5]]},
+        ],
+        start={"center": [10.0, 6.0], "radius": 3.0},
+        goal={"center": [8.0, 42.0], "radius": 5.0},
+    )
+    door = make_scenario(
+        name="door",
+        obstacles=[
+            {"polygon": [[15.0, 30.0], [22.0, 30.0], [22.0, 31.5], [15.0, 31.5]]},
+            {"polygon": [[30.0, 30.0], [37.0, 30.0], [37.0, 31.5], [30.0, 31.5]]},
+            {"polygon": [[15.0, 31.5], [16.5, 31.5], [16.5, 45.0], [15.0, 45.0]]},
+            {"polygon": [[35.5, 31.5], [37.0, 31.5], [37.0, 45.0], [35.5, 45.0]]},
+        ],
+        start={"center": [26.0, 8.0], "radius": 3.0},
+        goal={"center": [26.0, 39.0], "radius": 4.0},
+    )
+    posts = make_scenario(
+        name="posts",
+        obstacles=[
+            {"polygon": [[x, y], [x + 3.0, y], [x + 3.0, y + 3.0], [x, y + 3.0]]}
+            for x, y in ((12.0, 15.0), (25.0, 20.0), (36.0, 14.0), (18.0, 30.0), (31.0, 33.0))
+        ],
+        start={"center": [8.0, 6.0], "radius": 3.0},
+        goal={"center": [42.0, 43.0], "radius": 5.0},
+    )
     return [zigzag, door, posts]
 
 
@@ -67,8 +86,7 @@ def test_pull_is_fixed_magnitude_with_a_dead_zone():
 
 def test_strombom_herds_ten_sheep_in_an_open_field():
     # (Twenty of the authors' sheep, started from a 4 m Gaussian, do not pack into a 5 m goal.)
-    result = run_rollout(_open_field(), Strombom(), episodes=20, seed=100, n_sheep=10, max_steps=4000,
-                         sim_params=SIM)
+    result = run_rollout(_open_field(), Strombom(), episodes=20, seed=100, n_sheep=10, max_steps=4000, sim_params=SIM)
     assert result.summary.success_rate >= 0.9
 
 
@@ -128,9 +146,13 @@ def _watch_approach(controller, scenario, shepherd_at, steps=400):
         plan = controller.last_plan
         sim.step(state, command.shepherd_force)
         shepherd = state.shepherd_position[0]
-        trace.append((np.linalg.norm(shepherd - plan.centre[0]),
-                      plan.radius[0] + controller.params.complex_rule.safe_margin,
-                      np.linalg.norm(shepherd - plan.steer_point[0])))
+        trace.append(
+            (
+                np.linalg.norm(shepherd - plan.centre[0]),
+                plan.radius[0] + controller.params.complex_rule.safe_margin,
+                np.linalg.norm(shepherd - plan.steer_point[0]),
+            )
+        )
         if trace[-1][2] < 0.6:
             break
     return np.array(trace)
@@ -141,7 +163,8 @@ def test_complex_rule_approach_never_crosses_the_safe_zone():
     scenario = _open_field()
     start = np.asarray(scenario.start.center)
     in_front = start + 8.0 * (np.asarray(scenario.goal.center) - start) / np.linalg.norm(
-        np.asarray(scenario.goal.center) - start)
+        np.asarray(scenario.goal.center) - start
+    )
     tolerance = 0.3
     trace = _watch_approach(ComplexRule(), scenario, in_front)
     assert trace[-1, 2] < 0.6, "the shepherd never reached its steering point"
@@ -202,8 +225,9 @@ def test_simple_rule_steering_point_is_behind_the_flock():
 def test_rules_herd_on_maps_nobody_tuned_them_on(method):
     # One mixed batch: two episodes on each of our own maps (a roadmap per distinct map).
     maps = [sc for sc in _own_maps() for _ in range(2)]
-    result = run_rollout(maps, make_shepherd(method), episodes=len(maps), seed=0, n_sheep=7, max_steps=4000,
-                         sim_params=SIM)
+    result = run_rollout(
+        maps, make_shepherd(method), episodes=len(maps), seed=0, n_sheep=7, max_steps=4000, sim_params=SIM
+    )
     wins = [ep.success for ep in result.episodes]
     assert sum(wins) >= 4
     assert all(wins[k] or wins[k + 1] for k in range(0, len(wins), 2)), "a map where the rule never succeeded"

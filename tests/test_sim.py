@@ -15,14 +15,20 @@ from herdflow.sim import SUCCESS, TIMEOUT, Coefficients, FlockSimulator, SimPara
 
 
 def open_field(**kw):
-    base = dict(name="open", obstacles=[], start={"center": [25.0, 25.0], "radius": 3.0},
-                shepherd=[2.0, 2.0], goal={"center": [44.0, 44.0], "radius": 5.0})
+    base = dict(
+        name="open",
+        obstacles=[],
+        start={"center": [25.0, 25.0], "radius": 3.0},
+        shepherd=[2.0, 2.0],
+        goal={"center": [44.0, 44.0], "radius": 5.0},
+    )
     base.update(kw)
     return make_scenario(**base)
 
 
 # ---------------------------------------------------------------------------------------
 # random maps for the property tests: rectangles scattered around the start disc
+
 
 @st.composite
 def cluttered_maps(draw):
@@ -37,9 +43,14 @@ def cluttered_maps(draw):
         poly = rotated_rectangle(center, length, thickness, angle)
         poly = np.clip(poly, 0.0, 50.0)
         obstacles.append({"polygon": poly.round(3).tolist()})
-    data = dict(version=1, name="random", world=[50.0, 50.0], obstacles=obstacles,
-                start={"center": list(start), "radius": 2.0},
-                goal={"center": [44.0 if start[0] < 25 else 6.0, 44.0 if start[1] < 25 else 6.0], "radius": 5.0})
+    data = dict(
+        version=1,
+        name="random",
+        world=[50.0, 50.0],
+        obstacles=obstacles,
+        start={"center": list(start), "radius": 2.0},
+        goal={"center": [44.0 if start[0] < 25 else 6.0, 44.0 if start[1] < 25 else 6.0], "radius": 5.0},
+    )
     try:
         return scenario_from_dict(data)
     except ScenarioError:
@@ -47,12 +58,17 @@ def cluttered_maps(draw):
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
-@given(scenario=cluttered_maps(), seed=st.integers(0, 2**31 - 1), n_sheep=st.integers(1, 12),
-       forces=st.lists(st.tuples(st.floats(-40, 40), st.floats(-40, 40)), min_size=3, max_size=8))
+@given(
+    scenario=cluttered_maps(),
+    seed=st.integers(0, 2**31 - 1),
+    n_sheep=st.integers(1, 12),
+    forces=st.lists(st.tuples(st.floats(-40, 40), st.floats(-40, 40)), min_size=3, max_size=8),
+)
 def test_sheep_never_enter_obstacles_nor_leave_the_world(scenario, seed, n_sheep, forces):
     sim = FlockSimulator(SimParams(shepherd_max_speed=8.0))
-    state = sim.reset(scenario, seeds=[seed, seed + 1], n_sheep=n_sheep, coefficients=Coefficients(fear=30.0),
-                      max_steps=100_000)
+    state = sim.reset(
+        scenario, seeds=[seed, seed + 1], n_sheep=n_sheep, coefficients=Coefficients(fear=30.0), max_steps=100_000
+    )
     # Start the shepherd on a sheep (free space) so fear throws the flock at the obstacles.
     state.shepherd_position[:] = state.positions[:, 0]
     polygons = scenario.polygons
@@ -83,8 +99,10 @@ def test_a_batch_of_episodes_equals_single_episode_runs():
     scenarios = [make_scenario(), open_field()] * 6
     seeds = list(range(100, 112))
     counts = [3, 7, 5, 10, 1, 8, 6, 2, 9, 4, 7, 7]
-    coeffs = [Coefficients(separation=0.5 + 0.1 * k, alignment=8 + k % 5, cohesion=3 + k % 4, fear=8 + k % 5)
-              for k in range(12)]
+    coeffs = [
+        Coefficients(separation=0.5 + 0.1 * k, alignment=8 + k % 5, cohesion=3 + k % 4, fear=8 + k % 5)
+        for k in range(12)
+    ]
     forces = np.random.default_rng(0).normal(0, 10, size=(30, 12, 2))
     sim = FlockSimulator()  # 12 episodes run on the threaded path, singles on the serial one
     batch = sim.reset(scenarios, seeds, counts, coeffs)
@@ -186,8 +204,15 @@ def test_kernel_forces_match_an_independent_numpy_implementation(fence_scenario)
     params = SimParams(noise_std=0.0)
     sim = FlockSimulator(params)
     rng = np.random.default_rng(5)
-    coeffs = [Coefficients(separation=rng.uniform(0.5, 1.5), alignment=rng.uniform(8, 12),
-                           cohesion=rng.uniform(3, 7), fear=rng.uniform(8, 12)) for _ in range(10)]
+    coeffs = [
+        Coefficients(
+            separation=rng.uniform(0.5, 1.5),
+            alignment=rng.uniform(8, 12),
+            cohesion=rng.uniform(3, 7),
+            fear=rng.uniform(8, 12),
+        )
+        for _ in range(10)
+    ]
     state = sim.reset([fence_scenario, make_scenario(obstacles=[])] * 5, range(10), [7, 3] * 5, coeffs)
     # Put the flocks near the fence, moving, with the shepherd close: every term is active.
     state.positions[:] = [24.0, 18.6] + rng.normal(0, 1.5, state.positions.shape)
@@ -201,6 +226,7 @@ def test_kernel_forces_match_an_independent_numpy_implementation(fence_scenario)
 
 # ---------------------------------------------------------------------------------------
 # the authors' force terms, one at a time, against the numpy reference and by hand
+
 
 def _two_sheep_state(sim, scenario, positions, velocities, shepherd, coefficients=None):
     state = sim.reset(scenario, seeds=[0], n_sheep=len(positions), coefficients=coefficients)
@@ -257,8 +283,9 @@ def test_the_forward_ray_sees_a_wall_ahead_with_an_almost_constant_force():
     none = np.zeros((1, 4))
     poly = np.zeros(1, dtype=np.int64)
     for distance in (1.0, 3.0, 5.0):  # from the wall x = 0, heading straight at it
-        seen, nx, ny, d = ray_obstacle(distance, 25.0, -1.0, 0.0, none, poly, 0, 50.0, 50.0, p.body_radius,
-                                       p.view_range)
+        seen, nx, ny, d = ray_obstacle(
+            distance, 25.0, -1.0, 0.0, none, poly, 0, 50.0, 50.0, p.body_radius, p.view_range
+        )
         assert seen and (nx, ny) == (1.0, 0.0)
         assert d == pytest.approx(distance - p.body_radius)
     # Beyond the ray's reach, or heading along the wall, nothing is seen.
@@ -322,10 +349,12 @@ def test_the_start_is_a_gaussian_around_the_start_with_random_headings_at_one_me
     assert np.linalg.norm(headings.mean(axis=0)) < 0.1  # no preferred direction
     # Every body fits where it starts.
     from herdflow.sim.kernel import free_points
+
     for e in range(0, 400, 37):
         seg = state.obstacles.segments[e, : state.obstacles.count[e]]
-        ok = free_points(state.positions[e], seg, state.obstacles.polygon_of[e], len(seg), 50.0, 50.0,
-                         sim.params.body_radius)
+        ok = free_points(
+            state.positions[e], seg, state.obstacles.polygon_of[e], len(seg), 50.0, 50.0, sim.params.body_radius
+        )
         assert ok.all()
 
 

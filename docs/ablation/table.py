@@ -29,18 +29,21 @@ for folder in sorted(p for p in out.iterdir() if (p / "run" / "train.json").exis
     wins = sum(c["successes"] for c in cells)
     runs = sum(c["episodes"] for c in cells)
     low, high = wilson(wins, runs)
-    rows.append({
-        "row": folder.name,
-        "success_0_3gap": round(wins / runs, 3) if runs else None,
-        "ci95_low": round(low, 3), "ci95_high": round(high, 3),
-        **{f"success_{c['gaps']}gap": round(c["success_rate"], 3) for c in cells},
-        "episodes_per_gap": cells[0]["episodes"] if cells else 0,
-        "mean_return": summary.get("final_eval_mean_reward"),
-        "agent_steps": summary.get("timesteps"),
-        "agent_steps_per_s": summary.get("agent_steps_per_s"),
-        "pretrain_steps": summary.get("pretrain_steps"),
-        "wall_s": summary.get("wall_s"),
-    })
+    rows.append(
+        {
+            "row": folder.name,
+            "success_0_3gap": round(wins / runs, 3) if runs else None,
+            "ci95_low": round(low, 3),
+            "ci95_high": round(high, 3),
+            **{f"success_{c['gaps']}gap": round(c["success_rate"], 3) for c in cells},
+            "episodes_per_gap": cells[0]["episodes"] if cells else 0,
+            "mean_return": summary.get("final_eval_mean_reward"),
+            "agent_steps": summary.get("timesteps"),
+            "agent_steps_per_s": summary.get("agent_steps_per_s"),
+            "pretrain_steps": summary.get("pretrain_steps"),
+            "wall_s": summary.get("wall_s"),
+        }
+    )
 if not rows:
     sys.exit(f"{out}: no finished rows")
 fields = list(dict.fromkeys(k for row in rows for k in row))

@@ -24,8 +24,10 @@ def prism_mesh(polygons: list[list[list[float]]], offset: tuple[float, float], h
     vertices, faces = [], []
     for polygon in polygons:
         ring = [(x - offset[0], y - offset[1]) for x, y in polygon]
-        signed_area = sum(ring[i][0] * ring[(i + 1) % len(ring)][1] - ring[(i + 1) % len(ring)][0] * ring[i][1]
-                          for i in range(len(ring)))
+        signed_area = sum(
+            ring[i][0] * ring[(i + 1) % len(ring)][1] - ring[(i + 1) % len(ring)][0] * ring[i][1]
+            for i in range(len(ring))
+        )
         if signed_area < 0:  # counter-clockwise in (x, z), so the bottom cap faces down
             ring = ring[::-1]
         n, base = len(ring), len(vertices)
@@ -39,12 +41,17 @@ def prism_mesh(polygons: list[list[list[float]]], offset: tuple[float, float], h
     return vertices, faces
 
 
-def environment(scenario: dict, mesh_path: str, mesh_centre: tuple[float, float], shepherd: tuple[float, float],
-                offset: tuple[float, float]) -> str:
+def environment(
+    scenario: dict,
+    mesh_path: str,
+    mesh_centre: tuple[float, float],
+    shepherd: tuple[float, float],
+    offset: tuple[float, float],
+) -> str:
     """The ``.sh`` text: obstacle, simple shepherd and a 7-sheep flock with the paper's values."""
     width, height = scenario["world"]
     start, goal = scenario["start"]["center"], scenario["goal"]["center"]
-    return f"""# {scenario['name']} (herdflow) for the authors' simulator
+    return f"""# {scenario["name"]} (herdflow) for the authors' simulator
 bbox=[{-offset[0]}, {width - offset[0]}, -1.0, 20.0, {-offset[1]}, {height - offset[1]}]
 
 obstacle={{
@@ -104,8 +111,13 @@ def main() -> None:
     parser.add_argument("out_sh")
     parser.add_argument("out_obj")
     parser.add_argument("mesh_path")
-    parser.add_argument("--shepherd", nargs=2, type=float, default=None,
-                        help="shepherd start in herdflow coordinates (default: the world's corner by the start)")
+    parser.add_argument(
+        "--shepherd",
+        nargs=2,
+        type=float,
+        default=None,
+        help="shepherd start in herdflow coordinates (default: the world's corner by the start)",
+    )
     args = parser.parse_args()
     scenario = yaml.safe_load(open(args.scenario))
     width, height = scenario["world"]

@@ -33,8 +33,15 @@ class CueEnv(gym.Env):
 
     metadata: dict[str, Any] = {"render_modes": []}
 
-    def __init__(self, size: int = 36, n_actions: int = 4, frames: int = 4, episode_length: int = 8,
-                 cue_px: int | None = None, noise: int = 0) -> None:
+    def __init__(
+        self,
+        size: int = 36,
+        n_actions: int = 4,
+        frames: int = 4,
+        episode_length: int = 8,
+        cue_px: int | None = None,
+        noise: int = 0,
+    ) -> None:
         assert n_actions % 2 == 0, "the cells form a 2 x n/2 grid"
         assert 0 <= noise < CUE_VALUE, "the cue must stay brighter than the background"
         self.size = size

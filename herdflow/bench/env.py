@@ -61,7 +61,15 @@ def bench_env(seconds: float = 1.0, rows=ENV_ROWS) -> list[dict]:
                 return 20 * episodes
 
         rate, cpu_rate = steps_per_second(run_chunk, seconds)
-        out.append({"env": kind, "episodes": episodes, "sheep": BENCH_SHEEP,
-                    "agent_steps_per_s": round(rate, 1), "agent_steps_per_cpu_s": round(cpu_rate, 1),
-                    "sim_steps_per_s": round(rate * frame_skip, 1), "episodes_reset": resets[0]})
+        out.append(
+            {
+                "env": kind,
+                "episodes": episodes,
+                "sheep": BENCH_SHEEP,
+                "agent_steps_per_s": round(rate, 1),
+                "agent_steps_per_cpu_s": round(cpu_rate, 1),
+                "sim_steps_per_s": round(rate * frame_skip, 1),
+                "episodes_reset": resets[0],
+            }
+        )
     return out

@@ -39,19 +39,28 @@ def bench_field(seconds: float = 1.0) -> list[dict]:
     for name, arg in BENCH_MAPS:
         scenario = getattr(layouts, name)(arg)
         geometry = FieldGeometry.build(scenario, params.cell)
-        rows.append({
-            "what": "field build", "scenario": scenario.name,
-            "grid": f"{geometry.shape[0]}x{geometry.shape[1]}",
-            "build_ms": round(median_ms(lambda: PotentialField.build(scenario, params), seconds / 4), 2),
-            "params_only_ms": round(median_ms(lambda: PotentialField(geometry, params), seconds / 4), 2),
-            "target_ms": 50.0,
-        })
+        rows.append(
+            {
+                "what": "field build",
+                "scenario": scenario.name,
+                "grid": f"{geometry.shape[0]}x{geometry.shape[1]}",
+                "build_ms": round(median_ms(lambda: PotentialField.build(scenario, params), seconds / 4), 2),
+                "params_only_ms": round(median_ms(lambda: PotentialField(geometry, params), seconds / 4), 2),
+                "target_ms": 50.0,
+            }
+        )
     scenario = getattr(layouts, BENCH_MAPS[0][0])(BENCH_MAPS[0][1])
     runs = min(PAPER_RUNS, max(2, int(round(RUNS_PER_SECOND * seconds))))
     settings = replace(OptimizerParams(), runs=runs, workers=2)
     result = optimize_field(scenario, settings)
-    row = {"what": "optimisation", "scenario": scenario.name, "values": len(result.rows), "runs": runs,
-           "workers": settings.workers, "seconds": round(result.seconds, 2)}
+    row = {
+        "what": "optimisation",
+        "scenario": scenario.name,
+        "values": len(result.rows),
+        "runs": runs,
+        "workers": settings.workers,
+        "seconds": round(result.seconds, 2),
+    }
     if runs == PAPER_RUNS:
         row["target_s"] = 600.0  # the target holds for the paper's run count only
     rows.append(row)

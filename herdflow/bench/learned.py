@@ -35,8 +35,14 @@ def bench_learned(seconds: float = 1.0) -> list[dict]:
     from herdflow.shepherds.learned import LearnedShepherd
 
     env_params = EnvParams()
-    model = HerdDQN("NoisyCnnPolicy", HerdVecEnv.from_options(1, params=env_params), buffer_size=1, learning_starts=0,
-                    seed=SEED, device="cpu")
+    model = HerdDQN(
+        "NoisyCnnPolicy",
+        HerdVecEnv.from_options(1, params=env_params),
+        buffer_size=1,
+        learning_starts=0,
+        seed=SEED,
+        device="cpu",
+    )
     rows = []
     for episodes in LEARNED_BATCHES:
         maps = perturbed_maps(0, episodes, 2024)
@@ -45,7 +51,14 @@ def bench_learned(seconds: float = 1.0) -> list[dict]:
         run_rollout(maps, shepherd, episodes=episodes, n_sheep=7, max_steps=LEARNED_STEPS)
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
         decisions = episodes * LEARNED_STEPS // env_params.frame_skip
-        rows.append({"episodes": episodes, "steps": LEARNED_STEPS, "torch_threads": th.get_num_threads(),
-                     "decisions_per_s": round(decisions / wall, 1), "decisions_per_cpu_s": round(decisions / cpu, 1),
-                     "episode_steps_per_s": round(episodes * LEARNED_STEPS / wall, 1)})
+        rows.append(
+            {
+                "episodes": episodes,
+                "steps": LEARNED_STEPS,
+                "torch_threads": th.get_num_threads(),
+                "decisions_per_s": round(decisions / wall, 1),
+                "decisions_per_cpu_s": round(decisions / cpu, 1),
+                "episode_steps_per_s": round(episodes * LEARNED_STEPS / wall, 1),
+            }
+        )
     return rows

@@ -38,8 +38,10 @@ def bench_rollout(seconds: float = 1.0, rows=ROLLOUT_ROWS) -> list[dict]:
     :param rows: (map, rule, episodes, steps, sheep) of each row before the last
     :return: one row per entry of ``rows``, then the fear-0 row
     """
-    out = [time_rollout(_bench_map(name), method, episodes=episodes, max_steps=steps, n_sheep=sheep, fear=True)
-           for name, method, episodes, steps, sheep in rows]
+    out = [
+        time_rollout(_bench_map(name), method, episodes=episodes, max_steps=steps, n_sheep=sheep, fear=True)
+        for name, method, episodes, steps, sheep in rows
+    ]
     return out + [time_rollout()]
 
 
@@ -67,9 +69,17 @@ def _bench_map(name: str) -> Scenario:
     return (lattice if family == "lattice" else pachinko)(int(goal))
 
 
-def time_rollout(scenario: Scenario | None = None, method: str = "complex-rule", episodes: int = 50,
-                 max_steps: int = 6000, n_sheep: int = 7, seed: int = 0, fear: bool = False,
-                 sim_params: SimParams | None = None, shepherd_params=None) -> dict:
+def time_rollout(
+    scenario: Scenario | None = None,
+    method: str = "complex-rule",
+    episodes: int = 50,
+    max_steps: int = 6000,
+    n_sheep: int = 7,
+    seed: int = 0,
+    fear: bool = False,
+    sim_params: SimParams | None = None,
+    shepherd_params=None,
+) -> dict:
     """Time one rollout batch and say where the time went: one row of the rollout list.
 
     With ``fear`` False the sheep ignore the shepherd, so no episode ends early: every one
@@ -96,12 +106,28 @@ def time_rollout(scenario: Scenario | None = None, method: str = "complex-rule",
     params = shepherd_params or ShepherdsParams()
     shepherd = make_shepherd(method, params)
     # Warm-up: compile the kernels outside the timed run.
-    run_rollout(scenario, make_shepherd(method, params), episodes=2, seed=seed, n_sheep=n_sheep,
-                max_steps=20, sim_params=sim_params, control_interval=params.control_interval)
+    run_rollout(
+        scenario,
+        make_shepherd(method, params),
+        episodes=2,
+        seed=seed,
+        n_sheep=n_sheep,
+        max_steps=20,
+        sim_params=sim_params,
+        control_interval=params.control_interval,
+    )
     cpu_before = time.process_time()
-    result = run_rollout(scenario, shepherd, episodes=episodes, seed=seed, n_sheep=n_sheep, max_steps=max_steps,
-                         coefficients=None if fear else Coefficients(fear=0.0), sim_params=sim_params,
-                         control_interval=params.control_interval)
+    result = run_rollout(
+        scenario,
+        shepherd,
+        episodes=episodes,
+        seed=seed,
+        n_sheep=n_sheep,
+        max_steps=max_steps,
+        coefficients=None if fear else Coefficients(fear=0.0),
+        sim_params=sim_params,
+        control_interval=params.control_interval,
+    )
     cpu_seconds = time.process_time() - cpu_before
     steps = sum(ep.steps for ep in result.episodes)
     split = result.seconds
@@ -126,12 +152,16 @@ def _bench_scenario() -> Scenario:
     """A two-fence map (an S-shaped corridor), so roadmap routing and obstacle checks take part."""
     from herdflow.scenario import scenario_from_dict
 
-    return scenario_from_dict({
-        "version": 1, "name": "bench-fences", "world": [50.0, 50.0],
-        "obstacles": [
-            {"polygon": [[0.0, 14.0], [36.0, 14.0], [36.0, 15.5], [0.0, 15.5]]},
-            {"polygon": [[14.0, 30.0], [50.0, 30.0], [50.0, 31.5], [14.0, 31.5]]},
-        ],
-        "start": {"center": [8.0, 6.0], "radius": 3.0},
-        "goal": {"center": [8.0, 42.0], "radius": 5.0},
-    })
+    return scenario_from_dict(
+        {
+            "version": 1,
+            "name": "bench-fences",
+            "world": [50.0, 50.0],
+            "obstacles": [
+                {"polygon": [[0.0, 14.0], [36.0, 14.0], [36.0, 15.5], [0.0, 15.5]]},
+                {"polygon": [[14.0, 30.0], [50.0, 30.0], [50.0, 31.5], [14.0, 31.5]]},
+            ],
+            "start": {"center": [8.0, 6.0], "radius": 3.0},
+            "goal": {"center": [8.0, 42.0], "radius": 5.0},
+        }
+    )

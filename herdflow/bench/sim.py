@@ -54,8 +54,14 @@ def bench_sim(seconds: float = 1.0, rows=SIM_ROWS) -> list[dict]:
             return numpy_chunk * episodes
 
         numpy_rate, _ = steps_per_second(run_numpy_chunk, seconds)
-        out.append({"scenario": scenario.name, "episodes": episodes, "sheep": sheep,
-                    "env_steps_per_s": round(kernel_rate, 1),
-                    "numpy_env_steps_per_s": round(numpy_rate, 1),
-                    "speedup_vs_numpy": round(kernel_rate / numpy_rate, 1)})
+        out.append(
+            {
+                "scenario": scenario.name,
+                "episodes": episodes,
+                "sheep": sheep,
+                "env_steps_per_s": round(kernel_rate, 1),
+                "numpy_env_steps_per_s": round(numpy_rate, 1),
+                "speedup_vs_numpy": round(kernel_rate / numpy_rate, 1),
+            }
+        )
     return out

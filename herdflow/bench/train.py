@@ -108,13 +108,22 @@ def _bare_network(observation_space: gym.Space, n_actions: int):
 
     channels = observation_space.shape[0]
     return nn.Sequential(
-        nn.Conv2d(channels, 32, 8, stride=4), nn.ReLU(), nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
-        nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(), nn.Flatten(),
-        nn.LazyLinear(512), nn.ReLU(), nn.Linear(512, n_actions))
+        nn.Conv2d(channels, 32, 8, stride=4),
+        nn.ReLU(),
+        nn.Conv2d(32, 64, 4, stride=2),
+        nn.ReLU(),
+        nn.Conv2d(64, 64, 3, stride=1),
+        nn.ReLU(),
+        nn.Flatten(),
+        nn.LazyLinear(512),
+        nn.ReLU(),
+        nn.Linear(512, n_actions),
+    )
 
 
-def bare_gradient_steps_per_s(observation_space: gym.Space, n_actions: int, seconds: float,
-                              batch_size: int = BATCH_SIZE) -> float:
+def bare_gradient_steps_per_s(
+    observation_space: gym.Space, n_actions: int, seconds: float, batch_size: int = BATCH_SIZE
+) -> float:
     """Double-Q gradient steps per second of the bare network on random uint8 batches.
 
     One step is what any double-Q DQN must do at the least: the online and the target
@@ -182,8 +191,14 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
     from herdflow.rl.dqn import HerdDQN
 
     factory, env_name = _make_env()
-    common = dict(buffer_size=REPLAY_SIZE, batch_size=BATCH_SIZE, train_freq=TRAIN_FREQ,
-                  learning_starts=CHUNK_STEPS, seed=SEED, device="cpu")
+    common = dict(
+        buffer_size=REPLAY_SIZE,
+        batch_size=BATCH_SIZE,
+        train_freq=TRAIN_FREQ,
+        learning_starts=CHUNK_STEPS,
+        seed=SEED,
+        device="cpu",
+    )
     # The middle row is HerdDQN without its two costly parts (noisy head, prioritized replay):
     # double-Q DQN with SB3's CnnPolicy, uniform replay and SB3's ε-greedy defaults, with the
     # fused Adam that NoisyCnnPolicy uses. The first row next to it is the cost of PER + noisy
@@ -191,9 +206,17 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
     sb3_eps = dict(exploration_initial_eps=1.0, exploration_final_eps=0.05)
     builds = (
         ("HerdDQN (noisy+PER+double)", lambda env: HerdDQN("NoisyCnnPolicy", env, **common)),
-        ("HerdDQN double only", lambda env: HerdDQN("CnnPolicy", env, replay_buffer_class=ReplayBuffer,
-                                                    policy_kwargs=dict(optimizer_kwargs=FUSED_ADAM),
-                                                    **sb3_eps, **common)),
+        (
+            "HerdDQN double only",
+            lambda env: HerdDQN(
+                "CnnPolicy",
+                env,
+                replay_buffer_class=ReplayBuffer,
+                policy_kwargs=dict(optimizer_kwargs=FUSED_ADAM),
+                **sb3_eps,
+                **common,
+            ),
+        ),
         ("SB3 DQN CnnPolicy", lambda env: DQN("CnnPolicy", env, **common)),
     )
     envs = [make_vec_env(factory, n_envs=1, seed=SEED) for _ in builds]
@@ -213,11 +236,20 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
             replay_bytes = PrioritizedReplayBuffer(REPLAY_SIZE, space, actions, device="cpu").memory_bytes()
         else:
             sb3 = ReplayBuffer(REPLAY_SIZE, space, actions, device="cpu")
-            replay_bytes = sum(a.nbytes for a in (sb3.observations, sb3.next_observations, sb3.actions,
-                                                   sb3.rewards, sb3.dones, sb3.timeouts))
-        rows.append({"env": env_name, "algorithm": name, "torch_threads": TORCH_THREADS,
-                     "agent_steps_per_s": round(wall_rate, 1), "agent_steps_per_cpu_s": round(cpu_rate, 1),
-                     "replay_gb_25k": round(replay_bytes / 1e9, 3)})
+            replay_bytes = sum(
+                a.nbytes
+                for a in (sb3.observations, sb3.next_observations, sb3.actions, sb3.rewards, sb3.dones, sb3.timeouts)
+            )
+        rows.append(
+            {
+                "env": env_name,
+                "algorithm": name,
+                "torch_threads": TORCH_THREADS,
+                "agent_steps_per_s": round(wall_rate, 1),
+                "agent_steps_per_cpu_s": round(cpu_rate, 1),
+                "replay_gb_25k": round(replay_bytes / 1e9, 3),
+            }
+        )
     for env in envs:
         env.close()
     del models

@@ -85,8 +85,9 @@ class RandomizationParams:
         for name in RANDOMISED_COEFFICIENTS:
             low, high = getattr(self, name)
             if not (math.isfinite(low) and math.isfinite(high) and 0 <= low <= high):
-                raise ParamsError("params.yaml", f"env.randomization.{name}",
-                                  "expected [low, high] with 0 <= low <= high")
+                raise ParamsError(
+                    "params.yaml", f"env.randomization.{name}", "expected [low, high] with 0 <= low <= high"
+                )
         if self.std_fraction < 0:
             raise ParamsError("params.yaml", "env.randomization.std_fraction", "must be >= 0")
 
@@ -159,16 +160,20 @@ def _mapping(data: Any, source: str, where: str) -> dict:
 def _pair(value: Any, source: str, where: str, kind: type) -> tuple:
     if isinstance(value, (int, float)) and not isinstance(value, bool) and kind is int:
         value = [value, value]
-    if (not isinstance(value, (list, tuple)) or len(value) != 2
-            or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)):
+    if (
+        not isinstance(value, (list, tuple))
+        or len(value) != 2
+        or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)
+    ):
         raise ParamsError(source, where, f"expected [low, high], got {value!r}")
     if kind is int and any(float(v) != int(v) for v in value):
         raise ParamsError(source, where, f"expected integers, got {value!r}")
     return tuple(kind(v) for v in value)
 
 
-def observation_params_from_dict(data: Any, px_per_m: float, source: str = "params.yaml",
-                                 where: str = "env.observation") -> ObservationParams:
+def observation_params_from_dict(
+    data: Any, px_per_m: float, source: str = "params.yaml", where: str = "env.observation"
+) -> ObservationParams:
     """An :class:`ObservationParams` from its section (``values`` nested)."""
     data = dict(_mapping(data, source, where))
     if "px_per_m" in data:
@@ -180,8 +185,9 @@ def observation_params_from_dict(data: Any, px_per_m: float, source: str = "para
     return dataclasses.replace(base, px_per_m=float(px_per_m), values=values)
 
 
-def randomization_from_dict(data: Any, source: str = "params.yaml",
-                            where: str = "env.randomization") -> RandomizationParams:
+def randomization_from_dict(
+    data: Any, source: str = "params.yaml", where: str = "env.randomization"
+) -> RandomizationParams:
     """A :class:`RandomizationParams` from its section."""
     data = _mapping(data, source, where)
     check_keys(data, {f.name for f in dataclasses.fields(RandomizationParams)}, source, where)
@@ -191,7 +197,8 @@ def randomization_from_dict(data: Any, source: str = "params.yaml",
             kwargs[name] = _pair(data[name], source, f"{where}.{name}", float)
     if "std_fraction" in data:
         kwargs["std_fraction"] = dataclass_from_section(
-            RandomizationParams, {"std_fraction": data["std_fraction"]}, source, where).std_fraction
+            RandomizationParams, {"std_fraction": data["std_fraction"]}, source, where
+        ).std_fraction
     return RandomizationParams(**kwargs)
 
 

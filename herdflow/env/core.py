@@ -41,8 +41,20 @@ RESET_OPTIONS = ("scenario", "n_sheep")
 
 
 @nb.njit(cache=True)
-def _flock_summary(positions, velocities, alive, shepherd, targets, grid_shape, cell, center, radius, mean_velocity,
-                   distance, field_target):
+def _flock_summary(
+    positions,
+    velocities,
+    alive,
+    shepherd,
+    targets,
+    grid_shape,
+    cell,
+    center,
+    radius,
+    mean_velocity,
+    distance,
+    field_target,
+):
     """Per episode: flock centre, radius (farthest live sheep), mean velocity, the
     shepherd's distance to the centre and the field line's target at the centre's cell."""
     E, N = alive.shape
@@ -73,14 +85,22 @@ def _empty_state(n_slots: int, n_sheep: int) -> FlockState:
     """A batch of E slots that are all over (TIMEOUT) until their first reset."""
     E, N = n_slots, n_sheep
     return FlockState(
-        positions=np.zeros((E, N, 2)), velocities=np.zeros((E, N, 2)), alive=np.zeros((E, N), dtype=bool),
-        shepherd_position=np.zeros((E, 2)), shepherd_velocity=np.zeros((E, 2)),
-        step=np.zeros(E, dtype=np.int64), status=np.full(E, TIMEOUT, dtype=np.int64),
+        positions=np.zeros((E, N, 2)),
+        velocities=np.zeros((E, N, 2)),
+        alive=np.zeros((E, N), dtype=bool),
+        shepherd_position=np.zeros((E, 2)),
+        shepherd_velocity=np.zeros((E, 2)),
+        step=np.zeros(E, dtype=np.int64),
+        status=np.full(E, TIMEOUT, dtype=np.int64),
         coefficients=np.zeros((E, 5)),
         obstacles=ObstacleArrays(np.zeros((E, 1, 4)), np.full((E, 1), -1, dtype=np.int64), np.zeros(E, dtype=np.int64)),
-        world=np.ones((E, 2)), goal_center=np.zeros((E, 2)), goal_radius=np.ones(E),
-        max_steps=np.ones(E, dtype=np.int64), noise_seed=np.zeros(E, dtype=np.uint64),
-        episode_seed=np.zeros(E, dtype=np.int64), scenarios=[None] * E,
+        world=np.ones((E, 2)),
+        goal_center=np.zeros((E, 2)),
+        goal_radius=np.ones(E),
+        max_steps=np.ones(E, dtype=np.int64),
+        noise_seed=np.zeros(E, dtype=np.uint64),
+        episode_seed=np.zeros(E, dtype=np.int64),
+        scenarios=[None] * E,
     )
 
 
@@ -96,8 +116,16 @@ class HerdBatch:
     :param option_field_params: field parameters of a map given through ``reset(options=)``
     """
 
-    def __init__(self, n_slots: int, source: ScenarioSource, params: EnvParams, n_sheep: tuple[int, int],
-                 randomize: bool, max_steps: int | None, option_field_params: FieldParams | None = None) -> None:
+    def __init__(
+        self,
+        n_slots: int,
+        source: ScenarioSource,
+        params: EnvParams,
+        n_sheep: tuple[int, int],
+        randomize: bool,
+        max_steps: int | None,
+        option_field_params: FieldParams | None = None,
+    ) -> None:
         if n_slots < 1:
             raise HerdflowError("a batch needs at least one slot")
         low, high = int(n_sheep[0]), int(n_sheep[1])
@@ -202,8 +230,13 @@ class HerdBatch:
         self._summarise()
         frames = self.renderer.render(self._frame_inputs(), slots)
         self.stacker.fill(e, frames[e])
-        return {"scenario": scenario.name, "n_sheep": n, "coefficients": dataclasses.asdict(coefficients),
-                "sim_seed": seed, "max_steps": int(self.state.max_steps[e])}
+        return {
+            "scenario": scenario.name,
+            "n_sheep": n,
+            "coefficients": dataclasses.asdict(coefficients),
+            "sim_seed": seed,
+            "max_steps": int(self.state.max_steps[e]),
+        }
 
     def _copy_episode(self, e: int, one: FlockState) -> None:
         """Copy a fresh one-episode state into row ``e`` (growing the padding if needed)."""
@@ -294,11 +327,24 @@ class HerdBatch:
         state = self.state
         self.sim.step(state, shepherd_force=forces, n_steps=self.params.frame_skip)
         self._summarise()
-        projection, pushed = projection_terms(state.positions, state.alive, state.shepherd_position,
-                                              self._force_grids, self._grid_shape, self._cell or 1.0,
-                                              self.params.sim.fear_range)
-        outcome = evaluate_reward(self.params.reward, projection, pushed, self.flock_radius, self.shepherd_distance,
-                                  state.status == SUCCESS, state.status == TIMEOUT)
+        projection, pushed = projection_terms(
+            state.positions,
+            state.alive,
+            state.shepherd_position,
+            self._force_grids,
+            self._grid_shape,
+            self._cell or 1.0,
+            self.params.sim.fear_range,
+        )
+        outcome = evaluate_reward(
+            self.params.reward,
+            projection,
+            pushed,
+            self.flock_radius,
+            self.shepherd_distance,
+            state.status == SUCCESS,
+            state.status == TIMEOUT,
+        )
         self._push_frames()
         return outcome
 
@@ -318,8 +364,9 @@ class HerdBatch:
         :param maps: each episode's map data (from :meth:`map_data`), in episode order
         """
         if state.n_episodes != self.n_slots or len(maps) != self.n_slots:
-            raise HerdflowError(f"attach: expected {self.n_slots} episodes and maps, "
-                                f"got {state.n_episodes} and {len(maps)}")
+            raise HerdflowError(
+                f"attach: expected {self.n_slots} episodes and maps, got {state.n_episodes} and {len(maps)}"
+            )
         self.state = state
         for e, data in enumerate(maps):
             self._install_map(e, data)
@@ -341,9 +388,17 @@ class HerdBatch:
         radius = self.flock_radius.tolist()
         distance = self.shepherd_distance.tolist()
         steps = self.state.step.tolist()
-        return [{"is_success": success[e], "termination": outcome.cause[e],
-                 "reward_terms": dict(zip(REWARD_TERMS, terms[e])), "flock_radius_m": radius[e],
-                 "shepherd_distance_m": distance[e], "sim_step": steps[e]} for e in range(self.n_slots)]
+        return [
+            {
+                "is_success": success[e],
+                "termination": outcome.cause[e],
+                "reward_terms": dict(zip(REWARD_TERMS, terms[e])),
+                "flock_radius_m": radius[e],
+                "shepherd_distance_m": distance[e],
+                "sim_step": steps[e],
+            }
+            for e in range(self.n_slots)
+        ]
 
     def current_frames(self) -> np.ndarray:
         """(E, H, W) fresh frames of the current state, not pushed onto the stacks (for
@@ -355,12 +410,30 @@ class HerdBatch:
 
     def _summarise(self) -> None:
         s = self.state
-        _flock_summary(s.positions, s.velocities, s.alive, s.shepherd_position, self._targets, self._grid_shape,
-                       self._cell or 1.0, self.flock_center, self.flock_radius, self.mean_velocity,
-                       self.shepherd_distance, self.field_target)
+        _flock_summary(
+            s.positions,
+            s.velocities,
+            s.alive,
+            s.shepherd_position,
+            self._targets,
+            self._grid_shape,
+            self._cell or 1.0,
+            self.flock_center,
+            self.flock_radius,
+            self.mean_velocity,
+            self.shepherd_distance,
+            self.field_target,
+        )
 
     def _frame_inputs(self) -> FrameInputs:
         s = self.state
-        return FrameInputs(shepherd=s.shepherd_position, positions=s.positions, alive=s.alive,
-                           flock_center=self.flock_center, flock_radius=self.flock_radius,
-                           mean_velocity=self.mean_velocity, field_target=self.field_target, goal=s.goal_center)
+        return FrameInputs(
+            shepherd=s.shepherd_position,
+            positions=s.positions,
+            alive=s.alive,
+            flock_center=self.flock_center,
+            flock_radius=self.flock_radius,
+            mean_velocity=self.mean_velocity,
+            field_target=self.field_target,
+            goal=s.goal_center,
+        )

@@ -90,8 +90,15 @@ class EnvSettings:
 
     def make_batch(self, n_slots: int) -> HerdBatch:
         """The batched engine of ``n_slots`` episodes."""
-        return HerdBatch(n_slots, self.source, self.params, self.n_sheep, self.randomize_coefficients,
-                         self.max_steps, option_field_params=self.reset_field)
+        return HerdBatch(
+            n_slots,
+            self.source,
+            self.params,
+            self.n_sheep,
+            self.randomize_coefficients,
+            self.max_steps,
+            option_field_params=self.reset_field,
+        )
 
 
 def check_render_mode(render_mode: str | None) -> None:
@@ -111,8 +118,9 @@ def _params_mapping(params: ParamsSpec) -> tuple[EnvParams, Mapping]:
         return env_params_from_params(raw, os.path.basename(os.fspath(params))), raw
     if isinstance(params, Mapping):
         return env_params_from_params(params), params
-    raise HerdflowError("params: expected EnvParams, a params mapping or a params.yaml path, "
-                        f"got {type(params).__name__}")
+    raise HerdflowError(
+        f"params: expected EnvParams, a params mapping or a params.yaml path, got {type(params).__name__}"
+    )
 
 
 def _layout_settings(raw: Mapping) -> tuple[PerturbationBounds, LayoutGeometry, MaxSteps]:
@@ -221,12 +229,14 @@ def env_settings(
         if field_is_list:
             raise HerdflowError("field: perturbed maps share one set of field parameters")
         gaps = family_variants or sorted(SHORT_FENCES_FOR_GAPS)
-        source = PerturbedThreeLayer(gaps, field_params_from(field, base_field), bounds, geometry, limits.three_layer,
-                                     keep_gap_count)
+        source = PerturbedThreeLayer(
+            gaps, field_params_from(field, base_field), bounds, geometry, limits.three_layer, keep_gap_count
+        )
     else:
         if scenario is None:
-            maps = family_scenarios(family or DEFAULT_FAMILY, family_variants or (None if family else DEFAULT_VARIANTS),
-                                    geometry, limits)
+            maps = family_scenarios(
+                family or DEFAULT_FAMILY, family_variants or (None if family else DEFAULT_VARIANTS), geometry, limits
+            )
         elif isinstance(scenario, (list, tuple)):
             maps = [load_scenario_spec(s) for s in scenario]
         else:
@@ -238,8 +248,14 @@ def env_settings(
         else:
             per_map = field_params_from(field, base_field)
         source = FixedScenarios(maps, per_map)
-    return EnvSettings(source=source, params=env_params, n_sheep=_sheep_range(n_sheep, env_params.n_sheep),
-                       randomize_coefficients=randomize, max_steps=max_steps, reset_field=base_field)
+    return EnvSettings(
+        source=source,
+        params=env_params,
+        n_sheep=_sheep_range(n_sheep, env_params.n_sheep),
+        randomize_coefficients=randomize,
+        max_steps=max_steps,
+        reset_field=base_field,
+    )
 
 
 def observation_space(params: EnvParams) -> spaces.Box:
@@ -260,8 +276,14 @@ def render_world(batch: HerdBatch, view: WorldView, e: int) -> np.ndarray:
         raise HerdflowError("render: call reset() first")
     state = batch.state
     alive = state.alive[e]
-    return view.draw(data, state.positions[e][alive], state.shepherd_position[e], batch.flock_center[e],
-                     float(batch.flock_radius[e]), batch.field_target[e])
+    return view.draw(
+        data,
+        state.positions[e][alive],
+        state.shepherd_position[e],
+        batch.flock_center[e],
+        float(batch.flock_radius[e]),
+        batch.field_target[e],
+    )
 
 
 class HerdEnv(gymnasium.Env):
@@ -382,13 +404,19 @@ class HerdEnv(gymnasium.Env):
       (``env.observation.lines_from_circle``).
     """
 
-    metadata = {"render_modes": list(RENDER_MODES),
-                "render_fps": round(1.0 / (SimParams.dt * EnvParams.frame_skip))}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": round(1.0 / (SimParams.dt * EnvParams.frame_skip))}
 
-    def __init__(self, source: ScenarioSource, params: EnvParams = EnvParams(), *,
-                 n_sheep: tuple[int, int] | None = None, randomize_coefficients: bool = False,
-                 max_steps: int | None = None, reset_field: FieldParams = FieldParams(),
-                 render_mode: str | None = None) -> None:
+    def __init__(
+        self,
+        source: ScenarioSource,
+        params: EnvParams = EnvParams(),
+        *,
+        n_sheep: tuple[int, int] | None = None,
+        randomize_coefficients: bool = False,
+        max_steps: int | None = None,
+        reset_field: FieldParams = FieldParams(),
+        render_mode: str | None = None,
+    ) -> None:
         check_render_mode(render_mode)
         self.settings = EnvSettings(source, params, n_sheep, randomize_coefficients, max_steps, reset_field)
         self.params = self.settings.params
@@ -403,16 +431,30 @@ class HerdEnv(gymnasium.Env):
     @classmethod
     def from_settings(cls, settings: EnvSettings, render_mode: str | None = None) -> HerdEnv:
         """The env of resolved :class:`EnvSettings`."""
-        return cls(settings.source, settings.params, n_sheep=settings.n_sheep,
-                   randomize_coefficients=settings.randomize_coefficients, max_steps=settings.max_steps,
-                   reset_field=settings.reset_field, render_mode=render_mode)
+        return cls(
+            settings.source,
+            settings.params,
+            n_sheep=settings.n_sheep,
+            randomize_coefficients=settings.randomize_coefficients,
+            max_steps=settings.max_steps,
+            reset_field=settings.reset_field,
+            render_mode=render_mode,
+        )
 
     @classmethod
-    def from_scenario(cls, scenario: ScenarioSpec | Sequence[ScenarioSpec], *,
-                      field: FieldSpec | Sequence[FieldSpec] = None, n_sheep: SheepSpec = None,
-                      randomize_coefficients: RandomizeSpec = False, coefficients: CoefficientsSpec = None,
-                      reward: RewardSpec = None, max_steps: int | None = None, params: ParamsSpec = None,
-                      render_mode: str | None = None) -> HerdEnv:
+    def from_scenario(
+        cls,
+        scenario: ScenarioSpec | Sequence[ScenarioSpec],
+        *,
+        field: FieldSpec | Sequence[FieldSpec] = None,
+        n_sheep: SheepSpec = None,
+        randomize_coefficients: RandomizeSpec = False,
+        coefficients: CoefficientsSpec = None,
+        reward: RewardSpec = None,
+        max_steps: int | None = None,
+        params: ParamsSpec = None,
+        render_mode: str | None = None,
+    ) -> HerdEnv:
         """Episodes on one map, or on a list of maps drawn uniformly per episode.
 
         :param scenario: a :class:`~herdflow.scenario.Scenario` or a scenario file, or a list
@@ -423,16 +465,35 @@ class HerdEnv(gymnasium.Env):
 
         The other keywords are those of :func:`env_settings`, with the same meaning.
         """
-        settings = env_settings(scenario, field=field, n_sheep=n_sheep, randomize_coefficients=randomize_coefficients,
-                                coefficients=coefficients, reward=reward, max_steps=max_steps, params=params)
+        settings = env_settings(
+            scenario,
+            field=field,
+            n_sheep=n_sheep,
+            randomize_coefficients=randomize_coefficients,
+            coefficients=coefficients,
+            reward=reward,
+            max_steps=max_steps,
+            params=params,
+        )
         return cls.from_settings(settings, render_mode)
 
     @classmethod
-    def from_family(cls, family: str, variants: Sequence[int] | None = None, *, perturb: bool = False,
-                    keep_gap_count: bool = False, field: FieldSpec | Sequence[FieldSpec] = None,
-                    n_sheep: SheepSpec = None, randomize_coefficients: RandomizeSpec = False, coefficients: CoefficientsSpec = None,
-                    reward: RewardSpec = None, max_steps: int | None = None, params: ParamsSpec = None,
-                    render_mode: str | None = None) -> HerdEnv:
+    def from_family(
+        cls,
+        family: str,
+        variants: Sequence[int] | None = None,
+        *,
+        perturb: bool = False,
+        keep_gap_count: bool = False,
+        field: FieldSpec | Sequence[FieldSpec] = None,
+        n_sheep: SheepSpec = None,
+        randomize_coefficients: RandomizeSpec = False,
+        coefficients: CoefficientsSpec = None,
+        reward: RewardSpec = None,
+        max_steps: int | None = None,
+        params: ParamsSpec = None,
+        render_mode: str | None = None,
+    ) -> HerdEnv:
         """Episodes on the maps of one of the paper's families, drawn uniformly per episode.
 
         :param family: ``"lattice"``, ``"pachinko"`` or ``"three-layer"``
@@ -445,10 +506,19 @@ class HerdEnv(gymnasium.Env):
         The other keywords are those of :func:`env_settings`, with the same meaning (with
         ``params`` a params.yaml, its ``scenarios`` section sizes the maps).
         """
-        settings = env_settings(family=family, family_variants=variants, perturb=perturb,
-                                keep_gap_count=keep_gap_count, field=field, n_sheep=n_sheep,
-                                randomize_coefficients=randomize_coefficients, coefficients=coefficients,
-                                reward=reward, max_steps=max_steps, params=params)
+        settings = env_settings(
+            family=family,
+            family_variants=variants,
+            perturb=perturb,
+            keep_gap_count=keep_gap_count,
+            field=field,
+            n_sheep=n_sheep,
+            randomize_coefficients=randomize_coefficients,
+            coefficients=coefficients,
+            reward=reward,
+            max_steps=max_steps,
+            params=params,
+        )
         return cls.from_settings(settings, render_mode)
 
     @classmethod
@@ -480,8 +550,13 @@ class HerdEnv(gymnasium.Env):
         if self.batch.maps[0] is None:
             raise HerdflowError("step: call reset() first")
         outcome = self.batch.step(np.asarray([action]), [self.np_random])
-        return (self.batch.stacker.observation(0), float(outcome.total[0]), bool(outcome.terminated[0]),
-                bool(outcome.truncated[0]), self.batch.step_infos(outcome)[0])
+        return (
+            self.batch.stacker.observation(0),
+            float(outcome.total[0]),
+            bool(outcome.terminated[0]),
+            bool(outcome.truncated[0]),
+            self.batch.step_infos(outcome)[0],
+        )
 
     def render(self):
         if self.render_mode != "rgb_array":

@@ -112,8 +112,9 @@ def field_params_from(spec: FieldSpec, base: FieldParams, source: str = "field")
         merged = {f.name: getattr(base, f.name) for f in fields(FieldParams)}
         merged.update(spec)
         return FieldParams.from_dict(merged, source=source, where="field")
-    raise HerdflowError("field parameters: expected FieldParams, a mapping or a field.json path, "
-                        f"got {type(spec).__name__}")
+    raise HerdflowError(
+        f"field parameters: expected FieldParams, a mapping or a field.json path, got {type(spec).__name__}"
+    )
 
 
 # ---------------------------------------------------------------------------------------
@@ -191,9 +192,15 @@ class PerturbedThreeLayer:
         short fences appear and vanish freely (training maps)
     """
 
-    def __init__(self, gaps: Sequence[int], field_params: FieldParams,
-                 bounds: PerturbationBounds = PerturbationBounds(), geometry: LayoutGeometry = LayoutGeometry(),
-                 max_steps: int | None = MaxSteps().three_layer, keep_gap_count: bool = False) -> None:
+    def __init__(
+        self,
+        gaps: Sequence[int],
+        field_params: FieldParams,
+        bounds: PerturbationBounds = PerturbationBounds(),
+        geometry: LayoutGeometry = LayoutGeometry(),
+        max_steps: int | None = MaxSteps().three_layer,
+        keep_gap_count: bool = False,
+    ) -> None:
         gaps = tuple(int(g) for g in gaps)
         if not gaps or any(g not in SHORT_FENCES_FOR_GAPS for g in gaps):
             raise HerdflowError(f"three-layer gaps must be among {sorted(SHORT_FENCES_FOR_GAPS)}, got {list(gaps)}")
@@ -207,8 +214,9 @@ class PerturbedThreeLayer:
     def draw(self, rng: np.random.Generator) -> tuple[None, Scenario]:
         gaps = self.gaps[int(rng.integers(len(self.gaps)))] if len(self.gaps) > 1 else self.gaps[0]
         child = np.random.default_rng(int(rng.integers(2**63 - 1)))
-        scenario = perturbed_three_layer(gaps, child, self.bounds, self.max_steps, self.geometry,
-                                         keep_gap_count=self.keep_gap_count)
+        scenario = perturbed_three_layer(
+            gaps, child, self.bounds, self.max_steps, self.geometry, keep_gap_count=self.keep_gap_count
+        )
         return None, scenario
 
     def field_params(self, key: None) -> FieldParams:
@@ -218,8 +226,12 @@ class PerturbedThreeLayer:
         return f"perturbed three-layer, gaps {list(self.gaps)}"
 
 
-def family_scenarios(family: str, variants: Sequence[int] | None, geometry: LayoutGeometry = LayoutGeometry(),
-                     max_steps: MaxSteps = MaxSteps()) -> list[Scenario]:
+def family_scenarios(
+    family: str,
+    variants: Sequence[int] | None,
+    geometry: LayoutGeometry = LayoutGeometry(),
+    max_steps: MaxSteps = MaxSteps(),
+) -> list[Scenario]:
     """The unperturbed maps of a family: lattice/pachinko goals or three-layer gap variants."""
     makers = {
         "lattice": (lambda g: lattice(g, max_steps.lattice, geometry), LATTICE_GOALS),

@@ -127,8 +127,11 @@ class ObservationParams:
         levels = set(self.blob_levels())
         for name, value in values.items():
             if value in levels:
-                raise ParamsError("params.yaml", f"env.observation.values.{name}",
-                                  f"{value} is also a blob density level (multiples of blob_step)")
+                raise ParamsError(
+                    "params.yaml",
+                    f"env.observation.values.{name}",
+                    f"{value} is also a blob density level (multiples of blob_step)",
+                )
 
     def blob_levels(self) -> list[int]:
         """The pixel values a blob pixel can take (1 … blob_max_count sheep)."""
@@ -169,7 +172,7 @@ def build_map_layer(scenario: Scenario, params: ObservationParams) -> MapLayer:
     pad = params.size_px - params.center_px + 1
     values = params.values
     image = np.full((height_px + 2 * pad, width_px + 2 * pad), values.wall, dtype=np.uint8)
-    image[pad: pad + height_px, pad: pad + width_px] = values.background
+    image[pad : pad + height_px, pad : pad + width_px] = values.background
     shift = 4  # cv2 fixed-point bits: vertices placed to 1/16 px
     scale = float(1 << shift)
     polygons = []
@@ -182,9 +185,9 @@ def build_map_layer(scenario: Scenario, params: ObservationParams) -> MapLayer:
         cv2.fillPoly(image, polygons, int(values.obstacle), lineType=cv2.LINE_8, shift=shift)
         # Obstacles never cover the wall: the world boundary keeps its own value.
         image[:pad, :] = values.wall
-        image[pad + height_px:, :] = values.wall
+        image[pad + height_px :, :] = values.wall
         image[:, :pad] = values.wall
-        image[:, pad + width_px:] = values.wall
+        image[:, pad + width_px :] = values.wall
     return MapLayer(image=image, world_px=(width_px, height_px), pad=pad)
 
 
@@ -192,8 +195,9 @@ def blob_offsets(params: ObservationParams) -> np.ndarray:
     """(K, 2) pixel offsets (drow, dcol) covered by one sheep's blob."""
     reach = params.blob_radius_m * params.px_per_m
     k = int(math.floor(reach + 1e-9))
-    offsets = [(dr, dc) for dr in range(-k, k + 1) for dc in range(-k, k + 1)
-               if dr * dr + dc * dc <= reach * reach + 1e-9]
+    offsets = [
+        (dr, dc) for dr in range(-k, k + 1) for dc in range(-k, k + 1) if dr * dr + dc * dc <= reach * reach + 1e-9
+    ]
     return np.asarray(offsets, dtype=np.int64)
 
 
@@ -258,9 +262,33 @@ def _line(geom, e, base, cx, cy, vx, vy, inner, factor, from_circle, px_per_m, c
 
 
 @nb.njit(cache=True)
-def _compose(frames, geom, slots, static, world_px, pad, center, shepherd, positions, alive, flock_center,
-             flock_radius, mean_velocity, field_target, goal, px_per_m, offsets, step, max_count, background,
-             blob_radius, velocity_horizon, line_factor, from_circle, counts):
+def _compose(
+    frames,
+    geom,
+    slots,
+    static,
+    world_px,
+    pad,
+    center,
+    shepherd,
+    positions,
+    alive,
+    flock_center,
+    flock_radius,
+    mean_velocity,
+    field_target,
+    goal,
+    px_per_m,
+    offsets,
+    step,
+    max_count,
+    background,
+    blob_radius,
+    velocity_horizon,
+    line_factor,
+    from_circle,
+    counts,
+):
     """For each slot: crop the static layer around the shepherd, add the blob, and work
     out the circle, the two lines, the goal and the centre pixel (into ``geom``).
 
@@ -297,7 +325,7 @@ def _compose(frames, geom, slots, static, world_px, pad, center, shepherd, posit
         r1 = min(r1, size - 1)
         c1 = min(c1, size - 1)
         if r0 <= r1 and c0 <= c1:
-            counts[r0: r1 + 1, c0: c1 + 1] = 0
+            counts[r0 : r1 + 1, c0 : c1 + 1] = 0
             for i in range(n):
                 if not alive[e, i]:
                     continue
@@ -322,12 +350,41 @@ def _compose(frames, geom, slots, static, world_px, pad, center, shepherd, posit
         geom[e, G_CIRCLE_COL] = ccol
         geom[e, G_CIRCLE_ROW] = crow
         geom[e, G_CIRCLE_RADIUS] = int(round(inner * px_per_m))
-        _line(geom, e, G_VEL_SHOWN, cx, cy, mean_velocity[e, 0] * velocity_horizon,
-              mean_velocity[e, 1] * velocity_horizon, inner, line_factor, from_circle, px_per_m, center, sx, sy)
-        _line(geom, e, G_FIELD_SHOWN, cx, cy, field_target[e, 0] - cx, field_target[e, 1] - cy, inner,
-              line_factor, from_circle, px_per_m, center, sx, sy)
-        gr, gc, _inside = _to_border(_frame_row(goal[e, 1], px_per_m, center, sy),
-                                     _frame_col(goal[e, 0], px_per_m, center, sx), size, center)
+        _line(
+            geom,
+            e,
+            G_VEL_SHOWN,
+            cx,
+            cy,
+            mean_velocity[e, 0] * velocity_horizon,
+            mean_velocity[e, 1] * velocity_horizon,
+            inner,
+            line_factor,
+            from_circle,
+            px_per_m,
+            center,
+            sx,
+            sy,
+        )
+        _line(
+            geom,
+            e,
+            G_FIELD_SHOWN,
+            cx,
+            cy,
+            field_target[e, 0] - cx,
+            field_target[e, 1] - cy,
+            inner,
+            line_factor,
+            from_circle,
+            px_per_m,
+            center,
+            sx,
+            sy,
+        )
+        gr, gc, _inside = _to_border(
+            _frame_row(goal[e, 1], px_per_m, center, sy), _frame_col(goal[e, 0], px_per_m, center, sx), size, center
+        )
         geom[e, G_GOAL_ROW] = gr
         geom[e, G_GOAL_COL] = gc
         fr, fc, inside = _to_border(crow, ccol, size, center)
@@ -400,11 +457,33 @@ class ObservationRenderer:
         p = self.params
         v = p.values
         center = p.center_px
-        _compose(self.frames, self._geometry, slots, self._static, self._world_px, self._pad, center,
-                 inputs.shepherd, inputs.positions, inputs.alive, inputs.flock_center, inputs.flock_radius,
-                 inputs.mean_velocity, inputs.field_target, inputs.goal, float(p.px_per_m), self._offsets,
-                 p.blob_step, p.blob_max_count, v.background, float(p.blob_radius_m), float(p.velocity_horizon_s),
-                 float(p.line_factor), bool(p.lines_from_circle), self._counts)
+        _compose(
+            self.frames,
+            self._geometry,
+            slots,
+            self._static,
+            self._world_px,
+            self._pad,
+            center,
+            inputs.shepherd,
+            inputs.positions,
+            inputs.alive,
+            inputs.flock_center,
+            inputs.flock_radius,
+            inputs.mean_velocity,
+            inputs.field_target,
+            inputs.goal,
+            float(p.px_per_m),
+            self._offsets,
+            p.blob_step,
+            p.blob_max_count,
+            v.background,
+            float(p.blob_radius_m),
+            float(p.velocity_horizon_s),
+            float(p.line_factor),
+            bool(p.lines_from_circle),
+            self._counts,
+        )
         geometry = self._geometry.tolist()
         half = p.shepherd_px // 2
         lo, hi = center - half, center + half + 1
@@ -415,8 +494,9 @@ class ObservationRenderer:
             if g[G_VEL_SHOWN]:
                 cv2.line(frame, (g[G_VEL_C0], g[G_VEL_R0]), (g[G_VEL_C1], g[G_VEL_R1]), v.velocity_line, 1, cv2.LINE_8)
             if g[G_FIELD_SHOWN]:
-                cv2.line(frame, (g[G_FIELD_C0], g[G_FIELD_R0]), (g[G_FIELD_C1], g[G_FIELD_R1]), v.field_line, 1,
-                         cv2.LINE_8)
+                cv2.line(
+                    frame, (g[G_FIELD_C0], g[G_FIELD_R0]), (g[G_FIELD_C1], g[G_FIELD_R1]), v.field_line, 1, cv2.LINE_8
+                )
             if g[G_CENTRE_OUT]:
                 frame[g[G_CENTRE_ROW], g[G_CENTRE_COL]] = v.flock_center
             frame[g[G_GOAL_ROW], g[G_GOAL_COL]] = v.goal

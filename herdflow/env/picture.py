@@ -58,9 +58,15 @@ def env_picture(env: HerdEnv, observation: np.ndarray) -> np.ndarray:
     return np.hstack([_pad_to(world, height, world.shape[1]), spacer, _pad_to(right, height, width)])
 
 
-def save_env_picture(scenario: str | os.PathLike, out: str | os.PathLike, seed: int = 0, n_sheep: int | None = None,
-                     steps: int = 0, field: str | os.PathLike | None = None,
-                     params: str | os.PathLike | None = None) -> None:
+def save_env_picture(
+    scenario: str | os.PathLike,
+    out: str | os.PathLike,
+    seed: int = 0,
+    n_sheep: int | None = None,
+    steps: int = 0,
+    field: str | os.PathLike | None = None,
+    params: str | os.PathLike | None = None,
+) -> None:
     """Reset an episode of ``scenario`` with ``seed``, take ``steps`` random actions (drawn
     from the seed), and write the picture of :func:`env_picture` to ``out`` (PNG).
 

@@ -83,9 +83,20 @@ class RewardParams:
 
     def pack(self) -> np.ndarray:
         """The constants in the order the compiled combiner reads them."""
-        return np.array([self.projection_scale, self.no_push_penalty, self.radius_penalty_m, self.radius_penalty,
-                         self.radius_terminate_m, self.distance_penalty_m, self.distance_penalty,
-                         self.distance_terminate_m, self.success_reward, self.failure_reward])
+        return np.array(
+            [
+                self.projection_scale,
+                self.no_push_penalty,
+                self.radius_penalty_m,
+                self.radius_penalty,
+                self.radius_terminate_m,
+                self.distance_penalty_m,
+                self.distance_penalty,
+                self.distance_terminate_m,
+                self.success_reward,
+                self.failure_reward,
+            ]
+        )
 
 
 @nb.njit(cache=True)
@@ -123,8 +134,15 @@ def _projection(positions, alive, shepherd, force_grids, grid_shape, cell, fear_
         pushed[e] = near
 
 
-def projection_terms(positions: np.ndarray, alive: np.ndarray, shepherd: np.ndarray, force_grids: np.ndarray,
-                     grid_shape: np.ndarray, cell: float, fear_range: float) -> tuple[np.ndarray, np.ndarray]:
+def projection_terms(
+    positions: np.ndarray,
+    alive: np.ndarray,
+    shepherd: np.ndarray,
+    force_grids: np.ndarray,
+    grid_shape: np.ndarray,
+    cell: float,
+    fear_range: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """The flock-mean signed projection in [-1, 1] (E,) and the sheep pushed (E,).
 
     :param positions: (E, N, 2) sheep positions, metres
@@ -138,9 +156,17 @@ def projection_terms(positions: np.ndarray, alive: np.ndarray, shepherd: np.ndar
     E = alive.shape[0]
     projection = np.zeros(E)
     pushed = np.zeros(E, dtype=np.int64)
-    _projection(np.ascontiguousarray(positions, dtype=np.float64), alive,
-                np.ascontiguousarray(shepherd, dtype=np.float64), force_grids, grid_shape, float(cell),
-                float(fear_range), projection, pushed)
+    _projection(
+        np.ascontiguousarray(positions, dtype=np.float64),
+        alive,
+        np.ascontiguousarray(shepherd, dtype=np.float64),
+        force_grids,
+        grid_shape,
+        float(cell),
+        float(fear_range),
+        projection,
+        pushed,
+    )
     return projection, pushed
 
 
@@ -177,8 +203,24 @@ class RewardOutcome:
 
 
 @nb.njit(cache=True)
-def _combine(projection, pushed, flock_radius, shepherd_distance, success, timed_out, c, total, projection_term,
-             no_push, radius, distance, terminal, terminated, truncated, cause):
+def _combine(
+    projection,
+    pushed,
+    flock_radius,
+    shepherd_distance,
+    success,
+    timed_out,
+    c,
+    total,
+    projection_term,
+    no_push,
+    radius,
+    distance,
+    terminal,
+    terminated,
+    truncated,
+    cause,
+):
     """The reward terms per episode (``c`` is :meth:`RewardParams.pack`)."""
     for e in range(projection.shape[0]):
         projection_term[e] = c[0] * projection[e]
@@ -203,8 +245,15 @@ def _combine(projection, pushed, flock_radius, shepherd_distance, success, timed
         total[e] = projection_term[e] + no_push[e] + radius[e] + distance[e] + terminal[e]
 
 
-def evaluate_reward(params: RewardParams, projection: np.ndarray, pushed: np.ndarray, flock_radius: np.ndarray,
-                    shepherd_distance: np.ndarray, success: np.ndarray, timed_out: np.ndarray) -> RewardOutcome:
+def evaluate_reward(
+    params: RewardParams,
+    projection: np.ndarray,
+    pushed: np.ndarray,
+    flock_radius: np.ndarray,
+    shepherd_distance: np.ndarray,
+    success: np.ndarray,
+    timed_out: np.ndarray,
+) -> RewardOutcome:
     """Combine the reward terms for a batch of episodes.
 
     Success wins over everything; then a radius failure, a distance failure, a time-out.
@@ -222,10 +271,28 @@ def evaluate_reward(params: RewardParams, projection: np.ndarray, pushed: np.nda
     terminated = np.zeros(E, dtype=bool)
     truncated = np.zeros(E, dtype=bool)
     cause = np.zeros(E, dtype=np.int64)
-    _combine(np.asarray(projection, dtype=np.float64), np.asarray(pushed, dtype=np.int64),
-             np.asarray(flock_radius, dtype=np.float64), np.asarray(shepherd_distance, dtype=np.float64),
-             np.asarray(success, dtype=np.bool_), np.asarray(timed_out, dtype=np.bool_), params.pack(), out["total"],
-             out["projection"], out["no_push"], out["radius"], out["distance"], out["terminal"], terminated, truncated,
-             cause)
-    return RewardOutcome(**out, terminated=terminated, truncated=truncated, success=cause == _SUCCESS,
-                         cause=[CAUSES[k] for k in cause.tolist()])
+    _combine(
+        np.asarray(projection, dtype=np.float64),
+        np.asarray(pushed, dtype=np.int64),
+        np.asarray(flock_radius, dtype=np.float64),
+        np.asarray(shepherd_distance, dtype=np.float64),
+        np.asarray(success, dtype=np.bool_),
+        np.asarray(timed_out, dtype=np.bool_),
+        params.pack(),
+        out["total"],
+        out["projection"],
+        out["no_push"],
+        out["radius"],
+        out["distance"],
+        out["terminal"],
+        terminated,
+        truncated,
+        cause,
+    )
+    return RewardOutcome(
+        **out,
+        terminated=terminated,
+        truncated=truncated,
+        success=cause == _SUCCESS,
+        cause=[CAUSES[k] for k in cause.tolist()],
+    )

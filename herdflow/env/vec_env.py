@@ -65,10 +65,18 @@ class HerdVecEnv(VecEnv):
     :param render_mode: None or ``"rgb_array"``
     """
 
-    def __init__(self, num_envs: int, source: ScenarioSource, params: EnvParams = EnvParams(), *,
-                 n_sheep: tuple[int, int] | None = None, randomize_coefficients: bool = False,
-                 max_steps: int | None = None, reset_field: FieldParams = FieldParams(),
-                 render_mode: str | None = None) -> None:
+    def __init__(
+        self,
+        num_envs: int,
+        source: ScenarioSource,
+        params: EnvParams = EnvParams(),
+        *,
+        n_sheep: tuple[int, int] | None = None,
+        randomize_coefficients: bool = False,
+        max_steps: int | None = None,
+        reset_field: FieldParams = FieldParams(),
+        render_mode: str | None = None,
+    ) -> None:
         check_render_mode(render_mode)
         self.settings = EnvSettings(source, params, n_sheep, randomize_coefficients, max_steps, reset_field)
         self.params = self.settings.params
@@ -87,23 +95,49 @@ class HerdVecEnv(VecEnv):
     @classmethod
     def from_settings(cls, num_envs: int, settings: EnvSettings, render_mode: str | None = None) -> HerdVecEnv:
         """E episodes of resolved :class:`~herdflow.env.herd_env.EnvSettings`."""
-        return cls(num_envs, settings.source, settings.params, n_sheep=settings.n_sheep,
-                   randomize_coefficients=settings.randomize_coefficients, max_steps=settings.max_steps,
-                   reset_field=settings.reset_field, render_mode=render_mode)
+        return cls(
+            num_envs,
+            settings.source,
+            settings.params,
+            n_sheep=settings.n_sheep,
+            randomize_coefficients=settings.randomize_coefficients,
+            max_steps=settings.max_steps,
+            reset_field=settings.reset_field,
+            render_mode=render_mode,
+        )
 
     @classmethod
-    def from_scenario(cls, num_envs: int, scenario: ScenarioSpec | Sequence[ScenarioSpec], *,
-                      render_mode: str | None = None, **options: Any) -> HerdVecEnv:
+    def from_scenario(
+        cls,
+        num_envs: int,
+        scenario: ScenarioSpec | Sequence[ScenarioSpec],
+        *,
+        render_mode: str | None = None,
+        **options: Any,
+    ) -> HerdVecEnv:
         """As :meth:`HerdEnv.from_scenario <herdflow.env.herd_env.HerdEnv.from_scenario>`."""
         return cls.from_settings(num_envs, env_settings(scenario, **options), render_mode)
 
     @classmethod
-    def from_family(cls, num_envs: int, family: str, variants: Sequence[int] | None = None, *,
-                    perturb: bool = False, keep_gap_count: bool = False, render_mode: str | None = None,
-                    **options: Any) -> HerdVecEnv:
+    def from_family(
+        cls,
+        num_envs: int,
+        family: str,
+        variants: Sequence[int] | None = None,
+        *,
+        perturb: bool = False,
+        keep_gap_count: bool = False,
+        render_mode: str | None = None,
+        **options: Any,
+    ) -> HerdVecEnv:
         """As :meth:`HerdEnv.from_family <herdflow.env.herd_env.HerdEnv.from_family>`."""
-        return cls.from_settings(num_envs, env_settings(family=family, family_variants=variants, perturb=perturb,
-                                                        keep_gap_count=keep_gap_count, **options), render_mode)
+        return cls.from_settings(
+            num_envs,
+            env_settings(
+                family=family, family_variants=variants, perturb=perturb, keep_gap_count=keep_gap_count, **options
+            ),
+            render_mode,
+        )
 
     @classmethod
     def from_options(cls, num_envs: int, **options: Any) -> HerdVecEnv:

@@ -18,12 +18,12 @@ from herdflow.env.observation import ObservationParams
 
 # Colours (RGB) and sizes of the picture; ours, chosen for legibility.
 BACKGROUND_RGB = (250, 250, 250)
-FIELD_SHADE_WEIGHT = 0.35          # how strongly the potential colours the free space
+FIELD_SHADE_WEIGHT = 0.35  # how strongly the potential colours the free space
 OBSTACLE_RGB = (110, 110, 110)
 WALL_RGB = (20, 20, 20)
 GOAL_RGB = (40, 160, 60)
 ARROW_RGB = (90, 90, 160)
-ARROW_EVERY_M = 2.5                # spacing of the field arrows
+ARROW_EVERY_M = 2.5  # spacing of the field arrows
 ARROW_LENGTH_M = 1.6
 SHEEP_RGB = (245, 245, 245)
 SHEEP_EDGE_RGB = (30, 30, 30)
@@ -89,13 +89,21 @@ class WorldView:
             cv2.fillPoly(image, [self._to_px(polygon, height_m)], OBSTACLE_RGB, cv2.LINE_AA)
         cv2.rectangle(image, (0, 0), (w - 1, h - 1), WALL_RGB, WALL_PX)
         goal = self._to_px(scenario.goal.center, height_m)
-        cv2.circle(image, tuple(goal.tolist()), int(round(scenario.goal.radius * self.px_per_m)), GOAL_RGB, 2,
-                   cv2.LINE_AA)
+        cv2.circle(
+            image, tuple(goal.tolist()), int(round(scenario.goal.radius * self.px_per_m)), GOAL_RGB, 2, cv2.LINE_AA
+        )
         self._base_of = (id(data), image)
         return image
 
-    def draw(self, data: MapData, positions: np.ndarray, shepherd: np.ndarray, flock_center: np.ndarray,
-             flock_radius: float, field_target: np.ndarray) -> np.ndarray:
+    def draw(
+        self,
+        data: MapData,
+        positions: np.ndarray,
+        shepherd: np.ndarray,
+        flock_center: np.ndarray,
+        flock_radius: float,
+        field_target: np.ndarray,
+    ) -> np.ndarray:
         """The picture of one moment: ``positions`` (n, 2) of the live sheep, metres."""
         height_m = data.scenario.world[1]
         image = self.base(data).copy()
@@ -106,13 +114,20 @@ class WorldView:
         corners = self._to_px(np.array([shepherd - half_m, shepherd + half_m]), height_m)
         cv2.rectangle(image, tuple(corners[0].tolist()), tuple(corners[1].tolist()), VIEW_RGB, 1, cv2.LINE_AA)
         centre_px = self._to_px(flock_center, height_m)
-        cv2.circle(image, tuple(centre_px.tolist()), int(round((flock_radius + obs.blob_radius_m) * k)), FLOCK_RGB, 1,
-                   cv2.LINE_AA)
+        cv2.circle(
+            image,
+            tuple(centre_px.tolist()),
+            int(round((flock_radius + obs.blob_radius_m) * k)),
+            FLOCK_RGB,
+            1,
+            cv2.LINE_AA,
+        )
         direction = np.asarray(field_target) - np.asarray(flock_center)
         if np.linalg.norm(direction) > 0:
             tip = self._to_px(flock_center + obs.line_factor * direction, height_m)
-            cv2.arrowedLine(image, tuple(centre_px.tolist()), tuple(tip.tolist()), FIELD_LINE_RGB, 2, cv2.LINE_AA,
-                            tipLength=0.2)
+            cv2.arrowedLine(
+                image, tuple(centre_px.tolist()), tuple(tip.tolist()), FIELD_LINE_RGB, 2, cv2.LINE_AA, tipLength=0.2
+            )
         sheep_r = max(1, int(math.ceil(SHEEP_RADIUS_M * k)))
         for p in self._to_px(positions, height_m).tolist():
             cv2.circle(image, tuple(p), sheep_r, SHEEP_RGB, -1, cv2.LINE_AA)

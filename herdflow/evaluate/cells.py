@@ -98,8 +98,11 @@ class _Worker:
                     from herdflow.shepherds.learned import load_model
 
                     self._model = load_model(self.context.model)
-                options.update(model=self._model, field_params=self.context.field_params[cell.field_environment],
-                               env_params=self.context.env_params)
+                options.update(
+                    model=self._model,
+                    field_params=self.context.field_params[cell.field_environment],
+                    env_params=self.context.env_params,
+                )
             self._controllers[key] = make_shepherd(cell.method, self.context.shepherd_params, **options)
         return self._controllers[key]
 
@@ -110,8 +113,9 @@ class _Worker:
         for k in range(first, first + count):
             key = (cell.gaps, cell.map_seed, k, cell.max_steps)
             if key not in self._maps:
-                self._maps[key] = perturbed_maps(cell.gaps, 1, cell.map_seed, self.context.bounds, cell.max_steps,
-                                                 self.context.geometry, first=k)[0]
+                self._maps[key] = perturbed_maps(
+                    cell.gaps, 1, cell.map_seed, self.context.bounds, cell.max_steps, self.context.geometry, first=k
+                )[0]
             maps.append(self._maps[key])
         return maps
 
@@ -119,12 +123,19 @@ class _Worker:
         """Episodes ``first .. first + count - 1`` of ``cell``: (records, wall seconds, CPU seconds,
         traces numbered by their episode in the cell, or None when not recording)."""
         started, cpu = time.perf_counter(), time.process_time()
-        coefficients = cell.draw_coefficients()[first:first + count]
-        result = run_rollout(self._scenarios(cell, first, count), self._controller(cell), episodes=count,
-                             seed=cell.seed + first, n_sheep=cell.sheep, coefficients=coefficients,
-                             max_steps=cell.max_steps, sim_params=self.context.sim_params,
-                             control_interval=self.context.shepherd_params.control_interval,
-                             record_every=self.context.record_every)
+        coefficients = cell.draw_coefficients()[first : first + count]
+        result = run_rollout(
+            self._scenarios(cell, first, count),
+            self._controller(cell),
+            episodes=count,
+            seed=cell.seed + first,
+            n_sheep=cell.sheep,
+            coefficients=coefficients,
+            max_steps=cell.max_steps,
+            sim_params=self.context.sim_params,
+            control_interval=self.context.shepherd_params.control_interval,
+            record_every=self.context.record_every,
+        )
         traces = None
         if result.traces is not None:
             traces = [replace(t, episode=first + t.episode) for t in result.traces]
@@ -168,12 +179,20 @@ def _result(cell: Cell, parts: list[tuple[int, list[EpisodeMetrics], float, floa
     records = [ep for part in parts for ep in part[1]]
     traces = [t for part in parts for t in part[4]] if all(p[4] is not None for p in parts) else None
     scenario = cell.scenario or f"three-layer-{cell.gaps}gap-p000..p{cell.episodes - 1:03d}"
-    return CellResult(scenario, cell.method, records, aggregate(records), sum(p[2] for p in parts),
-                      traces=traces, cpu_seconds=sum(p[3] for p in parts))
+    return CellResult(
+        scenario,
+        cell.method,
+        records,
+        aggregate(records),
+        sum(p[2] for p in parts),
+        traces=traces,
+        cpu_seconds=sum(p[3] for p in parts),
+    )
 
 
-def run_cells(cells: Sequence[Cell], context: CellContext, workers: int = 1,
-              progress: CellProgress | None = None) -> dict[str, CellResult]:
+def run_cells(
+    cells: Sequence[Cell], context: CellContext, workers: int = 1, progress: CellProgress | None = None
+) -> dict[str, CellResult]:
     """Run every cell; returns its :class:`CellResult` by cell id (in ``cells`` order).
 
     :param workers: processes (1: everything in this process, in order)
@@ -199,8 +218,9 @@ def run_cells(cells: Sequence[Cell], context: CellContext, workers: int = 1,
         plan = plans[cell.id]
         for w, (first, count) in enumerate(plan):
             # Single-chunk cells go to the least loaded worker (by episode-steps).
-            target = w if len(plan) > 1 else min(range(workers), key=lambda i: sum(t[2] * t[0].max_steps
-                                                                                for t in shares[i]))
+            target = (
+                w if len(plan) > 1 else min(range(workers), key=lambda i: sum(t[2] * t[0].max_steps for t in shares[i]))
+            )
             shares[target].append((cell, first, count))
     # "spawn": numba's thread pool does not survive a fork of a process that already used it.
     with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
@@ -219,8 +239,15 @@ def cell_json(cell: Cell, result: CellResult) -> dict:
     """A cell's metrics document: the ``rollout --json`` document (docs/method.md) plus the cell's description."""
     s = result.summary
     document = {**cell.info(), **rollout_json(result)}
-    document.update({
-        "std_completion_steps": s.std_completion_steps, "std_path_length_m": s.std_path_length_m,
-        "std_max_radius_m": s.std_max_radius_m, "std_energy_per_s": s.std_energy_per_s,
-        "successes": s.successes, "worker_seconds": result.wall_seconds, "cpu_seconds": result.cpu_seconds})
+    document.update(
+        {
+            "std_completion_steps": s.std_completion_steps,
+            "std_path_length_m": s.std_path_length_m,
+            "std_max_radius_m": s.std_max_radius_m,
+            "std_energy_per_s": s.std_energy_per_s,
+            "successes": s.successes,
+            "worker_seconds": result.wall_seconds,
+            "cpu_seconds": result.cpu_seconds,
+        }
+    )
     return document

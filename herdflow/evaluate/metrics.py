@@ -59,12 +59,18 @@ class EpisodeMetrics:
 
     def as_json(self) -> dict:
         """A run record of the ``rollout --json`` document, plus the flock statistics."""
-        return {"seed": self.seed, "success": self.success, "steps": self.steps,
-                "path_length_m": self.path_length_m, "max_radius_m": self.max_radius_m,
-                "energy_per_s": self.energy_per_s, "termination": self.termination,
-                "mean_flock_speed_mps": self.mean_flock_speed_mps,
-                "mean_flock_radius_m": self.mean_flock_radius_m,
-                "mean_shepherd_nearest_sheep_m": self.mean_shepherd_nearest_sheep_m}
+        return {
+            "seed": self.seed,
+            "success": self.success,
+            "steps": self.steps,
+            "path_length_m": self.path_length_m,
+            "max_radius_m": self.max_radius_m,
+            "energy_per_s": self.energy_per_s,
+            "termination": self.termination,
+            "mean_flock_speed_mps": self.mean_flock_speed_mps,
+            "mean_flock_radius_m": self.mean_flock_radius_m,
+            "mean_shepherd_nearest_sheep_m": self.mean_shepherd_nearest_sheep_m,
+        }
 
 
 class MetricsAccumulator:
@@ -92,9 +98,21 @@ class MetricsAccumulator:
 
     def update(self, state: FlockState) -> None:
         """Add the step just taken by the episodes that were still running before it."""
-        _accumulate_step(state.positions, state.alive, state.shepherd_position, self._running, self.dt,
-                         self._shepherd, self._center, self.path_length, self.max_radius, self.flock_speed_sum,
-                         self.flock_radius_sum, self.nearest_sheep_sum, self.counted_steps)
+        _accumulate_step(
+            state.positions,
+            state.alive,
+            state.shepherd_position,
+            self._running,
+            self.dt,
+            self._shepherd,
+            self._center,
+            self.path_length,
+            self.max_radius,
+            self.flock_speed_sum,
+            self.flock_radius_sum,
+            self.nearest_sheep_sum,
+            self.counted_steps,
+        )
         self._running = ~state.done
 
     def _per_step(self, total: np.ndarray) -> np.ndarray:
@@ -113,32 +131,56 @@ class MetricsAccumulator:
             elapsed = steps * self.dt
             path = float(self.path_length[e])
             status = int(state.status[e])
-            out.append(EpisodeMetrics(
-                seed=int(seed), success=status == SUCCESS, steps=steps, path_length_m=path,
-                max_radius_m=float(self.max_radius[e]), energy_per_s=path / elapsed if elapsed > 0 else 0.0,
-                termination=TERMINATION_NAMES.get(status, "running"),
-                mean_flock_speed_mps=float(speed[e]), mean_flock_radius_m=float(radius[e]),
-                mean_shepherd_nearest_sheep_m=float(nearest[e])))
+            out.append(
+                EpisodeMetrics(
+                    seed=int(seed),
+                    success=status == SUCCESS,
+                    steps=steps,
+                    path_length_m=path,
+                    max_radius_m=float(self.max_radius[e]),
+                    energy_per_s=path / elapsed if elapsed > 0 else 0.0,
+                    termination=TERMINATION_NAMES.get(status, "running"),
+                    mean_flock_speed_mps=float(speed[e]),
+                    mean_flock_radius_m=float(radius[e]),
+                    mean_shepherd_nearest_sheep_m=float(nearest[e]),
+                )
+            )
         return out
 
 
 @nb.njit(cache=True)
-def _accumulate_step(positions, alive, shepherd, running, dt, last_shepherd, last_centre, path_length, max_radius,
-                     speed_sum, radius_sum, nearest_sum, counted_steps):
+def _accumulate_step(
+    positions,
+    alive,
+    shepherd,
+    running,
+    dt,
+    last_shepherd,
+    last_centre,
+    path_length,
+    max_radius,
+    speed_sum,
+    radius_sum,
+    nearest_sum,
+    counted_steps,
+):
     """One step of every episode into the sums (in place); the episodes that were not
     running add nothing, but their last shepherd position and flock centre move on."""
     for e in range(positions.shape[0]):
         cx, cy, radius, _count = flock_center_radius(positions, alive, e)
         if running[e]:
-            path_length[e] += math.sqrt((shepherd[e, 0] - last_shepherd[e, 0]) ** 2
-                                        + (shepherd[e, 1] - last_shepherd[e, 1]) ** 2)
+            path_length[e] += math.sqrt(
+                (shepherd[e, 0] - last_shepherd[e, 0]) ** 2 + (shepherd[e, 1] - last_shepherd[e, 1]) ** 2
+            )
             max_radius[e] = max(max_radius[e], radius)
             speed_sum[e] += math.sqrt((cx - last_centre[e, 0]) ** 2 + (cy - last_centre[e, 1]) ** 2) / dt
             radius_sum[e] += radius
             nearest = np.inf
             for i in range(alive.shape[1]):
                 if alive[e, i]:
-                    d = math.sqrt((positions[e, i, 0] - shepherd[e, 0]) ** 2 + (positions[e, i, 1] - shepherd[e, 1]) ** 2)
+                    d = math.sqrt(
+                        (positions[e, i, 0] - shepherd[e, 0]) ** 2 + (positions[e, i, 1] - shepherd[e, 1]) ** 2
+                    )
                     nearest = min(nearest, d)
             nearest_sum[e] += nearest
             counted_steps[e] += 1
@@ -227,11 +269,19 @@ def aggregate(episodes: list[EpisodeMetrics]) -> Aggregate:
     flock_radius = _mean_std([ep.mean_flock_radius_m for ep in episodes])
     nearest = _mean_std([ep.mean_shepherd_nearest_sheep_m for ep in episodes])
     return Aggregate(
-        episodes=n, successes=len(won), success_rate=len(won) / n if n else 0.0,
+        episodes=n,
+        successes=len(won),
+        success_rate=len(won) / n if n else 0.0,
         success_ci95=wilson_interval(len(won), n),
-        mean_completion_steps=steps[0], std_completion_steps=steps[1],
-        mean_path_length_m=path[0], std_path_length_m=path[1],
-        mean_max_radius_m=radius[0], std_max_radius_m=radius[1],
-        mean_energy_per_s=energy[0], std_energy_per_s=energy[1],
-        mean_flock_speed_mps=speed[0], mean_flock_radius_m=flock_radius[0],
-        mean_shepherd_nearest_sheep_m=nearest[0])
+        mean_completion_steps=steps[0],
+        std_completion_steps=steps[1],
+        mean_path_length_m=path[0],
+        std_path_length_m=path[1],
+        mean_max_radius_m=radius[0],
+        std_max_radius_m=radius[1],
+        mean_energy_per_s=energy[0],
+        std_energy_per_s=energy[1],
+        mean_flock_speed_mps=speed[0],
+        mean_flock_radius_m=flock_radius[0],
+        mean_shepherd_nearest_sheep_m=nearest[0],
+    )

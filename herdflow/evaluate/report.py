@@ -30,7 +30,7 @@ import numpy as np  # noqa: E402
 
 # The paper's headline numbers, Sec. VI and Figs. 5-7 (Zhi & Lien, IROS 2022).
 PAPER_LATTICE = {
-    "dqn": (0.84, 0.86, 0.74, 0.78, 0.74),           # DRL+PF, goals 1-5
+    "dqn": (0.84, 0.86, 0.74, 0.78, 0.74),  # DRL+PF, goals 1-5
     "simple-rule": (0.68, 0.28, 0.10, 0.10, 0.16),
     "complex-rule": (0.92, 0.74, 0.74, 0.72, 0.84),
 }
@@ -40,11 +40,21 @@ PAPER_PERTURBED = {
 }
 PAPER_FEAR = "3 sheep, fear > 20: DRL+PF ≈ 0.80, complex rule ≈ 0.60"
 PAPER_PRIOR = "the previous DRL+roadmap method scored 0 with 7–8 sheep"
-PAPER_NAMES = {"dqn": "DRL+PF", "simple-rule": "simple rule", "complex-rule": "complex rule",
-               "field-flow": "field-flow", "strombom": "Strömbom"}
+PAPER_NAMES = {
+    "dqn": "DRL+PF",
+    "simple-rule": "simple rule",
+    "complex-rule": "complex rule",
+    "field-flow": "field-flow",
+    "strombom": "Strömbom",
+}
 METHOD_ORDER = ("dqn", "complex-rule", "simple-rule", "strombom", "field-flow")
-METHOD_COLOURS = {"dqn": "tab:red", "complex-rule": "tab:blue", "simple-rule": "tab:orange",
-                  "strombom": "tab:purple", "field-flow": "tab:green"}
+METHOD_COLOURS = {
+    "dqn": "tab:red",
+    "complex-rule": "tab:blue",
+    "simple-rule": "tab:orange",
+    "strombom": "tab:purple",
+    "field-flow": "tab:green",
+}
 QUALITY = (  # (document key of the mean, of the std, axis label)
     ("mean_completion_steps", "std_completion_steps", "completion time (steps)"),
     ("mean_path_length_m", "std_path_length_m", "shepherd path length (m)"),
@@ -56,8 +66,7 @@ SWEPT_SHORT_NAMES = {"fear": ("Fe",), "alignment": ("A",), "separation-cohesion"
 EXPERIMENT_ORDER = ("lattice", "pachinko", "perturbed", "fear", "alignment", "separation-cohesion")
 # Metrics of the shepherd's motion: field-flow has no shepherd, so it has no row there.
 SHEPHERD_METRICS = ("mean_path_length_m", "mean_energy_per_s")
-SWEEPS = (("fear", "fig7_fear"), ("alignment", "fig8_alignment"),
-          ("separation-cohesion", "fig9_separation_cohesion"))
+SWEEPS = (("fear", "fig7_fear"), ("alignment", "fig8_alignment"), ("separation-cohesion", "fig9_separation_cohesion"))
 # Width of all bars of one x position together (1 = touching the next position).
 GROUP_WIDTH = 0.8
 FIGURE_DPI = 110  # ours: readable on screen, small files
@@ -105,8 +114,9 @@ def _in_order(documents: Sequence[dict]) -> list[dict]:
     return sorted(documents, key=lambda d: (rank.get(d["experiment"], len(rank)), d["sheep"], _x_key(d["x_value"])))
 
 
-def _success_bars(ax, documents: Sequence[dict], methods: Sequence[str], title: str, xlabel: str,
-                  paper: dict | None = None) -> None:
+def _success_bars(
+    ax, documents: Sequence[dict], methods: Sequence[str], title: str, xlabel: str, paper: dict | None = None
+) -> None:
     xs = _x_values(documents)
     cells = _by(documents, "x_value", "method")
     width = GROUP_WIDTH / max(1, len(methods))
@@ -118,23 +128,43 @@ def _success_bars(ax, documents: Sequence[dict], methods: Sequence[str], title: 
                 continue
             lo, hi = d["success_ci95"]
             rate = d["success_rate"]
-            ax.bar(i + offset, rate, width * 0.9, color=METHOD_COLOURS.get(method, "grey"),
-                   label=PAPER_NAMES.get(method, method) if i == 0 else None)
+            ax.bar(
+                i + offset,
+                rate,
+                width * 0.9,
+                color=METHOD_COLOURS.get(method, "grey"),
+                label=PAPER_NAMES.get(method, method) if i == 0 else None,
+            )
             # max(0, ...): files written before the interval was clamped to hold p̂ may be off by round-off.
-            ax.errorbar(i + offset, rate, yerr=[[max(0.0, rate - lo)], [max(0.0, hi - rate)]], color="black",
-                        capsize=2, lw=1)
+            ax.errorbar(
+                i + offset, rate, yerr=[[max(0.0, rate - lo)], [max(0.0, hi - rate)]], color="black", capsize=2, lw=1
+            )
         if paper and method in paper:
             ys = [paper[method][int(x) - 1] if 0 < int(x) <= len(paper[method]) else np.nan for x in xs]
-            ax.plot(np.arange(len(xs)) + offset, ys, linestyle="none", marker="D", markersize=6,
-                    markerfacecolor=METHOD_COLOURS.get(method, "grey"), markeredgecolor="black",
-                    label=f"paper: {PAPER_NAMES.get(method, method)}")
+            ax.plot(
+                np.arange(len(xs)) + offset,
+                ys,
+                linestyle="none",
+                marker="D",
+                markersize=6,
+                markerfacecolor=METHOD_COLOURS.get(method, "grey"),
+                markeredgecolor="black",
+                label=f"paper: {PAPER_NAMES.get(method, method)}",
+            )
     if paper:  # the paper's rows we have no run of (DRL+PF before a model exists)
         for method, values in paper.items():
             if method in methods:
                 continue
             ys = [values[int(x) - 1] if 0 < int(x) <= len(values) else np.nan for x in xs]
-            ax.plot(np.arange(len(xs)), ys, linestyle="none", marker="*", markersize=9,
-                    color=METHOD_COLOURS.get(method, "grey"), label=f"paper: {PAPER_NAMES.get(method, method)}")
+            ax.plot(
+                np.arange(len(xs)),
+                ys,
+                linestyle="none",
+                marker="*",
+                markersize=9,
+                color=METHOD_COLOURS.get(method, "grey"),
+                label=f"paper: {PAPER_NAMES.get(method, method)}",
+            )
     ax.set_xticks(np.arange(len(xs)))
     ax.set_xticklabels([str(x) for x in xs])
     ax.set_ylim(0, 1.05)
@@ -166,8 +196,14 @@ def figure_goals(documents: Sequence[dict]):
         if not docs:
             _empty(ax, f"no {experiment} cells")
             continue
-        _success_bars(ax, docs, methods, f"{experiment}: {docs[0]['sheep']} sheep, {_episodes_note(docs)}",
-                      "goal area", PAPER_LATTICE if experiment == "lattice" else None)
+        _success_bars(
+            ax,
+            docs,
+            methods,
+            f"{experiment}: {docs[0]['sheep']} sheep, {_episodes_note(docs)}",
+            "goal area",
+            PAPER_LATTICE if experiment == "lattice" else None,
+        )
     fig.suptitle("Fig. 5 — success rate per goal area (black-edged diamonds, stars: the paper's numbers)")
     fig.tight_layout()
     return fig
@@ -186,8 +222,16 @@ def figure_perturbed(documents: Sequence[dict]):
             continue
         _success_bars(ax, part, methods, f"perturbed three-layer, {sheep} sheep, {_episodes_note(part)}", "gaps")
         if sheep in PAPER_PERTURBED:
-            ax.text(0.99, 0.98, "paper: " + PAPER_PERTURBED[sheep], transform=ax.transAxes, ha="right", va="top",
-                    fontsize=7, wrap=True)
+            ax.text(
+                0.99,
+                0.98,
+                "paper: " + PAPER_PERTURBED[sheep],
+                transform=ax.transAxes,
+                ha="right",
+                va="top",
+                fontsize=7,
+                wrap=True,
+            )
     fig.suptitle("Fig. 6 — success rate on perturbed maps (a new seeded map every episode)")
     fig.tight_layout()
     return fig
@@ -237,8 +281,11 @@ def figure_sweep(documents: Sequence[dict], experiment: str, number: int):
             ax.set_xticklabels([str(x) for x in xs])
     axes[0].legend(fontsize=7)
     note = f" — paper: {PAPER_FEAR}" if experiment == "fear" else ""
-    fig.suptitle(f"Fig. {number} — {experiment} sweep on the six-fence three-layer map, {docs[0]['sheep']} sheep, "
-                 f"{_episodes_note(docs)}{note}", fontsize=10)
+    fig.suptitle(
+        f"Fig. {number} — {experiment} sweep on the six-fence three-layer map, {docs[0]['sheep']} sheep, "
+        f"{_episodes_note(docs)}{note}",
+        fontsize=10,
+    )
     fig.tight_layout()
     return fig
 
@@ -266,15 +313,25 @@ def figure_quality(documents: Sequence[dict]):
             rows = [cells.get((c, method)) for c in conditions]
             mean = np.array([r[mean_key] if r and r[mean_key] is not None else np.nan for r in rows], dtype=float)
             std = np.array([r[std_key] if r and r[std_key] is not None else np.nan for r in rows], dtype=float)
-            ax.bar(np.arange(len(conditions)) + offset, np.nan_to_num(mean), width * 0.9, yerr=np.nan_to_num(std),
-                   capsize=2, color=METHOD_COLOURS.get(method, "grey"), label=PAPER_NAMES.get(method, method))
+            ax.bar(
+                np.arange(len(conditions)) + offset,
+                np.nan_to_num(mean),
+                width * 0.9,
+                yerr=np.nan_to_num(std),
+                capsize=2,
+                color=METHOD_COLOURS.get(method, "grey"),
+                label=PAPER_NAMES.get(method, method),
+            )
         ax.set_ylabel(label, fontsize=8)
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend(fontsize=7, ncol=len(methods))
     axes[-1].set_xticks(np.arange(len(conditions)))
     axes[-1].set_xticklabels(conditions, rotation=45, ha="right", fontsize=8)
-    fig.suptitle("Fig. 10 — control quality on goal and perturbed maps (mean ± std over successful runs; "
-                 "no bar: no success; field-flow has no shepherd path)", fontsize=10)
+    fig.suptitle(
+        "Fig. 10 — control quality on goal and perturbed maps (mean ± std over successful runs; "
+        "no bar: no success; field-flow has no shepherd path)",
+        fontsize=10,
+    )
     fig.tight_layout()
     return fig
 
@@ -291,6 +348,7 @@ def all_figures(documents: Sequence[dict]) -> dict:
 
 # --------------------------------------------------------------------------------------
 # markdown
+
 
 def _rate(d: dict | None) -> str:
     if d is None:
@@ -311,8 +369,9 @@ def _table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
     return lines
 
 
-def _success_table(docs: Sequence[dict], methods: Sequence[str], paper: dict | None = None,
-                   paper_note: str | None = None) -> list[str]:
+def _success_table(
+    docs: Sequence[dict], methods: Sequence[str], paper: dict | None = None, paper_note: str | None = None
+) -> list[str]:
     conditions = []
     for d in docs:
         if d["condition"] not in conditions:
@@ -342,8 +401,15 @@ def _quality_table(docs: Sequence[dict], methods: Sequence[str]) -> list[str]:
         for d in docs:
             if d["method"] != method:
                 continue
-            rows.append([d["cell"], _mean(d, "mean_completion_steps"), _mean(d, "mean_path_length_m", 1),
-                         _mean(d, "mean_max_radius_m", 2), _mean(d, "mean_energy_per_s", 2)])
+            rows.append(
+                [
+                    d["cell"],
+                    _mean(d, "mean_completion_steps"),
+                    _mean(d, "mean_path_length_m", 1),
+                    _mean(d, "mean_max_radius_m", 2),
+                    _mean(d, "mean_energy_per_s", 2),
+                ]
+            )
     return _table(header, rows)
 
 
@@ -358,13 +424,23 @@ def _parameters(documents: Sequence[dict]) -> list[str]:
         coefficients = "; ".join(sorted({d["coefficients"] for d in docs}))
         if experiment in SWEPT_SHORT_NAMES:  # the swept coefficient(s) differ per cell: say so once
             swept = SWEPT_SHORT_NAMES[experiment]
-            coefficients = ", ".join(f"{name} swept" if name in swept else f"{name} {value}"
-                                     for name, value in (part.split(" ", 1) for part in first["coefficients"].split(", ")))
+            coefficients = ", ".join(
+                f"{name} swept" if name in swept else f"{name} {value}"
+                for name, value in (part.split(" ", 1) for part in first["coefficients"].split(", "))
+            )
         seeds = f"{first['seed']}..{first['seed'] + first['episodes'] - 1}"
         if first.get("map_seed") is not None:
             seeds += f", maps from map_seed {first['map_seed']}"
-        rows.append([experiment, f"{first['x_name']}: {values}", "/".join(str(s) for s in sorted({d['sheep'] for d in docs})),
-                     coefficients, _episodes_note(docs), seeds])
+        rows.append(
+            [
+                experiment,
+                f"{first['x_name']}: {values}",
+                "/".join(str(s) for s in sorted({d["sheep"] for d in docs})),
+                coefficients,
+                _episodes_note(docs),
+                seeds,
+            ]
+        )
     return _table(["experiment", "values", "sheep", "coefficients", "runs, limit", "episode seeds"], rows)
 
 
@@ -378,7 +454,8 @@ VIEWER_CAPTION = (
     "(red), the flock's centre and bounding circle (yellow) and the trails of the last "
     "`record.trail_steps` steps (sheep grey, shepherd red). "
     "Right: the events log (each episode's seed and sheep count, then its success or "
-    "termination cause). Below: distance to the goal and flock radius of every episode over time.")
+    "termination cause). Below: distance to the goal and flock radius of every episode over time."
+)
 
 
 @dataclass(frozen=True)
@@ -429,8 +506,9 @@ class ViewerPicture:
     problem: str | None = None
 
 
-def pick_recordings(documents: Sequence[dict], methods: Sequence[str],
-                    has_recording: Callable[[dict], bool]) -> dict[int, dict]:
+def pick_recordings(
+    documents: Sequence[dict], methods: Sequence[str], has_recording: Callable[[dict], bool]
+) -> dict[int, dict]:
     """One cell per experiment group for its viewer picture.
 
     The group's first experiment (report order) that has a recorded cell of the first of
@@ -453,10 +531,16 @@ def pick_recordings(documents: Sequence[dict], methods: Sequence[str],
 
 
 def _viewer_section(pictures: Sequence[ViewerPicture]) -> list[str]:
-    lines = ["## The recordings in the viewer (one per experiment group)", "",
-             "Every cell's episodes are recorded (`data/eval/<experiment>-<method>/recordings/<cell>.rrd`); "
-             "open one with `herdflow view FILE.rrd`. These pictures are the real Rerun viewer, run without "
-             "a screen (`herdflow view FILE.rrd --screenshot OUT.png`).", "", VIEWER_CAPTION, ""]
+    lines = [
+        "## The recordings in the viewer (one per experiment group)",
+        "",
+        "Every cell's episodes are recorded (`data/eval/<experiment>-<method>/recordings/<cell>.rrd`); "
+        "open one with `herdflow view FILE.rrd`. These pictures are the real Rerun viewer, run without "
+        "a screen (`herdflow view FILE.rrd --screenshot OUT.png`).",
+        "",
+        VIEWER_CAPTION,
+        "",
+    ]
     for picture in pictures:
         title = f"Group {picture.group} ({GROUP_TITLES.get(picture.group, 'experiments')}): `{picture.cell}`"
         lines += [f"### {title}", ""]
@@ -497,8 +581,9 @@ def figure_learning_curve(curve: Sequence[dict]):
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), constrained_layout=True)
     for column, (x_key, x_label) in enumerate((("timesteps", "agent steps"), ("wall_s", "wall time (s)"))):
         x = [float(row[x_key]) for row in curve]
-        for row_index, (y_key, y_label) in enumerate((("success_rate", "success (held-out seeds)"),
-                                                     ("mean_reward", "mean return"))):
+        for row_index, (y_key, y_label) in enumerate(
+            (("success_rate", "success (held-out seeds)"), ("mean_reward", "mean return"))
+        ):
             ax = axes[row_index][column]
             ax.plot(x, [float(row[y_key]) for row in curve], marker="o", color=METHOD_COLOURS["dqn"])
             ax.set_xlabel(x_label)
@@ -514,33 +599,44 @@ def _learner_section(training: dict | None, curve: Sequence[dict], ablation: Seq
     if training:
         demos = training.get("demonstrations") or {}
         stage = training.get("stage") or {}
-        lines += [f"The model of the DRL+PF rows: preset `{training.get('preset', 'default')}`, "
-                  f"{training.get('timesteps')} agent steps in {training.get('wall_s')} s "
-                  f"({training.get('agent_steps_per_s')} agent steps/s while learning, on {training.get('device')}), "
-                  f"{training.get('pretrain_steps', 0)} pre-training steps on "
-                  f"{demos.get('transitions', 0)} demonstration transitions "
-                  f"({demos.get('episodes', 0)} episodes of `{demos.get('source', 'none')}`), "
-                  f"rule labels on its own transitions: `{stage.get('expert', 'none')}`. "
-                  f"Last evaluation on held-out seeds of the training env: success "
-                  f"{training.get('final_eval_success_rate')}, mean return {training.get('final_eval_mean_reward')}.",
-                  ""]
+        lines += [
+            f"The model of the DRL+PF rows: preset `{training.get('preset', 'default')}`, "
+            f"{training.get('timesteps')} agent steps in {training.get('wall_s')} s "
+            f"({training.get('agent_steps_per_s')} agent steps/s while learning, on {training.get('device')}), "
+            f"{training.get('pretrain_steps', 0)} pre-training steps on "
+            f"{demos.get('transitions', 0)} demonstration transitions "
+            f"({demos.get('episodes', 0)} episodes of `{demos.get('source', 'none')}`), "
+            f"rule labels on its own transitions: `{stage.get('expert', 'none')}`. "
+            f"Last evaluation on held-out seeds of the training env: success "
+            f"{training.get('final_eval_success_rate')}, mean return {training.get('final_eval_mean_reward')}.",
+            "",
+        ]
     else:
         lines += ["(no training summary found)", ""]
     if curve:
         lines += ["![learning curve](learning_curve.png)", ""]
     if ablation:
         header = list(ablation[0])
-        lines += ["### Ablation at equal wall-clock budget", "",
-                  "Each row trained with the same `train.budget_s` on the same 2-core machine, then was "
-                  "evaluated on held-out perturbed three-layer maps with 7 sheep "
-                  "(`docs/ablation/run.sh`; the table is `docs/ablation.csv`, discussed in `docs/learning.md`).", ""]
+        lines += [
+            "### Ablation at equal wall-clock budget",
+            "",
+            "Each row trained with the same `train.budget_s` on the same 2-core machine, then was "
+            "evaluated on held-out perturbed three-layer maps with 7 sheep "
+            "(`docs/ablation/run.sh`; the table is `docs/ablation.csv`, discussed in `docs/learning.md`).",
+            "",
+        ]
         lines += _table(header, ([str(row.get(k, "")) for k in header] for row in ablation)) + [""]
     return lines
 
 
-def report_markdown(documents: Sequence[dict], figure_files: Sequence[str],
-                    pictures: Sequence[ViewerPicture] = (), training: dict | None = None,
-                    curve: Sequence[dict] = (), ablation: Sequence[dict] = ()) -> str:
+def report_markdown(
+    documents: Sequence[dict],
+    figure_files: Sequence[str],
+    pictures: Sequence[ViewerPicture] = (),
+    training: dict | None = None,
+    curve: Sequence[dict] = (),
+    ablation: Sequence[dict] = (),
+) -> str:
     """The report: our numbers and the paper's side by side, the parameters, how to re-run.
 
     :param documents: every cell document
@@ -555,17 +651,22 @@ def report_markdown(documents: Sequence[dict], figure_files: Sequence[str],
     scales = sorted({d.get("scale", "?") for d in documents})
     seconds = sum(d.get("worker_seconds", 0.0) for d in documents)
     cpu = sum(d.get("cpu_seconds", 0.0) for d in documents)
-    lines = ["# herdflow evaluation report", "",
-             f"Scale: **{', '.join(scales)}** (`eval.scale`; `paper` = the paper's run counts and limits). "
-             f"Methods: {', '.join(PAPER_NAMES.get(m, m) for m in methods)}. "
-             f"{len(documents)} cells, {sum(d['episodes'] for d in documents)} episodes, "
-             f"{seconds / 60:.1f} worker-minutes of rollouts ({cpu / 60:.1f} CPU-minutes).", "",
-             "Success rates are shown as rate [95 % Wilson interval]; means are over successful runs only. "
-             "The paper's numbers are from Zhi & Lien (IROS 2022); the paper's "
-             "DRL+PF is our `dqn` method" + ("" if "dqn" in methods else
-                                            " (no dqn cells in this evaluation)") +
-             f"; {PAPER_PRIOR}. field-flow (no shepherd: the sheep follow the optimised field, fear off) is "
-             "the surrogate's reference row, so it does not react to the fear sweep.", ""]
+    lines = [
+        "# herdflow evaluation report",
+        "",
+        f"Scale: **{', '.join(scales)}** (`eval.scale`; `paper` = the paper's run counts and limits). "
+        f"Methods: {', '.join(PAPER_NAMES.get(m, m) for m in methods)}. "
+        f"{len(documents)} cells, {sum(d['episodes'] for d in documents)} episodes, "
+        f"{seconds / 60:.1f} worker-minutes of rollouts ({cpu / 60:.1f} CPU-minutes).",
+        "",
+        "Success rates are shown as rate [95 % Wilson interval]; means are over successful runs only. "
+        "The paper's numbers are from Zhi & Lien (IROS 2022); the paper's "
+        "DRL+PF is our `dqn` method"
+        + ("" if "dqn" in methods else " (no dqn cells in this evaluation)")
+        + f"; {PAPER_PRIOR}. field-flow (no shepherd: the sheep follow the optimised field, fear off) is "
+        "the surrogate's reference row, so it does not react to the fear sweep.",
+        "",
+    ]
     lines += ["## What differs from the paper", ""] + WHAT_DIFFERS + [""]
     lines += ["## Parameters", ""] + _parameters(documents) + [""]
 
@@ -575,12 +676,18 @@ def report_markdown(documents: Sequence[dict], figure_files: Sequence[str],
         lines += ["### Lattice", ""] + _success_table(goal_docs, methods, PAPER_LATTICE) + [""]
     pachinko = _of(documents, "pachinko")
     if pachinko:
-        lines += ["### Pachinko", ""] + _success_table(pachinko, methods, paper_note="(the paper gives no number)") + [""]
+        lines += (
+            ["### Pachinko", ""] + _success_table(pachinko, methods, paper_note="(the paper gives no number)") + [""]
+        )
     perturbed = _of(documents, "perturbed")
     lines += ["## Group 2 — perturbed three-layer maps (paper Fig. 6)", ""]
     for sheep in sorted({d["sheep"] for d in perturbed}):
         part = _of(perturbed, "perturbed", sheep)
-        lines += [f"### {sheep} sheep", ""] + _success_table(part, methods, paper_note=PAPER_PERTURBED.get(sheep, "–")) + [""]
+        lines += (
+            [f"### {sheep} sheep", ""]
+            + _success_table(part, methods, paper_note=PAPER_PERTURBED.get(sheep, "–"))
+            + [""]
+        )
     lines += ["## Group 3 — robustness on the six-fence three-layer map (paper Figs. 7–10)", ""]
     for experiment, _stem in SWEEPS:
         docs = _of(documents, experiment)
@@ -595,16 +702,22 @@ def report_markdown(documents: Sequence[dict], figure_files: Sequence[str],
     lines += ["## Figures", ""] + [f"![{name}]({name})" for name in figure_files] + [""]
     if pictures:
         lines += _viewer_section(pictures)
-    lines += ["## Re-running", "",
-              "- One (experiment, method) stage: `dvc repro evaluate@<experiment>-<method>`, "
-              "e.g. `dvc repro evaluate@lattice-complex-rule`; the learned shepherd: "
-              "`dvc repro evaluate-dqn@<experiment>`; then `dvc repro report`.",
-              "- One cell alone (outside DVC, same numbers): `herdflow evaluate --cell <cell>`, "
-              "e.g. `herdflow evaluate --cell " + (documents[0]["cell"] if documents else "lattice-goal1-complex-rule") + "`.",
-              "- One group: `herdflow evaluate --group 1` (or an experiment name).",
-              "- The paper's scale: `dvc exp run -S eval.scale=paper` (50 tests per goal, 200 per perturbed "
-              "variant, 11 000 steps); fewer runs for one experiment: `dvc exp run -S eval.lattice.episodes=10` "
-              "re-runs only the lattice stages.",
-              "- Per-cell metrics: `data/eval/<experiment>-<method>/cells/<cell>.json`; `dvc metrics show` "
-              "lists every success rate.", ""]
+    lines += [
+        "## Re-running",
+        "",
+        "- One (experiment, method) stage: `dvc repro evaluate@<experiment>-<method>`, "
+        "e.g. `dvc repro evaluate@lattice-complex-rule`; the learned shepherd: "
+        "`dvc repro evaluate-dqn@<experiment>`; then `dvc repro report`.",
+        "- One cell alone (outside DVC, same numbers): `herdflow evaluate --cell <cell>`, "
+        "e.g. `herdflow evaluate --cell "
+        + (documents[0]["cell"] if documents else "lattice-goal1-complex-rule")
+        + "`.",
+        "- One group: `herdflow evaluate --group 1` (or an experiment name).",
+        "- The paper's scale: `dvc exp run -S eval.scale=paper` (50 tests per goal, 200 per perturbed "
+        "variant, 11 000 steps); fewer runs for one experiment: `dvc exp run -S eval.lattice.episodes=10` "
+        "re-runs only the lattice stages.",
+        "- Per-cell metrics: `data/eval/<experiment>-<method>/cells/<cell>.json`; `dvc metrics show` "
+        "lists every success rate.",
+        "",
+    ]
     return "\n".join(lines)

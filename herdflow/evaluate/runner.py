@@ -113,8 +113,7 @@ def run_rollout(
     sim_params = sim_params or SimParams()
     simulator = FlockSimulator(sim_params)
     seeds = [int(seed) + k for k in range(episodes)]
-    state = simulator.reset(scenarios, seeds=seeds, n_sheep=n_sheep, coefficients=coefficients,
-                            max_steps=max_steps)
+    state = simulator.reset(scenarios, seeds=seeds, n_sheep=n_sheep, coefficients=coefficients, max_steps=max_steps)
     shepherd.reset(state, seed=int(seed))
     lap("reset")
     metrics = MetricsAccumulator(state, sim_params.dt)
@@ -164,8 +163,9 @@ def run_rollout(
     traces = collector.traces(state, termination=[ep.termination for ep in records]) if collector else None
     first = scenarios if isinstance(scenarios, Scenario) else scenarios[0]
     lap("metrics")
-    return RolloutResult(first.name, shepherd.name, records, aggregate(records), time.perf_counter() - started,
-                         traces, seconds)
+    return RolloutResult(
+        first.name, shepherd.name, records, aggregate(records), time.perf_counter() - started, traces, seconds
+    )
 
 
 def _scatter(command: ShepherdCommand, planned: np.ndarray, state: FlockState) -> ShepherdCommand:

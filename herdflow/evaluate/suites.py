@@ -73,8 +73,9 @@ class CoefficientDistribution:
         if not self.uniform:
             return [self.base] * episodes
         draws = {name: rng.uniform(low, high, size=episodes) for name, low, high in self.uniform}
-        return [replace(self.base, **{name: float(values[k]) for name, values in draws.items()})
-                for k in range(episodes)]
+        return [
+            replace(self.base, **{name: float(values[k]) for name, values in draws.items()}) for k in range(episodes)
+        ]
 
     def describe(self) -> str:
         """E.g. ``S 1, A 8-12, C 5, O 10, Fe 10``."""
@@ -139,11 +140,23 @@ class Cell:
 
     def info(self) -> dict:
         """The cell's description, as stored next to its metrics."""
-        return {"cell": self.id, "experiment": self.experiment, "group": self.group, "method": self.method,
-                "condition": self.condition, "scenario": self.scenario, "gaps": self.gaps,
-                "field_environment": self.field_environment, "sheep": self.sheep,
-                "coefficients": self.coefficients.describe(), "max_steps": self.max_steps,
-                "seed": self.seed, "map_seed": self.map_seed, "x_name": self.x_name, "x_value": self.x_value}
+        return {
+            "cell": self.id,
+            "experiment": self.experiment,
+            "group": self.group,
+            "method": self.method,
+            "condition": self.condition,
+            "scenario": self.scenario,
+            "gaps": self.gaps,
+            "field_environment": self.field_environment,
+            "sheep": self.sheep,
+            "coefficients": self.coefficients.describe(),
+            "max_steps": self.max_steps,
+            "seed": self.seed,
+            "map_seed": self.map_seed,
+            "x_name": self.x_name,
+            "x_value": self.x_value,
+        }
 
 
 @dataclass(frozen=True)
@@ -195,6 +208,7 @@ class EvalConfig:
 
 # --------------------------------------------------------------------------------------
 # params parsing: every key required (the defaults live in params.yaml), nothing unknown.
+
 
 def _fail(source: str, where: str, message: str) -> None:
     raise ParamsError(source, where, message)
@@ -288,7 +302,10 @@ def _experiment(experiment: str, data: Any, scale: str, source: str) -> Experime
     paper = _mapping(data["paper"], ["episodes", "max_steps"], source, f"{where}.paper")
     counts = paper if scale == "paper" else data
     counts_where = f"{where}.paper" if scale == "paper" else where
-    sheep = tuple(_integer(v, source, f"{where}.sheep[{k}]", 1) for k, v in enumerate(_list(data["sheep"], source, f"{where}.sheep")))
+    sheep = tuple(
+        _integer(v, source, f"{where}.sheep[{k}]", 1)
+        for k, v in enumerate(_list(data["sheep"], source, f"{where}.sheep"))
+    )
     values = _values(experiment, data["values"], source, f"{where}.values")
     limits = counts["max_steps"]
     if isinstance(limits, list):
@@ -303,7 +320,8 @@ def _experiment(experiment: str, data: Any, scale: str, source: str) -> Experime
         ranges=_ranges(data["ranges"], source, f"{where}.ranges"),
         episodes=_integer(counts["episodes"], source, f"{counts_where}.episodes", 1),
         max_steps=max_steps,
-        map_seed=_integer(data["map_seed"], source, f"{where}.map_seed", 0) if experiment == "perturbed" else None)
+        map_seed=_integer(data["map_seed"], source, f"{where}.map_seed", 0) if experiment == "perturbed" else None,
+    )
 
 
 def load_eval_config(params: dict, source: str = "params.yaml") -> EvalConfig:
@@ -326,11 +344,13 @@ def load_eval_config(params: dict, source: str = "params.yaml") -> EvalConfig:
         experiments=experiments,
         seed=_integer(data["seed"], source, f"{SECTION}.seed", 0),
         workers=_integer(data["workers"], source, f"{SECTION}.workers", 1),
-        settings={e: _experiment(e, data[KEY_OF[e]], scale, source) for e in EXPERIMENTS})
+        settings={e: _experiment(e, data[KEY_OF[e]], scale, source) for e in EXPERIMENTS},
+    )
 
 
 # --------------------------------------------------------------------------------------
 # cells
+
 
 def _draw_seed(seed: int, condition: str) -> int:
     """A stable per-condition seed (crc32, not Python's salted ``hash``)."""
@@ -352,24 +372,62 @@ def _conditions(experiment: str, s: ExperimentSettings, behaviour: Coefficients)
                 name = f"{experiment}-goal{value}"
                 rows.append((name + suffix, name, None, name, sheep, fixed, "goal", value, limit))
             elif experiment == "perturbed":
-                rows.append((f"perturbed-{value}gap{suffix}", None, value, THREE_LAYER_FIELD, sheep, fixed,
-                             "gaps", value, limit))
+                rows.append(
+                    (
+                        f"perturbed-{value}gap{suffix}",
+                        None,
+                        value,
+                        THREE_LAYER_FIELD,
+                        sheep,
+                        fixed,
+                        "gaps",
+                        value,
+                        limit,
+                    )
+                )
             elif experiment == "separation-cohesion":
                 separation, cohesion = value
                 dist = CoefficientDistribution(replace(behaviour, separation=separation, cohesion=cohesion), ranges)
                 label = f"{separation:g}/{cohesion:g}"
-                rows.append((f"{experiment}-{separation:g}-{cohesion:g}{suffix}", ROBUSTNESS_MAP, None,
-                             THREE_LAYER_FIELD, sheep, dist, "separation/cohesion", label, limit))
+                rows.append(
+                    (
+                        f"{experiment}-{separation:g}-{cohesion:g}{suffix}",
+                        ROBUSTNESS_MAP,
+                        None,
+                        THREE_LAYER_FIELD,
+                        sheep,
+                        dist,
+                        "separation/cohesion",
+                        label,
+                        limit,
+                    )
+                )
             else:  # fear, alignment: one coefficient swept
-                dist = CoefficientDistribution(replace(behaviour, **{experiment: value}),
-                                               tuple(r for r in ranges if r[0] != experiment))
-                rows.append((f"{experiment}-{value:g}{suffix}", ROBUSTNESS_MAP, None, THREE_LAYER_FIELD,
-                             sheep, dist, experiment, value, limit))
+                dist = CoefficientDistribution(
+                    replace(behaviour, **{experiment: value}), tuple(r for r in ranges if r[0] != experiment)
+                )
+                rows.append(
+                    (
+                        f"{experiment}-{value:g}{suffix}",
+                        ROBUSTNESS_MAP,
+                        None,
+                        THREE_LAYER_FIELD,
+                        sheep,
+                        dist,
+                        experiment,
+                        value,
+                        limit,
+                    )
+                )
     return rows
 
 
-def build_cells(config: EvalConfig, behaviour: Coefficients | None = None,
-                experiments: Sequence[str] | None = None, methods: Sequence[str] | None = None) -> list[Cell]:
+def build_cells(
+    config: EvalConfig,
+    behaviour: Coefficients | None = None,
+    experiments: Sequence[str] | None = None,
+    methods: Sequence[str] | None = None,
+) -> list[Cell]:
     """Every cell of the chosen experiments and methods, in a stable order.
 
     :param config: the parsed ``eval`` section
@@ -381,20 +439,42 @@ def build_cells(config: EvalConfig, behaviour: Coefficients | None = None,
     cells = []
     for experiment in experiments or config.experiments:
         s = config.settings[experiment]
-        for condition, scenario, gaps, env, sheep, dist, x_name, x_value, limit in _conditions(experiment, s, behaviour):
+        for condition, scenario, gaps, env, sheep, dist, x_name, x_value, limit in _conditions(
+            experiment, s, behaviour
+        ):
             for method in methods or config.methods:
-                cells.append(Cell(
-                    id=f"{condition}-{method}", experiment=experiment, method=method, condition=condition,
-                    scenario=scenario, gaps=gaps, field_environment=env, sheep=sheep, coefficients=dist,
-                    episodes=s.episodes, max_steps=limit, seed=config.seed,
-                    draw_seed=_draw_seed(config.seed, condition), map_seed=s.map_seed,
-                    x_name=x_name, x_value=x_value))
+                cells.append(
+                    Cell(
+                        id=f"{condition}-{method}",
+                        experiment=experiment,
+                        method=method,
+                        condition=condition,
+                        scenario=scenario,
+                        gaps=gaps,
+                        field_environment=env,
+                        sheep=sheep,
+                        coefficients=dist,
+                        episodes=s.episodes,
+                        max_steps=limit,
+                        seed=config.seed,
+                        draw_seed=_draw_seed(config.seed, condition),
+                        map_seed=s.map_seed,
+                        x_name=x_name,
+                        x_value=x_value,
+                    )
+                )
     return cells
 
 
-def perturbed_maps(gaps: int, episodes: int, map_seed: int, bounds: PerturbationBounds = PerturbationBounds(),
-                   max_steps: int | None = None, geometry: LayoutGeometry = LayoutGeometry(),
-                   first: int = 0) -> list[Scenario]:
+def perturbed_maps(
+    gaps: int,
+    episodes: int,
+    map_seed: int,
+    bounds: PerturbationBounds = PerturbationBounds(),
+    max_steps: int | None = None,
+    geometry: LayoutGeometry = LayoutGeometry(),
+    first: int = 0,
+) -> list[Scenario]:
     """The perturbed test maps of a gap variant: map k from ``default_rng([map_seed, gaps, k])``.
 
     The same recipe as the scenarios stage's ``three-layer-<g>gap-p<NNN>`` files, so with
@@ -403,6 +483,15 @@ def perturbed_maps(gaps: int, episodes: int, map_seed: int, bounds: Perturbation
 
     :param first: index of the first map (episode chunks of one cell)
     """
-    return [perturbed_three_layer(gaps, np.random.default_rng([map_seed, int(gaps), k]), bounds, max_steps,
-                                  geometry, name=f"three-layer-{gaps}gap-p{k:03d}", keep_gap_count=True)
-            for k in range(first, first + episodes)]
+    return [
+        perturbed_three_layer(
+            gaps,
+            np.random.default_rng([map_seed, int(gaps), k]),
+            bounds,
+            max_steps,
+            geometry,
+            name=f"three-layer-{gaps}gap-p{k:03d}",
+            keep_gap_count=True,
+        )
+        for k in range(first, first + episodes)
+    ]

@@ -37,8 +37,7 @@ def draw_field(ax, field: PotentialField, scenario: Scenario, title: str | None 
     width, height = scenario.world
     potential = np.where(np.isfinite(field.potential), field.potential, np.nan)
     shown = np.sqrt(np.clip(potential, 0.0, None))
-    image = ax.imshow(shown, origin="lower", extent=(0.0, width, 0.0, height), cmap=COLOUR_MAP,
-                      interpolation="nearest")
+    image = ax.imshow(shown, origin="lower", extent=(0.0, width, 0.0, height), cmap=COLOUR_MAP, interpolation="nearest")
     stride = max(1, int(round(ARROW_STRIDE_M / field.cell)))
     rows, cols = field.shape
     r = np.arange(stride // 2, rows, stride)
@@ -48,14 +47,25 @@ def draw_field(ax, field: PotentialField, scenario: Scenario, title: str | None 
     moving = field.magnitude[rr, cc] > 0
     x = (cc + 0.5) * field.cell
     y = (rr + 0.5) * field.cell
-    ax.quiver(x[moving], y[moving], direction[..., 0][moving], direction[..., 1][moving], color="white",
-              angles="xy", scale_units="xy", scale=1.0 / (0.8 * ARROW_STRIDE_M), width=0.003, alpha=0.85)
+    ax.quiver(
+        x[moving],
+        y[moving],
+        direction[..., 0][moving],
+        direction[..., 1][moving],
+        color="white",
+        angles="xy",
+        scale_units="xy",
+        scale=1.0 / (0.8 * ARROW_STRIDE_M),
+        width=0.003,
+        alpha=0.85,
+    )
     draw_scenario(ax, scenario, title=title, labels=True)
     plt.colorbar(image, ax=ax, fraction=0.046, pad=0.04, label="sqrt(potential)")
 
 
-def save_field_png(field: PotentialField, scenario: Scenario, path: str | os.PathLike,
-                   title: str | None = None) -> None:
+def save_field_png(
+    field: PotentialField, scenario: Scenario, path: str | os.PathLike, title: str | None = None
+) -> None:
     """Write the picture of ``field`` on ``scenario`` to ``path`` (PNG), atomically."""
     path = Path(path)
     p = field.params

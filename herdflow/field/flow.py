@@ -101,8 +101,9 @@ class FieldForceLookup:
         self.forces = np.stack([f.force_grid for f in unique])  # (F, rows, cols, 2)
         self.episode_field = index
 
-    def __call__(self, positions: np.ndarray, alive: np.ndarray | None = None,
-                 out: np.ndarray | None = None) -> np.ndarray:
+    def __call__(
+        self, positions: np.ndarray, alive: np.ndarray | None = None, out: np.ndarray | None = None
+    ) -> np.ndarray:
         """Field force (E, N, 2) at sheep ``positions`` (E, N, 2); zero on padding slots.
 
         :param out: optional (E, N, 2) float buffer to fill instead of a new array
@@ -125,8 +126,9 @@ def field_flow_force(fields: PotentialField | Sequence[PotentialField], state: F
     return FieldForceLookup(fields, state.n_episodes)(state.positions, state.alive)
 
 
-def field_flow_coefficients(coefficients: Coefficients | Sequence[Coefficients] | None,
-                            n_episodes: int) -> list[Coefficients]:
+def field_flow_coefficients(
+    coefficients: Coefficients | Sequence[Coefficients] | None, n_episodes: int
+) -> list[Coefficients]:
     """The episodes' coefficients with fear switched off (the field stands in for it)."""
     if coefficients is None:
         coefficients = Coefficients()
@@ -164,8 +166,13 @@ class FlowResult:
     def runs(self) -> list[dict]:
         """One plain dict per episode (for JSON)."""
         return [
-            {"seed": int(s), "success": bool(ok), "steps": int(n), "max_radius_m": float(r),
-             "termination": "success" if ok else "timeout"}
+            {
+                "seed": int(s),
+                "success": bool(ok),
+                "steps": int(n),
+                "max_radius_m": float(r),
+                "termination": "success" if ok else "timeout",
+            }
             for s, ok, n, r in zip(self.seeds, self.success, self.steps, self.max_radius)
         ]
 
@@ -181,8 +188,9 @@ class FieldFlowController:
     :param state: a batch from ``sim.reset`` (with fear 0: see :func:`field_flow_coefficients`)
     """
 
-    def __init__(self, sim: FlockSimulator, fields: PotentialField | Sequence[PotentialField],
-                 state: FlockState) -> None:
+    def __init__(
+        self, sim: FlockSimulator, fields: PotentialField | Sequence[PotentialField], state: FlockState
+    ) -> None:
         self.sim = sim
         self.state = state
         self.lookup = FieldForceLookup(fields, state.n_episodes)
@@ -228,9 +236,19 @@ def run_field_flow(
     :param max_steps: episode limits (default: the scenarios')
     """
     seeds = np.asarray([int(s) for s in seeds], dtype=np.int64)
-    state = sim.reset(scenarios, seeds=seeds, n_sheep=n_sheep,
-                      coefficients=field_flow_coefficients(coefficients, len(seeds)), max_steps=max_steps)
+    state = sim.reset(
+        scenarios,
+        seeds=seeds,
+        n_sheep=n_sheep,
+        coefficients=field_flow_coefficients(coefficients, len(seeds)),
+        max_steps=max_steps,
+    )
     controller = FieldFlowController(sim, field, state)
     controller.run()
-    return FlowResult(seeds=seeds, success=state.success.copy(), steps=state.step.copy(),
-                      max_steps=state.max_steps.copy(), max_radius=controller.max_radius.copy())
+    return FlowResult(
+        seeds=seeds,
+        success=state.success.copy(),
+        steps=state.step.copy(),
+        max_steps=state.max_steps.copy(),
+        max_radius=controller.max_radius.copy(),
+    )

@@ -38,8 +38,18 @@ from herdflow.scenario.schema import Scenario
 from herdflow.sim import Coefficients, FlockSimulator, SimParams
 
 SWEEP_COLUMNS = (
-    "step", "alpha", "beta", "gamma", "delta", "runs", "success_rate", "mean_time_steps",
-    "mean_completion_steps", "mean_max_radius_m", "objective", "reused",
+    "step",
+    "alpha",
+    "beta",
+    "gamma",
+    "delta",
+    "runs",
+    "success_rate",
+    "mean_time_steps",
+    "mean_completion_steps",
+    "mean_max_radius_m",
+    "objective",
+    "reused",
 )
 
 
@@ -77,8 +87,11 @@ class OptimizerParams:
     def __post_init__(self) -> None:
         for name in ("beta_grid", "gamma_grid", "delta_grid"):
             grid = getattr(self, name)
-            ok = isinstance(grid, (list, tuple)) and len(grid) == 3 and all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in grid)
+            ok = (
+                isinstance(grid, (list, tuple))
+                and len(grid) == 3
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in grid)
+            )
             if not ok or grid[2] <= 0 or grid[1] < grid[0]:
                 raise HerdflowError(f"optimiser: {name} must be [start, stop, step] with stop >= start, step > 0")
             object.__setattr__(self, name, tuple(float(v) for v in grid))
@@ -186,8 +199,13 @@ def objective(result: FlowResult, settings: OptimizerParams) -> float:
 def _row(step: int, params: FieldParams, result: FlowResult, settings: OptimizerParams) -> SweepRow:
     ok = result.success
     return SweepRow(
-        step=step, alpha=params.alpha, beta=params.beta, gamma=params.gamma, delta=params.delta,
-        runs=len(ok), success_rate=float(ok.mean()),
+        step=step,
+        alpha=params.alpha,
+        beta=params.beta,
+        gamma=params.gamma,
+        delta=params.delta,
+        runs=len(ok),
+        success_rate=float(ok.mean()),
         mean_time_steps=float(result.time_for_objective.mean()),
         mean_completion_steps=float(result.steps[ok].mean()) if ok.any() else float("nan"),
         mean_max_radius_m=float(result.max_radius.mean()),
@@ -199,11 +217,19 @@ def _row(step: int, params: FieldParams, result: FlowResult, settings: Optimizer
 _WORKER: dict = {}
 
 
-def _init_worker(scenario: Scenario, geometry: FieldGeometry, sim_params: SimParams,
-                 coefficients: Coefficients, settings: OptimizerParams, serial: bool) -> None:
+def _init_worker(
+    scenario: Scenario,
+    geometry: FieldGeometry,
+    sim_params: SimParams,
+    coefficients: Coefficients,
+    settings: OptimizerParams,
+    serial: bool,
+) -> None:
     # Serial kernels inside worker processes: threads of a parallel kernel would compete
     # with the other workers for the same cores.
-    sim = FlockSimulator(sim_params, parallel_threshold=np.iinfo(np.int64).max) if serial else FlockSimulator(sim_params)
+    sim = (
+        FlockSimulator(sim_params, parallel_threshold=np.iinfo(np.int64).max) if serial else FlockSimulator(sim_params)
+    )
     _WORKER.update(scenario=scenario, geometry=geometry, coefficients=coefficients, settings=settings, sim=sim)
 
 
@@ -213,8 +239,15 @@ def _evaluate(params: FieldParams) -> FlowResult:
     settings: OptimizerParams = w["settings"]
     field_ = PotentialField(w["geometry"], params)
     seeds = range(settings.seed, settings.seed + settings.runs)
-    return run_field_flow(w["sim"], w["scenario"], seeds, settings.n_sheep, field_,
-                          coefficients=w["coefficients"], max_steps=settings.max_steps or None)
+    return run_field_flow(
+        w["sim"],
+        w["scenario"],
+        seeds,
+        settings.n_sheep,
+        field_,
+        coefficients=w["coefficients"],
+        max_steps=settings.max_steps or None,
+    )
 
 
 def _field_key(geometry: FieldGeometry, params: FieldParams) -> str:
@@ -294,13 +327,20 @@ def optimize_field(
     try:
         step1 = sweep(1, [base.with_values(beta=float(b), gamma=0.0, delta=0.0) for b in betas])
         beta_row = min(step1, key=lambda r: r.objective)  # first of equals: the sweep order
-        step2 = sweep(2, [base.with_values(beta=beta_row.beta, gamma=float(g), delta=float(d))
-                          for g in gammas for d in deltas])
+        step2 = sweep(
+            2, [base.with_values(beta=beta_row.beta, gamma=float(g), delta=float(d)) for g in gammas for d in deltas]
+        )
         best_row = min(step2, key=lambda r: r.objective)
     finally:
         if pool is not None:
             pool.shutdown()
     best = base.with_values(beta=best_row.beta, gamma=best_row.gamma, delta=best_row.delta)
-    return OptimizationResult(best=best, best_row=best_row, beta_row=beta_row, rows=rows,
-                              field=PotentialField(geometry, best), seconds=time.perf_counter() - started,
-                              settings=settings)
+    return OptimizationResult(
+        best=best,
+        best_row=best_row,
+        beta_row=beta_row,
+        rows=rows,
+        field=PotentialField(geometry, best),
+        seconds=time.perf_counter() - started,
+        settings=settings,
+    )

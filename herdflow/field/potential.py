@@ -104,7 +104,6 @@ class FieldParams:
 # compiled kernels
 
 
-
 @nb.njit(cache=True)
 def _nearest_free(blocked, usable):
     """For every cell, the flat index of a nearest usable cell (4-connected BFS), -1 if none."""
@@ -228,8 +227,9 @@ def _circle_minimum(potential, blocked, offsets, line_cells, line_len, tie_toler
             u0 = potential[r, c]
             if blocked[r, c] or not np.isfinite(u0):
                 continue
-            found, pr, pc, dx, dy, best = _cell_minimum(r, c, u0, potential, blocked, offsets, line_cells,
-                                                        line_len, tie_tolerance)
+            found, pr, pc, dx, dy, best = _cell_minimum(
+                r, c, u0, potential, blocked, offsets, line_cells, line_len, tie_tolerance
+            )
             if found:
                 pmin[r, c, 0] = pr
                 pmin[r, c, 1] = pc
@@ -255,8 +255,9 @@ def _blocked_directions(potential, blocked, offsets, line_cells, line_len, tie_t
         for c in range(cols):
             if not blocked[r, c]:
                 continue
-            ok, _pr, _pc, dx, dy, _best = _cell_minimum(r, c, np.inf, potential, blocked, offsets, line_cells,
-                                                        line_len, tie_tolerance)
+            ok, _pr, _pc, dx, dy, _best = _cell_minimum(
+                r, c, np.inf, potential, blocked, offsets, line_cells, line_len, tie_tolerance
+            )
             if ok:
                 direction[r, c, 0] = dx
                 direction[r, c, 1] = dy
@@ -288,8 +289,6 @@ def _lowest_near(cells, potential, blocked, offsets, line_cells, line_len):
         out[k, 0] = br
         out[k, 1] = bc
     return out
-
-
 
 
 # ---------------------------------------------------------------------------------------
@@ -401,8 +400,13 @@ class FieldGeometry:
         return cls.from_blocked(blocked, goal_cell, cell, tuple(scenario.world))
 
     @classmethod
-    def from_blocked(cls, blocked: np.ndarray, goal_cell: tuple[int, int], cell: float = DEFAULT_CELL_M,
-                     world: tuple[float, float] | None = None) -> "FieldGeometry":
+    def from_blocked(
+        cls,
+        blocked: np.ndarray,
+        goal_cell: tuple[int, int],
+        cell: float = DEFAULT_CELL_M,
+        world: tuple[float, float] | None = None,
+    ) -> "FieldGeometry":
         """Both wavefronts on a given occupancy grid (hand-made grids, tests).
 
         :param blocked: (rows, cols) True where blocked
@@ -496,8 +500,9 @@ class PotentialField:
     # -- construction -------------------------------------------------------------------
 
     @classmethod
-    def build(cls, scenario: Scenario, params: FieldParams | None = None,
-              geometry: FieldGeometry | None = None) -> "PotentialField":
+    def build(
+        cls, scenario: Scenario, params: FieldParams | None = None, geometry: FieldGeometry | None = None
+    ) -> "PotentialField":
         """The field of ``scenario``; pass a prebuilt ``geometry`` to skip rasterising."""
         params = params or FieldParams()
         if geometry is None:
@@ -659,8 +664,10 @@ class PotentialField:
 
     def __repr__(self) -> str:
         p = self.params
-        return (f"PotentialField({self.shape[0]}x{self.shape[1]}, alpha={p.alpha:g}, beta={p.beta:g}, "
-                f"gamma={p.gamma:g}, delta={p.delta:g})")
+        return (
+            f"PotentialField({self.shape[0]}x{self.shape[1]}, alpha={p.alpha:g}, beta={p.beta:g}, "
+            f"gamma={p.gamma:g}, delta={p.delta:g})"
+        )
 
 
 def load_field_params(path: str | os.PathLike, base: FieldParams | None = None) -> FieldParams:

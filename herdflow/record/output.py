@@ -29,8 +29,7 @@ def check_recording_path(path: Path, label: str) -> None:
         raise HerdflowError(f"{label}: {path}: {parent} is not writable")
 
 
-def write_recording_file(path: Path, scenario, traces, field, params, label: str,
-                         episode_scenarios=None) -> None:
+def write_recording_file(path: Path, scenario, traces, field, params, label: str, episode_scenarios=None) -> None:
     """Write a recording; an OS failure (disk full, permissions) becomes a one-line error.
 
     :param label: what names the path in the message

@@ -197,24 +197,48 @@ def _log_map(rr, stream, scenario: Scenario, root: str) -> None:
     if scenario.obstacles:
         strips = [_closed(np.asarray(o.polygon, dtype=float)) for o in scenario.obstacles]
         labels = [o.name or f"obstacle {k}" for k, o in enumerate(scenario.obstacles)]
-        stream.log(f"{root}/obstacles", rr.LineStrips2D(strips, colors=[OBSTACLE_COLOR], labels=labels,
-                                                        show_labels=False,
-                                                        radii=rr.Radius.ui_points(2 * LINE_WIDTH_UI)),
-                   static=True)
-    stream.log(f"{root}/start", rr.LineStrips2D([_circle(scenario.start.center, scenario.start.radius)],
-                                                colors=[START_COLOR], labels=["start"],
-                                                radii=rr.Radius.ui_points(LINE_WIDTH_UI)), static=True)
-    stream.log(f"{root}/goal", rr.LineStrips2D([_circle(scenario.goal.center, scenario.goal.radius)],
-                                               colors=[GOAL_COLOR], labels=["goal"],
-                                               radii=rr.Radius.ui_points(2 * LINE_WIDTH_UI)), static=True)
+        stream.log(
+            f"{root}/obstacles",
+            rr.LineStrips2D(
+                strips,
+                colors=[OBSTACLE_COLOR],
+                labels=labels,
+                show_labels=False,
+                radii=rr.Radius.ui_points(2 * LINE_WIDTH_UI),
+            ),
+            static=True,
+        )
+    stream.log(
+        f"{root}/start",
+        rr.LineStrips2D(
+            [_circle(scenario.start.center, scenario.start.radius)],
+            colors=[START_COLOR],
+            labels=["start"],
+            radii=rr.Radius.ui_points(LINE_WIDTH_UI),
+        ),
+        static=True,
+    )
+    stream.log(
+        f"{root}/goal",
+        rr.LineStrips2D(
+            [_circle(scenario.goal.center, scenario.goal.radius)],
+            colors=[GOAL_COLOR],
+            labels=["goal"],
+            radii=rr.Radius.ui_points(2 * LINE_WIDTH_UI),
+        ),
+        static=True,
+    )
 
 
 def _log_static_map(rr, stream, scenario: Scenario, field, params: RecordParams, shared_map: bool = True) -> None:
     width, height = scenario.world
     stream.log("world", _flip_transform(rr, height), static=True)
     border = np.array([[0.0, 0.0], [width, 0.0], [width, height], [0.0, height], [0.0, 0.0]])
-    stream.log("world/border", rr.LineStrips2D([border], colors=[BORDER_COLOR],
-                                               radii=rr.Radius.ui_points(LINE_WIDTH_UI)), static=True)
+    stream.log(
+        "world/border",
+        rr.LineStrips2D([border], colors=[BORDER_COLOR], radii=rr.Radius.ui_points(LINE_WIDTH_UI)),
+        static=True,
+    )
     if shared_map:
         _log_map(rr, stream, scenario, "world")
     if field is None:
@@ -224,20 +248,32 @@ def _log_static_map(rr, stream, scenario: Scenario, field, params: RecordParams,
     # cells, i.e. world [x, x+cell] x [y, y+cell] once scaled, and the parent's flip puts
     # row 0 (y = 0) at the bottom.
     stream.log("world/field/potential", rr.Transform3D(scale=[cell, cell, 1.0]), static=True)
-    stream.log("world/field/potential", rr.Image(field_image(field.potential), opacity=params.field_opacity,
-                                                 draw_order=-20.0), static=True)
+    stream.log(
+        "world/field/potential",
+        rr.Image(field_image(field.potential), opacity=params.field_opacity, draw_order=-20.0),
+        static=True,
+    )
     stride = max(1, int(round(params.arrow_spacing_m / cell)))
     rows, cols = field.potential.shape
-    r_idx, c_idx = np.meshgrid(np.arange(stride // 2, rows, stride), np.arange(stride // 2, cols, stride),
-                               indexing="ij")
+    r_idx, c_idx = np.meshgrid(
+        np.arange(stride // 2, rows, stride), np.arange(stride // 2, cols, stride), indexing="ij"
+    )
     direction = field.direction[r_idx, c_idx]
     usable = (np.linalg.norm(direction, axis=-1) > 0) & np.isfinite(field.potential[r_idx, c_idx])
     origins = np.stack([(c_idx + 0.5) * cell, (r_idx + 0.5) * cell], axis=-1)[usable]
     vectors = direction[usable] * (0.7 * stride * cell)
     if len(origins):
-        stream.log("world/field/gradient", rr.Arrows2D(origins=origins, vectors=vectors, colors=[ARROW_COLOR],
-                                                       radii=rr.Radius.ui_points(0.75), draw_order=-10.0),
-                   static=True)
+        stream.log(
+            "world/field/gradient",
+            rr.Arrows2D(
+                origins=origins,
+                vectors=vectors,
+                colors=[ARROW_COLOR],
+                radii=rr.Radius.ui_points(0.75),
+                draw_order=-10.0,
+            ),
+            static=True,
+        )
 
 
 def _send_episode(rr, stream, trace: EpisodeTrace, scenario: Scenario, params: RecordParams) -> None:
@@ -249,69 +285,118 @@ def _send_episode(rr, stream, trace: EpisodeTrace, scenario: Scenario, params: R
     # Sheep: only the live slots, so the point count per sample is the flock size.
     alive = np.asarray(trace.alive, dtype=bool)
     counts = alive.sum(axis=1)
-    stream.log(f"{base}/world/sheep", rr.Points2D.from_fields(colors=[SHEEP_COLOR], radii=params.sheep_radius_m),
-               static=True)
-    stream.send_columns(f"{base}/world/sheep", indexes=index,
-                        columns=rr.Points2D.columns(positions=trace.sheep[alive]).partition(counts))
-    stream.log(f"{base}/world/shepherd", rr.Points2D.from_fields(colors=[SHEPHERD_COLOR],
-                                                                 radii=params.shepherd_radius_m), static=True)
-    stream.send_columns(f"{base}/world/shepherd", indexes=index,
-                        columns=rr.Points2D.columns(positions=trace.shepherd))
-    stream.log(f"{base}/world/flock/center", rr.Points2D.from_fields(colors=[CENTER_COLOR],
-                                                                     radii=0.5 * params.sheep_radius_m), static=True)
-    stream.send_columns(f"{base}/world/flock/center", indexes=index,
-                        columns=rr.Points2D.columns(positions=trace.flock_center))
-    stream.log(f"{base}/world/flock/circle", rr.LineStrips2D([_circle((0.0, 0.0), 1.0)], colors=[CENTER_COLOR],
-                                                            radii=rr.Radius.ui_points(LINE_WIDTH_UI)), static=True)
-    translation = np.concatenate([trace.flock_center, np.zeros((len(steps), 1), dtype=trace.flock_center.dtype)],
-                                 axis=1)
+    stream.log(
+        f"{base}/world/sheep", rr.Points2D.from_fields(colors=[SHEEP_COLOR], radii=params.sheep_radius_m), static=True
+    )
+    stream.send_columns(
+        f"{base}/world/sheep",
+        indexes=index,
+        columns=rr.Points2D.columns(positions=trace.sheep[alive]).partition(counts),
+    )
+    stream.log(
+        f"{base}/world/shepherd",
+        rr.Points2D.from_fields(colors=[SHEPHERD_COLOR], radii=params.shepherd_radius_m),
+        static=True,
+    )
+    stream.send_columns(f"{base}/world/shepherd", indexes=index, columns=rr.Points2D.columns(positions=trace.shepherd))
+    stream.log(
+        f"{base}/world/flock/center",
+        rr.Points2D.from_fields(colors=[CENTER_COLOR], radii=0.5 * params.sheep_radius_m),
+        static=True,
+    )
+    stream.send_columns(
+        f"{base}/world/flock/center", indexes=index, columns=rr.Points2D.columns(positions=trace.flock_center)
+    )
+    stream.log(
+        f"{base}/world/flock/circle",
+        rr.LineStrips2D([_circle((0.0, 0.0), 1.0)], colors=[CENTER_COLOR], radii=rr.Radius.ui_points(LINE_WIDTH_UI)),
+        static=True,
+    )
+    translation = np.concatenate(
+        [trace.flock_center, np.zeros((len(steps), 1), dtype=trace.flock_center.dtype)], axis=1
+    )
     # A zero radius (one sheep) would make a singular transform; keep a sheep-sized circle.
     radius = np.maximum(trace.flock_radius, params.sheep_radius_m)
     scale = np.stack([radius, radius, np.ones_like(radius)], axis=1)
-    stream.send_columns(f"{base}/world/flock/circle", indexes=index,
-                        columns=rr.Transform3D.columns(translation=translation, scale=scale))
+    stream.send_columns(
+        f"{base}/world/flock/circle",
+        indexes=index,
+        columns=rr.Transform3D.columns(translation=translation, scale=scale),
+    )
 
     if len(steps) > 1:
         # Trails: one segment per sheep and sample, from the previous sample to this one.
         both = alive[1:] & alive[:-1]
         segments = np.stack([trace.sheep[:-1], trace.sheep[1:]], axis=2)[both]  # (K, 2, 2)
-        stream.log(f"{base}/world/trails/sheep", rr.LineStrips2D.from_fields(
-            colors=[TRAIL_COLOR], radii=rr.Radius.ui_points(TRAIL_WIDTH_UI), draw_order=5.0), static=True)
-        stream.send_columns(f"{base}/world/trails/sheep", indexes=[rr.TimeColumn(TIMELINE, sequence=steps[1:])],
-                            columns=rr.LineStrips2D.columns(strips=_strips_array(segments)).partition(both.sum(axis=1)))
+        stream.log(
+            f"{base}/world/trails/sheep",
+            rr.LineStrips2D.from_fields(
+                colors=[TRAIL_COLOR], radii=rr.Radius.ui_points(TRAIL_WIDTH_UI), draw_order=5.0
+            ),
+            static=True,
+        )
+        stream.send_columns(
+            f"{base}/world/trails/sheep",
+            indexes=[rr.TimeColumn(TIMELINE, sequence=steps[1:])],
+            columns=rr.LineStrips2D.columns(strips=_strips_array(segments)).partition(both.sum(axis=1)),
+        )
         shepherd_segments = np.stack([trace.shepherd[:-1], trace.shepherd[1:]], axis=1)  # (T-1, 2, 2)
-        stream.log(f"{base}/world/trails/shepherd", rr.LineStrips2D.from_fields(
-            colors=[SHEPHERD_TRAIL_COLOR], radii=rr.Radius.ui_points(TRAIL_WIDTH_UI), draw_order=5.0), static=True)
-        stream.send_columns(f"{base}/world/trails/shepherd",
-                            indexes=[rr.TimeColumn(TIMELINE, sequence=steps[1:])],
-                            columns=rr.LineStrips2D.columns(strips=_strips_array(shepherd_segments)))
+        stream.log(
+            f"{base}/world/trails/shepherd",
+            rr.LineStrips2D.from_fields(
+                colors=[SHEPHERD_TRAIL_COLOR], radii=rr.Radius.ui_points(TRAIL_WIDTH_UI), draw_order=5.0
+            ),
+            static=True,
+        )
+        stream.send_columns(
+            f"{base}/world/trails/shepherd",
+            indexes=[rr.TimeColumn(TIMELINE, sequence=steps[1:])],
+            columns=rr.LineStrips2D.columns(strips=_strips_array(shepherd_segments)),
+        )
 
     if trace.observation is not None:
         obs = np.ascontiguousarray(trace.observation, dtype=np.uint8)
         height, width = obs.shape[1:3]
-        stream.log(f"{base}/agent/observation", rr.Image.from_fields(
-            format=rr.components.ImageFormat(width=width, height=height, color_model="L", channel_datatype="U8")),
-            static=True)
-        stream.send_columns(f"{base}/agent/observation", indexes=index,
-                            columns=rr.Image.columns(buffer=obs.reshape(len(steps), -1)))
+        stream.log(
+            f"{base}/agent/observation",
+            rr.Image.from_fields(
+                format=rr.components.ImageFormat(width=width, height=height, color_model="L", channel_datatype="U8")
+            ),
+            static=True,
+        )
+        stream.send_columns(
+            f"{base}/agent/observation", indexes=index, columns=rr.Image.columns(buffer=obs.reshape(len(steps), -1))
+        )
 
     label = f"ep {trace.episode:03d} (seed {trace.seed})"
-    metrics = {"radius": trace.flock_radius, "goal_distance": trace.goal_distance,
-               "reward": trace.reward, "return": trace.episode_return}
+    metrics = {
+        "radius": trace.flock_radius,
+        "goal_distance": trace.goal_distance,
+        "reward": trace.reward,
+        "return": trace.episode_return,
+    }
     for name, values in metrics.items():
         if values is None:
             continue
         stream.log(f"{base}/metrics/{name}", rr.SeriesLines(names=label), static=True)
-        stream.send_columns(f"{base}/metrics/{name}", indexes=index,
-                            columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
+        stream.send_columns(
+            f"{base}/metrics/{name}",
+            indexes=index,
+            columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)),
+        )
 
     outcome = "success" if trace.success else f"failure ({trace.termination})"
     n_sheep = int(counts[0]) if len(counts) else 0
-    texts = [f"episode {trace.episode}: seed {trace.seed}, {n_sheep} sheep",
-             f"episode {trace.episode}: {outcome} at step {trace.final_step}"]
+    texts = [
+        f"episode {trace.episode}: seed {trace.seed}, {n_sheep} sheep",
+        f"episode {trace.episode}: {outcome} at step {trace.final_step}",
+    ]
     levels = [rr.TextLogLevel.INFO, rr.TextLogLevel.INFO if trace.success else rr.TextLogLevel.WARN]
-    stream.send_columns(f"{base}/events", indexes=[rr.TimeColumn(TIMELINE, sequence=[int(steps[0]), trace.final_step])],
-                        columns=rr.TextLog.columns(text=texts, level=levels))
+    stream.send_columns(
+        f"{base}/events",
+        indexes=[rr.TimeColumn(TIMELINE, sequence=[int(steps[0]), trace.final_step])],
+        columns=rr.TextLog.columns(text=texts, level=levels),
+    )
 
 
 def make_blueprint(scenario: Scenario, traces: Sequence[EpisodeTrace], params: RecordParams):
@@ -322,38 +407,62 @@ def make_blueprint(scenario: Scenario, traces: Sequence[EpisodeTrace], params: R
 
     width, height = scenario.world
     bounds = rrb.VisualBounds2D(x_range=[0.0, width], y_range=[0.0, height])
-    trail_range = rrb.VisibleTimeRanges(timeline=TIMELINE,
-                                        start=rr.TimeRangeBoundary.cursor_relative(seq=-params.trail_steps),
-                                        end=rr.TimeRangeBoundary.cursor_relative())
+    trail_range = rrb.VisibleTimeRanges(
+        timeline=TIMELINE,
+        start=rr.TimeRangeBoundary.cursor_relative(seq=-params.trail_steps),
+        end=rr.TimeRangeBoundary.cursor_relative(),
+    )
 
     def trail_overrides(episodes: Sequence[EpisodeTrace]) -> dict:
-        return {f"/{episode_path(t.episode)}/world/trails/{who}": trail_range
-                for t in episodes for who in ("sheep", "shepherd")}
+        return {
+            f"/{episode_path(t.episode)}/world/trails/{who}": trail_range
+            for t in episodes
+            for who in ("sheep", "shepherd")
+        }
 
     shown = list(traces)[: params.max_episode_views]
     world_views = [
-        rrb.Spatial2DView(name=f"episode {t.episode:03d}", origin="/", visual_bounds=bounds,
-                          contents=["+ /world/**", f"+ /{episode_path(t.episode)}/world/**"],
-                          overrides=trail_overrides([t]))
+        rrb.Spatial2DView(
+            name=f"episode {t.episode:03d}",
+            origin="/",
+            visual_bounds=bounds,
+            contents=["+ /world/**", f"+ /{episode_path(t.episode)}/world/**"],
+            overrides=trail_overrides([t]),
+        )
         for t in shown
     ]
     if len(traces) > 1:
-        world_views.append(rrb.Spatial2DView(
-            name="all episodes", origin="/", visual_bounds=bounds,
-            contents=["+ /world/**"] + [f"+ /{episode_path(t.episode)}/world/**" for t in traces],
-            overrides=trail_overrides(traces)))
+        world_views.append(
+            rrb.Spatial2DView(
+                name="all episodes",
+                origin="/",
+                visual_bounds=bounds,
+                contents=["+ /world/**"] + [f"+ /{episode_path(t.episode)}/world/**" for t in traces],
+                overrides=trail_overrides(traces),
+            )
+        )
 
     legend = rrb.PlotLegend(visible=len(traces) <= MAX_LEGEND_EPISODES)
 
     def series(name: str, metric: str):
-        return rrb.TimeSeriesView(name=name, origin="/", plot_legend=legend,
-                                  contents=[f"+ /{episode_path(t.episode)}/metrics/{metric}" for t in traces])
+        return rrb.TimeSeriesView(
+            name=name,
+            origin="/",
+            plot_legend=legend,
+            contents=[f"+ /{episode_path(t.episode)}/metrics/{metric}" for t in traces],
+        )
 
     side: list = []
     if any(t.observation is not None for t in traces):
-        side.append(rrb.Tabs(*[rrb.Spatial2DView(name=f"observation {t.episode:03d}",
-                                                 origin=f"/{episode_path(t.episode)}/agent")
-                               for t in shown if t.observation is not None]))
+        side.append(
+            rrb.Tabs(
+                *[
+                    rrb.Spatial2DView(name=f"observation {t.episode:03d}", origin=f"/{episode_path(t.episode)}/agent")
+                    for t in shown
+                    if t.observation is not None
+                ]
+            )
+        )
     side.append(rrb.TextLogView(name="events", origin="/episode"))
     plots = [series("distance to goal (m)", "goal_distance"), series("flock radius (m)", "radius")]
     if any(t.reward is not None for t in traces):

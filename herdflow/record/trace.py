@@ -92,10 +92,19 @@ class EpisodeTrace:
             return None if array is None else array[keep]
 
         return EpisodeTrace(
-            episode=self.episode, seed=self.seed, steps=self.steps[keep], sheep=self.sheep[keep],
-            alive=self.alive[keep], shepherd=self.shepherd[keep], flock_center=self.flock_center[keep],
-            flock_radius=self.flock_radius[keep], goal_distance=self.goal_distance[keep], success=self.success,
-            termination=self.termination, reward=pick(self.reward), episode_return=pick(self.episode_return),
+            episode=self.episode,
+            seed=self.seed,
+            steps=self.steps[keep],
+            sheep=self.sheep[keep],
+            alive=self.alive[keep],
+            shepherd=self.shepherd[keep],
+            flock_center=self.flock_center[keep],
+            flock_radius=self.flock_radius[keep],
+            goal_distance=self.goal_distance[keep],
+            success=self.success,
+            termination=self.termination,
+            reward=pick(self.reward),
+            episode_return=pick(self.episode_return),
             observation=pick(self.observation),
         )
 
@@ -135,8 +144,13 @@ class TraceCollector:
         self._return = np.zeros(self.n_episodes)
         self._rows: list[dict[str, np.ndarray]] = []
 
-    def record(self, state: FlockState, reward: np.ndarray | None = None,
-               observation: np.ndarray | None = None, done: np.ndarray | None = None) -> None:
+    def record(
+        self,
+        state: FlockState,
+        reward: np.ndarray | None = None,
+        observation: np.ndarray | None = None,
+        done: np.ndarray | None = None,
+    ) -> None:
         """Take this step's sample from every episode that is due one.
 
         An episode is traced until it ends and never after, so a vectorised env may reset
@@ -216,13 +230,22 @@ class TraceCollector:
                 raise HerdflowError(f"episode {e} has no samples")
             status = int(self._final_status[e] if self._finished[e] or state is None else state.status[e])
             cause = termination[e] if termination is not None else STATUS_NAMES.get(status, "running")
-            out.append(EpisodeTrace(
-                episode=e, seed=self.seeds[e], steps=columns["step"][lo:hi], sheep=columns["sheep"][lo:hi],
-                alive=columns["alive"][lo:hi], shepherd=columns["shepherd"][lo:hi],
-                flock_center=columns["center"][lo:hi], flock_radius=columns["radius"][lo:hi],
-                goal_distance=columns["goal_distance"][lo:hi], success=status == SUCCESS, termination=cause,
-                reward=columns["reward"][lo:hi] if "reward" in columns else None,
-                episode_return=columns["return"][lo:hi] if "return" in columns else None,
-                observation=columns["observation"][lo:hi] if "observation" in columns else None,
-            ))
+            out.append(
+                EpisodeTrace(
+                    episode=e,
+                    seed=self.seeds[e],
+                    steps=columns["step"][lo:hi],
+                    sheep=columns["sheep"][lo:hi],
+                    alive=columns["alive"][lo:hi],
+                    shepherd=columns["shepherd"][lo:hi],
+                    flock_center=columns["center"][lo:hi],
+                    flock_radius=columns["radius"][lo:hi],
+                    goal_distance=columns["goal_distance"][lo:hi],
+                    success=status == SUCCESS,
+                    termination=cause,
+                    reward=columns["reward"][lo:hi] if "reward" in columns else None,
+                    episode_return=columns["return"][lo:hi] if "return" in columns else None,
+                    observation=columns["observation"][lo:hi] if "observation" in columns else None,
+                )
+            )
         return out

@@ -37,7 +37,7 @@ SCREENSHOT_TIMEOUT_S = 120.0
 # fade and the data arrive on demand, so a picture is final once it stops changing).
 POLL_INTERVAL_S = 0.2
 SETTLE_INTERVAL_S = 1.0
-SETTLE_PIXEL_DELTA = 8          # per-channel difference below which a pixel is unchanged
+SETTLE_PIXEL_DELTA = 8  # per-channel difference below which a pixel is unchanged
 SETTLE_CHANGED_FRACTION = 0.002  # at most this share of pixels may differ
 _WINDOW_SIZE = re.compile(r"^[1-9][0-9]{1,4}x[1-9][0-9]{1,4}$")
 
@@ -88,8 +88,9 @@ def _settled(previous: np.ndarray | None, current: np.ndarray) -> bool:
     return float(changed.mean()) <= SETTLE_CHANGED_FRACTION
 
 
-def screenshot(recording: Path, out: Path, window_size: str = DEFAULT_WINDOW_SIZE,
-               timeout_s: float = SCREENSHOT_TIMEOUT_S) -> Path:
+def screenshot(
+    recording: Path, out: Path, window_size: str = DEFAULT_WINDOW_SIZE, timeout_s: float = SCREENSHOT_TIMEOUT_S
+) -> Path:
     """Render ``recording`` in the headless Rerun viewer and save the window as ``out`` (PNG).
 
     The viewer runs as ``rerun FILE --headless --renderer vulkan --window-size WxH`` on a
@@ -115,13 +116,31 @@ def screenshot(recording: Path, out: Path, window_size: str = DEFAULT_WINDOW_SIZ
     with tempfile.TemporaryDirectory(prefix="herdflow-view-") as home:
         runtime = Path(home) / "run"
         runtime.mkdir(mode=0o700)
-        env = dict(os.environ, HOME=home, XDG_RUNTIME_DIR=str(runtime), XDG_CONFIG_HOME=str(Path(home) / ".config"),
-                   XDG_DATA_HOME=str(Path(home) / ".local" / "share"), XDG_CACHE_HOME=str(Path(home) / ".cache"))
+        env = dict(
+            os.environ,
+            HOME=home,
+            XDG_RUNTIME_DIR=str(runtime),
+            XDG_CONFIG_HOME=str(Path(home) / ".config"),
+            XDG_DATA_HOME=str(Path(home) / ".local" / "share"),
+            XDG_CACHE_HOME=str(Path(home) / ".cache"),
+        )
         subprocess.run([rerun, "analytics", "disable"], env=env, capture_output=True, check=False)
         port = _free_port()
         log_path = Path(home) / "viewer.log"
-        command = [rerun, str(recording.resolve()), "--headless", "--renderer", "vulkan", "--bind", "127.0.0.1",
-                   "--port", str(port), "--window-size", window_size, "--hide-welcome-screen"]
+        command = [
+            rerun,
+            str(recording.resolve()),
+            "--headless",
+            "--renderer",
+            "vulkan",
+            "--bind",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--window-size",
+            window_size,
+            "--hide-welcome-screen",
+        ]
         with log_path.open("w") as log:
             # Its own session: the `rerun` entry point is a Python wrapper around the real
             # binary, so stopping the viewer means signalling the whole process group.
@@ -186,8 +205,9 @@ def _capture(viewer: subprocess.Popen, url: str, deadline: float, scratch: str) 
     # The last step of the active timeline: the blueprint already follows it; seeking there
     # before each screenshot also wakes the viewer, which paints only when something changes.
     recording = next((r for r in state.recordings if r.store_id == state.active_recording), state.recordings[0])
-    timeline = next((t for t in recording.timelines
-                     if t.name == recording.current_timeline and t.time_type == "sequence"), None)
+    timeline = next(
+        (t for t in recording.timelines if t.name == recording.current_timeline and t.time_type == "sequence"), None
+    )
     failure = None
     while time.monotonic() < deadline:
         if viewer.poll() is not None:

@@ -15,8 +15,9 @@ from torch.nn import functional as F
 from herdflow.rl.noisy import reset_noise
 
 
-def clone_behaviour(model, demos, gradient_steps: int, batch_size: int | None = None,
-                    rng: np.random.Generator | None = None) -> list[float]:
+def clone_behaviour(
+    model, demos, gradient_steps: int, batch_size: int | None = None, rng: np.random.Generator | None = None
+) -> list[float]:
     """Train ``model.q_net`` by cross-entropy on ``demos`` (in place).
 
     :param model: a :class:`~herdflow.rl.dqn.HerdDQN`

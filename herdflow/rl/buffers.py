@@ -157,9 +157,15 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         compact = compact or optimize_memory_usage
         # SB3 refuses compact storage with time-out handling (its issue #934); we handle
         # time-outs ourselves below, so build the arrays without it and restore the flag.
-        super().__init__(buffer_size, observation_space, action_space, device, n_envs=n_envs,
-                         optimize_memory_usage=compact,
-                         handle_timeout_termination=handle_timeout_termination and not compact)
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device,
+            n_envs=n_envs,
+            optimize_memory_usage=compact,
+            handle_timeout_termination=handle_timeout_termination and not compact,
+        )
         self.handle_timeout_termination = handle_timeout_termination
         self.alpha = alpha
         self.beta = beta
@@ -233,11 +239,13 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         weights /= weights.max()
         return self._samples_at(leaves, weights, env)
 
-    def _samples_at(self, leaves: np.ndarray, weights: np.ndarray,
-                    env: VecNormalize | None = None) -> PrioritizedReplayBufferSamples:
+    def _samples_at(
+        self, leaves: np.ndarray, weights: np.ndarray, env: VecNormalize | None = None
+    ) -> PrioritizedReplayBufferSamples:
         """The transitions at tree ``leaves``, with their importance ``weights``."""
-        return self._get_samples(leaves // self.n_envs, env=env, env_indices=leaves % self.n_envs,
-                                 weights=weights, leaves=leaves)
+        return self._get_samples(
+            leaves // self.n_envs, env=env, env_indices=leaves % self.n_envs, weights=weights, leaves=leaves
+        )
 
     def _get_samples(  # type: ignore[override]
         self,
@@ -271,8 +279,14 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         )
         obs, actions, next_obs_t, dones, rewards = map(self.to_torch, data)
         return PrioritizedReplayBufferSamples(
-            obs, actions, next_obs_t, dones, rewards, None,
-            self.to_torch(weights.astype(np.float32).reshape(-1, 1)), np.asarray(leaves),
+            obs,
+            actions,
+            next_obs_t,
+            dones,
+            rewards,
+            None,
+            self.to_torch(weights.astype(np.float32).reshape(-1, 1)),
+            np.asarray(leaves),
         )
 
     def update_priorities(self, indices: np.ndarray, td_errors: np.ndarray) -> None:
@@ -323,8 +337,15 @@ class DemoPrioritizedReplayBuffer(PrioritizedReplayBuffer):
         self.agent_leaves = self.buffer_size * self.n_envs
         self.expert_actions = np.full((self.buffer_size, self.n_envs), -1, dtype=np.int64)
 
-    def add(self, obs: np.ndarray, next_obs: np.ndarray, action: np.ndarray, reward: np.ndarray, done: np.ndarray,
-            infos: list[dict[str, Any]]) -> None:
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
         from herdflow.rl.demos import EXPERT_ACTION
 
         self.expert_actions[self.pos] = [int(info.get(EXPERT_ACTION, -1)) for info in infos]
@@ -351,8 +372,9 @@ class DemoPrioritizedReplayBuffer(PrioritizedReplayBuffer):
     def n_transitions(self) -> int:
         return super().n_transitions() + self.n_demos
 
-    def _samples_at(self, leaves: np.ndarray, weights: np.ndarray,
-                    env: VecNormalize | None = None) -> PrioritizedReplayBufferSamples:
+    def _samples_at(
+        self, leaves: np.ndarray, weights: np.ndarray, env: VecNormalize | None = None
+    ) -> PrioritizedReplayBufferSamples:
         demo = leaves >= self.agent_leaves
         parts = []
         if (~demo).any():
@@ -363,10 +385,16 @@ class DemoPrioritizedReplayBuffer(PrioritizedReplayBuffer):
             return parts[0]
         # Agent part first, then demonstrations: the order within a batch does not matter.
         return PrioritizedReplayBufferSamples(
-            *(th.cat([getattr(p, f) for p in parts]) for f in ("observations", "actions", "next_observations",
-                                                              "dones", "rewards")),
-            None, th.cat([p.weights for p in parts]), np.concatenate([p.indices for p in parts]),
-            th.cat([p.is_demo for p in parts]), th.cat([p.expert_actions for p in parts]))
+            *(
+                th.cat([getattr(p, f) for p in parts])
+                for f in ("observations", "actions", "next_observations", "dones", "rewards")
+            ),
+            None,
+            th.cat([p.weights for p in parts]),
+            np.concatenate([p.indices for p in parts]),
+            th.cat([p.is_demo for p in parts]),
+            th.cat([p.expert_actions for p in parts]),
+        )
 
     def _get_samples(self, *args: Any, **kwargs: Any) -> PrioritizedReplayBufferSamples:  # type: ignore[override]
         samples = super()._get_samples(*args, **kwargs)
@@ -385,9 +413,18 @@ class DemoPrioritizedReplayBuffer(PrioritizedReplayBuffer):
             self._normalize_reward(demos.rewards[t].astype(np.float32).reshape(-1, 1), env),
         )
         obs, actions, next_obs, dones, rewards = map(self.to_torch, data)
-        return PrioritizedReplayBufferSamples(obs, actions, next_obs, dones, rewards, None,
-                                              self.to_torch(weights.astype(np.float32).reshape(-1, 1)), leaves,
-                                              th.ones_like(rewards), actions.long())
+        return PrioritizedReplayBufferSamples(
+            obs,
+            actions,
+            next_obs,
+            dones,
+            rewards,
+            None,
+            self.to_torch(weights.astype(np.float32).reshape(-1, 1)),
+            leaves,
+            th.ones_like(rewards),
+            actions.long(),
+        )
 
     def update_priorities(self, indices: np.ndarray, td_errors: np.ndarray) -> None:
         """As :meth:`PrioritizedReplayBuffer.update_priorities`, plus ``demo_bonus`` on demonstrations."""

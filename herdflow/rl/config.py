@@ -10,9 +10,24 @@ from herdflow.params import dataclass_from_section
 
 SECTION = "train"
 # Keys of the section that belong to the train stage (budget, logging), not to the learner.
-STAGE_KEYS = ("timesteps", "seed", "n_envs", "checkpoint_every", "eval_every", "eval_episodes", "max_steps",
-              "budget_s", "demos", "expert", "demo_episodes", "demo_seed", "pretrain_steps", "pretrain_loss", "torch_threads",
-              "record_every")
+STAGE_KEYS = (
+    "timesteps",
+    "seed",
+    "n_envs",
+    "checkpoint_every",
+    "eval_every",
+    "eval_episodes",
+    "max_steps",
+    "budget_s",
+    "demos",
+    "expert",
+    "demo_episodes",
+    "demo_seed",
+    "pretrain_steps",
+    "pretrain_loss",
+    "torch_threads",
+    "record_every",
+)
 # Keys that choose and define presets (resolved by :func:`apply_preset` before anything reads the section).
 PRESET_KEYS = ("preset", "presets")
 
@@ -108,8 +123,9 @@ def learner_params_from(params: dict, source: str = "params.yaml") -> LearnerPar
     from herdflow.rl.dqn import EXPERT_LOSSES
 
     if learner.expert_loss not in EXPERT_LOSSES:
-        raise ParamsError(source, f"{SECTION}.expert_loss",
-                          f"expected one of {', '.join(EXPERT_LOSSES)}, got {learner.expert_loss!r}")
+        raise ParamsError(
+            source, f"{SECTION}.expert_loss", f"expected one of {', '.join(EXPERT_LOSSES)}, got {learner.expert_loss!r}"
+        )
     return learner
 
 

@@ -108,9 +108,16 @@ class Demonstrations:
             return self
         last_obs = int(self.obs_index[keep].max()) + 2 if keep.any() else 0
         last_frame = int(self.stacks[:last_obs].max()) + 1 if last_obs else 0
-        return Demonstrations(self.frames[:last_frame], self.stacks[:last_obs], self.obs_index[keep],
-                              self.actions[keep], self.rewards[keep], self.dones[keep], self.episode[keep],
-                              self.episode_success[:count])
+        return Demonstrations(
+            self.frames[:last_frame],
+            self.stacks[:last_obs],
+            self.obs_index[keep],
+            self.actions[keep],
+            self.rewards[keep],
+            self.dones[keep],
+            self.episode[keep],
+            self.episode_success[:count],
+        )
 
 
 def action_forces(action: "ActionParams") -> np.ndarray:
@@ -120,8 +127,9 @@ def action_forces(action: "ActionParams") -> np.ndarray:
     return np.concatenate([forces, np.zeros((1, 2))]) if action.stop else forces
 
 
-def predicted_positions(position: np.ndarray, velocity: np.ndarray, forces: np.ndarray, sim: "SimParams",
-                        steps: int) -> np.ndarray:
+def predicted_positions(
+    position: np.ndarray, velocity: np.ndarray, forces: np.ndarray, sim: "SimParams", steps: int
+) -> np.ndarray:
     """(E, A, 2) where each shepherd would be after ``steps`` simulation steps under each force.
 
     The simulator's shepherd update (damped point mass, capped speed, explicit Euler) in free
@@ -137,8 +145,9 @@ def predicted_positions(position: np.ndarray, velocity: np.ndarray, forces: np.n
     return p
 
 
-def rule_actions(target: np.ndarray, position: np.ndarray, velocity: np.ndarray, action: "ActionParams",
-                 sim: "SimParams", steps: int) -> np.ndarray:
+def rule_actions(
+    target: np.ndarray, position: np.ndarray, velocity: np.ndarray, action: "ActionParams", sim: "SimParams", steps: int
+) -> np.ndarray:
     """(E,) the discrete action that brings each shepherd nearest to its rule's target.
 
     The rule steers toward ``target`` every simulation step; an action is held for
@@ -158,7 +167,9 @@ def rule_actions(target: np.ndarray, position: np.ndarray, velocity: np.ndarray,
     return np.argmin(np.linalg.norm(ends - target[:, None, :], axis=-1), axis=1).astype(np.int64)
 
 
-def collect(env, rule, episodes: int, *, successful_only: bool = True, max_attempts: int | None = None) -> Demonstrations:
+def collect(
+    env, rule, episodes: int, *, successful_only: bool = True, max_attempts: int | None = None
+) -> Demonstrations:
     """Let ``rule`` play ``env`` until ``episodes`` episodes are kept.
 
     :param env: a seeded :class:`~herdflow.env.vec_env.HerdVecEnv` (it is reset here)
@@ -194,16 +205,22 @@ def collect(env, rule, episodes: int, *, successful_only: bool = True, max_attem
             else:
                 episode["frames"].append(observations[e][-1].copy())
         if finished >= max_attempts and len(kept) < episodes:
-            raise HerdflowError(f"demonstrations: {rule.name} won only {len(kept)} of {finished} episodes "
-                                f"(wanted {episodes})")
+            raise HerdflowError(
+                f"demonstrations: {rule.name} won only {len(kept)} of {finished} episodes (wanted {episodes})"
+            )
     return _pack([episode for episode, _ in kept[:episodes]], [s for _, s in kept[:episodes]])
 
 
 def _new_episode(first_observation: np.ndarray) -> dict[str, list]:
     # Frames, not stacks: the first observation's frame (all its channels are equal after a
     # reset), then each step's newest frame.
-    return {"frames": [first_observation[-1].copy()], "depth": first_observation.shape[0], "actions": [],
-            "rewards": [], "dones": []}
+    return {
+        "frames": [first_observation[-1].copy()],
+        "depth": first_observation.shape[0],
+        "actions": [],
+        "rewards": [],
+        "dones": [],
+    }
 
 
 def _forget_finished_maps(rule, state) -> None:
@@ -230,6 +247,7 @@ def _pack(episodes: list[dict[str, list]], success: list[bool]) -> Demonstration
         episode_of.append(np.full(length, k))
         n_frames += length + 1
         n_obs += length + 1
+
     def concat(parts, dtype):
         return np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
 
@@ -273,8 +291,9 @@ def load(path: str | os.PathLike, observation_shape: tuple[int, ...] | None = No
         raise HerdflowError(f"{path}: cannot read demonstrations: {exc}") from exc
     demos = Demonstrations(**fields)
     if observation_shape is not None and demos.observation_shape != tuple(observation_shape):
-        raise HerdflowError(f"{path}: demonstrations observe {demos.observation_shape}, "
-                            f"the learner observes {tuple(observation_shape)}")
+        raise HerdflowError(
+            f"{path}: demonstrations observe {demos.observation_shape}, the learner observes {tuple(observation_shape)}"
+        )
     return demos
 
 
@@ -302,8 +321,14 @@ class RuleLabels(VecEnvWrapper):
     def _label(self) -> None:
         state, settings = self.base.state, self.base.params
         self.rule.act(state)
-        self.labels = rule_actions(self.rule.last_plan.target, state.shepherd_position, state.shepherd_velocity,
-                                   settings.action, settings.sim, settings.frame_skip)
+        self.labels = rule_actions(
+            self.rule.last_plan.target,
+            state.shepherd_position,
+            state.shepherd_velocity,
+            settings.action,
+            settings.sim,
+            settings.frame_skip,
+        )
 
     def reset(self) -> VecEnvObs:
         observations = self.venv.reset()

@@ -92,7 +92,10 @@ class NoisyLinear(nn.Module):
         return out + noise + self.bias_sigma * self.epsilon_out
 
     def extra_repr(self) -> str:
-        return f"in_features={self.in_features}, out_features={self.out_features}, sigma0={self.sigma0}, noisy={self.noisy}"
+        return (
+            f"in_features={self.in_features}, out_features={self.out_features}, "
+            f"sigma0={self.sigma0}, noisy={self.noisy}"
+        )
 
 
 def noisy_layers(module: nn.Module) -> list[NoisyLinear]:

@@ -82,8 +82,9 @@ class NoisyQNetwork(QNetwork):
         sigma0: float = DEFAULT_SIGMA0,
     ) -> None:
         net_arch = [DEFAULT_HIDDEN] if net_arch is None else net_arch
-        super().__init__(observation_space, action_space, features_extractor, features_dim, net_arch, activation_fn,
-                         normalize_images)
+        super().__init__(
+            observation_space, action_space, features_extractor, features_dim, net_arch, activation_fn, normalize_images
+        )
         self.sigma0 = sigma0
         # Replace the plain MLP the parent built by the same shape made of noisy layers.
         widths = [features_dim, *net_arch, int(action_space.n)]

@@ -27,8 +27,11 @@ from herdflow.scenario.layouts import (
 
 SECTION = "scenarios"
 # Keys of ScenariosConfig read as a list of choices, with the allowed values.
-_CHOICE_LISTS = {"lattice_goals": LATTICE_GOALS, "pachinko_goals": PACHINKO_GOALS,
-                 "three_layer_gaps": SHORT_FENCES_FOR_GAPS}
+_CHOICE_LISTS = {
+    "lattice_goals": LATTICE_GOALS,
+    "pachinko_goals": PACHINKO_GOALS,
+    "three_layer_gaps": SHORT_FENCES_FOR_GAPS,
+}
 _NESTED = {"perturbation": PerturbationBounds, "max_steps": MaxSteps, "geometry": LayoutGeometry}
 
 
@@ -64,6 +67,7 @@ def _choices(value: Any, allowed, source: str, where: str) -> tuple[int, ...]:
 
 def _check_ranges(cfg: ScenariosConfig, source: str) -> None:
     """Values that parse but make no map."""
+
     def fail(key: str, message: str) -> None:
         raise ParamsError(source, f"{SECTION}.{key}", message)
 
@@ -92,12 +96,18 @@ def _check_world(params: dict, source: str) -> None:
     """The layouts are measured in the paper's 50 m x 50 m world; another size is an error."""
     world = section(params, "world", source)
     size = world.get("size")
-    if (not isinstance(size, list) or len(size) != 2
-            or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in size)):
+    if (
+        not isinstance(size, list)
+        or len(size) != 2
+        or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in size)
+    ):
         raise ParamsError(source, "world.size", f"expected [width, height], got {size!r}")
     if tuple(float(v) for v in size) != WORLD_SIZE:
-        raise ParamsError(source, "world.size",
-                          f"the layouts are drawn for a {WORLD_SIZE[0]:g} x {WORLD_SIZE[1]:g} m world, got {size!r}")
+        raise ParamsError(
+            source,
+            "world.size",
+            f"the layouts are drawn for a {WORLD_SIZE[0]:g} x {WORLD_SIZE[1]:g} m world, got {size!r}",
+        )
 
 
 def scenarios_config_from_params(params: dict, source: str = "params.yaml") -> ScenariosConfig:
@@ -111,8 +121,7 @@ def scenarios_config_from_params(params: dict, source: str = "params.yaml") -> S
     data = _require_all_keys(ScenariosConfig, section(params, SECTION, source), source, SECTION)
     kwargs: dict[str, Any] = {
         "seed": _integer(data["seed"], source, f"{SECTION}.seed", 0),
-        "perturbed_per_variant": _integer(data["perturbed_per_variant"], source,
-                                          f"{SECTION}.perturbed_per_variant", 0),
+        "perturbed_per_variant": _integer(data["perturbed_per_variant"], source, f"{SECTION}.perturbed_per_variant", 0),
     }
     for key, allowed in _CHOICE_LISTS.items():
         kwargs[key] = _choices(data[key], allowed, source, f"{SECTION}.{key}")

@@ -96,7 +96,7 @@ def contact_sheet(scenarios: dict[str, Scenario], path: str | os.PathLike) -> No
     cells = axes.ravel()
     for ax, (title, scenario) in zip(cells, scenarios.items()):
         draw_scenario(ax, scenario, title=title, labels=False)
-    for ax in cells[len(scenarios):]:
+    for ax in cells[len(scenarios) :]:
         ax.axis("off")
     fig.tight_layout()
     _save_figure(fig, path)

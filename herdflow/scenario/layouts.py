@@ -62,7 +62,7 @@ LATTICE_START: tuple[float, float] = (25.0, 5.0)
 LATTICE_GOALS: dict[int, tuple[float, float]] = {
     1: (14.0, 18.5),  # second region, left: up through the left gap of row 1
     2: (25.0, 31.5),  # third region, centre: through row 1, then the middle gap of row 2
-    3: (6.0, 31.5),   # third region, far left: through row 1, then the wall-side gap of row 2
+    3: (6.0, 31.5),  # third region, far left: through row 1, then the wall-side gap of row 2
     4: (14.0, 45.0),  # top region, left: three rows, above the left gap of row 3
     5: (44.0, 44.5),  # top region, right corner: three rows, then a detour over the last bar
 }
@@ -102,12 +102,12 @@ PACHINKO_SHEPHERD: tuple[float, float] = (3.0, 47.0)
 # narrowest lane the best route from the start must pass, then that route's length (routes
 # measured on a 0.25 m grid). Goal 1, the authors', is the longest route of all.
 PACHINKO_GOALS: dict[int, tuple[float, float]] = {
-    1: (45.0, 5.0),    # far corner (the authors'): ~63 m, lanes >= 4.4 m; the disc reaches 0.8 m into pillar-12
-    2: (17.25, 5.5),   # bottom-left: pillar-10 fills the corner, so on the bottom wall between pillar-10
-                       # and pillar-11; down the open left side, lanes >= 5 m, ~39 m
-    3: (45.0, 45.0),   # top-right corner: along the top wall through the 4.2 m lane over pillar-6, ~37 m
-    4: (44.0, 34.0),   # middle of the right wall, between pillar-2 and pillar-5: the same 4.2 m lane, then
-                       # down the right wall, ~44 m (~37 m squeezing between pillar-4 and pillar-5, 2.7 m)
+    1: (45.0, 5.0),  # far corner (the authors'): ~63 m, lanes >= 4.4 m; the disc reaches 0.8 m into pillar-12
+    2: (17.25, 5.5),  # bottom-left: pillar-10 fills the corner, so on the bottom wall between pillar-10
+    # and pillar-11; down the open left side, lanes >= 5 m, ~39 m
+    3: (45.0, 45.0),  # top-right corner: along the top wall through the 4.2 m lane over pillar-6, ~37 m
+    4: (44.0, 34.0),  # middle of the right wall, between pillar-2 and pillar-5: the same 4.2 m lane, then
+    # down the right wall, ~44 m (~37 m squeezing between pillar-4 and pillar-5, 2.7 m)
     5: (33.25, 5.25),  # middle of the bottom wall, between pillar-11 and pillar-12: lanes >= 4.4 m, ~52 m
 }
 
@@ -253,7 +253,7 @@ def _crossing(a: tuple[float, float], b: tuple[float, float], axis: int, limit: 
     return point[0], point[1]
 
 
-def _drop_repeats(vertices: np.ndarray, tolerance: float = 10.0 ** -COORD_DECIMALS) -> np.ndarray:
+def _drop_repeats(vertices: np.ndarray, tolerance: float = 10.0**-COORD_DECIMALS) -> np.ndarray:
     """Remove consecutive (cyclically) repeated vertices."""
     kept: list[np.ndarray] = []
     for v in vertices:
@@ -276,20 +276,29 @@ def _box(x0: float, x1: float, y0: float, y1: float) -> np.ndarray:
 
 
 def _disc(center: tuple[float, float], radius: float) -> dict:
-    return {"center": [round(float(center[0]), COORD_DECIMALS), round(float(center[1]), COORD_DECIMALS)],
-            "radius": float(radius)}
+    return {
+        "center": [round(float(center[0]), COORD_DECIMALS), round(float(center[1]), COORD_DECIMALS)],
+        "radius": float(radius),
+    }
 
 
-def _build(name: str, obstacles: list[tuple[str, np.ndarray]], start: tuple[float, float],
-           goal: tuple[float, float], geometry: LayoutGeometry, max_steps: int | None,
-           shepherd: tuple[float, float] | None = None) -> Scenario:
+def _build(
+    name: str,
+    obstacles: list[tuple[str, np.ndarray]],
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    geometry: LayoutGeometry,
+    max_steps: int | None,
+    shepherd: tuple[float, float] | None = None,
+) -> Scenario:
     """Assemble a scenario dict and validate it exactly as a user's file would be."""
     data: dict = {
         "version": 1,
         "name": name,
         "world": [WORLD_SIZE[0], WORLD_SIZE[1]],
-        "obstacles": [{"name": ob_name, "polygon": _rounded_polygon(poly)} for ob_name, poly in obstacles
-                      if len(poly) >= 3],
+        "obstacles": [
+            {"name": ob_name, "polygon": _rounded_polygon(poly)} for ob_name, poly in obstacles if len(poly) >= 3
+        ],
         "start": _disc(start, geometry.start_radius_m),
         "goal": _disc(goal, geometry.goal_radius_m),
     }
@@ -335,8 +344,10 @@ def lattice(goal: int, max_steps: int | None = 6000, geometry: LayoutGeometry = 
 def pachinko_pillars() -> list[tuple[str, np.ndarray]]:
     """The authors' 13 twenty-sided pillars, ``pillar-1`` ... ``pillar-13``, from :data:`PACHINKO_PILLARS`."""
     phase = math.radians(PACHINKO_FIRST_VERTEX_DEG)
-    return [(f"pillar-{k}", circle_polygon((x, y), radius, sides=PACHINKO_PILLAR_SIDES, phase=phase))
-            for k, (x, y, radius) in enumerate(PACHINKO_PILLARS, start=1)]
+    return [
+        (f"pillar-{k}", circle_polygon((x, y), radius, sides=PACHINKO_PILLAR_SIDES, phase=phase))
+        for k, (x, y, radius) in enumerate(PACHINKO_PILLARS, start=1)
+    ]
 
 
 def pachinko(goal: int, max_steps: int | None = 6000, geometry: LayoutGeometry = LayoutGeometry()) -> Scenario:
@@ -356,8 +367,15 @@ def pachinko(goal: int, max_steps: int | None = 6000, geometry: LayoutGeometry =
     :raises ValueError: for an unknown goal number
     """
     _check_choice(goal, PACHINKO_GOALS, "pachinko goal")
-    return _build(f"pachinko-goal{int(goal)}", pachinko_pillars(), PACHINKO_START,
-                  PACHINKO_GOALS[int(goal)], geometry, max_steps, shepherd=PACHINKO_SHEPHERD)
+    return _build(
+        f"pachinko-goal{int(goal)}",
+        pachinko_pillars(),
+        PACHINKO_START,
+        PACHINKO_GOALS[int(goal)],
+        geometry,
+        max_steps,
+        shepherd=PACHINKO_SHEPHERD,
+    )
 
 
 # ---------------------------------------------------------------------------------------
@@ -427,8 +445,11 @@ def three_layer(gaps: int, max_steps: int | None = 11000, geometry: LayoutGeomet
     """
     _check_choice(gaps, SHORT_FENCES_FOR_GAPS, "three-layer gaps")
     kept = SHORT_FENCES_FOR_GAPS[int(gaps)]
-    obstacles = [(f.name, _fence_polygon(f, (0.0, 0.0), 0.0, geometry)) for f in three_layer_fences()
-                 if f.kind == "long" or f.layer in kept]
+    obstacles = [
+        (f.name, _fence_polygon(f, (0.0, 0.0), 0.0, geometry))
+        for f in three_layer_fences()
+        if f.kind == "long" or f.layer in kept
+    ]
     return _build(_gaps_name(int(gaps)), obstacles, THREE_LAYER_START, THREE_LAYER_GOAL, geometry, max_steps)
 
 
@@ -442,8 +463,9 @@ def _clipped_gaussian_offset(rng: np.random.Generator, std: float, limit: float)
     return float(dx), float(dy)
 
 
-def _short_fences_after_flips(base: tuple[int, ...], rng: np.random.Generator, flip: float,
-                              keep_gap_count: bool) -> tuple[bool, bool, bool]:
+def _short_fences_after_flips(
+    base: tuple[int, ...], rng: np.random.Generator, flip: float, keep_gap_count: bool
+) -> tuple[bool, bool, bool]:
     """Which layers have a short fence after each one flips with probability ``flip``.
 
     With ``keep_gap_count`` the draw is conditioned on the count staying ``len(base)``:
@@ -455,13 +477,13 @@ def _short_fences_after_flips(base: tuple[int, ...], rng: np.random.Generator, f
         flips = rng.random(layers) < flip
         return tuple(bool(v) for v in present ^ flips)
     candidates, weights = [], []
-    for mask in range(2 ** layers):
+    for mask in range(2**layers):
         option = np.array([(mask >> k) & 1 == 1 for k in range(layers)])
         if option.sum() != len(base):
             continue
         changed = int(np.sum(option != present))
         candidates.append(option)
-        weights.append(flip ** changed * (1.0 - flip) ** (layers - changed))
+        weights.append(flip**changed * (1.0 - flip) ** (layers - changed))
     total = float(sum(weights))
     if total <= 0.0:
         raise ValueError(f"short_fence_flip = {flip:g} cannot keep {len(base)} gaps")
@@ -469,8 +491,9 @@ def _short_fences_after_flips(base: tuple[int, ...], rng: np.random.Generator, f
     return tuple(bool(v) for v in candidates[choice])
 
 
-def _place_disc(rng: np.random.Generator, radius: float, y_range: tuple[float, float],
-                polygons: list[np.ndarray], clearance: float) -> tuple[float, float] | None:
+def _place_disc(
+    rng: np.random.Generator, radius: float, y_range: tuple[float, float], polygons: list[np.ndarray], clearance: float
+) -> tuple[float, float] | None:
     """A disc centre whose whole disc lies in the band ``y_range`` and keeps ``clearance`` from every polygon."""
     segments = np.concatenate([polygon_edges(p) for p in polygons]) if polygons else np.zeros((0, 4))
     x_range = (radius, WORLD_SIZE[0] - radius)
@@ -486,9 +509,15 @@ def _place_disc(rng: np.random.Generator, radius: float, y_range: tuple[float, f
     return None
 
 
-def perturbed_three_layer(gaps: int, rng: np.random.Generator, bounds: PerturbationBounds = PerturbationBounds(),
-                          max_steps: int | None = 11000, geometry: LayoutGeometry = LayoutGeometry(),
-                          name: str | None = None, keep_gap_count: bool = False) -> Scenario:
+def perturbed_three_layer(
+    gaps: int,
+    rng: np.random.Generator,
+    bounds: PerturbationBounds = PerturbationBounds(),
+    max_steps: int | None = 11000,
+    geometry: LayoutGeometry = LayoutGeometry(),
+    name: str | None = None,
+    keep_gap_count: bool = False,
+) -> Scenario:
     """A three-layer map perturbed as in the paper's training and test maps (its Fig. 4).
 
     Starting from the ``gaps`` variant of :func:`three_layer`:
@@ -521,21 +550,29 @@ def perturbed_three_layer(gaps: int, rng: np.random.Generator, bounds: Perturbat
     _check_choice(gaps, SHORT_FENCES_FOR_GAPS, "three-layer gaps")
     gaps = int(gaps)
     name = name or f"{_gaps_name(gaps)}-perturbed"
-    short_present = _short_fences_after_flips(SHORT_FENCES_FOR_GAPS[gaps], rng, bounds.short_fence_flip,
-                                              keep_gap_count)
+    short_present = _short_fences_after_flips(SHORT_FENCES_FOR_GAPS[gaps], rng, bounds.short_fence_flip, keep_gap_count)
     fences = three_layer_fences()
     # Noise for every fence, present or not, so the draws do not depend on the flips.
     offsets = [_clipped_gaussian_offset(rng, bounds.location_std_m, bounds.location_m) for _ in fences]
     max_angle = math.radians(bounds.orientation_deg)
     std_angle = math.radians(bounds.orientation_std_deg)
-    angles = [float(np.clip(rng.normal(0.0, std_angle), -max_angle, max_angle)) if std_angle > 0 else 0.0
-              for _ in fences]
+    angles = [
+        float(np.clip(rng.normal(0.0, std_angle), -max_angle, max_angle)) if std_angle > 0 else 0.0 for _ in fences
+    ]
 
     obstacles, records = [], []
     for fence, offset, angle in zip(fences, offsets, angles):
         present = fence.kind == "long" or short_present[fence.layer]
-        records.append({"name": fence.name, "layer": fence.layer, "kind": fence.kind, "present": present,
-                        "offset_m": [offset[0], offset[1]], "angle_deg": math.degrees(angle)})
+        records.append(
+            {
+                "name": fence.name,
+                "layer": fence.layer,
+                "kind": fence.kind,
+                "present": present,
+                "offset_m": [offset[0], offset[1]],
+                "angle_deg": math.degrees(angle),
+            }
+        )
         if present:
             obstacles.append((fence.name, _fence_polygon(fence, offset, angle, geometry)))
 
@@ -548,13 +585,21 @@ def perturbed_three_layer(gaps: int, rng: np.random.Generator, bounds: Perturbat
     start = _place_disc(rng, geometry.start_radius_m, start_band, polygons, geometry.disc_clearance_m)
     goal = _place_disc(rng, geometry.goal_radius_m, goal_band, polygons, geometry.disc_clearance_m)
     if start is None or goal is None:
-        raise ScenarioError(name, "start" if start is None else "goal",
-                            "no free place for the disc in its region (radius or clearance too large?)")
+        raise ScenarioError(
+            name,
+            "start" if start is None else "goal",
+            "no free place for the disc in its region (radius or clearance too large?)",
+        )
 
     scenario = _build(name, obstacles, start, goal, geometry, max_steps)
-    meta = {"family": "three-layer", "base_gaps": gaps, "gaps": int(sum(short_present)),
-            "short_fences": list(short_present), "fences": records,
-            "start_region": "bottom" if start_at_bottom else "top"}
+    meta = {
+        "family": "three-layer",
+        "base_gaps": gaps,
+        "gaps": int(sum(short_present)),
+        "short_fences": list(short_present),
+        "fences": records,
+        "start_region": "bottom" if start_at_bottom else "top",
+    }
     return dataclasses.replace(scenario, meta=meta)
 
 
@@ -594,6 +639,7 @@ def generate_all(cfg: ScenariosConfig, seed: int | None = None) -> dict[str, Sce
         for sample in range(cfg.perturbed_per_variant):
             rng = np.random.default_rng([seed, int(gaps), sample])
             stem = perturbed_name(int(gaps), sample)
-            maps[stem] = perturbed_three_layer(gaps, rng, cfg.perturbation, cfg.max_steps.three_layer,
-                                               cfg.geometry, name=stem, keep_gap_count=True)
+            maps[stem] = perturbed_three_layer(
+                gaps, rng, cfg.perturbation, cfg.max_steps.three_layer, cfg.geometry, name=stem, keep_gap_count=True
+            )
     return maps

@@ -201,8 +201,16 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
         if max_steps <= 0:
             raise ScenarioError(source, "max_steps", f"must be positive, got {max_steps}")
 
-    scenario = Scenario(name=name, world=world, obstacles=tuple(obstacles), start=start, goal=goal,
-                        shepherd=shepherd, max_steps=max_steps, version=version)
+    scenario = Scenario(
+        name=name,
+        world=world,
+        obstacles=tuple(obstacles),
+        start=start,
+        goal=goal,
+        shepherd=shepherd,
+        max_steps=max_steps,
+        version=version,
+    )
     validate_geometry(scenario, source)
     return scenario
 

@@ -67,11 +67,22 @@ def controller_for(method: str, params, model=None, field=None, env_params=None)
     if method == "field-flow":
         options["field_params"] = field_params_for(params.field_potential, model)
     elif method == "dqn" and model is not None:
-        options.update(model=model, field_params=field_params_for(params.field_potential, field),
-                       env_params=env_params)
+        options.update(model=model, field_params=field_params_for(params.field_potential, field), env_params=env_params)
     return make_shepherd(method, params.shepherds, **options)
 
 
-__all__ = ["ComplexRule", "METHODS", "Roadmap", "RoadmapBatch", "Shepherd", "ShepherdCommand",
-           "ShepherdsParams", "SimpleRule", "Strombom", "controller_for", "field_params_for", "make_shepherd",
-           "pull_towards"]
+__all__ = [
+    "ComplexRule",
+    "METHODS",
+    "Roadmap",
+    "RoadmapBatch",
+    "Shepherd",
+    "ShepherdCommand",
+    "ShepherdsParams",
+    "SimpleRule",
+    "Strombom",
+    "controller_for",
+    "field_params_for",
+    "make_shepherd",
+    "pull_towards",
+]

@@ -61,8 +61,9 @@ def unit(vectors: np.ndarray, eps: float = 1e-12) -> np.ndarray:
     return np.where(length > eps, vectors / np.maximum(length, eps), 0.0)
 
 
-def pull_towards(position: np.ndarray, target: np.ndarray, strength: float | np.ndarray,
-                 dead_zone: float) -> np.ndarray:
+def pull_towards(
+    position: np.ndarray, target: np.ndarray, strength: float | np.ndarray, dead_zone: float
+) -> np.ndarray:
     """(E, 2) force ``strength · unit(target − position)``, zero within ``dead_zone``.
 
     :param strength: one number or one per episode (E,)

@@ -51,6 +51,13 @@ class FlockGroups:
 def find_groups(state: FlockState, link_distance: float, compact_factor: float) -> FlockGroups:
     """The groups of every episode of ``state`` (see the module docstring)."""
     labels, size, centre, radius, velocity, main = groups_batch(
-        state.positions, state.velocities, state.alive, float(link_distance), float(compact_factor),
-        state.obstacles.segments, state.obstacles.polygon_of, state.obstacles.count)
+        state.positions,
+        state.velocities,
+        state.alive,
+        float(link_distance),
+        float(compact_factor),
+        state.obstacles.segments,
+        state.obstacles.polygon_of,
+        state.obstacles.count,
+    )
     return FlockGroups(labels, size, centre, radius, velocity, main)

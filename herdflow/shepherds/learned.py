@@ -64,8 +64,9 @@ def load_model(path: str | os.PathLike, device: str = "cpu"):
 
     path = Path(path)
     if not path.is_file():
-        raise HerdflowError(f"--model: {path}: no such file (a trained model.zip, e.g. the train stage's "
-                            "data/models/dqn/model.zip)")
+        raise HerdflowError(
+            f"--model: {path}: no such file (a trained model.zip, e.g. the train stage's data/models/dqn/model.zip)"
+        )
     try:
         return HerdDQN.load(path, device=device)
     except Exception as exc:  # SB3 raises whatever zipfile, pickle or torch raise on a bad file
@@ -108,8 +109,9 @@ class LearnedShepherd:
     # Frame stack, held actions and per-episode noise streams: it remembers between steps.
     memoryless = False
 
-    def __init__(self, model, env_params: EnvParams | None = None, field_params: FieldParams | None = None,
-                 device: str = "cpu") -> None:
+    def __init__(
+        self, model, env_params: EnvParams | None = None, field_params: FieldParams | None = None, device: str = "cpu"
+    ) -> None:
         self.model = load_model(model, device) if isinstance(model, (str, os.PathLike)) else model
         self.env_params = env_params or EnvParams()
         self.field_params = field_params or FieldParams()
@@ -117,12 +119,15 @@ class LearnedShepherd:
         expected = (self.env_params.frame_stack, size, size)
         shape = tuple(getattr(self.model.observation_space, "shape", ()) or ())
         if shape != expected:
-            raise HerdflowError(f"--model: observes {shape}, but params env gives {expected} "
-                                "(frame_stack, size_px, size_px)")
+            raise HerdflowError(
+                f"--model: observes {shape}, but params env gives {expected} (frame_stack, size_px, size_px)"
+            )
         directions = getattr(self.model.action_space, "n", None)
         if directions != self.env_params.action.n_actions:
-            raise HerdflowError(f"--model: has {directions} actions, but params env.action gives "
-                                f"{self.env_params.action.n_actions} (directions, plus stop)")
+            raise HerdflowError(
+                f"--model: has {directions} actions, but params env.action gives "
+                f"{self.env_params.action.n_actions} (directions, plus stop)"
+            )
         self._maps: dict[Scenario, MapData] = {}
         self._batch: HerdBatch | None = None
         self._rngs: list[np.random.Generator] = []
@@ -180,13 +185,16 @@ class LearnedShepherd:
             if elapsed < skip:
                 return ShepherdCommand(self._forces)
             if elapsed > skip:
-                raise HerdflowError(f"dqn acts every env.frame_skip = {skip} simulation steps; the rollout's "
-                                    f"control interval must divide it (got {elapsed} steps between calls)")
+                raise HerdflowError(
+                    f"dqn acts every env.frame_skip = {skip} simulation steps; the rollout's "
+                    f"control interval must divide it (got {elapsed} steps between calls)"
+                )
             observations = self._batch.observe()
         # Only the running episodes are worth a forward pass (finished ones do not move).
         running = np.flatnonzero(~state.done)
-        actions = np.zeros(state.n_episodes, dtype=np.int64) if len(self.actions) != state.n_episodes \
-            else self.actions.copy()
+        actions = (
+            np.zeros(state.n_episodes, dtype=np.int64) if len(self.actions) != state.n_episodes else self.actions.copy()
+        )
         if len(running):
             chosen, _ = self.model.predict(observations[running], deterministic=True)
             actions[running] = np.asarray(chosen, dtype=np.int64).reshape(-1)

@@ -149,8 +149,13 @@ class ShepherdsParams:
             data = {}
         if not isinstance(data, dict):
             raise ParamsError(source, where, "expected a mapping")
-        parts = {"pull": PullParams, "roadmap": RoadmapParams, "simple_rule": SimpleRuleParams,
-                 "complex_rule": ComplexRuleParams, "strombom": StrombomParams}
+        parts = {
+            "pull": PullParams,
+            "roadmap": RoadmapParams,
+            "simple_rule": SimpleRuleParams,
+            "complex_rule": ComplexRuleParams,
+            "strombom": StrombomParams,
+        }
         check_keys(data, ["control_interval", *parts], source, where)
         kwargs: dict = {}
         for key, value in data.items():

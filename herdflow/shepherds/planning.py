@@ -54,17 +54,17 @@ R_WALL_MARGIN = 15
 N_RULE_PARAMS = 16
 
 # Columns of the plan that plan_batch returns (one row per episode).
-P_GROUP = 0          # the group pushed
-P_CENTRE = 1         # its centre (2 columns)
-P_RADIUS = 3         # its radius
-P_MILESTONE = 4      # where it should go next (2)
-P_STEER = 6          # the steering point behind it (2)
-P_REGROUPING = 8     # 1 where a straggler group is pushed toward the biggest
-P_TARGET = 9         # where the shepherd heads (2)
-P_STRENGTH = 11      # the pull, newtons
-P_MODE = 12          # how it heads there (DIRECT, ROADMAP, ESCAPE, TANGENT)
-P_STOP_TURN = 13     # 1 where stop-turn steering is on
-P_FORCE = 14         # the pull on the shepherd (2)
+P_GROUP = 0  # the group pushed
+P_CENTRE = 1  # its centre (2 columns)
+P_RADIUS = 3  # its radius
+P_MILESTONE = 4  # where it should go next (2)
+P_STEER = 6  # the steering point behind it (2)
+P_REGROUPING = 8  # 1 where a straggler group is pushed toward the biggest
+P_TARGET = 9  # where the shepherd heads (2)
+P_STRENGTH = 11  # the pull, newtons
+P_MODE = 12  # how it heads there (DIRECT, ROADMAP, ESCAPE, TANGENT)
+P_STOP_TURN = 13  # 1 where stop-turn steering is on
+P_FORCE = 14  # the pull on the shepherd (2)
 N_PLAN = 16
 
 # Modes of the plan (the complex rule's names; the simple rule uses the first two).
@@ -72,9 +72,9 @@ DIRECT, ROADMAP, ESCAPE, TANGENT = 0, 1, 2, 3
 
 # States of a lookup cell (see lookup_visible).
 CELL_UNKNOWN = 0
-CELL_SEEING = 1       # its centre sees some node: its own row
-CELL_BLIND = 2        # sees nothing: the row of the nearest seeing cell, borrowed
-CELL_BLIND_OPEN = 3   # sees nothing, nothing borrowed yet
+CELL_SEEING = 1  # its centre sees some node: its own row
+CELL_BLIND = 2  # sees nothing: the row of the nearest seeing cell, borrowed
+CELL_BLIND_OPEN = 3  # sees nothing, nothing borrowed yet
 
 
 def pack_rule_params(params, milestone_distance: float) -> np.ndarray:
@@ -105,6 +105,7 @@ def pack_rule_params(params, milestone_distance: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- small helpers
+
 
 @nb.njit(cache=True, inline="always")
 def _norm(x, y):
@@ -208,8 +209,12 @@ def _blocked(px, py, qx, qy, segs, boxes, n_boxes):
 def _inside(px, py, segs, boxes, n_boxes):
     """True where (px, py) lies inside an obstacle (even-odd rule per polygon)."""
     for b in range(n_boxes):
-        if (px < boxes[b, B_XMIN] - BOX_SLACK or px > boxes[b, B_XMAX] + BOX_SLACK
-                or py < boxes[b, B_YMIN] - BOX_SLACK or py > boxes[b, B_YMAX] + BOX_SLACK):
+        if (
+            px < boxes[b, B_XMIN] - BOX_SLACK
+            or px > boxes[b, B_XMAX] + BOX_SLACK
+            or py < boxes[b, B_YMIN] - BOX_SLACK
+            or py > boxes[b, B_YMAX] + BOX_SLACK
+        ):
             continue
         parity = False
         for s in range(int(boxes[b, B_FIRST]), int(boxes[b, B_LAST])):
@@ -221,6 +226,7 @@ def _inside(px, py, segs, boxes, n_boxes):
 
 
 # --------------------------------------------------------------------------- lookup grid
+
 
 @nb.njit(cache=True)
 def _own_row(sees, c, px, py, nodes, n_nodes, segs, boxes, n_boxes, margin):
@@ -258,8 +264,12 @@ def _own_row(sees, c, px, py, nodes, n_nodes, segs, boxes, n_boxes, margin):
         length = math.sqrt(line_x * line_x + line_y * line_y)
         far = margin + BOX_SLACK
         for b in range(n_boxes):
-            if (boxes[b, B_XMAX] < lo_x - BOX_SLACK or boxes[b, B_XMIN] > hi_x + BOX_SLACK
-                    or boxes[b, B_YMAX] < lo_y - BOX_SLACK or boxes[b, B_YMIN] > hi_y + BOX_SLACK):
+            if (
+                boxes[b, B_XMAX] < lo_x - BOX_SLACK
+                or boxes[b, B_XMIN] > hi_x + BOX_SLACK
+                or boxes[b, B_YMAX] < lo_y - BOX_SLACK
+                or boxes[b, B_YMIN] > hi_y + BOX_SLACK
+            ):
                 continue
             for s in range(int(boxes[b, B_FIRST]), int(boxes[b, B_LAST])):
                 if edge_outside_box(segs, s, lo_x, hi_x, lo_y, hi_y):
@@ -278,8 +288,12 @@ def _own_row(sees, c, px, py, nodes, n_nodes, segs, boxes, n_boxes, margin):
                     side_b = (line_x * (by - py) - line_y * (bx - px)) / length
                     if (side_a > far and side_b > far) or (side_a < -far and side_b < -far):
                         continue
-                d2 = min(closest_on_segment(px, py, ax, ay, bx, by)[2], closest_on_segment(qx, qy, ax, ay, bx, by)[2],
-                         closest_on_segment(ax, ay, px, py, qx, qy)[2], closest_on_segment(bx, by, px, py, qx, qy)[2])
+                d2 = min(
+                    closest_on_segment(px, py, ax, ay, bx, by)[2],
+                    closest_on_segment(qx, qy, ax, ay, bx, by)[2],
+                    closest_on_segment(ax, ay, px, py, qx, qy)[2],
+                    closest_on_segment(bx, by, px, py, qx, qy)[2],
+                )
                 if d2 < best2:
                     best2 = d2
                     below = math.sqrt(best2) < margin
@@ -364,9 +378,26 @@ def lookup_visible(sees, state, c, cols, cell, nodes, n_nodes, segs, boxes, n_bo
 
 # --------------------------------------------------------------------------- roadmap queries
 
+
 @nb.njit(cache=True)
-def _visible_row(e, px, py, map_of, sees, cell_state, cell_offset, rows, cols, cell, nodes, n_nodes,
-                 map_segs, map_boxes, map_box_count, margin):
+def _visible_row(
+    e,
+    px,
+    py,
+    map_of,
+    sees,
+    cell_state,
+    cell_offset,
+    rows,
+    cols,
+    cell,
+    nodes,
+    n_nodes,
+    map_segs,
+    map_boxes,
+    map_box_count,
+    margin,
+):
     """Index into ``sees`` of the lookup row for point (px, py) in episode e's roadmap."""
     u = map_of[e]
     col = min(max(int(px / cell[u]), 0), cols[u] - 1)
@@ -374,8 +405,19 @@ def _visible_row(e, px, py, map_of, sees, cell_state, cell_offset, rows, cols, c
     first = cell_offset[u]
     last = cell_offset[u + 1]
     block = sees[first:last]
-    lookup_visible(block, cell_state[first:last], row * cols[u] + col, cols[u], cell[u], nodes[u], n_nodes[u],
-                   map_segs[u], map_boxes[u], map_box_count[u], margin[u])
+    lookup_visible(
+        block,
+        cell_state[first:last],
+        row * cols[u] + col,
+        cols[u],
+        cell[u],
+        nodes[u],
+        n_nodes[u],
+        map_segs[u],
+        map_boxes[u],
+        map_box_count[u],
+        margin[u],
+    )
     return first + row * cols[u] + col
 
 
@@ -462,6 +504,7 @@ def _waypoint(u, px, py, tx, ty, reached, r_from, r_to, sees, nodes, distance, n
 
 # --------------------------------------------------------------------------- groups
 
+
 @nb.njit(cache=True)
 def _group_stats(e, labels, positions, velocities, size, centre, radius, velocity):
     G = size.shape[1]
@@ -503,8 +546,24 @@ def _root(parent, i):
 
 
 @nb.njit(cache=True)
-def _find_groups(e, positions, velocities, alive, link_distance, compact_factor, segs, boxes, n_boxes,
-                 labels, size, centre, radius, velocity, parent, scratch):
+def _find_groups(
+    e,
+    positions,
+    velocities,
+    alive,
+    link_distance,
+    compact_factor,
+    segs,
+    boxes,
+    n_boxes,
+    labels,
+    size,
+    centre,
+    radius,
+    velocity,
+    parent,
+    scratch,
+):
     """Groups of episode e: labels (dead slots −1), size, centre, radius, velocity; returns
     the biggest group (ties: the lowest slot).
 
@@ -531,8 +590,9 @@ def _find_groups(e, positions, velocities, alive, link_distance, compact_factor,
             rj = _root(parent, j)
             if ri == rj:
                 continue
-            if _blocked(positions[e, i, 0], positions[e, i, 1], positions[e, j, 0], positions[e, j, 1], segs[e],
-                        boxes, n_boxes):
+            if _blocked(
+                positions[e, i, 0], positions[e, i, 1], positions[e, j, 0], positions[e, j, 1], segs[e], boxes, n_boxes
+            ):
                 continue
             if ri < rj:
                 parent[rj] = ri
@@ -573,24 +633,79 @@ def _find_groups(e, positions, velocities, alive, link_distance, compact_factor,
 
 # --------------------------------------------------------------------------- the rules
 
+
 @nb.njit(cache=True)
-def _route(e, sx, sy, tx, ty, segs, boxes, n_boxes, reached, map_of, sees, cell_state, cell_offset, rows, cols, cell,
-           nodes, n_nodes, distance, map_segs, map_boxes, map_box_count, lookup_margin):
+def _route(
+    e,
+    sx,
+    sy,
+    tx,
+    ty,
+    segs,
+    boxes,
+    n_boxes,
+    reached,
+    map_of,
+    sees,
+    cell_state,
+    cell_offset,
+    rows,
+    cols,
+    cell,
+    nodes,
+    n_nodes,
+    distance,
+    map_segs,
+    map_boxes,
+    map_box_count,
+    lookup_margin,
+):
     """Straight for the target, or the roadmap waypoint where the line crosses an obstacle
     (the lookup rows are only needed, and so only filled, then)."""
     if not _blocked(sx, sy, tx, ty, segs[e], boxes, n_boxes):
         return tx, ty, False
-    r_from = _visible_row(e, sx, sy, map_of, sees, cell_state, cell_offset, rows, cols, cell, nodes, n_nodes,
-                          map_segs, map_boxes, map_box_count, lookup_margin)
-    r_to = _visible_row(e, tx, ty, map_of, sees, cell_state, cell_offset, rows, cols, cell, nodes, n_nodes,
-                        map_segs, map_boxes, map_box_count, lookup_margin)
+    r_from = _visible_row(
+        e,
+        sx,
+        sy,
+        map_of,
+        sees,
+        cell_state,
+        cell_offset,
+        rows,
+        cols,
+        cell,
+        nodes,
+        n_nodes,
+        map_segs,
+        map_boxes,
+        map_box_count,
+        lookup_margin,
+    )
+    r_to = _visible_row(
+        e,
+        tx,
+        ty,
+        map_of,
+        sees,
+        cell_state,
+        cell_offset,
+        rows,
+        cols,
+        cell,
+        nodes,
+        n_nodes,
+        map_segs,
+        map_boxes,
+        map_box_count,
+        lookup_margin,
+    )
     wx, wy = _waypoint(map_of[e], sx, sy, tx, ty, reached, r_from, r_to, sees, nodes, distance, n_nodes)
     return wx, wy, True
 
 
 @nb.njit(cache=True)
-def _arc_free(e, cx, cy, safe_radius, own_angle, direction, arc, fractions, world, wall_margin, segs, boxes,
-              n_boxes):
+def _arc_free(e, cx, cy, safe_radius, own_angle, direction, arc, fractions, world, wall_margin, segs, boxes, n_boxes):
     """Whether the safe circle is free of walls and obstacles from the shepherd's angle
     round ``arc`` radians in ``direction``."""
     for k in range(fractions.shape[0]):
@@ -609,14 +724,42 @@ def _usable(e, sx, sy, px, py, world, wall_margin, segs, boxes, n_boxes):
     """A tangent point the shepherd reaches in a straight line, inside the world."""
     if _blocked(sx, sy, px, py, segs[e], boxes, n_boxes):
         return False
-    return (px >= wall_margin and py >= wall_margin and px <= world[e, 0] - wall_margin
-            and py <= world[e, 1] - wall_margin)
+    return (
+        px >= wall_margin and py >= wall_margin and px <= world[e, 0] - wall_margin and py <= world[e, 1] - wall_margin
+    )
 
 
 @nb.njit(cache=True)
-def plan_batch(positions, velocities, alive, shepherd, status, world, segs, episode_boxes, episode_box_count,
-               map_of, goal_nodes, nodes, n_nodes, distance, chains, sees, cell_state, cell_offset, rows, cols,
-               cell, map_segs, map_boxes, map_box_count, lookup_margin, p, complex_rule, arc_fractions):
+def plan_batch(
+    positions,
+    velocities,
+    alive,
+    shepherd,
+    status,
+    world,
+    segs,
+    episode_boxes,
+    episode_box_count,
+    map_of,
+    goal_nodes,
+    nodes,
+    n_nodes,
+    distance,
+    chains,
+    sees,
+    cell_state,
+    cell_offset,
+    rows,
+    cols,
+    cell,
+    map_segs,
+    map_boxes,
+    map_box_count,
+    lookup_margin,
+    p,
+    complex_rule,
+    arc_fractions,
+):
     """One step's plan for every episode (the simple rule, or the complex one).
 
     :param positions, velocities: (E, N, 2) sheep; ``alive`` (E, N)
@@ -645,22 +788,22 @@ def plan_batch(positions, velocities, alive, shepherd, status, world, segs, epis
     group_floats = np.zeros((E, G, 5))
     plan = np.zeros((E, N_PLAN))
     labels = group_ints[:, :N]
-    size = group_ints[:, N:N + G]
+    size = group_ints[:, N : N + G]
     main = group_ints[:, N + G]
     centre = group_floats[:, :, 0:2]
     radius = group_floats[:, :, 2]
     velocity = group_floats[:, :, 3:5]
     group = plan[:, P_GROUP]
-    group_centre = plan[:, P_CENTRE:P_CENTRE + 2]
+    group_centre = plan[:, P_CENTRE : P_CENTRE + 2]
     group_radius = plan[:, P_RADIUS]
-    milestone = plan[:, P_MILESTONE:P_MILESTONE + 2]
-    steer = plan[:, P_STEER:P_STEER + 2]
+    milestone = plan[:, P_MILESTONE : P_MILESTONE + 2]
+    steer = plan[:, P_STEER : P_STEER + 2]
     regrouping = plan[:, P_REGROUPING]
-    target = plan[:, P_TARGET:P_TARGET + 2]
+    target = plan[:, P_TARGET : P_TARGET + 2]
     strength = plan[:, P_STRENGTH]
     mode = plan[:, P_MODE]
     stop_turn = plan[:, P_STOP_TURN]
-    force = plan[:, P_FORCE:P_FORCE + 2]
+    force = plan[:, P_FORCE : P_FORCE + 2]
     parent = np.zeros(N, dtype=np.int64)
     scratch = np.zeros((N, 3))
     reached = p[R_WAYPOINT_REACHED]
@@ -674,8 +817,24 @@ def plan_batch(positions, velocities, alive, shepherd, status, world, segs, epis
         u = map_of[e]
         boxes = episode_boxes[e]
         n_boxes = episode_box_count[e]
-        main[e] = _find_groups(e, positions, velocities, alive, p[R_LINK_DISTANCE], p[R_COMPACT_FACTOR], segs,
-                               boxes, n_boxes, labels, size, centre, radius, velocity, parent, scratch)
+        main[e] = _find_groups(
+            e,
+            positions,
+            velocities,
+            alive,
+            p[R_LINK_DISTANCE],
+            p[R_COMPACT_FACTOR],
+            segs,
+            boxes,
+            n_boxes,
+            labels,
+            size,
+            centre,
+            radius,
+            velocity,
+            parent,
+            scratch,
+        )
         sx = shepherd[e, 0]
         sy = shepherd[e, 1]
         # Which group: the biggest, or (several groups) the straggler nearest the shepherd.
@@ -700,17 +859,50 @@ def plan_batch(positions, velocities, alive, shepherd, status, world, segs, epis
         group_centre[e, 1] = cy
         group_radius[e] = radius[e, g]
         # Where it should go next: the goal milestone, or toward the biggest group.
-        r_centre = _visible_row(e, cx, cy, map_of, sees, cell_state, cell_offset, rows, cols, cell, nodes,
-                                n_nodes, map_segs, map_boxes, map_box_count, lookup_margin)
+        r_centre = _visible_row(
+            e,
+            cx,
+            cy,
+            map_of,
+            sees,
+            cell_state,
+            cell_offset,
+            rows,
+            cols,
+            cell,
+            nodes,
+            n_nodes,
+            map_segs,
+            map_boxes,
+            map_box_count,
+            lookup_margin,
+        )
         if regrouping_e:
             mx = centre[e, main[e], 0]
             my = centre[e, main[e], 1]
-            r_main = _visible_row(e, mx, my, map_of, sees, cell_state, cell_offset, rows, cols, cell, nodes,
-                                  n_nodes, map_segs, map_boxes, map_box_count, lookup_margin)
+            r_main = _visible_row(
+                e,
+                mx,
+                my,
+                map_of,
+                sees,
+                cell_state,
+                cell_offset,
+                rows,
+                cols,
+                cell,
+                nodes,
+                n_nodes,
+                map_segs,
+                map_boxes,
+                map_box_count,
+                lookup_margin,
+            )
             mx, my = _waypoint(u, cx, cy, mx, my, reached, r_centre, r_main, sees, nodes, distance, n_nodes)
         else:
-            mx, my = _goal_milestone(e, cx, cy, p[R_MILESTONE_DISTANCE], map_of, goal_nodes, chains, nodes,
-                                     distance, n_nodes, sees, r_centre)
+            mx, my = _goal_milestone(
+                e, cx, cy, p[R_MILESTONE_DISTANCE], map_of, goal_nodes, chains, nodes, distance, n_nodes, sees, r_centre
+            )
         milestone[e, 0] = mx
         milestone[e, 1] = my
         # The steering point behind the group, clamped into the world.
@@ -721,9 +913,31 @@ def plan_batch(positions, velocities, alive, shepherd, status, world, segs, epis
         pull = p[R_PULL_FORCE]
 
         if not complex_rule:
-            tx, ty, via = _route(e, sx, sy, px, py, segs, boxes, n_boxes, reached, map_of, sees, cell_state,
-                                 cell_offset, rows, cols, cell, nodes, n_nodes, distance, map_segs, map_boxes,
-                                 map_box_count, lookup_margin)
+            tx, ty, via = _route(
+                e,
+                sx,
+                sy,
+                px,
+                py,
+                segs,
+                boxes,
+                n_boxes,
+                reached,
+                map_of,
+                sees,
+                cell_state,
+                cell_offset,
+                rows,
+                cols,
+                cell,
+                nodes,
+                n_nodes,
+                distance,
+                map_segs,
+                map_boxes,
+                map_box_count,
+                lookup_margin,
+            )
             how = ROADMAP if via else DIRECT
         else:
             # Stop-turn: a compact flock heading well off course is headed off from the front.
@@ -733,17 +947,48 @@ def plan_batch(positions, velocities, alive, shepherd, status, world, segs, epis
             hx, hy = _unit(vx, vy)
             dx, dy = _unit(mx - cx, my - cy)
             error = math.acos(_clip(hx * dx + hy * dy, -1.0, 1.0))
-            stopping = (not regrouping_e and group_radius[e] <= p[R_STOP_TURN_MAX_RADIUS]
-                        and speed >= p[R_MIN_HEADING_SPEED] and error > p[R_STOP_TURN_ANGLE])
+            stopping = (
+                not regrouping_e
+                and group_radius[e] <= p[R_STOP_TURN_MAX_RADIUS]
+                and speed >= p[R_MIN_HEADING_SPEED]
+                and error > p[R_STOP_TURN_ANGLE]
+            )
             stop_turn[e] = 1.0 if stopping else 0.0
             safe_radius = group_radius[e] + p[R_SAFE_MARGIN]
             if stopping:
                 px = _clip(cx + hx * safe_radius, clearance, world[e, 0] - clearance)
                 py = _clip(cy + hy * safe_radius, clearance, world[e, 1] - clearance)
                 pull = p[R_STOP_TURN_FORCE]
-            tx, ty, how = _approach(e, sx, sy, px, py, cx, cy, safe_radius, p, world, segs, boxes, n_boxes,
-                                    arc_fractions, map_of, sees, cell_state, cell_offset, rows, cols, cell, nodes,
-                                    n_nodes, distance, map_segs, map_boxes, map_box_count, lookup_margin)
+            tx, ty, how = _approach(
+                e,
+                sx,
+                sy,
+                px,
+                py,
+                cx,
+                cy,
+                safe_radius,
+                p,
+                world,
+                segs,
+                boxes,
+                n_boxes,
+                arc_fractions,
+                map_of,
+                sees,
+                cell_state,
+                cell_offset,
+                rows,
+                cols,
+                cell,
+                nodes,
+                n_nodes,
+                distance,
+                map_segs,
+                map_boxes,
+                map_box_count,
+                lookup_margin,
+            )
         steer[e, 0] = px
         steer[e, 1] = py
         target[e, 0] = tx
@@ -761,9 +1006,36 @@ def plan_batch(positions, velocities, alive, shepherd, status, world, segs, epis
 
 
 @nb.njit(cache=True)
-def _approach(e, sx, sy, px, py, cx, cy, safe_radius, p, world, segs, boxes, n_boxes, fractions, map_of, sees,
-              cell_state, cell_offset, rows, cols, cell, nodes, n_nodes, distance, map_segs, map_boxes, map_box_count,
-              lookup_margin):
+def _approach(
+    e,
+    sx,
+    sy,
+    px,
+    py,
+    cx,
+    cy,
+    safe_radius,
+    p,
+    world,
+    segs,
+    boxes,
+    n_boxes,
+    fractions,
+    map_of,
+    sees,
+    cell_state,
+    cell_offset,
+    rows,
+    cols,
+    cell,
+    nodes,
+    n_nodes,
+    distance,
+    map_segs,
+    map_boxes,
+    map_box_count,
+    lookup_margin,
+):
     """Where to head for the steering point P without crossing the safe circle, and how
     (DIRECT, ROADMAP, ESCAPE or TANGENT)."""
     lookahead = p[R_TANGENT_LOOKAHEAD]
@@ -795,22 +1067,56 @@ def _approach(e, sx, sy, px, py, cx, cy, safe_radius, p, world, segs, boxes, n_b
         near_angle = own_angle + side * step
         nx = cx + safe_radius * math.cos(near_angle)
         ny = cy + safe_radius * math.sin(near_angle)
-        if (_usable(e, sx, sy, nx, ny, world, wall_margin, segs, boxes, n_boxes)
-                and _arc_free(e, cx, cy, safe_radius, own_angle, side, abs(turn), fractions, world, wall_margin,
-                              segs, boxes, n_boxes)):
+        if _usable(e, sx, sy, nx, ny, world, wall_margin, segs, boxes, n_boxes) and _arc_free(
+            e, cx, cy, safe_radius, own_angle, side, abs(turn), fractions, world, wall_margin, segs, boxes, n_boxes
+        ):
             return nx, ny, TANGENT
         far_angle = own_angle - side * lead
         fx = cx + safe_radius * math.cos(far_angle)
         fy = cy + safe_radius * math.sin(far_angle)
-        if (_usable(e, sx, sy, fx, fy, world, wall_margin, segs, boxes, n_boxes)
-                and _arc_free(e, cx, cy, safe_radius, own_angle, -side, 2.0 * np.pi - abs(turn), fractions, world,
-                              wall_margin, segs, boxes, n_boxes)):
+        if _usable(e, sx, sy, fx, fy, world, wall_margin, segs, boxes, n_boxes) and _arc_free(
+            e,
+            cx,
+            cy,
+            safe_radius,
+            own_angle,
+            -side,
+            2.0 * np.pi - abs(turn),
+            fractions,
+            world,
+            wall_margin,
+            segs,
+            boxes,
+            n_boxes,
+        ):
             return fx, fy, TANGENT
         # No collision-free tangent either way (a flock pressed against a wall or a fence
         # leaves no room to pass): head for the steering point as the simple rule would.
-    tx, ty, via = _route(e, sx, sy, px, py, segs, boxes, n_boxes, p[R_WAYPOINT_REACHED], map_of, sees, cell_state,
-                         cell_offset, rows, cols, cell, nodes, n_nodes, distance, map_segs, map_boxes, map_box_count,
-                         lookup_margin)
+    tx, ty, via = _route(
+        e,
+        sx,
+        sy,
+        px,
+        py,
+        segs,
+        boxes,
+        n_boxes,
+        p[R_WAYPOINT_REACHED],
+        map_of,
+        sees,
+        cell_state,
+        cell_offset,
+        rows,
+        cols,
+        cell,
+        nodes,
+        n_nodes,
+        distance,
+        map_segs,
+        map_boxes,
+        map_box_count,
+        lookup_margin,
+    )
     return tx, ty, ROADMAP if via else DIRECT
 
 
@@ -818,46 +1124,179 @@ def _approach(e, sx, sy, px, py, cx, cy, safe_radius, p, world, segs, boxes, n_b
 # (one roadmap query for every episode; the rules call the episode functions above inside
 # plan_batch, these serve tests, paths and anyone querying a RoadmapBatch directly)
 
+
 @nb.njit(cache=True)
-def entry_nodes(points, targets, map_of, goal_nodes, nodes, n_nodes, distance, chains, sees, cell_state,
-                cell_offset, rows, cols, cell, map_segs, map_boxes, map_box_count, lookup_margin):
+def entry_nodes(
+    points,
+    targets,
+    map_of,
+    goal_nodes,
+    nodes,
+    n_nodes,
+    distance,
+    chains,
+    sees,
+    cell_state,
+    cell_offset,
+    rows,
+    cols,
+    cell,
+    map_segs,
+    map_boxes,
+    map_box_count,
+    lookup_margin,
+):
     """(E,) each point's entry node toward node ``targets[e]``."""
     E = points.shape[0]
     out = np.zeros(E, dtype=np.int64)
     for e in range(E):
-        r = _visible_row(e, points[e, 0], points[e, 1], map_of, sees, cell_state, cell_offset, rows, cols, cell,
-                         nodes, n_nodes, map_segs, map_boxes, map_box_count, lookup_margin)
+        r = _visible_row(
+            e,
+            points[e, 0],
+            points[e, 1],
+            map_of,
+            sees,
+            cell_state,
+            cell_offset,
+            rows,
+            cols,
+            cell,
+            nodes,
+            n_nodes,
+            map_segs,
+            map_boxes,
+            map_box_count,
+            lookup_margin,
+        )
         out[e] = _entry_node(map_of[e], r, points[e, 0], points[e, 1], targets[e], sees, nodes, distance, n_nodes)
     return out
 
 
 @nb.njit(cache=True)
-def goal_milestones(points, min_distance, map_of, goal_nodes, nodes, n_nodes, distance, chains, sees, cell_state,
-                    cell_offset, rows, cols, cell, map_segs, map_boxes, map_box_count, lookup_margin):
+def goal_milestones(
+    points,
+    min_distance,
+    map_of,
+    goal_nodes,
+    nodes,
+    n_nodes,
+    distance,
+    chains,
+    sees,
+    cell_state,
+    cell_offset,
+    rows,
+    cols,
+    cell,
+    map_segs,
+    map_boxes,
+    map_box_count,
+    lookup_margin,
+):
     """(E, 2) each point's goal milestone (see :func:`_goal_milestone`)."""
     E = points.shape[0]
     out = np.zeros((E, 2))
     for e in range(E):
-        r = _visible_row(e, points[e, 0], points[e, 1], map_of, sees, cell_state, cell_offset, rows, cols, cell,
-                         nodes, n_nodes, map_segs, map_boxes, map_box_count, lookup_margin)
-        out[e, 0], out[e, 1] = _goal_milestone(e, points[e, 0], points[e, 1], min_distance, map_of, goal_nodes,
-                                               chains, nodes, distance, n_nodes, sees, r)
+        r = _visible_row(
+            e,
+            points[e, 0],
+            points[e, 1],
+            map_of,
+            sees,
+            cell_state,
+            cell_offset,
+            rows,
+            cols,
+            cell,
+            nodes,
+            n_nodes,
+            map_segs,
+            map_boxes,
+            map_box_count,
+            lookup_margin,
+        )
+        out[e, 0], out[e, 1] = _goal_milestone(
+            e, points[e, 0], points[e, 1], min_distance, map_of, goal_nodes, chains, nodes, distance, n_nodes, sees, r
+        )
     return out
 
 
 @nb.njit(cache=True)
-def waypoints(points, targets, reached, map_of, goal_nodes, nodes, n_nodes, distance, chains, sees, cell_state,
-              cell_offset, rows, cols, cell, map_segs, map_boxes, map_box_count, lookup_margin):
+def waypoints(
+    points,
+    targets,
+    reached,
+    map_of,
+    goal_nodes,
+    nodes,
+    n_nodes,
+    distance,
+    chains,
+    sees,
+    cell_state,
+    cell_offset,
+    rows,
+    cols,
+    cell,
+    map_segs,
+    map_boxes,
+    map_box_count,
+    lookup_margin,
+):
     """(E, 2) where to head from each point for its target (see :func:`_waypoint`)."""
     E = points.shape[0]
     out = np.zeros((E, 2))
     for e in range(E):
-        r_from = _visible_row(e, points[e, 0], points[e, 1], map_of, sees, cell_state, cell_offset, rows, cols,
-                              cell, nodes, n_nodes, map_segs, map_boxes, map_box_count, lookup_margin)
-        r_to = _visible_row(e, targets[e, 0], targets[e, 1], map_of, sees, cell_state, cell_offset, rows, cols,
-                            cell, nodes, n_nodes, map_segs, map_boxes, map_box_count, lookup_margin)
-        out[e, 0], out[e, 1] = _waypoint(map_of[e], points[e, 0], points[e, 1], targets[e, 0], targets[e, 1],
-                                         reached, r_from, r_to, sees, nodes, distance, n_nodes)
+        r_from = _visible_row(
+            e,
+            points[e, 0],
+            points[e, 1],
+            map_of,
+            sees,
+            cell_state,
+            cell_offset,
+            rows,
+            cols,
+            cell,
+            nodes,
+            n_nodes,
+            map_segs,
+            map_boxes,
+            map_box_count,
+            lookup_margin,
+        )
+        r_to = _visible_row(
+            e,
+            targets[e, 0],
+            targets[e, 1],
+            map_of,
+            sees,
+            cell_state,
+            cell_offset,
+            rows,
+            cols,
+            cell,
+            nodes,
+            n_nodes,
+            map_segs,
+            map_boxes,
+            map_box_count,
+            lookup_margin,
+        )
+        out[e, 0], out[e, 1] = _waypoint(
+            map_of[e],
+            points[e, 0],
+            points[e, 1],
+            targets[e, 0],
+            targets[e, 1],
+            reached,
+            r_from,
+            r_to,
+            sees,
+            nodes,
+            distance,
+            n_nodes,
+        )
     return out
 
 
@@ -890,6 +1329,22 @@ def groups_batch(positions, velocities, alive, link_distance, compact_factor, se
     boxes = np.zeros((max(segs.shape[1], 1), 6))
     for e in range(E):
         n_boxes = _obstacle_boxes(segs[e], segpoly[e], count[e], boxes)
-        main[e] = _find_groups(e, positions, velocities, alive, link_distance, compact_factor, segs, boxes, n_boxes,
-                               labels, size, centre, radius, velocity, parent, scratch)
+        main[e] = _find_groups(
+            e,
+            positions,
+            velocities,
+            alive,
+            link_distance,
+            compact_factor,
+            segs,
+            boxes,
+            n_boxes,
+            labels,
+            size,
+            centre,
+            radius,
+            velocity,
+            parent,
+            scratch,
+        )
     return labels, size, centre, radius, velocity, main

@@ -77,8 +77,16 @@ class Roadmap:
         computed from them)
     """
 
-    def __init__(self, scenario: Scenario, nodes: np.ndarray, edges: np.ndarray, distance: np.ndarray,
-                 next_hop: np.ndarray, cell: float, obstacle_segments: np.ndarray) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        nodes: np.ndarray,
+        edges: np.ndarray,
+        distance: np.ndarray,
+        next_hop: np.ndarray,
+        cell: float,
+        obstacle_segments: np.ndarray,
+    ) -> None:
         self.scenario = scenario
         self.nodes = nodes
         self.edges = edges
@@ -105,8 +113,19 @@ class Roadmap:
         boxes = edge_boxes(self.obstacle_segments, len(self.obstacle_segments))
         n_boxes = len(boxes) if len(self.obstacle_segments) else 0
         for c in range(rows * cols):
-            lookup_visible(self.lookup_rows, self.lookup_state, c, cols, self.cell, self.nodes, len(self.nodes),
-                           self.obstacle_segments, boxes, n_boxes, self.lookup_margin)
+            lookup_visible(
+                self.lookup_rows,
+                self.lookup_state,
+                c,
+                cols,
+                self.cell,
+                self.nodes,
+                len(self.nodes),
+                self.obstacle_segments,
+                boxes,
+                n_boxes,
+                self.lookup_margin,
+            )
         return self.lookup_rows[:, : len(self.nodes)]
 
     @property
@@ -139,8 +158,9 @@ class Roadmap:
                 if visibility_matrix(start, roadmap.nodes, segs, len(segs), 0.0).any():
                     return roadmap
             n_nodes *= 2
-        raise HerdflowError(f"{scenario.name}: roadmap: no path from the start to the goal "
-                            f"after {params.max_attempts} attempts")
+        raise HerdflowError(
+            f"{scenario.name}: roadmap: no path from the start to the goal after {params.max_attempts} attempts"
+        )
 
     @classmethod
     def _from_component(cls, scenario, nodes, edges, keep, params, obstacle_segments) -> "Roadmap":
@@ -168,8 +188,9 @@ class Roadmap:
         return self.nodes[chain[: arrived[0] + 1] if len(arrived) else chain]
 
 
-def _sample_free(scenario: Scenario, n: int, rng: np.random.Generator, clearance: float,
-                 obstacle_segments: np.ndarray, candidates) -> np.ndarray:
+def _sample_free(
+    scenario: Scenario, n: int, rng: np.random.Generator, clearance: float, obstacle_segments: np.ndarray, candidates
+) -> np.ndarray:
     """Up to n points drawn by ``candidates(k)`` that keep ``clearance`` from everything."""
     chosen = np.zeros((0, 2))
     for _round in range(50):
@@ -198,8 +219,9 @@ def _medial_ridge(scenario: Scenario, medial_cell: float, node_clearance: float)
     return centres[ridge]
 
 
-def _sample_nodes(scenario: Scenario, n_nodes: int, params: RoadmapParams, rng: np.random.Generator,
-                  obstacle_segments: np.ndarray) -> np.ndarray:
+def _sample_nodes(
+    scenario: Scenario, n_nodes: int, params: RoadmapParams, rng: np.random.Generator, obstacle_segments: np.ndarray
+) -> np.ndarray:
     """Node positions: uniform, medial-axis and obstacle-based thirds."""
     width, height = scenario.world
     n_uniform = n_nodes - 2 * (n_nodes // 3)
@@ -218,8 +240,11 @@ def _sample_nodes(scenario: Scenario, n_nodes: int, params: RoadmapParams, rng: 
         return picks + (rng.random((k, 2)) - 0.5) * params.medial_cell
 
     # Obstacle-based: just outside a random obstacle edge (length-weighted), along its normal.
-    lengths = np.hypot(obstacle_segments[:, 2] - obstacle_segments[:, 0],
-                       obstacle_segments[:, 3] - obstacle_segments[:, 1]) if len(obstacle_segments) else None
+    lengths = (
+        np.hypot(obstacle_segments[:, 2] - obstacle_segments[:, 0], obstacle_segments[:, 3] - obstacle_segments[:, 1])
+        if len(obstacle_segments)
+        else None
+    )
 
     def obstacle_based(k: int) -> np.ndarray:
         if lengths is None or lengths.sum() <= 0:
@@ -332,8 +357,9 @@ class RoadmapBatch:
         self.segments = np.zeros((U, S, 4))
         boxes = [edge_boxes(r.obstacle_segments, len(r.obstacle_segments)) for r in self.roadmaps]
         self.boxes = np.zeros((U, max(len(b) for b in boxes), 6))
-        self.box_count = np.array([len(b) if len(r.obstacle_segments) else 0 for b, r in zip(boxes, self.roadmaps)],
-                                  dtype=np.int64)
+        self.box_count = np.array(
+            [len(b) if len(r.obstacle_segments) else 0 for b, r in zip(boxes, self.roadmaps)], dtype=np.int64
+        )
         goal_of_map = np.zeros(U, dtype=np.int64)
         for u, r in enumerate(self.roadmaps):
             m = len(r.nodes)
@@ -375,13 +401,33 @@ class RoadmapBatch:
             r.lookup_rows = self.lookup_rows[first:last]
             r.lookup_state = self.lookup_state[first:last]
         #: What :func:`herdflow.shepherds.planning.plan_batch` reads of the roadmaps, in its order.
-        self.kernel_arrays = (self.map_of, self.goal_nodes, self.nodes, self.n_nodes, self.distance, self.chains,
-                              self.lookup_rows, self.lookup_state, self.cell_offset, self.rows, self.cols, self.cell,
-                              self.segments, self.boxes, self.box_count, self.lookup_margin)
+        self.kernel_arrays = (
+            self.map_of,
+            self.goal_nodes,
+            self.nodes,
+            self.n_nodes,
+            self.distance,
+            self.chains,
+            self.lookup_rows,
+            self.lookup_state,
+            self.cell_offset,
+            self.rows,
+            self.cols,
+            self.cell,
+            self.segments,
+            self.boxes,
+            self.box_count,
+            self.lookup_margin,
+        )
 
     @classmethod
-    def for_scenarios(cls, scenarios: Sequence[Scenario], params: RoadmapParams | None = None,
-                      seed: int | Sequence[int] = 0, cache: dict | None = None) -> "RoadmapBatch":
+    def for_scenarios(
+        cls,
+        scenarios: Sequence[Scenario],
+        params: RoadmapParams | None = None,
+        seed: int | Sequence[int] = 0,
+        cache: dict | None = None,
+    ) -> "RoadmapBatch":
         """Build (or reuse from ``cache``) one roadmap per distinct (scenario, seed).
 
         :param seed: one seed for every episode, or one per episode
@@ -407,8 +453,9 @@ class RoadmapBatch:
         :param points: (E, 2) query points
         :param targets: (E,) target node index per episode
         """
-        return entry_nodes(np.ascontiguousarray(points, dtype=np.float64), np.asarray(targets, dtype=np.int64),
-                           *self.kernel_arrays)
+        return entry_nodes(
+            np.ascontiguousarray(points, dtype=np.float64), np.asarray(targets, dtype=np.int64), *self.kernel_arrays
+        )
 
     def goal_milestone(self, points: np.ndarray, min_distance: float) -> np.ndarray:
         """(E, 2) the first node of the goal path farther than ``min_distance`` from the point.
@@ -416,8 +463,7 @@ class RoadmapBatch:
         The path is the point's entry node then the shortest roadmap path to the goal;
         where every node of it is nearer, the goal centre itself.
         """
-        return goal_milestones(np.ascontiguousarray(points, dtype=np.float64), float(min_distance),
-                               *self.kernel_arrays)
+        return goal_milestones(np.ascontiguousarray(points, dtype=np.float64), float(min_distance), *self.kernel_arrays)
 
     def waypoint(self, points: np.ndarray, targets: np.ndarray, reached: float) -> np.ndarray:
         """(E, 2) where to head from ``points`` to reach ``targets`` around obstacles.
@@ -426,5 +472,9 @@ class RoadmapBatch:
         node visible from the target → target, ignoring nodes already within ``reached``.
         Where no route exists the target itself.
         """
-        return waypoints(np.ascontiguousarray(points, dtype=np.float64),
-                         np.ascontiguousarray(targets, dtype=np.float64), float(reached), *self.kernel_arrays)
+        return waypoints(
+            np.ascontiguousarray(points, dtype=np.float64),
+            np.ascontiguousarray(targets, dtype=np.float64),
+            float(reached),
+            *self.kernel_arrays,
+        )

@@ -119,7 +119,7 @@ class SimpleRule:
     def act(self, state: FlockState) -> ShepherdCommand:
         self._planned = self._plan_arrays(state)
         self._last_plan = None
-        return ShepherdCommand(np.ascontiguousarray(self._planned[2][:, P_FORCE:P_FORCE + 2]))
+        return ShepherdCommand(np.ascontiguousarray(self._planned[2][:, P_FORCE : P_FORCE + 2]))
 
     @property
     def last_plan(self) -> SteeringPlan | None:
@@ -141,18 +141,44 @@ class SimpleRule:
         if self.roadmaps is None:
             self.reset(state)
         return plan_batch(
-            state.positions, state.velocities, state.alive, state.shepherd_position, state.status, state.world,
-            state.obstacles.segments, *self._obstacles, *self.roadmaps.kernel_arrays, self._packed, self.complex_rule,
-            ARC_FRACTIONS)
+            state.positions,
+            state.velocities,
+            state.alive,
+            state.shepherd_position,
+            state.status,
+            state.world,
+            state.obstacles.segments,
+            *self._obstacles,
+            *self.roadmaps.kernel_arrays,
+            self._packed,
+            self.complex_rule,
+            ARC_FRACTIONS,
+        )
 
 
 def _steering_plan(group_ints: np.ndarray, group_floats: np.ndarray, plan: np.ndarray) -> SteeringPlan:
     """The plan from :func:`~herdflow.shepherds.planning.plan_batch`'s three arrays."""
     N = (group_ints.shape[1] - 1) // 3
     G = 2 * N
-    groups = FlockGroups(group_ints[:, :N], group_ints[:, N:N + G], group_floats[:, :, 0:2], group_floats[:, :, 2],
-                         group_floats[:, :, 3:5], group_ints[:, N + G])
-    return SteeringPlan(groups, plan[:, P_GROUP].astype(np.int64), plan[:, P_CENTRE:P_CENTRE + 2], plan[:, P_RADIUS],
-                        plan[:, P_MILESTONE:P_MILESTONE + 2], plan[:, P_STEER:P_STEER + 2], plan[:, P_REGROUPING] > 0.5,
-                        plan[:, P_TARGET:P_TARGET + 2], plan[:, P_STRENGTH], plan[:, P_MODE].astype(np.int64),
-                        plan[:, P_STOP_TURN] > 0.5, plan[:, P_FORCE:P_FORCE + 2])
+    groups = FlockGroups(
+        group_ints[:, :N],
+        group_ints[:, N : N + G],
+        group_floats[:, :, 0:2],
+        group_floats[:, :, 2],
+        group_floats[:, :, 3:5],
+        group_ints[:, N + G],
+    )
+    return SteeringPlan(
+        groups,
+        plan[:, P_GROUP].astype(np.int64),
+        plan[:, P_CENTRE : P_CENTRE + 2],
+        plan[:, P_RADIUS],
+        plan[:, P_MILESTONE : P_MILESTONE + 2],
+        plan[:, P_STEER : P_STEER + 2],
+        plan[:, P_REGROUPING] > 0.5,
+        plan[:, P_TARGET : P_TARGET + 2],
+        plan[:, P_STRENGTH],
+        plan[:, P_MODE].astype(np.int64),
+        plan[:, P_STOP_TURN] > 0.5,
+        plan[:, P_FORCE : P_FORCE + 2],
+    )

@@ -49,14 +49,18 @@ class Strombom:
         collecting = farthest > rule.collect_factor * rule.agent_distance * count ** (2.0 / 3.0)
         straggler_position = state.positions[np.arange(state.n_episodes), straggler]
         collect_point = straggler_position + unit(straggler_position - centre) * (
-            rule.collect_offset_factor * rule.agent_distance)
-        drive_point = centre + unit(centre - state.goal_center) * (
-            rule.drive_factor * rule.agent_distance * np.sqrt(count))[:, None]
+            rule.collect_offset_factor * rule.agent_distance
+        )
+        drive_point = (
+            centre
+            + unit(centre - state.goal_center) * (rule.drive_factor * rule.agent_distance * np.sqrt(count))[:, None]
+        )
         target = np.where(collecting[:, None], collect_point, drive_point)
         force = pull_towards(state.shepherd_position, target, self.params.pull.force, self.params.pull.dead_zone)
         if rule.stop_factor > 0:
-            nearest = np.where(alive, np.linalg.norm(state.positions - state.shepherd_position[:, None, :], axis=-1),
-                               np.inf).min(axis=1)
+            nearest = np.where(
+                alive, np.linalg.norm(state.positions - state.shepherd_position[:, None, :], axis=-1), np.inf
+            ).min(axis=1)
             force = np.where((nearest < rule.stop_factor * rule.agent_distance)[:, None], 0.0, force)
         self.last_mode = np.where(collecting, COLLECTING, DRIVING)
         self.last_target = target

@@ -48,8 +48,12 @@ BOX_SLACK = 1e-9
 @nb.njit(cache=True, inline="always")
 def edge_outside_box(segs, s, lo_x, hi_x, lo_y, hi_y):
     """Whether edge ``s``'s bounding box misses the box [lo_x, hi_x] × [lo_y, hi_y]."""
-    return (max(segs[s, 0], segs[s, 2]) < lo_x or min(segs[s, 0], segs[s, 2]) > hi_x
-            or max(segs[s, 1], segs[s, 3]) < lo_y or min(segs[s, 1], segs[s, 3]) > hi_y)
+    return (
+        max(segs[s, 0], segs[s, 2]) < lo_x
+        or min(segs[s, 0], segs[s, 2]) > hi_x
+        or max(segs[s, 1], segs[s, 3]) < lo_y
+        or min(segs[s, 1], segs[s, 3]) > hi_y
+    )
 
 
 @nb.njit(cache=True)
@@ -87,7 +91,9 @@ def visibility_matrix(points, targets, segs, nseg, margin):
     out = np.zeros((P, T), dtype=np.bool_)
     for i in range(P):
         for j in range(T):
-            out[i, j] = not segment_blocked(points[i, 0], points[i, 1], targets[j, 0], targets[j, 1], segs, nseg, margin)
+            out[i, j] = not segment_blocked(
+                points[i, 0], points[i, 1], targets[j, 0], targets[j, 1], segs, nseg, margin
+            )
     return out
 
 
@@ -119,10 +125,12 @@ def clearance_matrix(points, targets, segs, nseg, cap):
                 if _segments_cross(px, py, qx, qy, ax, ay, bx, by):
                     best = 0.0
                     break
-                d = min(_point_segment_distance(px, py, ax, ay, bx, by),
-                        _point_segment_distance(qx, qy, ax, ay, bx, by),
-                        _point_segment_distance(ax, ay, px, py, qx, qy),
-                        _point_segment_distance(bx, by, px, py, qx, qy))
+                d = min(
+                    _point_segment_distance(px, py, ax, ay, bx, by),
+                    _point_segment_distance(qx, qy, ax, ay, bx, by),
+                    _point_segment_distance(ax, ay, px, py, qx, qy),
+                    _point_segment_distance(bx, by, px, py, qx, qy),
+                )
                 if d < best:
                     best = d
             out[i, j] = best

@@ -372,8 +372,9 @@ def _truncate_add(fx, fy, gx, gy, budget):
 
 
 @nb.njit(cache=True)
-def _collide_body(px, py, qx, qy, cx, cy, dq, inside, vx, vy, dt, segs, segpoly, nseg, width, height, body,
-                  restitution, offset):
+def _collide_body(
+    px, py, qx, qy, cx, cy, dq, inside, vx, vy, dt, segs, segpoly, nseg, width, height, body, restitution, offset
+):
     """Resolve a sheep's move p -> q that made its disc body touch an obstacle or a wall.
 
     ``(cx, cy)`` is the boundary point nearest to q, ``dq`` its distance and ``inside``
@@ -415,8 +416,31 @@ def _collide_body(px, py, qx, qy, cx, cy, dq, inside, vx, vy, dt, segs, segpoly,
 
 
 @nb.njit(cache=True)
-def _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeffs, segs, segpoly,
-                     nseg, world, goal_c, goal_r, max_steps, step, status, noise_seed, params, force, acc):
+def _advance_episode(
+    e,
+    pos,
+    vel,
+    alive,
+    spos,
+    svel,
+    sforce,
+    ext,
+    use_ext,
+    coeffs,
+    segs,
+    segpoly,
+    nseg,
+    world,
+    goal_c,
+    goal_r,
+    max_steps,
+    step,
+    status,
+    noise_seed,
+    params,
+    force,
+    acc,
+):
     """One simulation step of episode ``e`` (no-op when it is already over).
 
     The authors' order: speeds are capped first (the capped velocity is what every force
@@ -655,8 +679,27 @@ def _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeff
         if dq < body or inside:
             # A collision: the move is redone with the capped velocity reflected, and
             # that velocity is kept (the step's acceleration is dropped, as the authors do).
-            qx, qy, nvx, nvy = _collide_body(px, py, qx, qy, cx, cy, dq, inside, cvx, cvy, dt, esegs, epoly, ns,
-                                             width, height, body, restitution, offset)
+            qx, qy, nvx, nvy = _collide_body(
+                px,
+                py,
+                qx,
+                qy,
+                cx,
+                cy,
+                dq,
+                inside,
+                cvx,
+                cvy,
+                dt,
+                esegs,
+                epoly,
+                ns,
+                width,
+                height,
+                body,
+                restitution,
+                offset,
+            )
         pos[e, i, 0] = qx
         pos[e, i, 1] = qy
         vel[e, i, 0] = nvx
@@ -671,27 +714,119 @@ def _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeff
 
 
 @nb.njit(cache=True)
-def advance_serial(n_steps, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeffs, segs, segpoly,
-                   nseg, world, goal_c, goal_r, max_steps, step, status, noise_seed, params, force, acc):
+def advance_serial(
+    n_steps,
+    pos,
+    vel,
+    alive,
+    spos,
+    svel,
+    sforce,
+    ext,
+    use_ext,
+    coeffs,
+    segs,
+    segpoly,
+    nseg,
+    world,
+    goal_c,
+    goal_r,
+    max_steps,
+    step,
+    status,
+    noise_seed,
+    params,
+    force,
+    acc,
+):
     """Advance every episode ``n_steps`` steps on one thread (small batches)."""
     for e in range(pos.shape[0]):
         for _ in range(n_steps):
             if status[e] != RUNNING:
                 break
-            _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeffs, segs, segpoly,
-                             nseg, world, goal_c, goal_r, max_steps, step, status, noise_seed, params, force, acc)
+            _advance_episode(
+                e,
+                pos,
+                vel,
+                alive,
+                spos,
+                svel,
+                sforce,
+                ext,
+                use_ext,
+                coeffs,
+                segs,
+                segpoly,
+                nseg,
+                world,
+                goal_c,
+                goal_r,
+                max_steps,
+                step,
+                status,
+                noise_seed,
+                params,
+                force,
+                acc,
+            )
 
 
 @nb.njit(cache=True, parallel=True)
-def advance_parallel(n_steps, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeffs, segs, segpoly,
-                     nseg, world, goal_c, goal_r, max_steps, step, status, noise_seed, params, force, acc):
+def advance_parallel(
+    n_steps,
+    pos,
+    vel,
+    alive,
+    spos,
+    svel,
+    sforce,
+    ext,
+    use_ext,
+    coeffs,
+    segs,
+    segpoly,
+    nseg,
+    world,
+    goal_c,
+    goal_r,
+    max_steps,
+    step,
+    status,
+    noise_seed,
+    params,
+    force,
+    acc,
+):
     """Advance every episode ``n_steps`` steps, episodes spread over threads."""
     for e in nb.prange(pos.shape[0]):
         for _ in range(n_steps):
             if status[e] != RUNNING:
                 break
-            _advance_episode(e, pos, vel, alive, spos, svel, sforce, ext, use_ext, coeffs, segs, segpoly,
-                             nseg, world, goal_c, goal_r, max_steps, step, status, noise_seed, params, force, acc)
+            _advance_episode(
+                e,
+                pos,
+                vel,
+                alive,
+                spos,
+                svel,
+                sforce,
+                ext,
+                use_ext,
+                coeffs,
+                segs,
+                segpoly,
+                nseg,
+                world,
+                goal_c,
+                goal_r,
+                max_steps,
+                step,
+                status,
+                noise_seed,
+                params,
+                force,
+                acc,
+            )
 
 
 @nb.njit(cache=True)

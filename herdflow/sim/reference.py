@@ -58,7 +58,9 @@ def ray_obstacle_force(state: FlockState, params: SimParams, heading: np.ndarray
     has_heading = np.any(heading != 0.0, axis=-1)
     far = pos + (view - body) * heading
     width, height = state.world[:, None, 0], state.world[:, None, 1]
-    wall_hit = (far[..., 0] < body) | (far[..., 0] > width - body) | (far[..., 1] < body) | (far[..., 1] > height - body)
+    wall_hit = (
+        (far[..., 0] < body) | (far[..., 0] > width - body) | (far[..., 1] < body) | (far[..., 1] > height - body)
+    )
     far_d2 = np.where(valid[:, None, :], _segment_distance2(far, segs), np.inf)
     touches = far_d2 < body**2
     obstacle_hit = ~wall_hit & (touches.any(-1) | _inside_polygons(far, segs, state.obstacles.polygon_of, valid))
@@ -166,15 +168,14 @@ def reference_forces(state: FlockState, params: SimParams) -> np.ndarray:
         rest, full = _fill(rest, term, budget, full)
     push = np.maximum(params.contact_separation, S) * _unit(separation)
     rest = np.where(contact, -params.damping * vel + push, rest)
-    only_damping = ((S == 0) & (A == 0) & (C == 0) & (O == 0))
+    only_damping = (S == 0) & (A == 0) & (C == 0) & (O == 0)
     rest = np.where(only_damping, -params.damping * vel, rest)
 
     total = np.where(budget < 0, fear * params.max_force / np.maximum(fear_norm, 1e-300), fear + rest)
     return np.where(alive[..., None], total, 0.0)
 
 
-def reference_step(state: FlockState, params: SimParams, shepherd_force: np.ndarray,
-                   rng: np.random.Generator) -> None:
+def reference_step(state: FlockState, params: SimParams, shepherd_force: np.ndarray, rng: np.random.Generator) -> None:
     """One numpy step in place: forces, noise, explicit Euler, walls; a move into an
     obstacle is simply refused (the timing baseline, not an exact twin of the kernel)."""
     from herdflow.geometry import points_in_polygons
@@ -183,14 +184,17 @@ def reference_step(state: FlockState, params: SimParams, shepherd_force: np.ndar
     if params.noise_std > 0:
         force = force + params.noise_std * rng.standard_normal(state.positions.shape)
     capped = capped_velocities(state.velocities, params)
-    new = np.clip(state.positions + params.dt * capped, params.body_radius,
-                  state.world[:, None, :] - params.body_radius)
+    new = np.clip(
+        state.positions + params.dt * capped, params.body_radius, state.world[:, None, :] - params.body_radius
+    )
     polygons = state.scenarios[0].polygons if state.scenarios else []
     blocked = points_in_polygons(new, polygons) if polygons else np.zeros(new.shape[:2], bool)
     state.positions = np.where(blocked[..., None], state.positions, new)
     state.velocities = np.where(blocked[..., None], 0.0, state.velocities + params.dt * force / params.mass)
-    svel = state.shepherd_velocity + params.dt * (shepherd_force - params.shepherd_damping
-                                                  * state.shepherd_velocity) / params.shepherd_mass
+    svel = (
+        state.shepherd_velocity
+        + params.dt * (shepherd_force - params.shepherd_damping * state.shepherd_velocity) / params.shepherd_mass
+    )
     state.shepherd_velocity = svel
     state.shepherd_position = np.clip(state.shepherd_position + params.dt * svel, 0, state.world)
     state.step += 1

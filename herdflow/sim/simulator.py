@@ -250,18 +250,19 @@ class FlockState:
         :param episodes: (K,) episode indices
         """
         episodes = np.asarray(episodes, dtype=np.int64)
-        out = {f.name: getattr(self, f.name)[episodes] for f in fields(self)
-               if f.name not in ("obstacles", "scenarios")}
-        obstacles = ObstacleArrays(self.obstacles.segments[episodes], self.obstacles.polygon_of[episodes],
-                                   self.obstacles.count[episodes])
+        out = {
+            f.name: getattr(self, f.name)[episodes] for f in fields(self) if f.name not in ("obstacles", "scenarios")
+        }
+        obstacles = ObstacleArrays(
+            self.obstacles.segments[episodes], self.obstacles.polygon_of[episodes], self.obstacles.count[episodes]
+        )
         scenarios = [self.scenarios[e] for e in episodes] if self.scenarios else []
         return FlockState(**out, obstacles=obstacles, scenarios=scenarios)
 
     def copy(self) -> "FlockState":
         """A deep copy of the mutable arrays (the static ones are shared)."""
         out = FlockState(**{f.name: getattr(self, f.name) for f in fields(self)})
-        for name in ("positions", "velocities", "alive", "shepherd_position", "shepherd_velocity",
-                     "step", "status"):
+        for name in ("positions", "velocities", "alive", "shepherd_position", "shepherd_velocity", "step", "status"):
             setattr(out, name, getattr(self, name).copy())
         return out
 
@@ -284,12 +285,24 @@ def _episode_edges(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
 def _free(points: np.ndarray, scenario: Scenario, edges: tuple[np.ndarray, np.ndarray], clearance: float) -> np.ndarray:
     segments, polygon_of = edges
     width, height = scenario.world
-    return K.free_points(np.ascontiguousarray(points, dtype=np.float64), segments, polygon_of, len(segments),
-                         float(width), float(height), float(clearance))
+    return K.free_points(
+        np.ascontiguousarray(points, dtype=np.float64),
+        segments,
+        polygon_of,
+        len(segments),
+        float(width),
+        float(height),
+        float(clearance),
+    )
 
 
-def _sample_spawn(scenario: Scenario, n: int, rng: np.random.Generator, clearance: float,
-                  edges: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+def _sample_spawn(
+    scenario: Scenario,
+    n: int,
+    rng: np.random.Generator,
+    clearance: float,
+    edges: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
     """Sheep positions drawn as the authors' simulator draws them: a Gaussian around the
     start centre whose standard deviation is the start radius, each draw kept when the
     body fits there (``clearance`` from every obstacle and wall) and the centre sees it
@@ -309,8 +322,9 @@ def _sample_spawn(scenario: Scenario, n: int, rng: np.random.Generator, clearanc
     raise HerdflowError(f"{scenario.name}: cannot place {n} sheep around the start")
 
 
-def default_shepherd_start(scenario: Scenario, rng: np.random.Generator | None = None,
-                           edges: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+def default_shepherd_start(
+    scenario: Scenario, rng: np.random.Generator | None = None, edges: tuple[np.ndarray, np.ndarray] | None = None
+) -> np.ndarray:
     """Behind the flock, away from the goal: on the far side of the start disc.
 
     Tries directions fanning out from straight behind until one lands in free space.
@@ -396,7 +410,7 @@ class FlockSimulator:
             heading = rng.random(int(counts[e])) * 2.0 * np.pi
             velocities[e, : counts[e]] = self.params.spawn_speed * np.stack([np.cos(heading), np.sin(heading)], -1)
             # Padding slots sit on the first sheep so they never distort bounding boxes.
-            positions[e, counts[e]:] = positions[e, 0]
+            positions[e, counts[e] :] = positions[e, 0]
             shepherd[e] = sc.shepherd if sc.shepherd is not None else default_shepherd_start(sc, rng, edges)
 
         if max_steps is None:
@@ -457,11 +471,29 @@ class FlockSimulator:
         threads = E * N >= PARALLEL_MIN_SHEEP if self.parallel_threshold is None else E >= self.parallel_threshold
         advance = K.advance_parallel if threads else K.advance_serial
         advance(
-            int(n_steps), state.positions, state.velocities, state.alive, state.shepherd_position,
-            state.shepherd_velocity, shepherd_force, ext, use_ext, state.coefficients,
-            state.obstacles.segments, state.obstacles.polygon_of, state.obstacles.count, state.world,
-            state.goal_center, state.goal_radius, state.max_steps, state.step, state.status,
-            state.noise_seed, self._packed, force, acc,
+            int(n_steps),
+            state.positions,
+            state.velocities,
+            state.alive,
+            state.shepherd_position,
+            state.shepherd_velocity,
+            shepherd_force,
+            ext,
+            use_ext,
+            state.coefficients,
+            state.obstacles.segments,
+            state.obstacles.polygon_of,
+            state.obstacles.count,
+            state.world,
+            state.goal_center,
+            state.goal_radius,
+            state.max_steps,
+            state.step,
+            state.status,
+            state.noise_seed,
+            self._packed,
+            force,
+            acc,
         )
 
     def _scratch(self, E: int, N: int) -> tuple[np.ndarray, np.ndarray]:
@@ -475,8 +507,12 @@ class FlockSimulator:
     @staticmethod
     def inside_obstacles(state: FlockState, points: np.ndarray) -> np.ndarray:
         """(E, M) True where ``points`` (E, M, 2) lie inside their episode's obstacles."""
-        return K.inside_obstacles(np.ascontiguousarray(points, dtype=np.float64), state.obstacles.segments,
-                                  state.obstacles.polygon_of, state.obstacles.count)
+        return K.inside_obstacles(
+            np.ascontiguousarray(points, dtype=np.float64),
+            state.obstacles.segments,
+            state.obstacles.polygon_of,
+            state.obstacles.count,
+        )
 
 
 _EMPTY_EXT = np.zeros((1, 1, 2))

@@ -26,8 +26,9 @@ ARC_SAMPLES = 12
 
 def segments_blocked(p, q, segments, count):
     """(E,) True where p→q (E, 2) crosses an obstacle edge of its episode."""
-    return np.array([segment_blocked(p[e, 0], p[e, 1], q[e, 0], q[e, 1], segments[e], count[e], 0.0)
-                     for e in range(len(p))])
+    return np.array(
+        [segment_blocked(p[e, 0], p[e, 1], q[e, 0], q[e, 1], segments[e], count[e], 0.0) for e in range(len(p))]
+    )
 
 
 def sheep_links(pos, alive, link_distance, segs, count):
@@ -36,7 +37,7 @@ def sheep_links(pos, alive, link_distance, segs, count):
     out = np.zeros((E, N, N), dtype=bool)
     for e in range(E):
         seen = visibility_matrix(pos[e], pos[e], segs[e], count[e], 0.0)
-        near = np.linalg.norm(pos[e][:, None] - pos[e][None], axis=-1) ** 2 <= link_distance ** 2
+        near = np.linalg.norm(pos[e][:, None] - pos[e][None], axis=-1) ** 2 <= link_distance**2
         both = alive[e][:, None] & alive[e][None, :]
         upper = np.triu(seen & near & both, 1)
         out[e] = upper | upper.T
@@ -45,7 +46,7 @@ def sheep_links(pos, alive, link_distance, segs, count):
 
 
 def _group_stats(labels: np.ndarray, positions: np.ndarray, velocities: np.ndarray, n_groups: int):
-    member = labels[:, None, :] == np.arange(n_groups)[None, :, None]           # (E, G, N)
+    member = labels[:, None, :] == np.arange(n_groups)[None, :, None]  # (E, G, N)
     size = member.sum(axis=2)
     weight = member / np.maximum(size, 1)[:, :, None]
     centre = np.einsum("egn,end->egd", weight, positions)
@@ -58,8 +59,9 @@ def _group_stats(labels: np.ndarray, positions: np.ndarray, velocities: np.ndarr
 def find_groups(state: FlockState, link_distance: float, compact_factor: float) -> FlockGroups:
     """The groups of every episode of ``state`` (see the module docstring)."""
     E, N = state.alive.shape
-    links = sheep_links(state.positions, state.alive, float(link_distance), state.obstacles.segments,
-                        state.obstacles.count)
+    links = sheep_links(
+        state.positions, state.alive, float(link_distance), state.obstacles.segments, state.obstacles.count
+    )
     unassigned = 2 * N
     labels = np.where(state.alive, np.arange(N)[None, :], unassigned)
     for _round in range(N):
@@ -80,12 +82,10 @@ def find_groups(state: FlockState, link_distance: float, compact_factor: float) 
     return FlockGroups(np.where(state.alive, labels, -1), size, centre, radius, velocity, main)
 
 
-
 def heading_error(velocity: np.ndarray, desired: np.ndarray) -> np.ndarray:
     """(E,) angle in radians between velocities (E, 2) and desired directions (E, 2)."""
     cosine = np.sum(unit(velocity) * unit(desired), axis=-1)
     return np.arccos(np.clip(cosine, -1.0, 1.0))
-
 
 
 class NumpyRoadmapQueries:
@@ -93,7 +93,12 @@ class NumpyRoadmapQueries:
 
     def __init__(self, batch: RoadmapBatch) -> None:
         U, M = batch.nodes.shape[:2]
-        self.map_of, self.goal_nodes, self.nodes, self.distance = batch.map_of, batch.goal_nodes, batch.nodes, batch.distance
+        self.map_of, self.goal_nodes, self.nodes, self.distance = (
+            batch.map_of,
+            batch.goal_nodes,
+            batch.nodes,
+            batch.distance,
+        )
         self.chains = batch.chains
         cells = max(r.sees.shape[0] for r in batch.roadmaps)
         self.sees = np.zeros((U, cells, M), dtype=bool)
@@ -136,8 +141,8 @@ class NumpyRoadmapQueries:
         """
         E = len(points)
         entry = self.entry_nodes(points, self.goal_nodes)
-        chain = self.chains[self.map_of, entry]                     # (E, L)
-        positions = self.chain_positions[self.map_of, entry]        # (E, L, 2)
+        chain = self.chains[self.map_of, entry]  # (E, L)
+        positions = self.chain_positions[self.map_of, entry]  # (E, L, 2)
         far = (np.linalg.norm(positions - points[:, None, :], axis=-1) > min_distance) & (chain >= 0)
         first = np.argmax(far, axis=1)
         goal = self.nodes[self.map_of, self.goal_nodes]
@@ -152,7 +157,7 @@ class NumpyRoadmapQueries:
         Where no route exists the target itself.
         """
         E = len(points)
-        nodes = self.nodes[self.map_of]                              # (E, M, 2)
+        nodes = self.nodes[self.map_of]  # (E, M, 2)
         from_point = self._visible(points)
         from_target = self._visible(targets)
         near = np.linalg.norm(nodes - points[:, None, :], axis=-1)
@@ -161,8 +166,6 @@ class NumpyRoadmapQueries:
         best = best_first_node(first_leg, last_leg, self.distance, self.map_of)
         ok = best >= 0
         return np.where(ok[:, None], nodes[np.arange(E), np.maximum(best, 0)], targets)
-
-
 
 
 def best_first_node(first_leg, last_leg, distance, map_of):
@@ -229,8 +232,9 @@ class NumpySimpleRule:
         its batch, so any episode replays alone with the same result.
         """
         seeds = state.episode_seed if self.params.roadmap.per_episode else 0
-        self.roadmaps = NumpyRoadmapQueries(RoadmapBatch.for_scenarios(state.scenarios, self.params.roadmap, seeds,
-                                                                       self._cache))
+        self.roadmaps = NumpyRoadmapQueries(
+            RoadmapBatch.for_scenarios(state.scenarios, self.params.roadmap, seeds, self._cache)
+        )
 
     def act(self, state: FlockState) -> ShepherdCommand:
         plan = self.plan(state)
@@ -262,9 +266,19 @@ class NumpySimpleRule:
         milestone = np.where(regrouping[:, None], to_main, to_goal)
         reach = np.maximum(radius + rule.steer_offset, rule.min_steer_radius)
         steer_point = self.reachable(state, centre + reach[:, None] * unit(centre - milestone))
-        return SteeringPlan(groups, group, centre, radius, milestone, steer_point, regrouping,
-                            target=steer_point.copy(), strength=np.full(E, self.params.pull.force),
-                            mode=np.zeros(E, dtype=np.int64), stop_turn=np.zeros(E, dtype=bool))
+        return SteeringPlan(
+            groups,
+            group,
+            centre,
+            radius,
+            milestone,
+            steer_point,
+            regrouping,
+            target=steer_point.copy(),
+            strength=np.full(E, self.params.pull.force),
+            mode=np.zeros(E, dtype=np.int64),
+            stop_turn=np.zeros(E, dtype=bool),
+        )
 
     def milestone_distance(self) -> float:
         """M1 is the first path node farther than this from the flock centre, m."""
@@ -284,8 +298,7 @@ class NumpySimpleRule:
 
         :returns: the heading point (E, 2) and whether the roadmap was used (E,)
         """
-        blocked = segments_blocked(state.shepherd_position, target, state.obstacles.segments,
-                                   state.obstacles.count)
+        blocked = segments_blocked(state.shepherd_position, target, state.obstacles.segments, state.obstacles.count)
         if not blocked.any():
             return target, blocked
         waypoint = self.roadmaps.waypoint(state.shepherd_position, target, self.params.simple_rule.waypoint_reached)
@@ -324,18 +337,22 @@ class NumpyComplexRule(NumpySimpleRule):
         velocity = plan.groups.pick(plan.groups.velocity, plan.group)
         speed = np.linalg.norm(velocity, axis=-1)
         off_course = heading_error(velocity, plan.milestone - plan.centre) > np.deg2rad(rule.stop_turn_angle_deg)
-        stop_turn = (~plan.regrouping & (plan.radius <= rule.stop_turn_max_radius)
-                     & (speed >= rule.min_heading_speed) & off_course)
+        stop_turn = (
+            ~plan.regrouping
+            & (plan.radius <= rule.stop_turn_max_radius)
+            & (speed >= rule.min_heading_speed)
+            & off_course
+        )
         front = self.reachable(state, plan.centre + unit(velocity) * (plan.radius + rule.safe_margin)[:, None])
         plan.steer_point = np.where(stop_turn[:, None], front, plan.steer_point)
         plan.strength = np.where(stop_turn, rule.stop_turn_force, plan.strength)
         plan.stop_turn = stop_turn
-        plan.target, plan.mode = self.approach(state, plan.steer_point, plan.centre,
-                                               plan.radius + rule.safe_margin)
+        plan.target, plan.mode = self.approach(state, plan.steer_point, plan.centre, plan.radius + rule.safe_margin)
         return plan
 
-    def approach(self, state: FlockState, goal_point: np.ndarray, centre: np.ndarray,
-                 safe_radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def approach(
+        self, state: FlockState, goal_point: np.ndarray, centre: np.ndarray, safe_radius: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Where to head for ``goal_point`` without crossing the safe circle (centre, radius).
 
         :returns: the heading point (E, 2) and the mode (E,) (DIRECT, ROADMAP, ESCAPE, TANGENT)
@@ -351,7 +368,9 @@ class NumpyComplexRule(NumpySimpleRule):
         outside = distance >= safe_radius
         # Half-angle (seen from C) of the part of the circle the shepherd sees directly.
         visible_half = np.arccos(np.clip(safe_radius / np.maximum(distance, 1e-9), -1.0, 1.0))
-        direct = (np.linalg.norm(goal_point - shepherd, axis=-1) < distance) | (outside & (np.abs(turn) <= visible_half))
+        direct = (np.linalg.norm(goal_point - shepherd, axis=-1) < distance) | (
+            outside & (np.abs(turn) <= visible_half)
+        )
         escape = ~outside & ~direct
 
         # Escape: straight away from C (toward P's side if the shepherd sits on C).
@@ -376,8 +395,9 @@ class NumpyComplexRule(NumpySimpleRule):
             fractions = np.linspace(0.0, 1.0, ARC_SAMPLES)[None, :]
             angles = own_angle[:, None] + direction[:, None] * arc[:, None] * fractions
             points = centre[:, None, :] + safe_radius[:, None, None] * np.stack([np.cos(angles), np.sin(angles)], -1)
-            in_world = np.all((points >= rule.wall_margin) & (points <= state.world[:, None, :] - rule.wall_margin),
-                              axis=(1, 2))
+            in_world = np.all(
+                (points >= rule.wall_margin) & (points <= state.world[:, None, :] - rule.wall_margin), axis=(1, 2)
+            )
             return in_world & ~FlockSimulator.inside_obstacles(state, points).any(axis=1)
 
         def usable(point: np.ndarray) -> np.ndarray:
