@@ -16,7 +16,7 @@ from pathlib import Path
 import typer
 
 from herdflow.atomic import atomic_file
-from herdflow.errors import HerdflowError
+from herdflow.errors import HerdflowError, ParamsError
 from herdflow.record.viewer import DEFAULT_WINDOW_SIZE
 from stages import evaluate, field, report, scenarios, train
 
@@ -183,7 +183,12 @@ def rollout(
     record_params = settings.record if record is not None else None
     scenario = load_scenario(scenario_file)
     env_params = settings.with_preset().env if method == "dqn" else None
-    shepherd = controller_for(method, settings, model, field, env_params)
+    try:
+        shepherd = controller_for(method, settings, model, field, env_params)
+    except HerdflowError as exc:
+        if method != "dqn" or isinstance(exc, ParamsError):
+            raise
+        raise HerdflowError(f"--model: {exc}") from None
 
     limit = max_steps or scenario.max_steps or sim_params.default_max_steps
     show_progress = episodes * limit >= PROGRESS_MIN_EPISODE_STEPS and sys.stderr.isatty()

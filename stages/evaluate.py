@@ -234,7 +234,10 @@ def evaluate(
 
         env_params = settings.with_preset().env
         # Fails here, before any episode, if it cannot load or does not fit params env.
-        controller_for("dqn", settings, model, env_params=env_params)
+        try:
+            controller_for("dqn", settings, model, env_params=env_params)
+        except HerdflowError as exc:
+            raise HerdflowError(f"--model: {exc}") from None
     record_params = settings.record
     context = replace(
         _load_inputs(cells, settings, scenarios, fields),

@@ -1,5 +1,9 @@
 """Stage ``report`` (``herdflow report``): figures (paper Figs. 5–10) and report.md.
 
+The figures come from :mod:`herdflow.evaluate.report`; report.md (the paper's numbers
+beside ours, the parameters used, the learner's section, the viewer pictures) is written
+here.
+
 Reads every cell document under ``--eval`` (``<experiment>-<method>/cells/*.json``, as
 ``herdflow evaluate`` writes them), draws the figures, renders one cell's recording per
 experiment group in the headless Rerun viewer (``viewer-group<g>.png``, params ``report``)
@@ -11,12 +15,30 @@ viewer-deps``), the report says so in place of the picture and a warning is prin
 from __future__ import annotations
 
 import json
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import typer
 
 from herdflow.atomic import atomic_dir
 from herdflow.errors import HerdflowError
+from herdflow.evaluate.report import (
+    PAPER_FEAR,
+    PAPER_LATTICE,
+    PAPER_NAMES,
+    PAPER_PERTURBED,
+    PAPER_PRIOR,
+    SWEEPS,
+    SWEPT_SHORT_NAMES,
+    documents_by,
+    documents_of,
+    episodes_note,
+    in_order,
+    methods_of,
+    x_values,
+)
 
 REPORT_MD = "report.md"
 
@@ -49,7 +71,6 @@ def recording_of(eval_dir: Path, document: dict) -> Path:
 
 def _viewer_pictures(documents: list[dict], eval_dir: Path, folder: Path, settings) -> list:
     """Render the chosen recordings into ``folder``; a viewer failure becomes the picture's problem."""
-    from herdflow.evaluate.report import ViewerPicture, pick_recordings
     from herdflow.record.viewer import screenshot
 
     chosen = pick_recordings(documents, settings.methods, lambda d: recording_of(eval_dir, d).is_file())
@@ -90,7 +111,7 @@ def report(
     """Draw the paper's Figs. 5–10 from the evaluation and write report.md beside them."""
     import matplotlib.pyplot as plt
 
-    from herdflow.evaluate.report import FIGURE_DPI, ReportParams, all_figures, report_markdown
+    from herdflow.evaluate.report import FIGURE_DPI, ReportParams, all_figures
     from herdflow.params import read_params
 
     settings = read_params(params).report if params.exists() else ReportParams()
@@ -146,3 +167,331 @@ def _training(model_dir: Path | None) -> tuple[dict | None, list[dict]]:
         except json.JSONDecodeError as exc:
             raise HerdflowError(f"{summary}: not valid JSON ({exc.msg})") from exc
     return training, (_csv_rows(curve, "--model-dir") if curve.is_file() else [])
+
+
+# ----------------------------------------------------------------------------------------
+# report.md: the paper's numbers beside ours, the parameters used, the learner, the viewer.
+
+
+def _rate(d: dict | None) -> str:
+    if d is None:
+        return "–"
+    lo, hi = d["success_ci95"]
+    return f"{d['success_rate']:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _mean(d: dict | None, key: str, digits: int = 0) -> str:
+    if d is None or d.get(key) is None or (isinstance(d[key], float) and math.isnan(d[key])):
+        return "–"
+    return f"{d[key]:.{digits}f}"
+
+
+def _table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return lines
+
+
+def _success_table(
+    docs: Sequence[dict], methods: Sequence[str], paper: dict | None = None, paper_note: str | None = None
+) -> list[str]:
+    conditions = []
+    for d in docs:
+        if d["condition"] not in conditions:
+            conditions.append(d["condition"])
+    cells = documents_by(docs, "condition", "method")
+    header = ["condition"] + [f"{PAPER_NAMES.get(m, m)} (ours)" for m in methods]
+    if paper:
+        header += [f"{PAPER_NAMES[m]} (paper)" for m in paper]
+    elif paper_note:
+        header += ["paper"]
+    rows = []
+    for c in conditions:
+        row = [c] + [_rate(cells.get((c, m))) for m in methods]
+        if paper:
+            x = next(d["x_value"] for d in docs if d["condition"] == c)
+            row += [f"{values[int(x) - 1]:.2f}" if 0 < int(x) <= len(values) else "–" for values in paper.values()]
+        elif paper_note:
+            row.append(paper_note)
+        rows.append(row)
+    return _table(header, rows)
+
+
+def _quality_table(docs: Sequence[dict], methods: Sequence[str]) -> list[str]:
+    header = ["cell", "steps", "path (m)", "max radius (m)", "energy (m/s)"]
+    rows = []
+    for method in methods:
+        for d in docs:
+            if d["method"] != method:
+                continue
+            rows.append(
+                [
+                    d["cell"],
+                    _mean(d, "mean_completion_steps"),
+                    _mean(d, "mean_path_length_m", 1),
+                    _mean(d, "mean_max_radius_m", 2),
+                    _mean(d, "mean_energy_per_s", 2),
+                ]
+            )
+    return _table(header, rows)
+
+
+def _parameters(documents: Sequence[dict]) -> list[str]:
+    rows = []
+    for experiment in ("lattice", "pachinko", "perturbed", "fear", "alignment", "separation-cohesion"):
+        docs = documents_of(documents, experiment)
+        if not docs:
+            continue
+        first = docs[0]
+        values = ", ".join(str(v) for v in x_values(docs))
+        coefficients = "; ".join(sorted({d["coefficients"] for d in docs}))
+        if experiment in SWEPT_SHORT_NAMES:  # the swept coefficient(s) differ per cell: say so once
+            swept = SWEPT_SHORT_NAMES[experiment]
+            coefficients = ", ".join(
+                f"{name} swept" if name in swept else f"{name} {value}"
+                for name, value in (part.split(" ", 1) for part in first["coefficients"].split(", "))
+            )
+        seeds = f"{first['seed']}..{first['seed'] + first['episodes'] - 1}"
+        if first.get("map_seed") is not None:
+            seeds += f", maps from map_seed {first['map_seed']}"
+        rows.append(
+            [
+                experiment,
+                f"{first['x_name']}: {values}",
+                "/".join(str(s) for s in sorted({d["sheep"] for d in docs})),
+                coefficients,
+                episodes_note(docs),
+                seeds,
+            ]
+        )
+    return _table(["experiment", "values", "sheep", "coefficients", "runs, limit", "episode seeds"], rows)
+
+
+GROUP_TITLES = {1: "goal areas", 2: "perturbed three-layer maps", 3: "robustness sweeps"}
+# What a viewer picture shows: the recordings' default blueprint (herdflow.record.rrd),
+# its time cursor on the last step. Checked by eye on the pictures of every group.
+VIEWER_CAPTION = (
+    "The recording's default blueprint at its last step. Left: the world view of episode 000 "
+    "(tabs for the other episodes and one with all of them): the map's obstacles (orange), "
+    "the goal (green circle) and the start (blue circle), the sheep (white points), the shepherd "
+    "(red), the flock's centre and bounding circle (yellow) and the trails of the last "
+    "`record.trail_steps` steps (sheep grey, shepherd red). "
+    "Right: the events log (each episode's seed and sheep count, then its success or "
+    "termination cause). Below: distance to the goal and flock radius of every episode over time."
+)
+
+
+@dataclass(frozen=True)
+class ViewerPicture:
+    """One experiment group's picture of the Rerun viewer, as the report embeds it.
+
+    :param group: the experiment group (1, 2, 3)
+    :param cell: the cell whose recording is shown
+    :param recording: the recording's path as the reader should open it
+    :param image: the PNG's file name (relative to the report), or None when there is none
+    :param problem: why there is no picture (e.g. the viewer found no Vulkan driver)
+    """
+
+    group: int
+    cell: str
+    recording: str
+    image: str | None = None
+    problem: str | None = None
+
+
+def pick_recordings(
+    documents: Sequence[dict], methods: Sequence[str], has_recording: Callable[[dict], bool]
+) -> dict[int, dict]:
+    """One cell per experiment group for its viewer picture.
+
+    The group's first experiment (report order) that has a recorded cell of the first of
+    ``methods`` that has any; its first cell in report order.
+
+    :param methods: preferred methods, best first
+    :param has_recording: whether a cell document's recording exists
+    :returns: the chosen cell document per group number
+    """
+    chosen: dict[int, dict] = {}
+    ordered = in_order(documents)
+    for group in sorted({int(d["group"]) for d in ordered}):
+        in_group = [d for d in ordered if int(d["group"]) == group and has_recording(d)]
+        for method in methods:
+            candidates = [d for d in in_group if d["method"] == method]
+            if candidates:
+                chosen[group] = candidates[0]
+                break
+    return chosen
+
+
+def _viewer_section(pictures: Sequence[ViewerPicture]) -> list[str]:
+    lines = [
+        "## The recordings in the viewer (one per experiment group)",
+        "",
+        "Every cell's episodes are recorded (`data/eval/<experiment>-<method>/recordings/<cell>.rrd`); "
+        "open one with `herdflow view FILE.rrd`. These pictures are the real Rerun viewer, run without "
+        "a screen (`herdflow view FILE.rrd --screenshot OUT.png`).",
+        "",
+        VIEWER_CAPTION,
+        "",
+    ]
+    for picture in pictures:
+        title = f"Group {picture.group} ({GROUP_TITLES.get(picture.group, 'experiments')}): `{picture.cell}`"
+        lines += [f"### {title}", ""]
+        if picture.image is not None:
+            lines += [f"![{picture.cell} in the Rerun viewer]({picture.image})", ""]
+        else:
+            lines += [f"_No picture: {picture.problem}_", ""]
+        lines += [f"Recording: `{picture.recording}`", ""]
+    return lines
+
+
+WHAT_DIFFERS = [
+    "- **The sheep** are the force model of the authors' simulator (jmlien/shepherding): fear first, "
+    "then damping, a forward-ray obstacle force, separation, alignment and cohesion filling a 30 N "
+    "budget in that order, 0.43 m bodies that only push apart while they touch, explicit Euler, a "
+    "Gaussian start with random 1 m/s headings, no behaviour noise. The coefficients are the paper's "
+    "(fear 10, alignment 10, 6 m view and fear range), not the authors' example files' (fear 15, "
+    "alignment 3, 5 m).",
+    "- **The maps**: pachinko is the authors' map (goal 1 is theirs; goals 2-5 are ours, along the "
+    "walls). The authors' code has no lattice and no three-layer map: ours are read off the paper's "
+    "figures.",
+    "- **The rule shepherds** follow the authors' simple rule and the paper's description of the "
+    "complex rule, on a roadmap that always connects start and goal (the authors' 80-node roadmap is "
+    "often disconnected on the three-layer map). The shepherd's speed is capped at 15 m/s, about "
+    "what the authors' uncapped 15 N pull reaches.",
+    "- **Step limits** of the lattice goals are ours, derived as the paper says, from the simple rule: "
+    "its mean success time per goal, rounded up to 500 steps (`eval.lattice.max_steps`).",
+    "- **The learned shepherd** (DRL+PF) is trained for minutes on a CPU, where the paper trained about "
+    "20 hours on a GPU; its row shows what that budget buys.",
+]
+"""The report's list of the ways this reproduction departs from the paper's setup."""
+
+
+def _learner_section(training: dict | None, curve: Sequence[dict], ablation: Sequence[dict]) -> list[str]:
+    """How the model of the DRL+PF rows was trained, and the ablation at equal wall-clock budget."""
+    lines = ["## The learned shepherd (DRL+PF)", ""]
+    if training:
+        demos = training.get("demonstrations") or {}
+        stage = training.get("stage") or {}
+        lines += [
+            f"The model of the DRL+PF rows: preset `{training.get('preset', 'default')}`, "
+            f"{training.get('timesteps')} agent steps in {training.get('wall_s')} s "
+            f"({training.get('agent_steps_per_s')} agent steps/s while learning, on {training.get('device')}), "
+            f"{training.get('pretrain_steps', 0)} pre-training steps on "
+            f"{demos.get('transitions', 0)} demonstration transitions "
+            f"({demos.get('episodes', 0)} episodes of `{demos.get('source', 'none')}`), "
+            f"rule labels on its own transitions: `{stage.get('expert', 'none')}`. "
+            f"Last evaluation on held-out seeds of the training env: success "
+            f"{training.get('final_eval_success_rate')}, mean return {training.get('final_eval_mean_reward')}.",
+            "",
+        ]
+    else:
+        lines += ["(no training summary found)", ""]
+    if curve:
+        lines += ["![learning curve](learning_curve.png)", ""]
+    if ablation:
+        header = list(ablation[0])
+        lines += [
+            "### Ablation at equal wall-clock budget",
+            "",
+            "Each row trained with the same `train.budget_s` on the same 2-core machine, then was "
+            "evaluated on held-out perturbed three-layer maps with 7 sheep "
+            "(`docs/ablation/run.sh`; the table is `docs/ablation.csv`, discussed in `docs/learning.md`).",
+            "",
+        ]
+        lines += _table(header, ([str(row.get(k, "")) for k in header] for row in ablation)) + [""]
+    return lines
+
+
+def report_markdown(
+    documents: Sequence[dict],
+    figure_files: Sequence[str],
+    pictures: Sequence[ViewerPicture] = (),
+    training: dict | None = None,
+    curve: Sequence[dict] = (),
+    ablation: Sequence[dict] = (),
+) -> str:
+    """The report: our numbers and the paper's side by side, the parameters, how to re-run.
+
+    :param documents: every cell document
+    :param figure_files: the figure file names, in order (relative to the report)
+    :param pictures: the viewer pictures (none: no such section)
+    :param training: the train stage's ``train.json`` (None: not shown)
+    :param curve: its learning-curve rows (``learning_curve.png`` is then linked)
+    :param ablation: rows of the learner's ablation table
+    """
+    documents = in_order(documents)
+    methods = methods_of(documents)
+    scales = sorted({d.get("scale", "?") for d in documents})
+    seconds = sum(d.get("worker_seconds", 0.0) for d in documents)
+    cpu = sum(d.get("cpu_seconds", 0.0) for d in documents)
+    lines = [
+        "# herdflow evaluation report",
+        "",
+        f"Scale: **{', '.join(scales)}** (`eval.scale`; `paper` = the paper's run counts and limits). "
+        f"Methods: {', '.join(PAPER_NAMES.get(m, m) for m in methods)}. "
+        f"{len(documents)} cells, {sum(d['episodes'] for d in documents)} episodes, "
+        f"{seconds / 60:.1f} worker-minutes of rollouts ({cpu / 60:.1f} CPU-minutes).",
+        "",
+        "Success rates are shown as rate [95 % Wilson interval]; means are over successful runs only. "
+        "The paper's numbers are from Zhi & Lien (IROS 2022); the paper's "
+        "DRL+PF is our `dqn` method"
+        + ("" if "dqn" in methods else " (no dqn cells in this evaluation)")
+        + f"; {PAPER_PRIOR}. field-flow (no shepherd: the sheep follow the optimised field, fear off) is "
+        "the surrogate's reference row, so it does not react to the fear sweep.",
+        "",
+    ]
+    lines += ["## What differs from the paper", ""] + WHAT_DIFFERS + [""]
+    lines += ["## Parameters", ""] + _parameters(documents) + [""]
+
+    goal_docs = documents_of(documents, "lattice")
+    lines += ["## Group 1 — goal areas (paper Fig. 5)", ""]
+    if goal_docs:
+        lines += ["### Lattice", ""] + _success_table(goal_docs, methods, PAPER_LATTICE) + [""]
+    pachinko = documents_of(documents, "pachinko")
+    if pachinko:
+        lines += (
+            ["### Pachinko", ""] + _success_table(pachinko, methods, paper_note="(the paper gives no number)") + [""]
+        )
+    perturbed = documents_of(documents, "perturbed")
+    lines += ["## Group 2 — perturbed three-layer maps (paper Fig. 6)", ""]
+    for sheep in sorted({d["sheep"] for d in perturbed}):
+        part = documents_of(perturbed, "perturbed", sheep)
+        lines += (
+            [f"### {sheep} sheep", ""]
+            + _success_table(part, methods, paper_note=PAPER_PERTURBED.get(sheep, "–"))
+            + [""]
+        )
+    lines += ["## Group 3 — robustness on the six-fence three-layer map (paper Figs. 7–10)", ""]
+    for experiment, _stem in SWEEPS:
+        docs = documents_of(documents, experiment)
+        if docs:
+            note = PAPER_FEAR if experiment == "fear" else "(the paper gives no number)"
+            lines += [f"### {experiment} ({docs[0]['sheep']} sheep)", ""]
+            lines += _success_table(docs, methods, paper_note=note) + [""]
+    if training or curve or ablation:
+        lines += _learner_section(training, curve, ablation)
+    lines += ["## Control quality (means over successful runs)", ""]
+    lines += _quality_table(documents, methods) + [""]
+    lines += ["## Figures", ""] + [f"![{name}]({name})" for name in figure_files] + [""]
+    if pictures:
+        lines += _viewer_section(pictures)
+    lines += [
+        "## Re-running",
+        "",
+        "- One (experiment, method) stage: `dvc repro evaluate@<experiment>-<method>`, "
+        "e.g. `dvc repro evaluate@lattice-complex-rule`; the learned shepherd: "
+        "`dvc repro evaluate-dqn@<experiment>`; then `dvc repro report`.",
+        "- One cell alone (outside DVC, same numbers): `herdflow evaluate --cell <cell>`, "
+        "e.g. `herdflow evaluate --cell "
+        + (documents[0]["cell"] if documents else "lattice-goal1-complex-rule")
+        + "`.",
+        "- One group: `herdflow evaluate --group 1` (or an experiment name).",
+        "- The paper's scale: `dvc exp run -S eval.scale=paper` (50 tests per goal, 200 per perturbed "
+        "variant, 11 000 steps); fewer runs for one experiment: `dvc exp run -S eval.lattice.episodes=10` "
+        "re-runs only the lattice stages.",
+        "- Per-cell metrics: `data/eval/<experiment>-<method>/cells/<cell>.json`; `dvc metrics show` "
+        "lists every success rate.",
+        "",
+    ]
+    return "\n".join(lines)

@@ -14,12 +14,13 @@ import pytest
 from conftest import make_scenario
 
 import herdflow  # noqa: F401  (registers herdflow/Herd-v0)
-from herdflow.env.config import EnvParams, load_env_params
+from herdflow.env.config import EnvParams
 from herdflow.env.herd_env import HerdEnv
 from herdflow.env.observation import ObservationParams, PixelValues
 from herdflow.env.reward import RewardParams, evaluate_reward
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.errors import HerdflowError, ParamsError
+from herdflow.params import read_params
 
 VALUES = PixelValues()
 OBS = ObservationParams()
@@ -193,7 +194,7 @@ def test_importing_herdflow_registers_without_torch():
 
 
 def test_params_yaml_matches_the_library_defaults():
-    assert load_env_params("params.yaml") == EnvParams()
+    assert read_params("params.yaml").env == EnvParams()
 
 
 def test_pixel_values_must_be_distinct_kinds():

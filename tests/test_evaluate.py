@@ -325,7 +325,7 @@ def test_report_draws_every_figure_and_the_paper_side_by_side(tmp_path):
 
 
 def test_pick_recordings_takes_the_preferred_method_of_each_group():
-    from herdflow.evaluate.report import pick_recordings
+    from stages.report import pick_recordings
 
     docs = [
         {**_cell_document("lattice", m, f"lattice-goal{g}", "goal", g, 7, 0.5), "group": 1}

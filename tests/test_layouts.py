@@ -15,8 +15,9 @@ from typer.testing import CliRunner
 
 from herdflow.errors import ParamsError
 from herdflow.geometry import distance_to_segments, polygon_area, polygon_edges, polygon_self_intersects
+from herdflow.params import read_params
 from herdflow.scenario import load_scenario, save_scenario
-from herdflow.scenario.config import load_scenarios_config, scenarios_config_from_params
+from herdflow.scenario.config import scenarios_config_from_params
 from herdflow.scenario.layouts import (
     LATTICE_GOALS,
     PACHINKO_GOALS,
@@ -44,7 +45,7 @@ def repo_params() -> dict:
 
 @pytest.fixture(scope="module")
 def cfg():
-    return load_scenarios_config(REPO_PARAMS)
+    return read_params(REPO_PARAMS).scenarios
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,6 @@ _LAZY = {
     "env_settings": "herdflow.env.herd_env",
     "HerdVecEnv": "herdflow.env.vec_env",
     "EnvParams": "herdflow.env.config",
-    "load_env_params": "herdflow.env.config",
     "env_params_from_params": "herdflow.env.config",
     "ObservationParams": "herdflow.env.observation",
     "RewardParams": "herdflow.env.reward",

@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
@@ -19,7 +17,7 @@ import numpy as np
 from herdflow.env.observation import ObservationParams, PixelValues
 from herdflow.env.reward import RewardParams
 from herdflow.errors import ParamsError
-from herdflow.params import check_keys, dataclass_from_section, load_params
+from herdflow.params import check_keys, dataclass_from_section
 from herdflow.sim import Coefficients, SimParams
 
 SECTION = "env"
@@ -242,11 +240,3 @@ class _EnvScalars:
     frame_stack: int = 4
     render_px_per_m: float = 10.0
     parallel_threshold: int = 64
-
-
-def load_env_params(path: str | os.PathLike) -> EnvParams:
-    """Read params.yaml at ``path``.
-
-    :raises ParamsError: when the file or a key is invalid
-    """
-    return env_params_from_params(load_params(path), Path(path).name)

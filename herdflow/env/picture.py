@@ -73,7 +73,7 @@ def save_env_picture(
     :raises HerdflowError: on a bad scenario, field or params file, or a bad count
     """
     if steps < 0:
-        raise HerdflowError(f"--steps: must be >= 0, got {steps}")
+        raise HerdflowError(f"steps: must be >= 0, got {steps}")
     env = HerdEnv.from_scenario(scenario, render_mode="rgb_array", n_sheep=n_sheep, field=field, params=params)
     observation, _ = env.reset(seed=seed)
     env.action_space.seed(seed)

@@ -94,11 +94,11 @@ def run_rollout(
     :raises HerdflowError: on a non-positive episode count, sheep count or step limit
     """
     if episodes < 1:
-        raise HerdflowError(f"--episodes must be at least 1, got {episodes}")
+        raise HerdflowError(f"episodes must be at least 1, got {episodes}")
     if np.any(np.asarray(n_sheep) < 1):
-        raise HerdflowError(f"--sheep must be at least 1, got {n_sheep}")
+        raise HerdflowError(f"n_sheep must be at least 1, got {n_sheep}")
     if max_steps is not None and max_steps < 1:
-        raise HerdflowError(f"--max-steps must be at least 1, got {max_steps}")
+        raise HerdflowError(f"max_steps must be at least 1, got {max_steps}")
     if control_interval < 1:
         raise HerdflowError(f"control interval must be at least 1, got {control_interval}")
     started = clock = time.perf_counter()

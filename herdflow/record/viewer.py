@@ -109,7 +109,7 @@ def screenshot(
     """
     _check_recording(recording)
     if not _WINDOW_SIZE.match(window_size):
-        raise HerdflowError(f"--window-size: expected WIDTHxHEIGHT such as {DEFAULT_WINDOW_SIZE}, got {window_size!r}")
+        raise HerdflowError(f"window size: expected WIDTHxHEIGHT such as {DEFAULT_WINDOW_SIZE}, got {window_size!r}")
     out = Path(out)
     rerun = rerun_executable()
     deadline = time.monotonic() + timeout_s

@@ -8,12 +8,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-from pathlib import Path
 from typing import Any
 
 from herdflow.errors import ParamsError
-from herdflow.params import check_keys, dataclass_from_section, load_params, section
+from herdflow.params import check_keys, dataclass_from_section, section
 from herdflow.scenario.layouts import (
     LATTICE_GOALS,
     PACHINKO_GOALS,
@@ -131,11 +129,3 @@ def scenarios_config_from_params(params: dict, source: str = "params.yaml") -> S
     cfg = ScenariosConfig(**kwargs)
     _check_ranges(cfg, source)
     return cfg
-
-
-def load_scenarios_config(path: str | os.PathLike) -> ScenariosConfig:
-    """Read params.yaml at ``path`` and build the stage's configuration.
-
-    :raises ParamsError: when the file or a key is invalid
-    """
-    return scenarios_config_from_params(load_params(path), Path(path).name)

@@ -64,33 +64,12 @@ def load_model(path: str | os.PathLike, device: str = "cpu"):
 
     path = Path(path)
     if not path.is_file():
-        raise HerdflowError(
-            f"--model: {path}: no such file (a trained model.zip, e.g. the train stage's data/models/dqn/model.zip)"
-        )
+        raise HerdflowError(f"{path}: no such file (a trained model.zip, as the train stage writes)")
     try:
         return HerdDQN.load(path, device=device)
     except Exception as exc:  # SB3 raises whatever zipfile, pickle or torch raise on a bad file
         detail = " ".join(str(exc).split())[:200]
-        raise HerdflowError(f"--model: {path}: not a loadable HerdDQN model ({type(exc).__name__}: {detail})") from None
-
-
-def env_params_for(params_path: str | os.PathLike | None) -> EnvParams:
-    """The ``env`` section the learned shepherd observes and acts with.
-
-    Same rule as ``herdflow rollout``'s other sections: ``params_path``, else
-    ``./params.yaml`` when present, else the defaults. The file's ``train.preset`` applies,
-    as it did when the model was trained (a preset may change the env's actions).
-    """
-    from herdflow.env.config import env_params_from_params
-    from herdflow.params import load_params
-    from herdflow.rl.config import apply_preset
-
-    if params_path is None:
-        if not Path("params.yaml").exists():
-            return EnvParams()
-        params_path = "params.yaml"
-    name = Path(params_path).name
-    return env_params_from_params(apply_preset(load_params(params_path), name), name)
+        raise HerdflowError(f"{path}: not a loadable HerdDQN model ({type(exc).__name__}: {detail})") from None
 
 
 class LearnedShepherd:
