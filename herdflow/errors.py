@@ -50,3 +50,19 @@ class OptionsError(HerdflowError):
         self.field = field
         self.message = message
         super().__init__(f"{source}: {field}: {message}")
+
+
+class InvalidValue(HerdflowError):
+    """A value of a parameters dataclass is out of range; raised by its ``__post_init__``.
+
+    :func:`herdflow.params.dataclass_from_section` turns it into a :class:`ParamsError` that
+    names the file and the key's whole path.
+
+    :param key: the field of the dataclass
+    :param message: what is wrong with it
+    """
+
+    def __init__(self, key: str, message: str) -> None:
+        self.key = key
+        self.message = message
+        super().__init__(f"{key}: {message}")

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, TypeVar, get_type_hints
 
 import yaml
 
-from herdflow.errors import HerdflowError, ParamsError
+from herdflow.errors import HerdflowError, InvalidValue, ParamsError
 
 if TYPE_CHECKING:
     from herdflow.env.config import EnvParams
@@ -133,7 +133,10 @@ def dataclass_from_section(cls: type[T], data: Any, source: str, where: str) -> 
                 raise ParamsError(source, f"{where}.{key}", f"expected an integer, got {value!r}")
             value = hint(value)
         kwargs[key] = value
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except InvalidValue as exc:
+        raise ParamsError(source, f"{where}.{exc.key}", exc.message) from None
 
 
 class Params:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from herdflow.errors import ParamsError
+from herdflow.errors import InvalidValue
 
 # Why an episode ended (info["termination"]); "running" while it goes on.
 RUNNING = "running"
@@ -75,11 +75,11 @@ class RewardParams:
 
     def __post_init__(self) -> None:
         if not self.radius_penalty_m <= self.radius_terminate_m:
-            raise ParamsError("params.yaml", "env.reward", "radius_penalty_m must not exceed radius_terminate_m")
+            raise InvalidValue("radius_penalty_m", "must not exceed radius_terminate_m")
         if not self.distance_penalty_m <= self.distance_terminate_m:
-            raise ParamsError("params.yaml", "env.reward", "distance_penalty_m must not exceed distance_terminate_m")
+            raise InvalidValue("distance_penalty_m", "must not exceed distance_terminate_m")
         if self.projection_scale < 0:
-            raise ParamsError("params.yaml", "env.reward.projection_scale", "must be >= 0")
+            raise InvalidValue("projection_scale", "must be >= 0")
 
     def pack(self) -> np.ndarray:
         """The constants in the order the compiled combiner reads them."""

@@ -1,0 +1,102 @@
+"""The configuration layer: one typed model of params.yaml, parsed once, one error format."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+import yaml
+from hypothesis import given
+from hypothesis import strategies as st
+
+import herdflow.params as params_module
+from herdflow.errors import ParamsError, ScenarioError
+from herdflow.params import Params, check_keys, read_params
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_a_file_is_parsed_once_however_many_sections_read_it(tmp_path, monkeypatch):
+    path = tmp_path / "params.yaml"
+    shutil.copy(REPO / "params.yaml", path)
+    calls = []
+    real = yaml.safe_load
+    monkeypatch.setattr(params_module, "_PARSED", {})
+    monkeypatch.setattr(params_module.yaml, "safe_load", lambda text: calls.append(1) or real(text))
+    first = read_params(path)
+    _ = first.sim, first.env, first.eval, first.scenarios, first.record, first.shepherds
+    read_params(path).field_potential
+    assert len(calls) == 1
+
+
+def test_a_changed_file_is_parsed_again(tmp_path):
+    path = tmp_path / "params.yaml"
+    path.write_text("record: {every: 3}\n")
+    assert read_params(path).record.every == 3
+    path.write_text("record: {every: 7, trail_steps: 10}\n")
+    assert read_params(path).record.every == 7
+
+
+def test_the_model_holds_the_shipped_defaults_when_a_section_is_absent():
+    empty = Params({})
+    from herdflow.env.config import EnvParams
+    from herdflow.record import RecordParams
+    from herdflow.sim import SimParams
+
+    assert empty.env == EnvParams()
+    assert empty.record == RecordParams()
+    assert empty.sim == SimParams()
+
+
+def test_a_value_out_of_range_names_the_file_and_the_whole_key(tmp_path):
+    raw = yaml.safe_load((REPO / "params.yaml").read_text())
+    raw["env"]["reward"]["radius_penalty_m"] = raw["env"]["reward"]["radius_terminate_m"] + 1
+    with pytest.raises(ParamsError) as error:
+        Params(raw, "my-params.yaml").env
+    assert str(error.value) == "my-params.yaml: env.reward.radius_penalty_m: must not exceed radius_terminate_m"
+
+
+@pytest.mark.parametrize(
+    ("section", "key"),
+    [("sim", "speed"), ("record", "evry"), ("shepherds", "pul"), ("env", "rewards"), ("field", "potentials")],
+)
+def test_an_unknown_key_is_one_message_in_every_section(section, key):
+    raw = yaml.safe_load((REPO / "params.yaml").read_text())
+    raw[section][key] = 1
+    attribute = {"field": "field_potential"}.get(section, section)
+    with pytest.raises(ParamsError) as error:
+        getattr(Params(raw), attribute)
+    assert str(error.value).startswith(f"params.yaml: {section}.{key}: unknown key (allowed: ")
+
+
+@given(
+    keys=st.sets(st.text(alphabet="abcdefgh_", min_size=1, max_size=6), max_size=6),
+    allowed=st.sets(st.text(alphabet="abcdefgh_", min_size=1, max_size=6), max_size=6),
+)
+def test_check_keys_refuses_exactly_the_keys_outside_the_allowed_set(keys, allowed):
+    data = dict.fromkeys(keys, 0)
+    unknown = keys - allowed
+    if unknown:
+        with pytest.raises(ParamsError) as error:
+            check_keys(data, allowed, "f.yaml", "sec")
+        assert error.value.field.removeprefix("sec.") in unknown
+        assert error.value.message.startswith("unknown key (allowed: ")
+    else:
+        check_keys(data, allowed, "f.yaml", "sec")
+
+
+def test_check_keys_names_a_missing_key_and_raises_the_error_class_asked_for():
+    with pytest.raises(ScenarioError) as error:
+        check_keys({"a": 1}, ("a", "b"), "map.yaml", "", required=("a", "b"), error=ScenarioError)
+    assert str(error.value) == "map.yaml: b: missing key"
+
+
+def test_train_re_runs_only_for_the_parameters_it_reads():
+    stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    train = set(stages["train"]["params"])
+    assert "record" not in train and "record.every" not in train
+    assert not any(key.startswith("field.optimize") or key == "field" for key in train)
+    assert {"train", "env", "shepherds", "record.train"} <= train
+    field = set(stages["field"]["do"]["params"])
+    assert "field.optimize.workers" not in field and "field" not in field
