@@ -7,10 +7,11 @@ class HerdflowError(Exception):
     """Base class of every error herdflow raises on bad input."""
 
 
-class ScenarioError(HerdflowError):
-    """A scenario file (or in-memory scenario) is invalid.
+class FieldError(HerdflowError):
+    """One field of some input is invalid: ``SOURCE: FIELD: message``, the format of every
+    bad-input line.
 
-    :param source: the file name (or ``"<scenario>"`` for in-memory data)
+    :param source: where the input came from (a file name, ``"<scenario>"``, ``"reset"``)
     :param field: the dotted path of the offending field, e.g. ``obstacles[2].polygon``
     :param message: what is wrong with it
     """
@@ -22,34 +23,17 @@ class ScenarioError(HerdflowError):
         super().__init__(f"{source}: {field}: {message}")
 
 
-class ParamsError(HerdflowError):
-    """A parameters file is invalid.
-
-    :param source: the file name
-    :param field: the dotted path of the offending key
-    :param message: what is wrong with it
-    """
-
-    def __init__(self, source: str, field: str, message: str) -> None:
-        self.source = source
-        self.field = field
-        self.message = message
-        super().__init__(f"{source}: {field}: {message}")
+class ScenarioError(FieldError):
+    """A scenario file (or in-memory scenario) is invalid (``source``: the file name, or
+    ``"<scenario>"`` for in-memory data)."""
 
 
-class OptionsError(HerdflowError):
-    """Keyword options given to a call are invalid.
+class ParamsError(FieldError):
+    """A parameters file is invalid (``field``: the dotted path of the offending key)."""
 
-    :param source: what took the options (e.g. ``reset``)
-    :param field: the dotted path of the offending option
-    :param message: what is wrong with it
-    """
 
-    def __init__(self, source: str, field: str, message: str) -> None:
-        self.source = source
-        self.field = field
-        self.message = message
-        super().__init__(f"{source}: {field}: {message}")
+class OptionsError(FieldError):
+    """Keyword options given to a call are invalid (``source``: what took them, e.g. ``reset``)."""
 
 
 class InvalidValue(HerdflowError):

@@ -88,6 +88,15 @@ class EnvSettings:
     def __post_init__(self) -> None:
         object.__setattr__(self, "n_sheep", _sheep_range(self.n_sheep, self.params.n_sheep))
 
+    def keywords(self) -> dict:
+        """Every setting but ``source`` and ``params``, as the keyword arguments of the envs."""
+        return {
+            "n_sheep": self.n_sheep,
+            "randomize_coefficients": self.randomize_coefficients,
+            "max_steps": self.max_steps,
+            "reset_field": self.reset_field,
+        }
+
     def make_batch(self, n_slots: int) -> HerdBatch:
         """The batched engine of ``n_slots`` episodes."""
         return HerdBatch(
@@ -431,15 +440,7 @@ class HerdEnv(gymnasium.Env):
     @classmethod
     def from_settings(cls, settings: EnvSettings, render_mode: str | None = None) -> HerdEnv:
         """The env of resolved :class:`EnvSettings`."""
-        return cls(
-            settings.source,
-            settings.params,
-            n_sheep=settings.n_sheep,
-            randomize_coefficients=settings.randomize_coefficients,
-            max_steps=settings.max_steps,
-            reset_field=settings.reset_field,
-            render_mode=render_mode,
-        )
+        return cls(settings.source, settings.params, **settings.keywords(), render_mode=render_mode)
 
     @classmethod
     def from_scenario(

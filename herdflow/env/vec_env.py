@@ -95,16 +95,7 @@ class HerdVecEnv(VecEnv):
     @classmethod
     def from_settings(cls, num_envs: int, settings: EnvSettings, render_mode: str | None = None) -> HerdVecEnv:
         """E episodes of resolved :class:`~herdflow.env.herd_env.EnvSettings`."""
-        return cls(
-            num_envs,
-            settings.source,
-            settings.params,
-            n_sheep=settings.n_sheep,
-            randomize_coefficients=settings.randomize_coefficients,
-            max_steps=settings.max_steps,
-            reset_field=settings.reset_field,
-            render_mode=render_mode,
-        )
+        return cls(num_envs, settings.source, settings.params, **settings.keywords(), render_mode=render_mode)
 
     @classmethod
     def from_scenario(
