@@ -360,6 +360,10 @@ def train(
     start = last_checkpoint(checkpoints) if resume else None
     if resume and start is None:
         raise HerdflowError(f"--resume: no checkpoint in {checkpoints}")
+    # Every output folder exists even when the budget runs out before the first env step
+    # (a slow machine spends it on demonstrations and pre-training): DVC expects them all.
+    checkpoints.mkdir(exist_ok=True)
+    (out / "eval").mkdir(exist_ok=True)
     kwargs = learner.herd_dqn_kwargs(demonstrations=stage.uses_demos or stage.uses_expert)
     # A checkpoint that does not fit is refused before minutes go into demonstrations.
     model = load_checkpoint(start, env, kwargs, device) if start is not None else None
@@ -439,6 +443,8 @@ def train(
     if remaining > 0 and (deadline is None or time.perf_counter() < deadline):
         model.learn(remaining, callback=callbacks, reset_num_timesteps=start is None, progress_bar=progress)
     learn_wall = time.perf_counter() - learn_started
+    if not (out / "learning_curve.csv").exists():  # no evaluation yet: the curve gets its one point
+        curve.evaluate_now(model, eval_env, stage.eval_episodes)
     stepped = model.num_timesteps - before
     with atomic_path(out / "model.zip") as tmp:  # an interrupted save keeps the previous model whole
         model.save(tmp)  # SB3 appends .zip to a name without it: the temporary ends in .zip

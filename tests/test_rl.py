@@ -462,3 +462,33 @@ def test_train_writes_the_run_directory_and_resumes(tmp_path):
         assert (tmp_path / name).exists(), name
     resumed = train(params, tmp_path, timesteps=48, resume=True, device="cpu", progress=False)
     assert resumed.num_timesteps == 48
+
+
+def test_a_budget_spent_before_the_first_env_step_still_writes_every_output(tmp_path):
+    """A slow machine may spend the whole budget on demonstrations and pre-training; DVC
+    still needs every output of the train stage."""
+    from pathlib import Path
+
+    import yaml
+
+    from herdflow.params import load_params
+    from stages.train import train
+
+    params = load_params(Path(__file__).parents[1] / "params.yaml")
+    params["train"].update(
+        timesteps=32,
+        n_envs=2,
+        buffer_size=200,
+        batch_size=8,
+        eval_episodes=2,
+        max_steps=20,
+        budget_s=1e-9,
+        demos="none",
+        expert="none",
+        pretrain_steps=0,
+    )
+    model = train(params, tmp_path, device="cpu", progress=False)
+    assert model.num_timesteps == 0
+    stage = yaml.safe_load((Path(__file__).parents[1] / "dvc.yaml").read_text())["stages"]["train"]
+    for out in stage["outs"] + list(stage["metrics"][0]) + list(stage["plots"][0]):
+        assert (tmp_path / Path(out).relative_to("data/models/dqn")).exists(), out
