@@ -37,7 +37,7 @@ import json
 import re
 import shutil
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -331,7 +331,8 @@ def train(
     :param progress: show a progress bar
     :param source: params file name for error messages
     :param record: a :class:`~herdflow.record.RecordParams`: record every evaluation's
-        episodes under ``out/eval/recordings`` (None: none)
+        episodes under ``out/eval/recordings``, sampled every ``train.record_every`` steps
+        (None: none)
     :return: the trained model
     """
     from herdflow.env.vec_env import HerdVecEnv
@@ -379,6 +380,7 @@ def train(
     if record is not None:
         from herdflow.env.recording import RecordingVecEnv
 
+        record = replace(record, every=stage.record_every)  # the stage's own sampling, not record.every
         eval_env = recorder = RecordingVecEnv(eval_env, every=record.every)
     eval_env = VecMonitor(eval_env)
 
@@ -516,11 +518,7 @@ def train_command(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
     """Train the DQN shepherd and write OUT/model.zip, checkpoints, logs and the learning curve."""
-    from dataclasses import replace
-
     settings = read_params(params)
-    stage = stage_params_from(apply_preset(settings.raw, settings.source), settings.source)
-    record = replace(settings.record, every=stage.record_every)
     model = train(
         settings.raw,
         out,
@@ -530,6 +528,6 @@ def train_command(
         device=device,
         progress=progress,
         source=settings.source,
-        record=record if record.train else None,
+        record=settings.record if settings.record.train else None,
     )
     typer.echo(f"trained {model.num_timesteps} agent steps on {model.device}: {out / 'model.zip'}")
