@@ -434,28 +434,25 @@ def test_train_stage_params_and_last_checkpoint(tmp_path):
     assert last_checkpoint(tmp_path).name == "herd_dqn_10000_steps.zip"
 
 
-@pytest.mark.slow
-def test_train_writes_the_run_directory_and_resumes(tmp_path):
+def _tiny_train_params(**overrides) -> dict:
+    """params.yaml with a train section small enough for a test run, without demonstrations."""
     from pathlib import Path
 
     from herdflow.params import load_params
-    from stages.train import train
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
     params["train"].update(
-        timesteps=32,
-        n_envs=2,
-        learning_starts=8,
-        buffer_size=200,
-        batch_size=8,
-        checkpoint_every=16,
-        eval_every=16,
-        eval_episodes=2,
-        max_steps=50,
-        budget_s=None,
-        demos="none",
-        pretrain_steps=0,
+        timesteps=32, n_envs=2, buffer_size=200, batch_size=8, eval_episodes=2, demos="none", pretrain_steps=0
     )
+    params["train"].update(overrides)
+    return params
+
+
+@pytest.mark.slow
+def test_train_writes_the_run_directory_and_resumes(tmp_path):
+    from stages.train import train
+
+    params = _tiny_train_params(learning_starts=8, checkpoint_every=16, eval_every=16, max_steps=50, budget_s=None)
     model = train(params, tmp_path, device="cpu", progress=False)
     assert model.num_timesteps == 32
     for name in ("model.zip", "train.json", "learning_curve.csv", "monitor.csv", "checkpoints/herd_dqn_32_steps.zip"):
@@ -471,22 +468,9 @@ def test_a_budget_spent_before_the_first_env_step_still_writes_every_output(tmp_
 
     import yaml
 
-    from herdflow.params import load_params
     from stages.train import train
 
-    params = load_params(Path(__file__).parents[1] / "params.yaml")
-    params["train"].update(
-        timesteps=32,
-        n_envs=2,
-        buffer_size=200,
-        batch_size=8,
-        eval_episodes=2,
-        max_steps=20,
-        budget_s=1e-9,
-        demos="none",
-        expert="none",
-        pretrain_steps=0,
-    )
+    params = _tiny_train_params(max_steps=20, budget_s=1e-9, expert="none")
     model = train(params, tmp_path, device="cpu", progress=False)
     assert model.num_timesteps == 0
     stage = yaml.safe_load((Path(__file__).parents[1] / "dvc.yaml").read_text())["stages"]["train"]
