@@ -133,6 +133,9 @@ env:                       # the learning environment herdflow/Herd-v0 (docs/env
     angle_noise_std_deg: 11.25  # ours: std of the Gaussian angle noise before clipping
     angle_noise_max_deg: 22.5   # paper: noise clipped to +-22.5 degrees
     stop: false            # ours: one more action with no force (the paper has none; it did not help cloning, docs/learning.md)
+    waypoint_m: null       # ours: null = the paper's action (a fixed force held 5 steps, up to 3.75 m); a distance: each
+                           # action is a waypoint that far away, pulled toward every step as the rules pull (docs/learning.md)
+    dead_zone_m: 0.5       # ours: with waypoint_m, no pull within this of the waypoint (the rules' shepherds.pull.dead_zone)
   observation:             # the pixel scale is world.px_per_m (84 px = 16.8 m)
     size_px: 84            # paper: 84 x 84 frames
     blob_radius_m: 1.0     # ours: radius of a sheep's pixel blob (paper: the sheep's "sensor range"; tune it)

@@ -95,6 +95,33 @@ def test_a_shepherd_at_its_target_stops_when_it_can():
     assert 0 <= demo_io.rule_actions(here, here, np.zeros((1, 2)), action, sim, 5)[0] < 8
 
 
+@settings(max_examples=30, deadline=None)
+@given(st.floats(-math.pi, math.pi), st.floats(1.0, 3.0))
+def test_waypoint_actions_head_for_a_far_target_and_hold_at_it(angle, waypoint_m):
+    from herdflow.env.config import ActionParams
+    from herdflow.sim import SimParams
+
+    action, sim = ActionParams(stop=True, waypoint_m=waypoint_m), SimParams()
+    target = 40.0 * np.array([[math.cos(angle), math.sin(angle)]])
+    chosen = int(demo_io.rule_actions(target, np.zeros((1, 2)), np.zeros((1, 2)), action, sim, 5)[0])
+    gap = abs((angle - chosen * math.pi / 4 + math.pi) % (2 * math.pi) - math.pi)
+    assert chosen < 8 and gap <= math.pi / 8 + 1e-9
+    here = np.array([[10.0, 10.0]])
+    assert demo_io.rule_actions(here, here, np.zeros((1, 2)), action, sim, 5).tolist() == [8]
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(-15.0, 15.0), st.floats(-15.0, 15.0), st.floats(1.0, 3.0))
+def test_labels_from_rest_depend_on_positions_only(vx, vy, waypoint_m):
+    from herdflow.env.config import ActionParams
+    from herdflow.sim import SimParams
+
+    action, sim = ActionParams(stop=True, waypoint_m=waypoint_m), SimParams()
+    target, here = np.array([[3.0, -2.0]]), np.zeros((1, 2))
+    moving = demo_io.rule_actions(target, here, np.array([[vx, vy]]), action, sim, 5, momentum=False)
+    assert moving.tolist() == demo_io.rule_actions(target, here, np.zeros((1, 2)), action, sim, 5).tolist()
+
+
 def test_predicted_positions_follow_the_simulators_shepherd_update():
     _, sim = shepherd_settings()
     forces = np.array([[15.0, 0.0], [0.0, 0.0]])

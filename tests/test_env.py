@@ -317,6 +317,42 @@ def _step_from(env, sheep, shepherd, action):
     return env.step(action)
 
 
+@pytest.mark.parametrize("direction", [0, 3, 6])
+def test_a_waypoint_action_moves_the_shepherd_about_its_distance_and_the_hold_stays(direction):
+    import dataclasses
+
+    from herdflow.env.config import ActionParams
+    from herdflow.rl.demos import action_forces, predicted_positions
+
+    action = ActionParams(angle_noise_std_deg=0.0, angle_noise_max_deg=0.0, stop=True, waypoint_m=1.5)
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3, params=dataclasses.replace(EnvParams(), action=action))
+    env.reset(seed=0)
+    start = np.array([20.0, 25.0])
+    far_sheep = [[40.0, 10.0], [41.0, 10.0], [40.0, 11.0]]  # outside the fear range: they do not matter
+    place(env, far_sheep, start)
+    env.step(direction)
+    end = env.state.shepherd_position[0].copy()
+    predicted = predicted_positions(start[None], np.zeros((1, 2)), action_forces(action), env.params.sim, 5, action)
+    assert np.allclose(end, predicted[0, direction], atol=1e-9)
+    heading = np.array([math.cos(math.radians(45.0 * direction)), math.sin(math.radians(45.0 * direction))])
+    assert np.linalg.norm(end - (start + 1.5 * heading)) < 0.5  # it reaches its waypoint's dead zone
+    env.step(direction)  # a second waypoint 1.5 m on: two decisions of the paper's action run over 5 m
+    assert np.linalg.norm(env.state.shepherd_position[0] - start) < 4.0
+    place(env, far_sheep, start)
+    env.step(8)  # hold: the waypoint is where the shepherd already is
+    assert np.allclose(env.state.shepherd_position[0], start)
+
+
+def test_the_paper_action_runs_its_whole_decision():
+    env = HerdEnv.from_scenario(open_map(), n_sheep=3)
+    env.reset(seed=0)
+    start = np.array([20.0, 25.0])
+    place(env, [[40.0, 10.0], [41.0, 10.0], [40.0, 11.0]], start)
+    env.step(0)
+    env.step(0)
+    assert np.linalg.norm(env.state.shepherd_position[0] - start) > 5.0
+
+
 def test_projection_reward_sign():
     env = HerdEnv.from_scenario(open_map(), n_sheep=4)
     env.reset(seed=1)

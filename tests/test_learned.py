@@ -84,6 +84,44 @@ def test_held_action_and_next_observation_follow_the_env(model_path):
     np.testing.assert_array_equal(shepherd.observations[0], obs)
 
 
+def test_waypoint_actions_are_re_aimed_every_step_as_in_the_env(model_path):
+    params = dataclasses.replace(EnvParams(), action=ActionParams(angle_noise_std_deg=0.0, waypoint_m=1.5))
+    scenario = make_scenario()
+    env = HerdEnv.from_scenario(scenario, n_sheep=SHEEP, params=params)
+    obs, info = env.reset(seed=3)
+    sim, state = _rollout_state(env, info, scenario)
+    shepherd = LearnedShepherd(model_path, env_params=params)
+    shepherd.reset(state)
+    skip = params.frame_skip
+    for step in range(3 * skip):
+        command = shepherd.act(state)
+        if step % skip == 0:
+            action = int(shepherd.actions[0])
+        sim.step(state, command.shepherd_force)
+        if step % skip == skip - 1:
+            obs, *_ = env.step(action)
+            np.testing.assert_allclose(state.shepherd_position, env.state.shepherd_position, atol=1e-12)
+            np.testing.assert_allclose(state.positions, env.state.positions, atol=1e-12)
+    shepherd.act(state)
+    np.testing.assert_array_equal(shepherd.observations[0], obs)
+
+
+def test_waypoint_actions_need_a_control_interval_of_one(model_path):
+    from herdflow.errors import HerdflowError
+
+    params = dataclasses.replace(EnvParams(), action=ActionParams(waypoint_m=1.5))
+    scenario = make_scenario()
+    env = HerdEnv.from_scenario(scenario, n_sheep=SHEEP, params=params)
+    _, info = env.reset(seed=3)
+    sim, state = _rollout_state(env, info, scenario)
+    shepherd = LearnedShepherd(model_path, env_params=params)
+    shepherd.reset(state)
+    shepherd.act(state)
+    sim.step(state, np.zeros((1, 2)), n_steps=5)
+    with pytest.raises(HerdflowError, match="control interval must be 1"):
+        shepherd.act(state)
+
+
 def test_make_shepherd_dqn_needs_a_model():
     from herdflow.errors import HerdflowError
 

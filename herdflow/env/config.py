@@ -36,7 +36,13 @@ class ActionParams:
     :param angle_noise_max_deg: the noise is clipped to +- this (paper: 22.5 degrees)
     :param stop: one more action, number ``directions``, that applies no force (the
         shepherd's damping then stops it within about ``shepherd_mass / shepherd_damping``
-        seconds); the paper has none
+        seconds); the paper has none. With ``waypoint_m`` it holds the decision's start point.
+    :param waypoint_m: None: the paper's action, ``force`` in direction k held for the whole
+        decision. A distance: action k fixes a waypoint this far from the shepherd in
+        direction k, and every simulation step of the decision pulls ``force`` toward it,
+        none within ``dead_zone_m`` (the rule shepherds' actuator, ``shepherds.pull``), so
+        the shepherd moves about this far and stops instead of running 3.75 m
+    :param dead_zone_m: with ``waypoint_m``: no pull this close to the waypoint, metres
     """
 
     directions: int = 8
@@ -44,6 +50,8 @@ class ActionParams:
     angle_noise_std_deg: float = 11.25
     angle_noise_max_deg: float = 22.5
     stop: bool = False
+    waypoint_m: float | None = None
+    dead_zone_m: float = 0.5
 
     @property
     def n_actions(self) -> int:
@@ -57,6 +65,12 @@ class ActionParams:
             raise ParamsError("params.yaml", "env.action.force", "must be positive")
         if self.angle_noise_std_deg < 0 or self.angle_noise_max_deg < 0:
             raise ParamsError("params.yaml", "env.action", "angle noise must be >= 0")
+        if self.waypoint_m is not None and not self.waypoint_m > self.dead_zone_m:
+            raise ParamsError(
+                "params.yaml", "env.action.waypoint_m", "must exceed dead_zone_m (or be null: the paper's action)"
+            )
+        if self.dead_zone_m < 0:
+            raise ParamsError("params.yaml", "env.action.dead_zone_m", "must be >= 0")
 
 
 @dataclass(frozen=True)

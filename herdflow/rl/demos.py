@@ -128,17 +128,32 @@ def action_forces(action: "ActionParams") -> np.ndarray:
 
 
 def predicted_positions(
-    position: np.ndarray, velocity: np.ndarray, forces: np.ndarray, sim: "SimParams", steps: int
+    position: np.ndarray,
+    velocity: np.ndarray,
+    forces: np.ndarray,
+    sim: "SimParams",
+    steps: int,
+    action: "ActionParams | None" = None,
 ) -> np.ndarray:
-    """(E, A, 2) where each shepherd would be after ``steps`` simulation steps under each force.
+    """(E, A, 2) where each shepherd would be after ``steps`` simulation steps under each action.
 
     The simulator's shepherd update (damped point mass, capped speed, explicit Euler) in free
-    space: walls and obstacles are ignored.
+    space: walls and obstacles are ignored. ``forces`` are the actions' noise-free forces;
+    with ``action.waypoint_m`` they aim the waypoints and the pull is re-aimed every step, as
+    the env does.
     """
+    from herdflow.env.core import waypoint_pull
+
     p = np.repeat(position[:, None, :], len(forces), axis=1).astype(float)
     v = np.repeat(velocity[:, None, :], len(forces), axis=1).astype(float)
+    waypoints = None
+    if action is not None and action.waypoint_m is not None:
+        waypoints = p + (action.waypoint_m / action.force) * forces[None]
+    pull = np.broadcast_to(forces[None], p.shape)
     for _ in range(steps):
-        v = v + sim.dt * (forces[None] - sim.shepherd_damping * v) / sim.shepherd_mass
+        if waypoints is not None:
+            pull = waypoint_pull(waypoints.reshape(-1, 2), p.reshape(-1, 2), action).reshape(p.shape)
+        v = v + sim.dt * (pull - sim.shepherd_damping * v) / sim.shepherd_mass
         speed = np.linalg.norm(v, axis=-1, keepdims=True)
         v = np.where(speed > sim.shepherd_max_speed, v * (sim.shepherd_max_speed / np.maximum(speed, 1e-12)), v)
         p = p + sim.dt * v
@@ -146,7 +161,13 @@ def predicted_positions(
 
 
 def rule_actions(
-    target: np.ndarray, position: np.ndarray, velocity: np.ndarray, action: "ActionParams", sim: "SimParams", steps: int
+    target: np.ndarray,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    action: "ActionParams",
+    sim: "SimParams",
+    steps: int,
+    momentum: bool = True,
 ) -> np.ndarray:
     """(E,) the discrete action that brings each shepherd nearest to its rule's target.
 
@@ -162,13 +183,22 @@ def rule_actions(
     :param action: the env's action settings
     :param sim: the simulator's settings (the shepherd's mass, damping, speed cap, dt)
     :param steps: simulation steps an action is held
+    :param momentum: predict from the shepherd's velocity (True) or from rest (False: the
+        label then depends on positions only, which the newest frame shows)
     """
-    ends = predicted_positions(position, velocity, action_forces(action), sim, steps)
+    velocity = velocity if momentum else np.zeros_like(velocity)
+    ends = predicted_positions(position, velocity, action_forces(action), sim, steps, action)
     return np.argmin(np.linalg.norm(ends - target[:, None, :], axis=-1), axis=1).astype(np.int64)
 
 
 def collect(
-    env, rule, episodes: int, *, successful_only: bool = True, max_attempts: int | None = None
+    env,
+    rule,
+    episodes: int,
+    *,
+    successful_only: bool = True,
+    max_attempts: int | None = None,
+    momentum: bool = True,
 ) -> Demonstrations:
     """Let ``rule`` play ``env`` until ``episodes`` episodes are kept.
 
@@ -177,10 +207,11 @@ def collect(
     :param episodes: episodes to keep
     :param successful_only: keep only the episodes the rule wins
     :param max_attempts: give up after this many finished episodes (default 4 × ``episodes``)
+    :param momentum: how the rule's plan becomes an action (:func:`rule_actions`)
     :raises HerdflowError: when the rule wins too few episodes
     """
     max_attempts = 4 * episodes if max_attempts is None else max_attempts
-    labelled = RuleLabels(env, rule)  # the rule plans on every state; its label is the action taken
+    labelled = RuleLabels(env, rule, momentum)  # the rule plans on every state; its label is the action taken
     observations = labelled.reset()
     E = env.num_envs
     running: list[dict[str, list]] = [_new_episode(observations[e]) for e in range(E)]
@@ -310,11 +341,13 @@ class RuleLabels(VecEnvWrapper):
 
     :param venv: the training env (a ``HerdVecEnv``, possibly wrapped)
     :param rule: a memoryless rule shepherd
+    :param momentum: how the rule's plan becomes an action (:func:`rule_actions`)
     """
 
-    def __init__(self, venv, rule) -> None:
+    def __init__(self, venv, rule, momentum: bool = True) -> None:
         super().__init__(venv)
         self.rule = rule
+        self.momentum = momentum
         self.base = venv.unwrapped
         self.labels = np.zeros(self.num_envs, dtype=np.int64)
 
@@ -328,6 +361,7 @@ class RuleLabels(VecEnvWrapper):
             settings.action,
             settings.sim,
             settings.frame_skip,
+            self.momentum,
         )
 
     def reset(self) -> VecEnvObs:

@@ -14,7 +14,9 @@ actions act, batched over the E episodes of a rollout:
   k·360/n degrees, the fixed ``env.action.force`` and the clipped Gaussian angle noise,
   one draw per decision from each episode's own generator (seeded from the episode's
   simulator noise seed, so an episode's numbers do not depend on its batch).
-  The force is held until the next decision.
+  The force is held until the next decision; with ``env.action.waypoint_m`` the decision
+  fixes a waypoint instead and every call re-aims the pull at it, as the env does (the
+  control interval must then be 1).
 
 The runner calls :meth:`LearnedShepherd.act` every ``control_interval`` simulation steps;
 the shepherd holds each action internally for ``frame_skip`` steps, so any interval that
@@ -40,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from herdflow.env.config import EnvParams
-from herdflow.env.core import HerdBatch
+from herdflow.env.core import HerdBatch, waypoint_pull
 from herdflow.env.maps import FixedScenarios, MapData, build_map_data
 from herdflow.errors import HerdflowError
 from herdflow.field.potential import FieldParams
@@ -111,7 +113,9 @@ class LearnedShepherd:
         self._batch: HerdBatch | None = None
         self._rngs: list[np.random.Generator] = []
         self._forces = np.zeros((0, 2))
+        self._waypoints = np.zeros((0, 2))
         self._last_decision: int | None = None
+        self._last_call = 0
         #: the actions of the latest decision, (E,)
         self.actions = np.zeros(0, dtype=np.int64)
 
@@ -157,12 +161,20 @@ class LearnedShepherd:
         # counting), so the largest count is the batch's clock.
         step = int(state.step.max())
         skip = self.env_params.frame_skip
+        action = self.env_params.action
         if self._last_decision is None:
             observations = self._batch.stacker.observations()
         else:
             elapsed = step - self._last_decision
+            since_call = step - self._last_call
+            self._last_call = step
+            if action.waypoint_m is not None and since_call > 1:
+                raise HerdflowError(
+                    "dqn with env.action.waypoint_m re-aims its pull every simulation step; "
+                    f"the rollout's control interval must be 1 (got {since_call} steps between calls)"
+                )
             if elapsed < skip:
-                return ShepherdCommand(self._forces)
+                return self._command(state)
             if elapsed > skip:
                 raise HerdflowError(
                     f"dqn acts every env.frame_skip = {skip} simulation steps; the rollout's "
@@ -180,5 +192,14 @@ class LearnedShepherd:
         self.actions = actions
         # action_forces fills a buffer of the batch: copy, the force is held for frame_skip steps.
         self._forces = self._batch.action_forces(self.actions, self._rngs).copy()
-        self._last_decision = step
-        return ShepherdCommand(self._forces)
+        if action.waypoint_m is not None:
+            self._waypoints = state.shepherd_position + (action.waypoint_m / action.force) * self._forces
+        self._last_decision = self._last_call = step
+        return self._command(state)
+
+    def _command(self, state: FlockState) -> ShepherdCommand:
+        """The held force, or the pull toward the decision's waypoint from where the shepherd is now."""
+        action = self.env_params.action
+        if action.waypoint_m is None:
+            return ShepherdCommand(self._forces)
+        return ShepherdCommand(waypoint_pull(self._waypoints, state.shepherd_position, action))
