@@ -60,16 +60,22 @@ def test_first_observation_equals_the_env_observation(model_path):
         assert np.count_nonzero(obs) > 0
 
 
+def _env_and_shepherd(model_path, params, seed: int = 3):
+    """An env episode, a rollout state that mirrors it, and the learned shepherd attached to that state."""
+    scenario = make_scenario()
+    env = HerdEnv.from_scenario(scenario, n_sheep=SHEEP, params=params)
+    obs, info = env.reset(seed=seed)
+    sim, state = _rollout_state(env, info, scenario)
+    shepherd = LearnedShepherd(model_path, env_params=params)
+    shepherd.reset(state)
+    return env, obs, sim, state, shepherd
+
+
 def test_held_action_and_next_observation_follow_the_env(model_path):
     """Without angle noise the env and the shepherd's batch take the same steps: after one
     decision held for frame_skip steps the next observation is the env's, bit for bit."""
     params = dataclasses.replace(EnvParams(), action=ActionParams(angle_noise_std_deg=0.0))
-    scenario = make_scenario()
-    env = HerdEnv.from_scenario(scenario, n_sheep=SHEEP, params=params)
-    obs, info = env.reset(seed=3)
-    sim, state = _rollout_state(env, info, scenario)
-    shepherd = LearnedShepherd(model_path, env_params=params)
-    shepherd.reset(state)
+    env, obs, sim, state, shepherd = _env_and_shepherd(model_path, params)
     skip = params.frame_skip
     for step in range(3 * skip):  # the runner's loop with control_interval 1
         command = shepherd.act(state)
@@ -86,12 +92,7 @@ def test_held_action_and_next_observation_follow_the_env(model_path):
 
 def test_waypoint_actions_are_re_aimed_every_step_as_in_the_env(model_path):
     params = dataclasses.replace(EnvParams(), action=ActionParams(angle_noise_std_deg=0.0, waypoint_m=1.5))
-    scenario = make_scenario()
-    env = HerdEnv.from_scenario(scenario, n_sheep=SHEEP, params=params)
-    obs, info = env.reset(seed=3)
-    sim, state = _rollout_state(env, info, scenario)
-    shepherd = LearnedShepherd(model_path, env_params=params)
-    shepherd.reset(state)
+    env, obs, sim, state, shepherd = _env_and_shepherd(model_path, params)
     skip = params.frame_skip
     for step in range(3 * skip):
         command = shepherd.act(state)
@@ -110,12 +111,7 @@ def test_waypoint_actions_need_a_control_interval_of_one(model_path):
     from herdflow.errors import HerdflowError
 
     params = dataclasses.replace(EnvParams(), action=ActionParams(waypoint_m=1.5))
-    scenario = make_scenario()
-    env = HerdEnv.from_scenario(scenario, n_sheep=SHEEP, params=params)
-    _, info = env.reset(seed=3)
-    sim, state = _rollout_state(env, info, scenario)
-    shepherd = LearnedShepherd(model_path, env_params=params)
-    shepherd.reset(state)
+    _, _, sim, state, shepherd = _env_and_shepherd(model_path, params)
     shepherd.act(state)
     sim.step(state, np.zeros((1, 2)), n_steps=5)
     with pytest.raises(HerdflowError, match="control interval must be 1"):
