@@ -73,3 +73,33 @@ def test_ablation_params_for_writes_a_row_of_the_repository_params(tmp_path):
     params = yaml.safe_load(target.read_text())
     assert params["train"]["budget_s"] == 480.0 and params["train"]["expert"] == "none"
     assert params["eval"]["perturbed"]["sheep"] == [7] and params["eval"]["perturbed"]["episodes"] == 20
+
+
+@pytest.mark.parametrize(
+    "script, arguments",
+    [
+        (
+            "action_scale.py",
+            ["--demos", "1", "--bc-steps", "2", "--rounds", "1", "--round-decisions", "2", "--round-steps", "2"]
+            + ["--batch", "4", "--eval-episodes", "2", "--eval-steps", "10", "--waypoint-m", "3", "--stop"]
+            + ["--labels", "geometry"],
+        ),
+        (
+            "privileged_clone.py",
+            ["--rule-decisions", "3", "--rounds", "1", "--round-decisions", "2", "--steps", "2", "--eval-steps", "10"],
+        ),
+    ],
+)
+def test_the_cloning_experiments_run_end_to_end_on_tiny_settings(script, arguments, tmp_path):
+    root = DOCS.parent
+    out = ["--out", str(tmp_path)] if script == "action_scale.py" else []
+    result = subprocess.run(
+        [sys.executable, str(DOCS / "ablation" / script), "tiny", *arguments, *out],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    stages = [line for line in result.stdout.splitlines() if line.startswith("{")]
+    assert '"final"' in stages[-1] and '"held_out"' in stages[-1]
