@@ -58,6 +58,13 @@ class ActionParams:
         """Number of discrete actions: the directions, plus the stop action when enabled."""
         return self.directions + int(self.stop)
 
+    def waypoint_pull(self, waypoints: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        """(E, 2) the pull of ``force`` from each position toward its waypoint, none within
+        ``dead_zone_m`` (as the rule shepherds pull toward their targets)."""
+        offset = waypoints - positions
+        distance = np.linalg.norm(offset, axis=-1, keepdims=True)
+        return np.where(distance > self.dead_zone_m, self.force * offset / np.maximum(distance, 1e-12), 0.0)
+
     def __post_init__(self) -> None:
         if self.directions < 1:
             raise ParamsError("params.yaml", "env.action.directions", "must be >= 1")

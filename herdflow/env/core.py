@@ -21,7 +21,7 @@ from typing import Any, Mapping
 import numba as nb
 import numpy as np
 
-from herdflow.env.config import ActionParams, EnvParams
+from herdflow.env.config import EnvParams
 from herdflow.env.maps import MapData, ScenarioSource, build_map_data, load_scenario_spec
 from herdflow.env.observation import FrameInputs, ObservationRenderer
 from herdflow.env.reward import REWARD_TERMS, RewardOutcome, evaluate_reward, projection_terms
@@ -332,7 +332,7 @@ class HerdBatch:
             # The rules' actuator: a fixed waypoint per decision, the pull re-aimed every step.
             waypoints = state.shepherd_position + (act.waypoint_m / act.force) * forces
             for _ in range(self.params.frame_skip):
-                self.sim.step(state, shepherd_force=waypoint_pull(waypoints, state.shepherd_position, act), n_steps=1)
+                self.sim.step(state, shepherd_force=act.waypoint_pull(waypoints, state.shepherd_position), n_steps=1)
         self._summarise()
         projection, pushed = projection_terms(
             state.positions,
@@ -444,11 +444,3 @@ class HerdBatch:
             field_target=self.field_target,
             goal=s.goal_center,
         )
-
-
-def waypoint_pull(waypoints: np.ndarray, positions: np.ndarray, action: ActionParams) -> np.ndarray:
-    """(E, 2) the pull of ``action.force`` from each position toward its waypoint, none within
-    ``action.dead_zone_m`` (as the rule shepherds pull toward their targets)."""
-    offset = waypoints - positions
-    distance = np.linalg.norm(offset, axis=1, keepdims=True)
-    return np.where(distance > action.dead_zone_m, action.force * offset / np.maximum(distance, 1e-12), 0.0)

@@ -142,8 +142,6 @@ def predicted_positions(
     with ``action.waypoint_m`` they aim the waypoints and the pull is re-aimed every step, as
     the env does.
     """
-    from herdflow.env.core import waypoint_pull
-
     p = np.repeat(position[:, None, :], len(forces), axis=1).astype(float)
     v = np.repeat(velocity[:, None, :], len(forces), axis=1).astype(float)
     waypoints = None
@@ -152,7 +150,7 @@ def predicted_positions(
     pull = np.broadcast_to(forces[None], p.shape)
     for _ in range(steps):
         if waypoints is not None:
-            pull = waypoint_pull(waypoints.reshape(-1, 2), p.reshape(-1, 2), action).reshape(p.shape)
+            pull = action.waypoint_pull(waypoints, p)
         v = v + sim.dt * (pull - sim.shepherd_damping * v) / sim.shepherd_mass
         speed = np.linalg.norm(v, axis=-1, keepdims=True)
         v = np.where(speed > sim.shepherd_max_speed, v * (sim.shepherd_max_speed / np.maximum(speed, 1e-12)), v)

@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from herdflow.env.config import EnvParams
-from herdflow.env.core import HerdBatch, waypoint_pull
+from herdflow.env.core import HerdBatch
 from herdflow.env.maps import FixedScenarios, MapData, build_map_data
 from herdflow.errors import HerdflowError
 from herdflow.field.potential import FieldParams
@@ -202,4 +202,4 @@ class LearnedShepherd:
         action = self.env_params.action
         if action.waypoint_m is None:
             return ShepherdCommand(self._forces)
-        return ShepherdCommand(waypoint_pull(self._waypoints, state.shepherd_position, action))
+        return ShepherdCommand(action.waypoint_pull(self._waypoints, state.shepherd_position))
