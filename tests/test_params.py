@@ -57,6 +57,16 @@ def test_a_value_out_of_range_names_the_file_and_the_whole_key(tmp_path):
     assert str(error.value) == "my-params.yaml: env.reward.radius_penalty_m: must not exceed radius_terminate_m"
 
 
+def test_a_waypoint_inside_its_own_dead_zone_is_refused_by_name():
+    raw = yaml.safe_load((REPO / "params.yaml").read_text())
+    raw["env"]["action"]["waypoint_m"] = raw["env"]["action"]["dead_zone_m"]
+    with pytest.raises(ParamsError) as error:
+        Params(raw, "my-params.yaml").env
+    assert str(error.value) == (
+        "my-params.yaml: env.action.waypoint_m: must exceed dead_zone_m (or be null: the paper's action)"
+    )
+
+
 @pytest.mark.parametrize(
     ("section", "key"),
     [("sim", "speed"), ("record", "evry"), ("shepherds", "pul"), ("env", "rewards"), ("field", "potentials")],

@@ -16,7 +16,7 @@ import numpy as np
 
 from herdflow.env.observation import ObservationParams, PixelValues
 from herdflow.env.reward import RewardParams
-from herdflow.errors import ParamsError
+from herdflow.errors import InvalidValue, ParamsError
 from herdflow.params import check_keys, dataclass_from_section
 from herdflow.sim import Coefficients, SimParams
 
@@ -72,12 +72,10 @@ class ActionParams:
             raise ParamsError("params.yaml", "env.action.force", "must be positive")
         if self.angle_noise_std_deg < 0 or self.angle_noise_max_deg < 0:
             raise ParamsError("params.yaml", "env.action", "angle noise must be >= 0")
-        if self.waypoint_m is not None and not self.waypoint_m > self.dead_zone_m:
-            raise ParamsError(
-                "params.yaml", "env.action.waypoint_m", "must exceed dead_zone_m (or be null: the paper's action)"
-            )
         if self.dead_zone_m < 0:
-            raise ParamsError("params.yaml", "env.action.dead_zone_m", "must be >= 0")
+            raise InvalidValue("dead_zone_m", "must be >= 0")
+        if self.waypoint_m is not None and not self.waypoint_m > self.dead_zone_m:
+            raise InvalidValue("waypoint_m", "must exceed dead_zone_m (or be null: the paper's action)")
 
 
 @dataclass(frozen=True)
