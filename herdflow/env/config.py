@@ -58,6 +58,11 @@ class ActionParams:
         """Number of discrete actions: the directions, plus the stop action when enabled."""
         return self.directions + int(self.stop)
 
+    def waypoints(self, positions: np.ndarray, forces: np.ndarray) -> np.ndarray:
+        """The waypoints ``waypoint_m`` from ``positions`` along the actions' ``forces`` (each of
+        magnitude ``force``, or zero for the stop action: the waypoint is then the position)."""
+        return positions + (self.waypoint_m / self.force) * forces
+
     def waypoint_pull(self, waypoints: np.ndarray, positions: np.ndarray) -> np.ndarray:
         """(E, 2) the pull of ``force`` from each position toward its waypoint, none within
         ``dead_zone_m`` (as the rule shepherds pull toward their targets)."""

@@ -330,7 +330,7 @@ class HerdBatch:
             self.sim.step(state, shepherd_force=forces, n_steps=self.params.frame_skip)
         else:
             # The rules' actuator: a fixed waypoint per decision, the pull re-aimed every step.
-            waypoints = state.shepherd_position + (act.waypoint_m / act.force) * forces
+            waypoints = act.waypoints(state.shepherd_position, forces)
             for _ in range(self.params.frame_skip):
                 self.sim.step(state, shepherd_force=act.waypoint_pull(waypoints, state.shepherd_position), n_steps=1)
         self._summarise()

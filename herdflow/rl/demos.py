@@ -146,7 +146,7 @@ def predicted_positions(
     v = np.repeat(velocity[:, None, :], len(forces), axis=1).astype(float)
     waypoints = None
     if action is not None and action.waypoint_m is not None:
-        waypoints = p + (action.waypoint_m / action.force) * forces[None]
+        waypoints = action.waypoints(p, forces[None])
     pull = np.broadcast_to(forces[None], p.shape)
     for _ in range(steps):
         if waypoints is not None:

@@ -193,7 +193,7 @@ class LearnedShepherd:
         # action_forces fills a buffer of the batch: copy, the force is held for frame_skip steps.
         self._forces = self._batch.action_forces(self.actions, self._rngs).copy()
         if action.waypoint_m is not None:
-            self._waypoints = state.shepherd_position + (action.waypoint_m / action.force) * self._forces
+            self._waypoints = action.waypoints(state.shepherd_position, self._forces)
         self._last_decision = self._last_call = step
         return self._command(state)
 
