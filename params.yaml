@@ -209,6 +209,7 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
   margin_loss_weight: 1.0  # DQfD: lambda of the supervised loss on labelled samples (0: none)
   margin: 0.8              # DQfD (Hester et al. 2018): the demonstrator's action must lead by 0.8
   demo_bonus: 1.0          # DQfD: priority bonus epsilon_d of demonstration transitions
+  n_steps: 1              # paper: one-step targets; n > 1: n-step returns in the prioritized replay (Rainbow: 3)
   expert_loss: cross_entropy  # ours (DQfD: margin): the supervised term on labelled samples; cross-entropy fitted the rule's labels faster
   preset: default          # ours: a named set of overrides below (default: none; e.g. dvc exp run -S train.preset=paper)
   presets:                 # ours: a key without a dot is a key of this section, a dotted key a path from the top

@@ -65,6 +65,24 @@ def add_agent(buffer, count: int, value: int = 200) -> None:
         buffer.add(obs, obs, np.array([[1]]), np.array([0.5]), np.array([False]), [{}])
 
 
+def test_demonstration_n_step_returns_stop_at_their_episodes_end():
+    demos = fake_demos(episodes=3, length=5)
+    buffer = demo_buffer(demos, n_steps=3, gamma=0.5)
+    add_agent(buffer, 4)
+    leaves = buffer.agent_leaves + np.arange(len(demos))
+    samples = buffer._samples_at(leaves, np.ones(len(leaves)))
+    for k in range(len(demos)):
+        same = [j for j in range(k, min(k + 3, len(demos))) if demos.episode[j] == demos.episode[k]]
+        ret = sum(0.5**i * float(demos.rewards[j]) for i, j in enumerate(same))
+        assert samples.rewards[k, 0].item() == pytest.approx(ret, rel=1e-5)
+        assert samples.discounts[k, 0].item() == pytest.approx(0.5 ** len(same))
+        assert samples.dones[k, 0].item() == float(demos.dones[same[-1]])
+        assert np.array_equal(samples.next_observations[k].numpy(), demos.next_observation(np.array([same[-1]]))[0])
+    # A mixed batch carries the discounts of both parts.
+    mixed = buffer.sample(24)
+    assert mixed.discounts.shape == (24, 1)
+
+
 # --------------------------------------------------------------------------- rule actions
 
 

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -268,6 +270,91 @@ def test_compact_storage_matches_sb3_storage_with_time_outs_and_n_envs():
     assert len(compact.final_observations) < size  # the side store holds only the cuts
 
 
+def _reference_n_step(full: ReplayBuffer, newest: int, slot: int, env: int, n: int, gamma: float):
+    """The n-step return of one stored transition, walked slot by slot in SB3's two-array storage."""
+    ret, k = 0.0, 0
+    while True:
+        ret += gamma**k * float(full.rewards[slot, env])
+        k += 1
+        ended = full.dones[slot, env] > 0
+        following = (slot + 1) % full.buffer_size
+        continues = np.array_equal(full.next_observations[slot, env], full.observations[following, env])
+        if k == n or ended or slot == newest or not continues:
+            done = float(full.dones[slot, env] * (1 - full.timeouts[slot, env]))
+            return ret, gamma**k, full.next_observations[slot, env], done
+        slot = following
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(2, 5))
+def test_n_step_samples_sum_rewards_until_an_episode_ends_or_the_trajectory_is_cut(seed, n):
+    """Every transition's n-step sample equals a slot-by-slot walk over SB3's storage,
+    across terminations, time-outs, a cut between learn() calls and the ring's wrap-around."""
+    rng = np.random.default_rng(seed)
+    n_envs, size, gamma = 2, 30, 0.9
+    obs_space = spaces.Box(0, 255, (3, 4), np.uint8)
+    buffer = PrioritizedReplayBuffer(
+        size, obs_space, spaces.Discrete(4), device="cpu", n_envs=n_envs, n_steps=n, gamma=gamma
+    )
+    full = ReplayBuffer(size, obs_space, spaces.Discrete(4), device="cpu", n_envs=n_envs)
+    obs = rng.integers(0, 256, (n_envs, 3, 4), dtype=np.uint8)
+    for step in range(int(rng.integers(size // 2, 2 * size))):
+        next_obs = rng.integers(0, 256, (n_envs, 3, 4), dtype=np.uint8)
+        terminated = rng.random(n_envs) < 0.1
+        truncated = ~terminated & (rng.random(n_envs) < 0.1)
+        done = (terminated | truncated).astype(np.float32)
+        infos = [{"TimeLimit.truncated": bool(t)} for t in truncated]
+        action, reward = rng.integers(0, 4, n_envs), rng.normal(size=n_envs).astype(np.float32)
+        for b in (buffer, full):
+            b.add(obs, next_obs, action, reward, done, infos)
+        obs = np.where(done[:, None, None] > 0, rng.integers(0, 256, (n_envs, 3, 4), dtype=np.uint8), next_obs)
+        if step == 12:  # a new learn() call: every env restarts without an episode end
+            obs = rng.integers(0, 256, (n_envs, 3, 4), dtype=np.uint8)
+    leaves = np.flatnonzero(buffer.tree.leaves() > 0)
+    samples = buffer._get_samples(leaves // n_envs, env_indices=leaves % n_envs)
+    newest = (buffer.pos - 1) % size
+    for k, leaf in enumerate(leaves):
+        ret, discount, next_obs, done = _reference_n_step(full, newest, leaf // n_envs, leaf % n_envs, n, gamma)
+        assert samples.rewards[k, 0].item() == pytest.approx(ret, rel=1e-5, abs=1e-5)
+        assert samples.discounts[k, 0].item() == pytest.approx(discount, rel=1e-6)
+        assert samples.dones[k, 0].item() == done
+        if not done:  # a terminal target ignores s'
+            assert np.array_equal(samples.next_observations[k].numpy(), next_obs)
+
+
+def test_n_step_samples_keep_the_start_transitions_priority_weights():
+    """Multi-step returns change the target, not which transition was drawn or its weight."""
+    np.random.seed(4)
+    priorities = np.array([0.2, 1.0, 3.0, 0.5, 0.05, 2.0])
+    obs_space = spaces.Box(0, 255, (2,), np.uint8)
+    buffer = PrioritizedReplayBuffer(7, obs_space, spaces.Discrete(3), device="cpu", n_steps=3, gamma=0.5)
+    for k in range(6):
+        obs = np.full((1, 2), k, np.uint8)
+        buffer.add(obs, obs + 1, np.zeros(1), np.array([float(k + 1)]), np.array([k == 3], float), [{}])
+    buffer.tree.update(np.arange(6), priorities)
+    buffer.beta = 0.7
+    samples = buffer.sample(32)
+    probabilities = priorities[samples.indices] / priorities.sum()
+    expected = (6 * probabilities) ** -buffer.beta
+    assert np.allclose(samples.weights.numpy().ravel(), expected / expected.max(), rtol=1e-6)
+    assert np.array_equal(samples.observations.numpy()[:, 0], samples.indices)
+    # Rewards 1..6, episode ends (terminal) after the 4th; the newest (6th) has nothing after it.
+    returns = {0: 1 + 0.5 * 2 + 0.25 * 3, 1: 2 + 0.5 * 3 + 0.25 * 4, 2: 3 + 0.5 * 4, 3: 4.0, 4: 5 + 0.5 * 6, 5: 6.0}
+    discounts = {0: 0.125, 1: 0.125, 2: 0.25, 3: 0.5, 4: 0.25, 5: 0.5}
+    for leaf, ret, discount, done in zip(samples.indices, samples.rewards, samples.discounts, samples.dones):
+        assert ret.item() == pytest.approx(returns[int(leaf)])
+        assert discount.item() == pytest.approx(discounts[int(leaf)])
+        assert done.item() == float(leaf in (1, 2, 3))
+
+
+def test_n_step_returns_need_compact_storage():
+    obs_space = spaces.Box(0, 255, (2,), np.uint8)
+    with pytest.raises(ValueError, match="compact"):
+        PrioritizedReplayBuffer(8, obs_space, spaces.Discrete(3), device="cpu", compact=False, n_steps=3)
+    with pytest.raises(ValueError, match="n_steps"):
+        PrioritizedReplayBuffer(8, obs_space, spaces.Discrete(3), device="cpu", n_steps=0)
+
+
 def test_replay_memory_for_25000_frames_under_1_gb():
     obs_space = spaces.Box(0, 255, (4, 84, 84), np.uint8)
     # np.zeros only reserves pages, so building the buffers costs no real memory here.
@@ -304,6 +391,32 @@ def test_double_q_target_equals_hand_computation():
     # a* = argmax online = 1, 0, 2; target net at a*: 20, (done), 1.
     expected = th.tensor([[1.0 + 0.9 * 20.0], [2.0], [-1.0 + 0.9 * 1.0]])
     assert th.allclose(model.td_targets(batch), expected)
+
+
+def test_double_q_target_bootstraps_with_the_samples_n_step_discount():
+    model = small_model(gamma=0.9)
+    model.q_net = FixedQ([[1.0, 5.0, 2.0], [3.0, 0.0, 1.0]])
+    model.q_net_target = FixedQ([[10.0, 20.0, 30.0], [40.0, 50.0, 60.0]])
+    batch = ReplayBufferSamples(
+        observations=th.zeros(2, 1),
+        actions=th.zeros(2, 1),
+        next_observations=th.tensor([[0.0], [1.0]]),
+        dones=th.tensor([[0.0], [0.0]]),
+        rewards=th.tensor([[1.5], [2.0]]),
+        discounts=th.tensor([[0.9**3], [0.9]]),
+    )
+    expected = th.tensor([[1.5 + 0.9**3 * 20.0], [2.0 + 0.9 * 40.0]])
+    assert th.allclose(model.td_targets(batch), expected)
+
+
+def test_herd_dqn_learns_with_n_step_prioritized_replay():
+    model = small_model(
+        n_envs=2, batch_size=16, train_freq=4, gradient_steps=1, replay_buffer_kwargs=dict(n_steps=3, gamma=0.99)
+    )
+    model.learn(96)
+    assert model.replay_buffer.n_steps == 3 and model._n_updates > 0
+    samples = model.replay_buffer.sample(16)
+    assert samples.discounts is not None and (samples.discounts <= 0.99 + 1e-6).all()
 
 
 def test_train_step_resamples_both_networks_and_updates_priorities():
@@ -404,6 +517,9 @@ def test_train_section_of_params_yaml_builds_a_herd_dqn():
         learner_params_from({"train": {"per_beta": 0.4}})
     with pytest.raises(ParamsError):
         learner_params_from({"train": {"learning_rat": 1e-4}})
+    with pytest.raises(ParamsError, match="n_steps"):
+        learner_params_from({"train": {"n_steps": 0}})
+    assert learner_params_from({"train": {"n_steps": 3}}).herd_dqn_kwargs()["replay_buffer_kwargs"]["n_steps"] == 3
 
 
 @pytest.mark.slow

@@ -14,6 +14,13 @@ observation of slot i + 1), but unlike SB3's variant time-outs stay correct: whe
 observation that follows a transition is not its next observation (an episode that ended by
 time-out, or a trajectory cut between two ``learn`` calls), the true next observation is kept
 aside in a small per-transition store. Terminal transitions need none: their target ignores s′.
+
+n-step returns (``n_steps`` > 1, Sutton 1988; Rainbow's multi-step targets): a sampled
+transition t carries R = Σ_{k<m} γ^k r_{t+k}, the next observation and done flag of
+transition t+m−1 and the discount γ^m, where m ≤ n stops early at the end of an episode
+(terminal or time-out), at a trajectory cut, and at the newest transition. Priorities and
+importance weights stay those of transition t; :meth:`HerdDQN.td_targets` reads the
+discount from the samples.
 """
 
 from __future__ import annotations
@@ -50,6 +57,27 @@ class PrioritizedReplayBufferSamples(NamedTuple):
     indices: np.ndarray | None = None
     is_demo: th.Tensor | None = None
     expert_actions: th.Tensor | None = None
+
+
+def _truncated_returns(
+    steps: np.ndarray, rewards: np.ndarray, stop: np.ndarray, gamma: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The n-step returns of rows of consecutive transitions, each cut after its first ``stop``.
+
+    :param steps: (batch, n) the transitions' indices, row b starting at its sampled transition
+    :param rewards: (batch, n) their rewards
+    :param stop: (batch, n) True where a return must end after that transition
+    :param gamma: the discount
+    :return: the index of each row's last transition, (batch,); the return
+        Σ_{k<m} γ^k r_k, (batch, 1); and the discount γ^m of the bootstrap, (batch,)
+    """
+    stop = stop.copy()
+    stop[:, -1] = True
+    used = stop.argmax(axis=1) + 1  # m: transitions in each return
+    powers = gamma ** np.arange(steps.shape[1])
+    inside = np.arange(steps.shape[1])[None, :] < used[:, None]
+    returns = (rewards * powers * inside).sum(axis=1, keepdims=True).astype(np.float32)
+    return steps[np.arange(len(steps)), used - 1], returns, gamma**used
 
 
 class SumTree:
@@ -138,6 +166,8 @@ class PrioritizedReplayBuffer(ReplayBuffer):
     :param beta: initial importance-sampling exponent β (the algorithm anneals it)
     :param priority_eps: ε in p = (|δ| + ε)^α
     :param compact: store each observation once (half the memory), keeping time-outs exact
+    :param n_steps: rewards summed into one sample's return (1: one-step targets)
+    :param gamma: the discount of the n-step return (the algorithm's γ)
     """
 
     def __init__(
@@ -153,8 +183,15 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         beta: float = DEFAULT_BETA0,
         priority_eps: float = DEFAULT_PRIORITY_EPS,
         compact: bool = True,
+        n_steps: int = 1,
+        gamma: float = 0.99,
     ) -> None:
+        if n_steps < 1:
+            raise ValueError(f"n_steps must be >= 1, got {n_steps}")
         compact = compact or optimize_memory_usage
+        if n_steps > 1 and not compact:
+            # Only compact storage knows where a trajectory was cut (its side store).
+            raise ValueError("n-step returns need compact=True")
         # SB3 refuses compact storage with time-out handling (its issue #934); we handle
         # time-outs ourselves below, so build the arrays without it and restore the flag.
         super().__init__(
@@ -170,6 +207,8 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         self.alpha = alpha
         self.beta = beta
         self.priority_eps = priority_eps
+        self.n_steps = n_steps
+        self.gamma = gamma
         self.tree = SumTree(self.buffer_size * self.n_envs)
         # New transitions enter at the largest priority so far (in p^α units).
         self.max_priority = 1.0
@@ -261,33 +300,57 @@ class PrioritizedReplayBuffer(ReplayBuffer):
             leaves = batch_inds * self.n_envs + env_indices
         if weights is None:
             weights = np.ones(len(batch_inds))
-        if self.optimize_memory_usage:
-            next_obs = self.observations[(batch_inds + 1) % self.buffer_size, env_indices]
-            for k, leaf in enumerate(leaves):
-                final = self.final_observations.get(int(leaf))
-                if final is not None:
-                    next_obs[k] = final
-        else:
-            next_obs = self.next_observations[batch_inds, env_indices]
+        discounts = None
+        rewards = self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env)
+        last = batch_inds
+        if self.n_steps > 1:
+            last, rewards, discounts = self._n_step_returns(batch_inds, env_indices, env)
         data = (
             self._normalize_obs(self.observations[batch_inds, env_indices], env),
             self.actions[batch_inds, env_indices],
-            self._normalize_obs(next_obs, env),
+            self._normalize_obs(self._next_observations(last, env_indices), env),
             # Time-outs are not terminal: bootstrap from s' (SB3's rule).
-            (self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])).reshape(-1, 1),
-            self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env),
+            (self.dones[last, env_indices] * (1 - self.timeouts[last, env_indices])).reshape(-1, 1),
+            rewards,
         )
-        obs, actions, next_obs_t, dones, rewards = map(self.to_torch, data)
+        obs, actions, next_obs_t, dones, rewards_t = map(self.to_torch, data)
         return PrioritizedReplayBufferSamples(
             obs,
             actions,
             next_obs_t,
             dones,
-            rewards,
-            None,
+            rewards_t,
+            None if discounts is None else self.to_torch(discounts.astype(np.float32).reshape(-1, 1)),
             self.to_torch(weights.astype(np.float32).reshape(-1, 1)),
             np.asarray(leaves),
         )
+
+    def _next_observations(self, batch_inds: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
+        """The true next observations s′ of transitions ``(batch_inds, env_indices)``."""
+        if not self.optimize_memory_usage:
+            return self.next_observations[batch_inds, env_indices]
+        next_obs = self.observations[(batch_inds + 1) % self.buffer_size, env_indices]
+        for k, leaf in enumerate(batch_inds * self.n_envs + env_indices):
+            final = self.final_observations.get(int(leaf))
+            if final is not None:
+                next_obs[k] = final
+        return next_obs
+
+    def _n_step_returns(
+        self, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For transitions ``(batch_inds, env_indices)``: the slot of the last transition of each
+        n-step return, the returns (batch, 1) and their discounts γ^m (batch,)."""
+        steps = (batch_inds[:, None] + np.arange(self.n_steps)) % self.buffer_size  # (batch, n)
+        envs = env_indices[:, None]
+        rewards = self._normalize_reward(self.rewards[steps, envs], env)
+        # After step k the return stops: the episode ended (terminal or time-out), the
+        # trajectory was cut (s' of step k is not the next slot's observation), or step k is
+        # the newest transition (nothing follows it yet).
+        cut = np.array([[int(leaf) in self.final_observations for leaf in row] for row in steps * self.n_envs + envs])
+        stop = (self.dones[steps, envs] > 0) | (self.timeouts[steps, envs] > 0) | cut
+        stop |= steps == (self.pos - 1) % self.buffer_size
+        return _truncated_returns(steps, rewards, stop, self.gamma)
 
     def update_priorities(self, indices: np.ndarray, td_errors: np.ndarray) -> None:
         """Set p_i = (|δ_i| + ε)^α for the sampled leaves.
@@ -389,7 +452,7 @@ class DemoPrioritizedReplayBuffer(PrioritizedReplayBuffer):
                 th.cat([getattr(p, f) for p in parts])
                 for f in ("observations", "actions", "next_observations", "dones", "rewards")
             ),
-            None,
+            None if parts[0].discounts is None else th.cat([p.discounts for p in parts]),
             th.cat([p.weights for p in parts]),
             np.concatenate([p.indices for p in parts]),
             th.cat([p.is_demo for p in parts]),
@@ -405,26 +468,43 @@ class DemoPrioritizedReplayBuffer(PrioritizedReplayBuffer):
     def _demo_samples(self, leaves: np.ndarray, weights: np.ndarray, env: VecNormalize | None):
         demos = self.demos
         t = leaves - self.agent_leaves
+        rewards = self._normalize_reward(demos.rewards[t].astype(np.float32).reshape(-1, 1), env)
+        last, discounts = t, None
+        if self.n_steps > 1:
+            last, rewards, discounts = self._demo_n_step_returns(t, env)
         data = (
             self._normalize_obs(demos.observation(t), env),
             demos.actions[t].reshape(-1, 1).astype(self.actions.dtype),
-            self._normalize_obs(demos.next_observation(t), env),
-            demos.dones[t].astype(np.float32).reshape(-1, 1),
-            self._normalize_reward(demos.rewards[t].astype(np.float32).reshape(-1, 1), env),
+            self._normalize_obs(demos.next_observation(last), env),
+            demos.dones[last].astype(np.float32).reshape(-1, 1),
+            rewards,
         )
-        obs, actions, next_obs, dones, rewards = map(self.to_torch, data)
+        obs, actions, next_obs, dones, rewards_t = map(self.to_torch, data)
         return PrioritizedReplayBufferSamples(
             obs,
             actions,
             next_obs,
             dones,
-            rewards,
-            None,
+            rewards_t,
+            None if discounts is None else self.to_torch(discounts.astype(np.float32).reshape(-1, 1)),
             self.to_torch(weights.astype(np.float32).reshape(-1, 1)),
             leaves,
-            th.ones_like(rewards),
+            th.ones_like(rewards_t),
             actions.long(),
         )
+
+    def _demo_n_step_returns(
+        self, t: np.ndarray, env: VecNormalize | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`PrioritizedReplayBuffer._n_step_returns`, for demonstration transitions
+        ``t``: a return stops at its episode's last transition (terminal or not)."""
+        demos = self.demos
+        steps = np.minimum(t[:, None] + np.arange(self.n_steps), len(demos) - 1)
+        following = np.minimum(steps + 1, len(demos) - 1)
+        episode_ends = (demos.episode[following] != demos.episode[steps]) | (steps + 1 >= len(demos))
+        stop = demos.dones[steps] | episode_ends
+        rewards = self._normalize_reward(demos.rewards[steps].astype(np.float32), env)
+        return _truncated_returns(steps, rewards, stop, self.gamma)
 
     def update_priorities(self, indices: np.ndarray, td_errors: np.ndarray) -> None:
         """As :meth:`PrioritizedReplayBuffer.update_priorities`, plus ``demo_bonus`` on demonstrations."""

@@ -53,6 +53,8 @@ class LearnerParams:
     :param demo_bonus: ε_d, the priority bonus of demonstration transitions
     :param expert_loss: the supervised term on labelled samples: ``margin`` (DQfD) or
         ``cross_entropy``
+    :param n_steps: rewards summed into each sample's target (1: the paper's one-step
+        targets; n: n-step returns with the discount γ^n, in the prioritized replay)
     """
 
     learning_rate: float = 1e-4
@@ -71,6 +73,7 @@ class LearnerParams:
     margin: float = 0.8
     demo_bonus: float = 1.0
     expert_loss: str = "cross_entropy"
+    n_steps: int = 1
 
     def herd_dqn_kwargs(self, demonstrations: bool = False) -> dict[str, Any]:
         """Keyword arguments for :class:`herdflow.rl.dqn.HerdDQN` (policy ``NoisyCnnPolicy``).
@@ -80,7 +83,7 @@ class LearnerParams:
         """
         from herdflow.rl.buffers import DemoPrioritizedReplayBuffer, PrioritizedReplayBuffer
 
-        buffer_kwargs: dict[str, Any] = dict(alpha=self.per_alpha)
+        buffer_kwargs: dict[str, Any] = dict(alpha=self.per_alpha, n_steps=self.n_steps, gamma=self.gamma)
         if demonstrations:
             buffer_kwargs["demo_bonus"] = self.demo_bonus
         return dict(
@@ -122,6 +125,8 @@ def learner_params_from(params: dict, source: str = "params.yaml") -> LearnerPar
     learner = dataclass_from_section(LearnerParams, data, source, SECTION)
     from herdflow.rl.dqn import EXPERT_LOSSES
 
+    if learner.n_steps < 1:
+        raise ParamsError(source, f"{SECTION}.n_steps", f"must be >= 1, got {learner.n_steps}")
     if learner.expert_loss not in EXPERT_LOSSES:
         raise ParamsError(
             source, f"{SECTION}.expert_loss", f"expected one of {', '.join(EXPERT_LOSSES)}, got {learner.expert_loss!r}"
