@@ -53,7 +53,7 @@ def main() -> None:
     if args.px_per_m is not None:
         params["world"]["px_per_m"] = args.px_per_m
     options = env_options(params, args.field)
-    rule = _rule("complex-rule", params, args.params)
+    rule = _rule(args.rule, params, args.params)
 
     env = HerdVecEnv.from_options(ENVS, **options)
     env.seed(DEMO_SEED)

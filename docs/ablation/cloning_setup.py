@@ -41,6 +41,12 @@ def parser_with_env_options(description: str) -> argparse.ArgumentParser:
         default="predictive",
         help="the rule's action: predicted from its velocity, or from rest (positions only)",
     )
+    parser.add_argument(
+        "--rule", choices=("complex-rule", "simple-rule", "strombom"), default="complex-rule", help="the expert"
+    )
+    parser.add_argument(
+        "--roadmap-nodes", type=int, default=None, help="the expert's shepherds.roadmap.nodes (default: the file's)"
+    )
     parser.add_argument("--eval-steps", type=int, default=11000, help="simulation steps of a held-out episode")
     return parser
 
@@ -49,6 +55,8 @@ def experiment_params(args: argparse.Namespace) -> dict:
     """The params file with the experiment's action settings."""
     params = load_params(args.params)
     params["env"]["action"].update(waypoint_m=args.waypoint_m, stop=args.stop)
+    if args.roadmap_nodes is not None:
+        params["shepherds"]["roadmap"]["nodes"] = args.roadmap_nodes
     return params
 
 

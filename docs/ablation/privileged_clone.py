@@ -84,7 +84,7 @@ def main() -> None:
 
     venv = HerdVecEnv.from_options(ENVS, **options)
     venv.seed(DEMO_SEED)
-    labelled = demo_io.RuleLabels(venv, _rule("complex-rule", params, args.params), args.labels == "predictive")
+    labelled = demo_io.RuleLabels(venv, _rule(args.rule, params, args.params), args.labels == "predictive")
     labelled.reset()
 
     def play(decisions: int, beta: float) -> float:
