@@ -88,6 +88,11 @@ def test_ablation_params_for_writes_a_row_of_the_repository_params(tmp_path):
             "privileged_clone.py",
             ["--rule-decisions", "3", "--rounds", "1", "--round-decisions", "2", "--steps", "2", "--eval-steps", "10"],
         ),
+        (
+            "label_ceiling.py",
+            ["--decisions", "2", "--rule-episodes", "2", "--eval-steps", "10", "--roadmap-nodes", "40"],
+        ),
+        ("flock_side_probe.py", ["--mode", "rule", "--episodes", "2", "--eval-steps", "10"]),
     ],
 )
 def test_the_cloning_experiments_run_end_to_end_on_tiny_settings(script, arguments, tmp_path):
