@@ -488,11 +488,20 @@ def train(
 def load_checkpoint(path: Path, env, kwargs: dict[str, Any], device: str) -> HerdDQN:
     """``HerdDQN.load`` of a checkpoint for ``--resume``, refusing one made with other settings.
 
+    The replay is not checkpointed, so the resumed run builds its own with this run's replay
+    settings (``per_alpha``, ``n_steps``, ``demo_bonus``), not the checkpoint's.
+
     :raises HerdflowError: when the checkpoint's observation or action space, or its network
         settings (``policy_kwargs``), differ from this run's
     """
     try:
-        model = HerdDQN.load(path, env=env, device=device)
+        model = HerdDQN.load(
+            path,
+            env=env,
+            device=device,
+            replay_buffer_class=kwargs["replay_buffer_class"],
+            replay_buffer_kwargs=kwargs["replay_buffer_kwargs"],
+        )
     except (ValueError, KeyError, RuntimeError) as exc:  # SB3: "Observation spaces do not match: ..."
         raise HerdflowError(
             f"{path}: --resume: the checkpoint does not fit this run's settings: {str(exc).splitlines()[0]}"
