@@ -394,9 +394,10 @@ def _learner_section(training: dict | None, curve: Sequence[dict], ablation: Seq
         lines += [
             "### Ablation at equal wall-clock budget",
             "",
-            "Each row trained with the same `train.budget_s` on the same 2-core machine, then was "
-            "evaluated on held-out perturbed three-layer maps with 7 sheep "
-            "(`docs/ablation/run.sh`; the table is `docs/ablation.csv`, discussed in `docs/learning.md`).",
+            "Each row trained with the same `train.budget_s`, then was evaluated on held-out perturbed "
+            "three-layer maps with 7 sheep (`docs/ablation/run.sh`; the table is `docs/ablation.csv`, "
+            "discussed in `docs/learning.md`). The rows of one batch (the commit they ran at) shared "
+            "one 2-core machine: compare rows within a batch.",
             "",
         ]
         lines += _table(header, ([str(row.get(k, "")) for k in header] for row in ablation)) + [""]

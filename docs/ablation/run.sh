@@ -26,6 +26,7 @@ rows=(
   "paper|preset=paper"
   "dqfd|expert=none"
   "dqfd+rule-labels|"
+  "dqfd+rule-labels+n-step|n_steps=3"
   "behaviour-cloning|pretrain_loss=bc expert=none timesteps=0 pretrain_steps=1000000"
 )
 threads=${TORCH_THREADS:-null}

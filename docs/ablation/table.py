@@ -2,11 +2,13 @@
 
 Columns: held-out success over the 0-3 gap variants (7 sheep) with its 95 % Wilson interval,
 per variant, the mean return of the last evaluation on held-out seeds of the training env,
-agent steps per second while learning, and the row's wall time."""
+agent steps per second while learning, the row's wall time, and its batch: the commit the
+rows ran at (rows of one batch shared one machine and budget; compare rows within a batch)."""
 
 import csv
 import json
 import math
+import subprocess
 import sys
 from pathlib import Path
 
@@ -21,6 +23,9 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 
 out = Path(sys.argv[1])
+commit = subprocess.run(
+    ["git", "-C", str(Path(__file__).parent), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+).stdout.strip()
 rows = []
 for folder in sorted(p for p in out.iterdir() if (p / "run" / "train.json").exists()):
     summary = json.loads((folder / "run" / "train.json").read_text())
@@ -42,6 +47,7 @@ for folder in sorted(p for p in out.iterdir() if (p / "run" / "train.json").exis
             "agent_steps_per_s": summary.get("agent_steps_per_s"),
             "pretrain_steps": summary.get("pretrain_steps"),
             "wall_s": summary.get("wall_s"),
+            "batch": commit or None,
         }
     )
 if not rows:
