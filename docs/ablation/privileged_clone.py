@@ -87,24 +87,41 @@ def main() -> None:
     labelled = demo_io.RuleLabels(venv, _rule(args.rule, params, args.params), args.labels == "predictive")
     labelled.reset()
 
-    def play(decisions: int, beta: float) -> float:
-        agree, seen, taken = 0.0, [], []
+    def play(decisions: int, beta: float) -> dict:
+        agree, seen, taken, chosen, distance = 0.0, [], [], [], []
         for _ in range(decisions):
             x = features(venv)
             action, label = policy(x), labelled.labels.copy()
             seen.append(x)
             taken.append(label)
+            chosen.append(action)
+            distance.append(10 * x[:, 11])
             agree += float(np.mean(action == label))
             labelled.step(np.where(rng.random(ENVS) < beta, label, action))
         xs.append(np.concatenate(seen))
         ys.append(np.concatenate(taken))
-        return round(agree / max(decisions, 1), 3)
 
-    play(args.rule_decisions, 1.0)  # the rule's own play
-    log(stage="cloned", loss=fit(), states=int(sum(len(y) for y in ys)))
+        def shares(actions: list[np.ndarray]) -> list[float]:
+            return (np.bincount(np.concatenate(actions), minlength=n_actions) / (decisions * ENVS)).round(2).tolist()
+
+        # What the clone does on its own states, beside what the rule would have done there.
+        return dict(
+            on_policy_agreement=round(agree / max(decisions, 1), 3),
+            clone_actions=shares(chosen),
+            rule_labels=shares(taken),
+            median_flock_distance_m=round(float(np.median(np.concatenate(distance))), 1) if distance else None,
+        )
+
+    rule_play = play(args.rule_decisions, 1.0)  # the rule's own play
+    log(
+        stage="cloned",
+        loss=fit(),
+        states=int(sum(len(y) for y in ys)),
+        rule_median_flock_distance_m=rule_play["median_flock_distance_m"],
+    )
     for round_ in range(args.rounds):
-        agreement = play(args.round_decisions, 0.5 if round_ == 0 else 0.0)
-        log(stage=f"dagger{round_}", on_policy_agreement=agreement, loss=fit(), states=int(sum(len(y) for y in ys)))
+        stats = play(args.round_decisions, 0.5 if round_ == 0 else 0.0)
+        log(stage=f"dagger{round_}", **stats, loss=fit(), states=int(sum(len(y) for y in ys)))
 
     wins = held_out_wins(params, args.field, ENVS, args.eval_steps, lambda venv, _: policy(features(venv)))
     log(stage="final", held_out=wins)
