@@ -25,13 +25,38 @@ from stages.train import _rule, env_options
 
 NEAREST_SHEEP = 8
 FEATURES = 12 + 2 * NEAREST_SHEEP
+# With --obstacle-rays: how far the rays from the shepherd look for obstacles and walls, m.
+RAY_RANGE_M = 10.0
 
 
-def features(venv: HerdVecEnv) -> np.ndarray:
-    """(E, FEATURES) the privileged state of every episode, relative to its shepherd (tens of metres)."""
+def obstacle_rays(state, rays: int) -> np.ndarray:
+    """(E, rays) distance from each shepherd to the first obstacle edge or wall along ``rays``
+    evenly spaced directions, capped at RAY_RANGE_M, in tens of metres."""
+    angles = np.arange(rays) * (2 * np.pi / rays)
+    directions = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (R, 2)
+    out = np.full((state.n_episodes, rays), RAY_RANGE_M)
+    for e in range(state.n_episodes):  # a diagnostic, not a hot path
+        width, height = state.world[e]
+        walls = np.array([[0, 0, width, 0], [width, 0, width, height], [width, height, 0, height], [0, height, 0, 0]])
+        edges = np.concatenate([state.obstacles.segments[e, : state.obstacles.count[e]], walls])
+        a, b = edges[:, :2], edges[:, 2:] - edges[:, :2]  # edge k: a + u b, u in [0, 1]
+        p = state.shepherd_position[e]
+        # p + t d = a + u b, solved for every ray and edge at once.
+        cross = directions[:, None, 0] * b[None, :, 1] - directions[:, None, 1] * b[None, :, 0]
+        offset = a[None] - p
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (offset[..., 0] * b[None, :, 1] - offset[..., 1] * b[None, :, 0]) / cross
+            u = (offset[..., 0] * directions[:, None, 1] - offset[..., 1] * directions[:, None, 0]) / cross
+        hit = (np.abs(cross) > 1e-12) & (t >= 0) & (u >= 0) & (u <= 1)
+        out[e] = np.minimum(np.where(hit, t, np.inf).min(axis=1), RAY_RANGE_M)
+    return (out / 10).astype(np.float32)
+
+
+def features(venv: HerdVecEnv, rays: int = 0) -> np.ndarray:
+    """(E, FEATURES + rays) the privileged state of every episode, relative to its shepherd (tens of metres)."""
     batch, state = venv.batch, venv.batch.state
     shepherd = state.shepherd_position
-    out = np.zeros((len(shepherd), FEATURES), np.float32)
+    out = np.zeros((len(shepherd), FEATURES + rays), np.float32)
     out[:, 0:2] = (batch.flock_center - shepherd) / 10
     out[:, 2] = batch.flock_radius / 10
     out[:, 3:5] = batch.mean_velocity
@@ -43,6 +68,8 @@ def features(venv: HerdVecEnv) -> np.ndarray:
         offsets = state.positions[e][state.alive[e]] - shepherd[e]
         nearest = offsets[np.argsort(np.linalg.norm(offsets, axis=1))][:NEAREST_SHEEP]
         out[e, 12 : 12 + nearest.size] = nearest.ravel() / 10
+    if rays:
+        out[:, FEATURES:] = obstacle_rays(state, rays)
     return out
 
 
@@ -53,6 +80,7 @@ def main() -> None:
     parser.add_argument("--round-decisions", type=int, default=600)
     parser.add_argument("--steps", type=int, default=2000, help="gradient steps (batch 256) after each collection")
     parser.add_argument("--seed", type=int, default=0, help="the MLP's initialisation and minibatches")
+    parser.add_argument("--obstacle-rays", type=int, default=0, help="add obstacle distances along this many rays")
     args = parser.parse_args()
     th.manual_seed(args.seed)
     th.set_num_threads(1)
@@ -60,7 +88,13 @@ def main() -> None:
     params = experiment_params(args)
     options = env_options(params, args.field)
     n_actions = params["env"]["action"]["directions"] + int(args.stop)
-    net = nn.Sequential(nn.Linear(FEATURES, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, n_actions))
+    net = nn.Sequential(
+        nn.Linear(FEATURES + args.obstacle_rays, 256),
+        nn.ReLU(),
+        nn.Linear(256, 256),
+        nn.ReLU(),
+        nn.Linear(256, n_actions),
+    )
     optimizer = th.optim.Adam(net.parameters(), 1e-3)
     rng = np.random.default_rng(args.seed)
     xs: list[np.ndarray] = []
@@ -90,7 +124,7 @@ def main() -> None:
     def play(decisions: int, beta: float) -> dict:
         agree, seen, taken, chosen, distance = 0.0, [], [], [], []
         for _ in range(decisions):
-            x = features(venv)
+            x = features(venv, args.obstacle_rays)
             action, label = policy(x), labelled.labels.copy()
             seen.append(x)
             taken.append(label)
@@ -123,7 +157,9 @@ def main() -> None:
         stats = play(args.round_decisions, 0.5 if round_ == 0 else 0.0)
         log(stage=f"dagger{round_}", **stats, loss=fit(), states=int(sum(len(y) for y in ys)))
 
-    wins = held_out_wins(params, args.field, ENVS, args.eval_steps, lambda venv, _: policy(features(venv)))
+    wins = held_out_wins(
+        params, args.field, ENVS, args.eval_steps, lambda venv, _: policy(features(venv, args.obstacle_rays))
+    )
     log(stage="final", held_out=wins)
 
 
