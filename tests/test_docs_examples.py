@@ -86,7 +86,8 @@ def test_ablation_params_for_writes_a_row_of_the_repository_params(tmp_path):
         ),
         (
             "privileged_clone.py",
-            ["--rule-decisions", "3", "--rounds", "1", "--round-decisions", "2", "--steps", "2", "--eval-steps", "10"],
+            ["--rule-decisions", "3", "--rounds", "1", "--round-decisions", "2", "--steps", "2", "--eval-steps", "10"]
+            + ["--obstacle-rays", "4"],
         ),
         (
             "label_ceiling.py",
