@@ -24,20 +24,6 @@ from herdflow.rl import demos as demo_io
 from stages.train import _rule, env_options
 
 
-def labels_of(rule, state, settings, momentum: bool) -> np.ndarray:
-    """The rule's action for every episode of ``state`` (it plans here)."""
-    rule.act(state)
-    return demo_io.rule_actions(
-        rule.last_plan.target,
-        state.shepherd_position,
-        state.shepherd_velocity,
-        settings.action,
-        settings.sim,
-        settings.frame_skip,
-        momentum,
-    )
-
-
 def main() -> None:
     parser = parser_with_env_options(__doc__.splitlines()[0])
     parser.add_argument("--decisions", type=int, default=1500, help="decisions of the 16 training episodes")
@@ -60,7 +46,7 @@ def main() -> None:
     agreement = []
     for _ in range(args.decisions):
         own = playing.labels.copy()
-        agreement.append(float(np.mean(own == labels_of(labelling, base.state, base.params, momentum))))
+        agreement.append(float(np.mean(own == demo_io.rule_labels(labelling, base, momentum))))
         _, _, dones, _ = playing.step(own)
         if dones.any():  # new episodes, new maps: the second copy plans their roadmaps too
             labelling.reset(base.state)
@@ -80,7 +66,7 @@ def main() -> None:
             if planned_for[0] is not state:
                 rule.reset(state)
                 planned_for[0] = state
-            return labels_of(rule, state, held_out.params, momentum)
+            return demo_io.rule_labels(rule, held_out, momentum)
 
         log(stage="final", held_out=held_out_wins(params, args.field, args.rule_episodes, args.eval_steps, act))
 

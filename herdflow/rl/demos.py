@@ -189,6 +189,26 @@ def rule_actions(
     return np.argmin(np.linalg.norm(ends - target[:, None, :], axis=-1), axis=1).astype(np.int64)
 
 
+def rule_labels(rule, env, momentum: bool = True) -> np.ndarray:
+    """(E,) the action ``rule`` takes in every episode of ``env`` now (it plans here).
+
+    :param rule: a memoryless rule shepherd, reset on ``env``'s state
+    :param env: a :class:`~herdflow.env.vec_env.HerdVecEnv`
+    :param momentum: how the rule's plan becomes an action (:func:`rule_actions`)
+    """
+    state, settings = env.state, env.params
+    rule.act(state)
+    return rule_actions(
+        rule.last_plan.target,
+        state.shepherd_position,
+        state.shepherd_velocity,
+        settings.action,
+        settings.sim,
+        settings.frame_skip,
+        momentum,
+    )
+
+
 def collect(
     env,
     rule,
@@ -350,17 +370,7 @@ class RuleLabels(VecEnvWrapper):
         self.labels = np.zeros(self.num_envs, dtype=np.int64)
 
     def _label(self) -> None:
-        state, settings = self.base.state, self.base.params
-        self.rule.act(state)
-        self.labels = rule_actions(
-            self.rule.last_plan.target,
-            state.shepherd_position,
-            state.shepherd_velocity,
-            settings.action,
-            settings.sim,
-            settings.frame_skip,
-            self.momentum,
-        )
+        self.labels = rule_labels(self.rule, self.base, self.momentum)
 
     def reset(self) -> VecEnvObs:
         observations = self.venv.reset()
