@@ -211,6 +211,8 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
   demo_bonus: 1.0          # DQfD: priority bonus epsilon_d of demonstration transitions
   n_steps: 1              # paper: one-step targets; n > 1: n-step returns in the prioritized replay (Rainbow: 3)
   expert_loss: cross_entropy  # ours (DQfD: margin): the supervised term on labelled samples; cross-entropy fitted the rule's labels faster
+  curriculum_advance_m: 0.0  # ours: curriculum (off): training episodes start with the flock up to this many metres along the field toward the goal (a three-layer map's path is ~100 m)
+  curriculum_steps: 100000   # ours: agent steps over which that largest head start falls linearly to 0
   preset: default          # ours: a named set of overrides below (default: none; e.g. dvc exp run -S train.preset=paper)
   presets:                 # ours: a key without a dot is a key of this section, a dotted key a path from the top
     paper:                 # the paper's setup as it is: pure HerdDQN, no demonstrations, the paper's env, a long run

@@ -25,6 +25,8 @@ large-margin loss, with ``pretrain_loss: bc`` cross-entropy only (behaviour clon
 baseline; ``timesteps: 0`` then stops there). ``budget_s`` caps the run's wall time
 (demonstrations, pre-training and env steps together), so runs can be compared at equal
 wall-clock budget. ``train.preset`` picks a named set of overrides (``train.presets``).
+``curriculum_advance_m`` > 0 starts the training episodes with the flock part of the way
+to the goal, less and less over ``curriculum_steps`` agent steps (:mod:`herdflow.rl.curriculum`).
 
 The replay buffer is not checkpointed (0.7 GB); a resumed run refills it for
 ``learning_starts`` steps before updating again.
@@ -93,6 +95,11 @@ class TrainStageParams:
     :param record_every: simulation steps between two samples of the evaluations'
         recordings (the train stage's own, so that ``record.every`` of the evaluation's
         recordings does not re-run the training)
+    :param curriculum_advance_m: the curriculum's largest head start at the first agent
+        step: training episodes start with the flock up to that many metres along the
+        field toward the goal (:mod:`herdflow.rl.curriculum`; 0: none, every episode the
+        full task)
+    :param curriculum_steps: agent steps over which the largest head start falls to 0
     """
 
     timesteps: int = 2_000_000
@@ -111,6 +118,8 @@ class TrainStageParams:
     pretrain_loss: str = "dqfd"
     torch_threads: int | None = None
     record_every: int = 5
+    curriculum_advance_m: float = 0.0
+    curriculum_steps: int = 100_000
 
     @property
     def uses_demos(self) -> bool:
@@ -147,6 +156,12 @@ def stage_params_from(params: dict, source: str = "params.yaml") -> TrainStagePa
         )
     if stage.record_every < 1:
         raise ParamsError(source, f"{SECTION}.record_every", f"must be at least 1, got {stage.record_every}")
+    if not stage.curriculum_advance_m >= 0:
+        raise ParamsError(
+            source, f"{SECTION}.curriculum_advance_m", f"must be >= 0 metres, got {stage.curriculum_advance_m!r}"
+        )
+    if stage.curriculum_steps < 1:
+        raise ParamsError(source, f"{SECTION}.curriculum_steps", f"must be at least 1, got {stage.curriculum_steps}")
     if stage.budget_s is not None and not stage.budget_s > 0:
         raise ParamsError(
             source, f"{SECTION}.budget_s", f"expected a positive number of seconds, got {stage.budget_s!r}"
@@ -369,6 +384,12 @@ def train(
     # A checkpoint that does not fit is refused before minutes go into demonstrations.
     model = load_checkpoint(start, env, kwargs, device) if start is not None else None
     demos = demonstrations_for(stage, params, options, observation_shape, source)
+    curriculum = None
+    if stage.curriculum_advance_m > 0:
+        from herdflow.rl.curriculum import FlockAdvanceCurriculum
+
+        curriculum = FlockAdvanceCurriculum(stage.curriculum_advance_m, stage.curriculum_steps, seed=stage.seed)
+        curriculum.attach(env)  # the training episodes only: the held-out evaluations stay the full task
     if stage.uses_expert:
         from herdflow.rl.demos import RuleLabels
 
@@ -423,8 +444,15 @@ def train(
     after_eval: list[BaseCallback] = [curve]
     if recorder is not None:
         after_eval.append(RecordEvaluationCallback(recorder, out / "eval" / "recordings", record))
+    extra: list[BaseCallback] = []
+    if curriculum is not None:
+        from herdflow.rl.curriculum import CurriculumCallback
+
+        curriculum.agent_steps = model.num_timesteps  # a resumed run continues the schedule
+        extra.append(CurriculumCallback(curriculum))
     callbacks = CallbackList(
         [
+            *extra,
             WallClockBudget(deadline),
             CheckpointCallback(
                 max(stage.checkpoint_every // per_call, 1), str(checkpoints), name_prefix=CHECKPOINT_PREFIX

@@ -22,7 +22,7 @@ import numba as nb
 import numpy as np
 
 from herdflow.env.config import EnvParams
-from herdflow.env.maps import MapData, ScenarioSource, build_map_data, load_scenario_spec
+from herdflow.env.maps import MapData, ScenarioSource, advance_start, build_map_data, load_scenario_spec
 from herdflow.env.observation import FrameInputs, ObservationRenderer
 from herdflow.env.reward import REWARD_TERMS, RewardOutcome, evaluate_reward, projection_terms
 from herdflow.env.stack import FrameStacker
@@ -37,7 +37,7 @@ from herdflow.sim.simulator import ObstacleArrays
 # Simulator seeds are drawn below this bound (any int64 would do; this keeps them readable).
 SIM_SEED_BOUND = 2**31 - 1
 # Reset options a caller may pass (``reset(options=...)``) for one episode.
-RESET_OPTIONS = ("scenario", "n_sheep")
+RESET_OPTIONS = ("scenario", "n_sheep", "flock_advance_m")
 
 
 @nb.njit(cache=True)
@@ -201,8 +201,10 @@ class HerdBatch:
     def reset_slot(self, e: int, rng: np.random.Generator, options: Mapping[str, Any] | None = None) -> dict:
         """Start a new episode in slot ``e`` from ``rng``; returns its reset info.
 
-        :param options: ``scenario`` (a Scenario or file: this episode's map) and/or
-            ``n_sheep`` (this episode's sheep count)
+        :param options: ``scenario`` (a Scenario or file: this episode's map), ``n_sheep``
+            (this episode's sheep count) and ``flock_advance_m`` (a curriculum's head start:
+            the flock starts up to that many metres along the map's field toward the goal,
+            the shepherd behind it; :func:`herdflow.env.maps.advance_start`)
         """
         options = dict(options or {})
         check_keys(options, RESET_OPTIONS, "reset", "options", error=OptionsError)
@@ -222,6 +224,11 @@ class HerdBatch:
             coefficients = self.params.randomization.draw(coefficients, rng)
         seed = int(rng.integers(SIM_SEED_BOUND))
         data = self.map_data(key, scenario, field_params)
+        advance = options.get("flock_advance_m")
+        if advance is not None:
+            if isinstance(advance, bool) or not isinstance(advance, (int, float)) or not advance >= 0:
+                raise HerdflowError(f"reset options: flock_advance_m must be a number >= 0, got {advance!r}")
+            scenario, advanced = advance_start(scenario, data.field, float(advance))
         one = self.sim.reset(scenario, seeds=[seed], n_sheep=n, coefficients=coefficients, max_steps=self.max_steps)
         self._copy_episode(e, one)
         self._install_map(e, data)
@@ -230,13 +237,16 @@ class HerdBatch:
         self._summarise()
         frames = self.renderer.render(self._frame_inputs(), slots)
         self.stacker.fill(e, frames[e])
-        return {
+        info = {
             "scenario": scenario.name,
             "n_sheep": n,
             "coefficients": dataclasses.asdict(coefficients),
             "sim_seed": seed,
             "max_steps": int(self.state.max_steps[e]),
         }
+        if advance is not None:
+            info["flock_advance_m"] = advanced
+        return info
 
     def _copy_episode(self, e: int, one: FlockState) -> None:
         """Copy a fresh one-episode state into row ``e`` (growing the padding if needed)."""

@@ -380,8 +380,9 @@ class HerdEnv(gymnasium.Env):
     ``"timeout"``; ``"running"`` before the end) and ``info["is_success"]`` whether it
     succeeded. ``reset`` infos hold the map name, ``n_sheep``, ``coefficients``, ``sim_seed``
     and ``max_steps``; ``step`` infos the reward terms, ``flock_radius_m``,
-    ``shepherd_distance_m`` and ``sim_step``. ``reset(options=...)`` takes ``scenario`` and
-    ``n_sheep`` for one episode.
+    ``shepherd_distance_m`` and ``sim_step``. ``reset(options=...)`` takes ``scenario``,
+    ``n_sheep`` and ``flock_advance_m`` (a curriculum's head start along the map's
+    field; the reset info then says how many metres the start moved) for one episode.
 
     ## Arguments
 
@@ -541,7 +542,7 @@ class HerdEnv(gymnasium.Env):
         """Start an episode: new map (per the source), flock, coefficients and seed.
 
         :param seed: seeds ``np_random``, the source of every draw of the episode
-        :param options: ``scenario`` and/or ``n_sheep`` for this episode only
+        :param options: ``scenario``, ``n_sheep`` and/or ``flock_advance_m`` for this episode only
         """
         super().reset(seed=seed)
         info = self.batch.reset_slot(0, self.np_random, options)

@@ -72,6 +72,51 @@ def build_map_data(scenario: Scenario, field_params: FieldParams, observation: O
 # field parameters
 
 
+def advance_start(scenario: Scenario, field: PotentialField, metres: float) -> tuple[Scenario, float]:
+    """The map with its flock start carried up to ``metres`` along the field's path to the goal.
+
+    A curriculum's head start. The path is the field's own descent from the start centre
+    (:meth:`~herdflow.field.potential.PotentialField.descend`: cell to lowest visible cell,
+    around the obstacles, to the goal). The start disc's centre moves along it, but stops
+    where the disc's edge would meet the goal's (path length), so an episode never starts
+    won. The shepherd starts on the same path behind the flock, as far back as the map's own
+    shepherd start is from the start centre; when the flock moved less than that, the
+    map's own rule places it. The spawn itself (draws, clearance) is the simulator's.
+
+    :param scenario: the map
+    :param field: its potential field
+    :param metres: the wanted advance, >= 0
+    :return: the map with the moved start (the same object when nothing moved), and the
+        metres it moved
+    """
+    from dataclasses import replace
+
+    from herdflow.scenario.schema import Disc
+    from herdflow.sim.simulator import default_shepherd_start
+
+    if not metres >= 0:
+        raise HerdflowError(f"flock advance: metres must be >= 0, got {metres!r}")
+    start = np.asarray(scenario.start.center, dtype=float)
+    cells = field.descend(tuple(field.cells_of(start)))
+    points = np.concatenate([start[None], (np.asarray(cells[1:], dtype=float).reshape(-1, 2)[:, ::-1] + 0.5) * field.cell])
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    room = along[-1] - (scenario.goal.radius + scenario.start.radius)
+    advanced = float(min(metres, max(room, 0.0)))
+    if advanced <= 0.0:
+        return scenario, 0.0
+
+    def point_at(distance: float) -> tuple[float, float]:
+        x = float(np.interp(distance, along, points[:, 0]))
+        y = float(np.interp(distance, along, points[:, 1]))
+        return (x, y)
+
+    own_shepherd = scenario.shepherd if scenario.shepherd is not None else default_shepherd_start(scenario)
+    behind = float(np.linalg.norm(np.asarray(own_shepherd, dtype=float) - start))
+    shepherd = point_at(advanced - behind) if advanced >= behind else scenario.shepherd
+    moved = replace(scenario, start=Disc(point_at(advanced), scenario.start.radius), shepherd=shepherd)
+    return moved, advanced
+
+
 def read_field_json(path: str | os.PathLike, base: FieldParams) -> FieldParams:
     """The field parameters of a ``field`` stage output (``field.json``).
 

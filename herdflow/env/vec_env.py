@@ -11,6 +11,8 @@ around E :class:`herdflow.env.herd_env.HerdEnv`:
   ``terminal_observation`` and every info ``TimeLimit.truncated`` (a time-out that is not
   also a termination);
 - rewards are float32, dones bool, observations uint8 (E, 4, 84, 84);
+- ``reset_options``, when set, gives the options of every reset that has none of its
+  own (a curriculum's start per episode);
 - ``on_step``, when set, sees every step before finished slots are reset (the batch,
   the reward outcome and the observations), so a recorder can keep an episode's last
   state (:class:`herdflow.env.recording.RecordingVecEnv`).
@@ -25,7 +27,7 @@ Typical use::
 
 from __future__ import annotations
 
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 from gymnasium.utils import seeding
@@ -88,6 +90,10 @@ class HerdVecEnv(VecEnv):
         #: Called as ``on_step(state, outcome, observations)`` after every step, before the
         #: slots that ended are reset (their terminal state is still in ``state``).
         self.on_step: Callable[[FlockState, RewardOutcome, np.ndarray], None] | None = None
+        #: Called as ``reset_options(slot)`` for the options of every reset that has none of
+        #: its own (``set_options``), automatic resets included: a curriculum's hook
+        #: (:class:`herdflow.rl.curriculum.FlockAdvanceCurriculum`). None: no options.
+        self.reset_options: Callable[[int], Mapping[str, Any] | None] | None = None
         super().__init__(int(num_envs), observation_space(self.params), action_space(self.params))
 
     # -- named constructors (as HerdEnv's, with num_envs first) ---------------------------
@@ -149,10 +155,13 @@ class HerdVecEnv(VecEnv):
             self._rngs[e] = seeding.np_random(seed)[0]
         return self._rngs[e]
 
+    def _hook_options(self, e: int) -> Mapping[str, Any] | None:
+        return self.reset_options(e) if self.reset_options is not None else None
+
     def reset(self) -> VecEnvObs:
         for e in range(self.num_envs):
             rng = self._rng(e, self._seeds[e])
-            self.reset_infos[e] = self.batch.reset_slot(e, rng, self._options[e] or None)
+            self.reset_infos[e] = self.batch.reset_slot(e, rng, self._options[e] or self._hook_options(e))
         self._reset_seeds()
         self._reset_options()
         return self.batch.stacker.observations()
@@ -177,7 +186,7 @@ class HerdVecEnv(VecEnv):
             infos[e]["TimeLimit.truncated"] = time_limit[e]
             if done:
                 infos[e]["terminal_observation"] = observations[e].copy()
-                self.reset_infos[e] = self.batch.reset_slot(e, self._rngs[e])
+                self.reset_infos[e] = self.batch.reset_slot(e, self._rngs[e], self._hook_options(e))
                 observations[e] = self.batch.stacker.observation(e)
         return observations, outcome.total.astype(np.float32), dones.astype(bool), infos
 

@@ -27,6 +27,8 @@ STAGE_KEYS = (
     "pretrain_loss",
     "torch_threads",
     "record_every",
+    "curriculum_advance_m",
+    "curriculum_steps",
 )
 # Keys that choose and define presets (resolved by :func:`apply_preset` before anything reads the section).
 PRESET_KEYS = ("preset", "presets")
