@@ -77,9 +77,9 @@ def advance_start(scenario: Scenario, field: PotentialField, metres: float) -> t
 
     A curriculum's head start. The path is the field's own descent from the start centre
     (:meth:`~herdflow.field.potential.PotentialField.descend`: cell to lowest visible cell,
-    around the obstacles, to the goal). The start disc's centre moves along it, but stops
-    where the disc's edge would meet the goal's (path length), so an episode never starts
-    won. The shepherd starts on the same path behind the flock, as far back as the map's own
+    around the obstacles, to the goal). The start disc's centre moves along it, but stays
+    on the part of the path where the disc is clear of the goal's, so an episode never
+    starts won. The shepherd starts on the same path behind the flock, as far back as the map's own
     shepherd start is from the start centre; when the flock moved less than that, the
     map's own rule places it. The spawn itself (draws, clearance) is the simulator's.
 
@@ -100,8 +100,14 @@ def advance_start(scenario: Scenario, field: PotentialField, metres: float) -> t
     cells = field.descend(tuple(field.cells_of(start)))
     points = np.concatenate([start[None], (np.asarray(cells[1:], dtype=float).reshape(-1, 2)[:, ::-1] + 0.5) * field.cell])
     along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-    room = along[-1] - (scenario.goal.radius + scenario.start.radius)
-    advanced = float(min(metres, max(room, 0.0)))
+    # The disc may go as far as the path point before the first whose disc meets the goal's.
+    clear = np.linalg.norm(points - np.asarray(scenario.goal.center, dtype=float), axis=1) >= (
+        scenario.goal.radius + scenario.start.radius
+    )
+    first_blocked = int(np.argmin(clear)) if not clear.all() else len(points)
+    # The new centre is a point of the path (hops are a cell or two), at most `metres` along.
+    last = int(np.searchsorted(along[:first_blocked], metres, side="right")) - 1
+    advanced = float(along[last]) if last >= 0 else 0.0
     if advanced <= 0.0:
         return scenario, 0.0
 
@@ -113,7 +119,8 @@ def advance_start(scenario: Scenario, field: PotentialField, metres: float) -> t
     own_shepherd = scenario.shepherd if scenario.shepherd is not None else default_shepherd_start(scenario)
     behind = float(np.linalg.norm(np.asarray(own_shepherd, dtype=float) - start))
     shepherd = point_at(advanced - behind) if advanced >= behind else scenario.shepherd
-    moved = replace(scenario, start=Disc(point_at(advanced), scenario.start.radius), shepherd=shepherd)
+    center = (float(points[last, 0]), float(points[last, 1]))
+    moved = replace(scenario, start=Disc(center, scenario.start.radius), shepherd=shepherd)
     return moved, advanced
 
 
