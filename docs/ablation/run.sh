@@ -28,6 +28,7 @@ rows=(
   "dqfd+rule-labels|"
   "dqfd+rule-labels+n-step|n_steps=3"
   "dqfd+rule-labels+curriculum|curriculum_advance_m=80 curriculum_steps=20000"
+  "dqfd+rule-labels+curriculum-100k|curriculum_advance_m=80 curriculum_steps=100000"
   "behaviour-cloning|pretrain_loss=bc expert=none timesteps=0 pretrain_steps=1000000"
 )
 threads=${TORCH_THREADS:-null}
