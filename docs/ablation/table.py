@@ -3,7 +3,8 @@
 Columns: held-out success over the 0-3 gap variants (7 sheep) with its 95 % Wilson interval,
 per variant, the mean return of the last evaluation on held-out seeds of the training env,
 agent steps per second while learning, the row's wall time, and its batch: the commit the
-rows ran at (rows of one batch shared one machine and budget; compare rows within a batch)."""
+rows ran at (run.sh writes it into each row's folder as it starts; rows of one batch shared
+one machine and budget; compare rows within a batch)."""
 
 import csv
 import json
@@ -47,7 +48,8 @@ for folder in sorted(p for p in out.iterdir() if (p / "run" / "train.json").exis
             "agent_steps_per_s": summary.get("agent_steps_per_s"),
             "pretrain_steps": summary.get("pretrain_steps"),
             "wall_s": summary.get("wall_s"),
-            "batch": commit or None,
+            # The commit run.sh recorded when the row started; HEAD for rows without one.
+            "batch": (folder / "commit").read_text().strip() if (folder / "commit").exists() else commit or None,
         }
     )
 if not rows:
