@@ -147,10 +147,8 @@ def test_automatic_resets_of_the_vec_env_take_the_curriculums_head_starts():
     assert all(ADVANCE_OPTION not in info for info in venv.reset_infos)
 
 
-@pytest.mark.parametrize(
-    "key, value, field", [("curriculum_advance_m", -5.0, "curriculum_advance_m"), ("curriculum_steps", 0, "curriculum_steps")]
-)
-def test_bad_curriculum_params_name_the_field(key, value, field):
+@pytest.mark.parametrize("key, value", [("curriculum_advance_m", -5.0), ("curriculum_steps", 0)])
+def test_bad_curriculum_params_name_the_field(key, value):
     from pathlib import Path
 
     from herdflow.params import load_params
@@ -158,7 +156,7 @@ def test_bad_curriculum_params_name_the_field(key, value, field):
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
     params["train"][key] = value
-    with pytest.raises(ParamsError, match=f"train.{field}"):
+    with pytest.raises(ParamsError, match=f"train.{key}"):
         stage_params_from(params)
 
 

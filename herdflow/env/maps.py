@@ -98,7 +98,8 @@ def advance_start(scenario: Scenario, field: PotentialField, metres: float) -> t
         raise HerdflowError(f"flock advance: metres must be >= 0, got {metres!r}")
     start = np.asarray(scenario.start.center, dtype=float)
     cells = field.descend(tuple(field.cells_of(start)))
-    points = np.concatenate([start[None], (np.asarray(cells[1:], dtype=float).reshape(-1, 2)[:, ::-1] + 0.5) * field.cell])
+    hops = np.asarray(cells[1:], dtype=float).reshape(-1, 2)  # (row, col) of each cell after the first
+    points = np.concatenate([start[None], (hops[:, ::-1] + 0.5) * field.cell])
     along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
     # The disc may go as far as the path point before the first whose disc meets the goal's.
     clear = np.linalg.norm(points - np.asarray(scenario.goal.center, dtype=float), axis=1) >= (
