@@ -109,3 +109,26 @@ def test_the_cloning_experiments_run_end_to_end_on_tiny_settings(script, argumen
     assert result.returncode == 0, result.stderr[-2000:]
     stages = [line for line in result.stdout.splitlines() if line.startswith("{")]
     assert '"final"' in stages[-1] and '"held_out"' in stages[-1]
+
+
+def test_the_head_start_probe_runs_a_model_from_head_starts(tmp_path):
+    from herdflow.env.vec_env import HerdVecEnv
+    from herdflow.params import load_params
+    from herdflow.rl.dqn import HerdDQN
+    from stages.train import env_options
+
+    root = DOCS.parent
+    env = HerdVecEnv.from_options(1, **env_options(load_params(root / "params.yaml"), None))
+    HerdDQN("NoisyCnnPolicy", env, buffer_size=16, device="cpu").save(tmp_path / "model.zip")
+    result = subprocess.run(
+        [sys.executable, str(DOCS / "ablation" / "head_start_eval.py"), str(tmp_path / "model.zip")]
+        + ["--advance", "0", "90", "--episodes", "2", "--decisions", "3"],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    lines = [yaml.safe_load(line) for line in result.stdout.splitlines() if line.startswith("{")]
+    assert [line["advance_m"] for line in lines] == [0.0, 90.0]
+    assert all(sum(line["ends"].values()) == 2 for line in lines)

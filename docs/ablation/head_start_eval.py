@@ -1,0 +1,78 @@
+"""A probe of docs/learning.md: can a trained model finish the last part of the way to the goal?
+
+    python docs/ablation/head_start_eval.py MODEL --advance 95 80 40 [--field FIELD] ...
+
+Every episode starts with the curriculum's head start (the env's ``flock_advance_m`` reset
+option): the flock that many metres along the map's field toward the goal, the shepherd
+behind it. The episodes are the training distribution (``env_options`` of the train stage:
+perturbed three-layer maps, 5-6 sheep, randomised coefficients) on seeds the training never
+uses. The model acts noise-free (μ only). One JSON line per head start: successes, how the
+episodes ended, the mean return.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+
+import numpy as np
+import torch as th
+
+from herdflow.env.vec_env import HerdVecEnv
+from herdflow.params import load_params
+from herdflow.rl.dqn import HerdDQN
+from stages.train import HELD_OUT_SEED_OFFSET, env_options
+
+# Apart from the train stage's held-out evaluation seeds (HELD_OUT_SEED_OFFSET + k).
+SEED_OFFSET = 777
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("model", help="a HerdDQN model.zip")
+    parser.add_argument("--advance", type=float, nargs="+", required=True, help="head starts, metres")
+    parser.add_argument("--field", default=None, help="field.json of the three-layer map (default: params')")
+    parser.add_argument("--params", default="params.yaml")
+    parser.add_argument("--episodes", type=int, default=16, help="episodes per head start, stepped together")
+    parser.add_argument("--decisions", type=int, default=2200, help="decisions per episode at most")
+    parser.add_argument("--seed", type=int, default=HELD_OUT_SEED_OFFSET + SEED_OFFSET)
+    parser.add_argument("--torch-threads", type=int, default=1)
+    args = parser.parse_args()
+    th.set_num_threads(args.torch_threads)
+    params = load_params(args.params)
+    model = HerdDQN.load(args.model, device="cpu")
+    for advance in args.advance:
+        env = HerdVecEnv.from_options(args.episodes, **env_options(params, args.field))
+        env.reset_options = lambda slot, metres=advance: {"flock_advance_m": metres}
+        env.seed(args.seed)
+        observations = env.reset()
+        done = np.zeros(args.episodes, dtype=bool)
+        ends: list[str] = ["running"] * args.episodes
+        returns = np.zeros(args.episodes)
+        for _ in range(args.decisions):
+            actions, _ = model.predict(observations, deterministic=True)
+            observations, rewards, dones, infos = env.step(actions)
+            returns += np.where(done, 0.0, rewards)
+            for e in np.flatnonzero(dones & ~done):
+                ends[e] = infos[e].get("termination", "done")
+            done |= dones
+            if done.all():
+                break
+        counts = Counter(ends)
+        print(
+            json.dumps(
+                {
+                    "advance_m": advance,
+                    "episodes": args.episodes,
+                    "successes": counts.get("success", 0),
+                    "ends": dict(sorted(counts.items())),
+                    "mean_return": round(float(returns.mean()), 1),
+                }
+            ),
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
