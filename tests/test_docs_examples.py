@@ -111,7 +111,8 @@ def test_the_cloning_experiments_run_end_to_end_on_tiny_settings(script, argumen
     assert '"final"' in stages[-1] and '"held_out"' in stages[-1]
 
 
-def test_the_head_start_probe_runs_a_model_from_head_starts(tmp_path):
+@pytest.mark.parametrize("shepherd", ["model", "complex-rule"])
+def test_the_head_start_probe_runs_a_model_or_a_rule_from_head_starts(shepherd, tmp_path):
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.params import load_params
     from herdflow.rl.dqn import HerdDQN
@@ -120,8 +121,9 @@ def test_the_head_start_probe_runs_a_model_from_head_starts(tmp_path):
     root = DOCS.parent
     env = HerdVecEnv.from_options(1, **env_options(load_params(root / "params.yaml"), None))
     HerdDQN("NoisyCnnPolicy", env, buffer_size=16, device="cpu").save(tmp_path / "model.zip")
+    who = [str(tmp_path / "model.zip")] if shepherd == "model" else ["--rule", shepherd]
     result = subprocess.run(
-        [sys.executable, str(DOCS / "ablation" / "head_start_eval.py"), str(tmp_path / "model.zip")]
+        [sys.executable, str(DOCS / "ablation" / "head_start_eval.py"), *who]
         + ["--advance", "0", "90", "--episodes", "2", "--decisions", "3"],
         capture_output=True,
         text=True,
@@ -130,5 +132,5 @@ def test_the_head_start_probe_runs_a_model_from_head_starts(tmp_path):
     )
     assert result.returncode == 0, result.stderr[-2000:]
     lines = [yaml.safe_load(line) for line in result.stdout.splitlines() if line.startswith("{")]
-    assert [line["advance_m"] for line in lines] == [0.0, 90.0]
+    assert [line["advance_m"] for line in lines] == [0.0, 90.0] and lines[0]["shepherd"] == shepherd
     assert all(sum(line["ends"].values()) == 2 for line in lines)

@@ -1,13 +1,15 @@
 """A probe of docs/learning.md: can a trained model finish the last part of the way to the goal?
 
     python docs/ablation/head_start_eval.py MODEL --advance 95 80 40 [--field FIELD] ...
+    python docs/ablation/head_start_eval.py --rule complex-rule --advance 95 80 40 ...
 
 Every episode starts with the curriculum's head start (the env's ``flock_advance_m`` reset
 option): the flock that many metres along the map's field toward the goal, the shepherd
 behind it. The episodes are the training distribution (``env_options`` of the train stage:
 perturbed three-layer maps, 5-6 sheep, randomised coefficients) on seeds the training never
-uses. The model acts noise-free (μ only). One JSON line per head start: successes, how the
-episodes ended, the mean return.
+uses. The model acts noise-free (μ only); with ``--rule`` a rule shepherd plays instead,
+through the learner's actions (its demonstrations' labels, :func:`herdflow.rl.demos.rule_labels`).
+One JSON line per head start: successes, how the episodes ended, the mean return.
 """
 
 from __future__ import annotations
@@ -21,8 +23,9 @@ import torch as th
 
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.params import load_params
+from herdflow.rl.demos import rule_labels
 from herdflow.rl.dqn import HerdDQN
-from stages.train import HELD_OUT_SEED_OFFSET, env_options
+from stages.train import HELD_OUT_SEED_OFFSET, _rule, env_options
 
 # Apart from the train stage's held-out evaluation seeds (HELD_OUT_SEED_OFFSET + k).
 SEED_OFFSET = 777
@@ -30,7 +33,8 @@ SEED_OFFSET = 777
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("model", help="a HerdDQN model.zip")
+    parser.add_argument("model", nargs="?", help="a HerdDQN model.zip")
+    parser.add_argument("--rule", default=None, help="a rule (complex-rule, ...) plays instead of a model")
     parser.add_argument("--advance", type=float, nargs="+", required=True, help="head starts, metres")
     parser.add_argument("--field", default=None, help="field.json of the three-layer map (default: params')")
     parser.add_argument("--params", default="params.yaml")
@@ -40,18 +44,26 @@ def main() -> None:
     parser.add_argument("--torch-threads", type=int, default=1)
     args = parser.parse_args()
     th.set_num_threads(args.torch_threads)
+    if (args.model is None) == (args.rule is None):
+        parser.error("give a model or --rule")
     params = load_params(args.params)
-    model = HerdDQN.load(args.model, device="cpu")
+    model = HerdDQN.load(args.model, device="cpu") if args.model else None
+    rule = _rule(args.rule, params, args.params) if args.rule else None
     for advance in args.advance:
         env = HerdVecEnv.from_options(args.episodes, **env_options(params, args.field))
         env.reset_options = lambda slot, metres=advance: {"flock_advance_m": metres}
         env.seed(args.seed)
         observations = env.reset()
+        if rule is not None:
+            rule.reset(env.state)
         done = np.zeros(args.episodes, dtype=bool)
         ends: list[str] = ["running"] * args.episodes
         returns = np.zeros(args.episodes)
         for _ in range(args.decisions):
-            actions, _ = model.predict(observations, deterministic=True)
+            if model is not None:
+                actions, _ = model.predict(observations, deterministic=True)
+            else:
+                actions = rule_labels(rule, env)
             observations, rewards, dones, infos = env.step(actions)
             returns += np.where(done, 0.0, rewards)
             for e in np.flatnonzero(dones & ~done):
@@ -63,6 +75,7 @@ def main() -> None:
         print(
             json.dumps(
                 {
+                    "shepherd": args.rule or "model",
                     "advance_m": advance,
                     "episodes": args.episodes,
                     "successes": counts.get("success", 0),
