@@ -38,6 +38,7 @@ for row in "${rows[@]}"; do
   if [ "$wanted" != "  " ] && [[ "$wanted" != *" $name "* ]]; then continue; fi
   dir="$out/$name"
   mkdir -p "$dir"
+  git -C "$root" rev-parse --short HEAD > "$dir/commit"  # the row's batch (table.py)
   python "$here/params_for.py" "$root/params.yaml" "$dir/params.yaml" "$budget" "$episodes" $overrides
   herdflow train --params "$dir/params.yaml" --field "$root/data/fields/three-layer-3gap/field.json" \
     --out "$dir/run" --no-progress
