@@ -384,12 +384,13 @@ def train(
     # A checkpoint that does not fit is refused before minutes go into demonstrations.
     model = load_checkpoint(start, env, kwargs, device) if start is not None else None
     demos = demonstrations_for(stage, params, options, observation_shape, source)
-    curriculum = None
+    curriculum, curriculum_callbacks = None, []
     if stage.curriculum_advance_m > 0:
-        from herdflow.rl.curriculum import FlockAdvanceCurriculum
+        from herdflow.rl.curriculum import CurriculumCallback, FlockAdvanceCurriculum
 
         curriculum = FlockAdvanceCurriculum(stage.curriculum_advance_m, stage.curriculum_steps, seed=stage.seed)
         curriculum.attach(env)  # the training episodes only: the held-out evaluations stay the full task
+        curriculum_callbacks.append(CurriculumCallback(curriculum))
     if stage.uses_expert:
         from herdflow.rl.demos import RuleLabels
 
@@ -444,15 +445,12 @@ def train(
     after_eval: list[BaseCallback] = [curve]
     if recorder is not None:
         after_eval.append(RecordEvaluationCallback(recorder, out / "eval" / "recordings", record))
-    extra: list[BaseCallback] = []
     if curriculum is not None:
-        from herdflow.rl.curriculum import CurriculumCallback
-
-        curriculum.agent_steps = model.num_timesteps  # a resumed run continues the schedule
-        extra.append(CurriculumCallback(curriculum))
+        # SB3 resets the env before any callback runs: a resumed run's first episodes continue the schedule.
+        curriculum.agent_steps = model.num_timesteps
     callbacks = CallbackList(
         [
-            *extra,
+            *curriculum_callbacks,
             WallClockBudget(deadline),
             CheckpointCallback(
                 max(stage.checkpoint_every // per_call, 1), str(checkpoints), name_prefix=CHECKPOINT_PREFIX

@@ -76,9 +76,6 @@ class CurriculumCallback(BaseCallback):
         super().__init__()
         self.curriculum = curriculum
 
-    def _on_training_start(self) -> None:
-        self.curriculum.agent_steps = int(self.num_timesteps)
-
     def _on_step(self) -> bool:
         self.curriculum.agent_steps = int(self.num_timesteps)
         self.logger.record("train/curriculum_advance_bound_m", self.curriculum.bound())
