@@ -213,6 +213,14 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
   expert_loss: cross_entropy  # ours (DQfD: margin): the supervised term on labelled samples; cross-entropy fitted the rule's labels faster
   curriculum_advance_m: 0.0  # ours: curriculum (off): training episodes start with the flock up to this many metres along the field toward the goal (a three-layer map's path is ~100 m)
   curriculum_steps: 100000   # ours: agent steps over which that largest head start falls linearly to 0
+  goal_curriculum_m: 0.0     # ours: reverse curriculum (off; not with curriculum_advance_m): training episodes start
+                             # up to this many metres back from the goal's edge along the field, farther as the learner wins
+  goal_curriculum_grow_m: 10.0      # ours: metres the reach grows at each promotion
+  goal_curriculum_promote_at: 0.5   # ours: success rate of the last window of training episodes that promotes
+  goal_curriculum_window: 32        # ours: finished training episodes judged together (two per env at 16 envs)
+  goal_curriculum_steps_per_m: 100.0  # ours: step limit of a curriculum episode per metre from the goal's edge, plus
+                                      # one grow_m: about 3x the complex rule's pace (310 steps from the edge, 870
+                                      # from 20 m, 2 537 from 50 m, 3 550 for a whole three-layer path; 16 runs each)
   preset: default          # ours: a named set of overrides below (default: none; e.g. dvc exp run -S train.preset=paper)
   presets:                 # ours: a key without a dot is a key of this section, a dotted key a path from the top
     paper:                 # the paper's setup as it is: pure HerdDQN, no demonstrations, the paper's env, a long run

@@ -26,7 +26,9 @@ baseline; ``timesteps: 0`` then stops there). ``budget_s`` caps the run's wall t
 (demonstrations, pre-training and env steps together), so runs can be compared at equal
 wall-clock budget. ``train.preset`` picks a named set of overrides (``train.presets``).
 ``curriculum_advance_m`` > 0 starts the training episodes with the flock part of the way
-to the goal, less and less over ``curriculum_steps`` agent steps (:mod:`herdflow.rl.curriculum`).
+to the goal, less and less over ``curriculum_steps`` agent steps (:mod:`herdflow.rl.curriculum`);
+``goal_curriculum_m`` > 0 instead starts them near the goal's edge and farther back as the
+learner wins there (a reverse curriculum).
 
 The replay buffer is not checkpointed (0.7 GB); a resumed run refills it for
 ``learning_starts`` steps before updating again.
@@ -100,6 +102,14 @@ class TrainStageParams:
         field toward the goal (:mod:`herdflow.rl.curriculum`; 0: none, every episode the
         full task)
     :param curriculum_steps: agent steps over which the largest head start falls to 0
+    :param goal_curriculum_m: a reverse curriculum's first reach instead (0: none): training
+        episodes start up to that many metres back from the goal's edge along the field,
+        farther as the learner wins (:class:`herdflow.rl.curriculum.GoalEdgeCurriculum`)
+    :param goal_curriculum_grow_m: metres the reach grows at each promotion
+    :param goal_curriculum_promote_at: the training episodes' success rate that promotes
+    :param goal_curriculum_window: finished training episodes judged together
+    :param goal_curriculum_steps_per_m: a curriculum episode's step limit per metre of its
+        start's distance from the goal's edge
     """
 
     timesteps: int = 2_000_000
@@ -120,6 +130,11 @@ class TrainStageParams:
     record_every: int = 5
     curriculum_advance_m: float = 0.0
     curriculum_steps: int = 100_000
+    goal_curriculum_m: float = 0.0
+    goal_curriculum_grow_m: float = 10.0
+    goal_curriculum_promote_at: float = 0.5
+    goal_curriculum_window: int = 32
+    goal_curriculum_steps_per_m: float = 100.0
 
     @property
     def uses_demos(self) -> bool:
@@ -162,6 +177,28 @@ def stage_params_from(params: dict, source: str = "params.yaml") -> TrainStagePa
         )
     if stage.curriculum_steps < 1:
         raise ParamsError(source, f"{SECTION}.curriculum_steps", f"must be at least 1, got {stage.curriculum_steps}")
+    for key in ("goal_curriculum_m",):
+        if not getattr(stage, key) >= 0:
+            raise ParamsError(source, f"{SECTION}.{key}", f"must be >= 0 metres, got {getattr(stage, key)!r}")
+    for key in ("goal_curriculum_grow_m", "goal_curriculum_steps_per_m"):
+        if not getattr(stage, key) > 0:
+            raise ParamsError(source, f"{SECTION}.{key}", f"must be > 0, got {getattr(stage, key)!r}")
+    if not 0 < stage.goal_curriculum_promote_at <= 1:
+        raise ParamsError(
+            source,
+            f"{SECTION}.goal_curriculum_promote_at",
+            f"must be a success rate in (0, 1], got {stage.goal_curriculum_promote_at!r}",
+        )
+    if stage.goal_curriculum_window < 1:
+        raise ParamsError(
+            source, f"{SECTION}.goal_curriculum_window", f"must be at least 1, got {stage.goal_curriculum_window}"
+        )
+    if stage.goal_curriculum_m > 0 and stage.curriculum_advance_m > 0:
+        raise ParamsError(
+            source,
+            f"{SECTION}.goal_curriculum_m",
+            "one curriculum at a time: curriculum_advance_m is also > 0 (set one of them to 0)",
+        )
     if stage.budget_s is not None and not stage.budget_s > 0:
         raise ParamsError(
             source, f"{SECTION}.budget_s", f"expected a positive number of seconds, got {stage.budget_s!r}"
@@ -391,6 +428,21 @@ def train(
         curriculum = FlockAdvanceCurriculum(stage.curriculum_advance_m, stage.curriculum_steps, seed=stage.seed)
         curriculum.attach(env)  # the training episodes only: the held-out evaluations stay the full task
         curriculum_callbacks.append(CurriculumCallback(curriculum))
+    elif stage.goal_curriculum_m > 0:
+        from herdflow.rl.curriculum import REACH_ATTRIBUTE, GoalEdgeCallback, GoalEdgeCurriculum
+
+        goal_curriculum = GoalEdgeCurriculum(
+            stage.goal_curriculum_m,
+            stage.goal_curriculum_grow_m,
+            stage.goal_curriculum_promote_at,
+            stage.goal_curriculum_window,
+            stage.goal_curriculum_steps_per_m,
+            seed=stage.seed,
+        )
+        if model is not None:  # a resumed run goes on from the reach its checkpoint carries
+            goal_curriculum.reach_m = float(getattr(model, REACH_ATTRIBUTE, goal_curriculum.reach_m))
+        goal_curriculum.attach(env)  # the training episodes only, as above
+        curriculum_callbacks.append(GoalEdgeCallback(goal_curriculum))
     if stage.uses_expert:
         from herdflow.rl.demos import RuleLabels
 

@@ -29,6 +29,8 @@ rows=(
   "dqfd+rule-labels+n-step|n_steps=3"
   "dqfd+rule-labels+curriculum|curriculum_advance_m=80 curriculum_steps=20000"
   "dqfd+rule-labels+curriculum-100k|curriculum_advance_m=80 curriculum_steps=100000"
+  "dqfd+rule-labels+goal-curriculum|goal_curriculum_m=10"
+  "goal-curriculum-no-demos|demos=none expert=none pretrain_steps=0 learning_starts=1000 goal_curriculum_m=10"
   "behaviour-cloning|pretrain_loss=bc expert=none timesteps=0 pretrain_steps=1000000"
 )
 threads=${TORCH_THREADS:-null}

@@ -37,7 +37,7 @@ from herdflow.sim.simulator import ObstacleArrays
 # Simulator seeds are drawn below this bound (any int64 would do; this keeps them readable).
 SIM_SEED_BOUND = 2**31 - 1
 # Reset options a caller may pass (``reset(options=...)``) for one episode.
-RESET_OPTIONS = ("scenario", "n_sheep", "flock_advance_m")
+RESET_OPTIONS = ("scenario", "n_sheep", "flock_advance_m", "flock_back_m", "max_steps")
 
 
 @nb.njit(cache=True)
@@ -202,9 +202,12 @@ class HerdBatch:
         """Start a new episode in slot ``e`` from ``rng``; returns its reset info.
 
         :param options: ``scenario`` (a Scenario or file: this episode's map), ``n_sheep``
-            (this episode's sheep count) and ``flock_advance_m`` (a curriculum's head start:
+            (this episode's sheep count), ``flock_advance_m`` (a curriculum's head start:
             the flock starts up to that many metres along the map's field toward the goal,
-            the shepherd behind it; :func:`herdflow.env.maps.advance_start`)
+            the shepherd behind it; :func:`herdflow.env.maps.advance_start`),
+            ``flock_back_m`` (the same path counted back from the goal's edge: the flock
+            starts about that many metres from winning; not with ``flock_advance_m``) and
+            ``max_steps`` (this episode's step limit, at most the env's own)
         """
         options = dict(options or {})
         check_keys(options, RESET_OPTIONS, "reset", "options", error=OptionsError)
@@ -224,12 +227,21 @@ class HerdBatch:
             coefficients = self.params.randomization.draw(coefficients, rng)
         seed = int(rng.integers(SIM_SEED_BOUND))
         data = self.map_data(key, scenario, field_params)
-        advance = options.get("flock_advance_m")
-        if advance is not None:
-            if isinstance(advance, bool) or not isinstance(advance, (int, float)) or not advance >= 0:
-                raise HerdflowError(f"reset options: flock_advance_m must be a number >= 0, got {advance!r}")
-            scenario, advanced = advance_start(scenario, data.field, float(advance))
+        advance, back = options.get("flock_advance_m"), options.get("flock_back_m")
+        if advance is not None and back is not None:
+            raise HerdflowError("reset options: flock_advance_m and flock_back_m exclude each other")
+        for name, value in (("flock_advance_m", advance), ("flock_back_m", back)):
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0):
+                raise HerdflowError(f"reset options: {name} must be a number >= 0, got {value!r}")
+        if advance is not None or back is not None:
+            wanted = advance if advance is not None else back
+            scenario, advanced = advance_start(scenario, data.field, float(wanted), from_goal=back is not None)
+        limit = options.get("max_steps")
+        if limit is not None and (isinstance(limit, bool) or not isinstance(limit, (int, np.integer)) or limit < 1):
+            raise HerdflowError(f"reset options: max_steps must be an integer >= 1, got {limit!r}")
         one = self.sim.reset(scenario, seeds=[seed], n_sheep=n, coefficients=coefficients, max_steps=self.max_steps)
+        if limit is not None:  # a shorter episode than the env's own, never a longer one
+            one.max_steps[0] = min(int(one.max_steps[0]), int(limit))
         self._copy_episode(e, one)
         self._install_map(e, data)
         self.sim_seed[e] = seed
@@ -244,7 +256,7 @@ class HerdBatch:
             "sim_seed": seed,
             "max_steps": int(self.state.max_steps[e]),
         }
-        if advance is not None:
+        if advance is not None or back is not None:
             info["flock_advance_m"] = advanced
         return info
 

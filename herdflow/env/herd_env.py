@@ -381,8 +381,10 @@ class HerdEnv(gymnasium.Env):
     succeeded. ``reset`` infos hold the map name, ``n_sheep``, ``coefficients``, ``sim_seed``
     and ``max_steps``; ``step`` infos the reward terms, ``flock_radius_m``,
     ``shepherd_distance_m`` and ``sim_step``. ``reset(options=...)`` takes ``scenario``,
-    ``n_sheep`` and ``flock_advance_m`` (a curriculum's head start along the map's
-    field; the reset info then says how many metres the start moved) for one episode.
+    ``n_sheep``, ``flock_advance_m`` (a curriculum's head start along the map's
+    field; the reset info then says how many metres the start moved), ``flock_back_m``
+    (the same path, counted back from the goal's edge) and ``max_steps`` (a shorter step
+    limit) for one episode.
 
     ## Arguments
 
@@ -542,7 +544,8 @@ class HerdEnv(gymnasium.Env):
         """Start an episode: new map (per the source), flock, coefficients and seed.
 
         :param seed: seeds ``np_random``, the source of every draw of the episode
-        :param options: ``scenario``, ``n_sheep`` and/or ``flock_advance_m`` for this episode only
+        :param options: ``scenario``, ``n_sheep``, ``flock_advance_m`` or ``flock_back_m``,
+            and ``max_steps`` for this episode only
         """
         super().reset(seed=seed)
         info = self.batch.reset_slot(0, self.np_random, options)

@@ -72,7 +72,9 @@ def build_map_data(scenario: Scenario, field_params: FieldParams, observation: O
 # field parameters
 
 
-def advance_start(scenario: Scenario, field: PotentialField, metres: float) -> tuple[Scenario, float]:
+def advance_start(
+    scenario: Scenario, field: PotentialField, metres: float, *, from_goal: bool = False
+) -> tuple[Scenario, float]:
     """The map with its flock start carried up to ``metres`` along the field's path to the goal.
 
     A curriculum's head start. The path is the field's own descent from the start centre
@@ -86,6 +88,9 @@ def advance_start(scenario: Scenario, field: PotentialField, metres: float) -> t
     :param scenario: the map
     :param field: its potential field
     :param metres: the wanted advance, >= 0
+    :param from_goal: count ``metres`` back from the farthest the disc may go (the goal's
+        edge) instead of forward from the start: the flock starts about that far from
+        winning, on any map (a reverse curriculum's distance)
     :return: the map with the moved start (the same object when nothing moved), and the
         metres it moved
     """
@@ -106,6 +111,9 @@ def advance_start(scenario: Scenario, field: PotentialField, metres: float) -> t
         scenario.goal.radius + scenario.start.radius
     )
     first_blocked = int(np.argmin(clear)) if not clear.all() else len(points)
+    if from_goal:
+        reach = float(along[first_blocked - 1]) if first_blocked > 0 else 0.0
+        metres = max(reach - float(metres), 0.0)
     # The new centre is a point of the path (hops are a cell or two), at most `metres` along.
     last = int(np.searchsorted(along[:first_blocked], metres, side="right")) - 1
     advanced = float(along[last]) if last >= 0 else 0.0

@@ -29,6 +29,11 @@ STAGE_KEYS = (
     "record_every",
     "curriculum_advance_m",
     "curriculum_steps",
+    "goal_curriculum_m",
+    "goal_curriculum_grow_m",
+    "goal_curriculum_promote_at",
+    "goal_curriculum_window",
+    "goal_curriculum_steps_per_m",
 )
 # Keys that choose and define presets (resolved by :func:`apply_preset` before anything reads the section).
 PRESET_KEYS = ("preset", "presets")
