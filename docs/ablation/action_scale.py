@@ -1,13 +1,17 @@
 """The action-scale and view-scale experiment of docs/learning.md: the complex rule's labels
 under each action, then behaviour cloning and DAgger rounds with HerdDQN's own network.
 
-    python docs/ablation/action_scale.py TAG [--waypoint-m M] [--stop] [--px-per-m P] ...
+    python docs/ablation/action_scale.py TAG [--waypoint-m M] [--stop] [--px-per-m P] [--from-goal M] ...
 
 Prints one JSON line per stage (the rule's label statistics, the cloned policy, each
 DAgger round, the final held-out evaluation) and saves the model as TAG.zip in --out.
 Every draw is seeded: the demonstrations from 2 000 000, the DAgger episodes from
 3 000 000, the held-out 0-gap maps (7 sheep, alignment 13-17, 11 000 steps, failure limits
-off) from 9 000 000. Run two at once with the default one torch thread each.
+off) from 9 000 000. Run two at once with the default one torch thread each. With
+``--from-goal M`` the demonstrations and the DAgger episodes start within M metres of the
+goal's edge (the reverse curriculum's draws and step limits, its reach held at M), to ask
+whether the network can learn the task's last part from the rule at all; judge that with
+``head_start_eval.py TAG.zip --from-goal``.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from torch.nn import functional as F
 
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.rl import demos as demo_io
+from herdflow.rl.curriculum import GoalEdgeCurriculum
 from herdflow.rl.dqn import HerdDQN
 from herdflow.rl.noisy import reset_noise
 from stages.train import _rule, env_options
@@ -46,6 +51,7 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--eval-episodes", type=int, default=16)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--from-goal", type=float, default=None, help="episodes start within this of the goal's edge")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     log = logger(args.tag)
@@ -55,7 +61,12 @@ def main() -> None:
     options = env_options(params, args.field)
     rule = _rule(args.rule, params, args.params)
 
-    env = HerdVecEnv.from_options(ENVS, **options)
+    def near_goal(venv: HerdVecEnv, seed: int) -> HerdVecEnv:
+        if args.from_goal is not None:  # a reach that never grows: record() is never called
+            GoalEdgeCurriculum(args.from_goal, 10.0, 1.0, 1, 100.0, seed=seed).attach(venv)
+        return venv
+
+    env = near_goal(HerdVecEnv.from_options(ENVS, **options), DEMO_SEED)
     env.seed(DEMO_SEED)
     momentum = args.labels == "predictive"
     demos = demo_io.collect(env, rule, args.demos, momentum=momentum)
@@ -92,7 +103,7 @@ def main() -> None:
         )
 
     log(stage="cloned", loss=fit(args.bc_steps), held_out=evaluate(max(args.eval_episodes // 2, 1)))
-    labelled = demo_io.RuleLabels(HerdVecEnv.from_options(ENVS, **options), rule, momentum)
+    labelled = demo_io.RuleLabels(near_goal(HerdVecEnv.from_options(ENVS, **options), DAGGER_SEED), rule, momentum)
     labelled.venv.seed(DAGGER_SEED)
     obs = labelled.reset()
     for round_ in range(args.rounds):
