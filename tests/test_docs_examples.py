@@ -82,7 +82,7 @@ def test_ablation_params_for_writes_a_row_of_the_repository_params(tmp_path):
             "action_scale.py",
             ["--demos", "1", "--bc-steps", "2", "--rounds", "1", "--round-decisions", "2", "--round-steps", "2"]
             + ["--batch", "4", "--eval-episodes", "2", "--eval-steps", "10", "--waypoint-m", "3", "--stop"]
-            + ["--labels", "geometry"],
+            + ["--labels", "geometry", "--from-goal", "5"],
         ),
         (
             "privileged_clone.py",
@@ -121,7 +121,8 @@ def test_the_head_start_probe_runs_a_model_or_a_rule_from_head_starts(shepherd, 
     root = DOCS.parent
     env = HerdVecEnv.from_options(1, **env_options(load_params(root / "params.yaml"), None))
     HerdDQN("NoisyCnnPolicy", env, buffer_size=16, device="cpu").save(tmp_path / "model.zip")
-    who = [str(tmp_path / "model.zip")] if shepherd == "model" else ["--rule", shepherd]
+    # The model from head starts, the rule counting back from the goal's edge.
+    who = [str(tmp_path / "model.zip")] if shepherd == "model" else ["--rule", shepherd, "--from-goal"]
     result = subprocess.run(
         [sys.executable, str(DOCS / "ablation" / "head_start_eval.py"), *who]
         + ["--advance", "0", "90", "--episodes", "2", "--decisions", "3"],
@@ -134,3 +135,4 @@ def test_the_head_start_probe_runs_a_model_or_a_rule_from_head_starts(shepherd, 
     lines = [yaml.safe_load(line) for line in result.stdout.splitlines() if line.startswith("{")]
     assert [line["advance_m"] for line in lines] == [0.0, 90.0] and lines[0]["shepherd"] == shepherd
     assert all(sum(line["ends"].values()) == 2 for line in lines)
+    assert all("mean_success_steps" in line for line in lines)
