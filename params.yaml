@@ -147,6 +147,7 @@ env:                       # the learning environment herdflow/Herd-v0 (docs/env
     lines_from_circle: true  # ours: the doubled lines start at the bounding circle (the paper cuts their inner part,
                            # which hides both lines whenever the authors' wider flock is more than 10 m across)
     shepherd_px: 3         # paper: the shepherd is 3 x 3 pixels
+    goal_circle: false     # ours: also draw the goal disc's edge (the paper draws the goal as one pixel)
     values:                # ours: one value per kind, none a blob level (multiple of blob_step)
       background: 0
       field_line: 50       # paper: the field line is dark ("black")

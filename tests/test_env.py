@@ -617,3 +617,28 @@ def test_the_field_line_of_a_wide_flock_starts_at_its_circle(from_circle):
     assert distance_px.min() >= radius_px - 1.5
     line = np.stack([cols - c_col, c_row - rows], axis=1).astype(float).mean(axis=0)
     assert np.dot(line, field) / (np.linalg.norm(line) * np.linalg.norm(field)) > 0.9
+
+
+@pytest.mark.parametrize("goal_circle", [False, True])
+def test_the_goal_circle_shows_the_goal_discs_edge(goal_circle):
+    import dataclasses
+
+    defaults = EnvParams()
+    params = dataclasses.replace(
+        defaults, observation=dataclasses.replace(defaults.observation, goal_circle=goal_circle)
+    )
+    env = HerdEnv.from_scenario(open_map(), n_sheep=1, params=params)
+    env.reset(seed=0)
+    goal = np.array([42.0, 42.0])
+    shepherd = goal + np.array([-6.0, -2.0])  # the 5 m goal disc in view, its centre off the shepherd
+    frame = place(env, [[10.0, 10.0]], shepherd)
+    rows, cols = np.nonzero(frame == VALUES.goal)
+    g_row, g_col = pixel_of(goal, shepherd)
+    if not goal_circle:
+        assert list(zip(rows, cols)) == [(g_row, g_col)]  # the paper's single pixel
+        return
+    distance_px = np.hypot(rows - g_row, cols - g_col)
+    ring = distance_px[distance_px > 0]
+    radius_px = 5.0 * OBS.px_per_m
+    assert len(ring) > 60 and np.all(np.abs(ring - radius_px) <= 1.5)  # the disc's edge, nothing inside it
+    assert frame[g_row, g_col] == VALUES.goal

@@ -465,4 +465,5 @@ class HerdBatch:
             mean_velocity=self.mean_velocity,
             field_target=self.field_target,
             goal=s.goal_center,
+            goal_radius=s.goal_radius,
         )

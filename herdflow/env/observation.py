@@ -88,6 +88,8 @@ class ObservationParams:
         flock radius exceeds their length: the 10 m field line and the few-metre velocity
         line vanish for most of the authors' wider flocks)
     :param shepherd_px: side of the shepherd's square (paper: 3)
+    :param goal_circle: also draw the goal disc's edge, in the goal's value (the paper draws
+        its centre pixel only, so a frame never shows how large the goal is)
     :param values: pixel value of each kind
     """
 
@@ -101,6 +103,7 @@ class ObservationParams:
     line_factor: float = 2.0
     lines_from_circle: bool = True
     shepherd_px: int = 3
+    goal_circle: bool = False
     values: PixelValues = PixelValues()
 
     def __post_init__(self) -> None:
@@ -405,6 +408,7 @@ class FrameInputs:
     :param mean_velocity: (E, 2)
     :param field_target: (E, 2) the lowest-potential point near the flock centre
     :param goal: (E, 2) goal centres
+    :param goal_radius: (E,) goal radii (drawn with ``goal_circle``; None: never drawn)
     """
 
     shepherd: np.ndarray
@@ -415,6 +419,7 @@ class FrameInputs:
     mean_velocity: np.ndarray
     field_target: np.ndarray
     goal: np.ndarray
+    goal_radius: np.ndarray | None = None
 
 
 class ObservationRenderer:
@@ -485,6 +490,7 @@ class ObservationRenderer:
             self._counts,
         )
         geometry = self._geometry.tolist()
+        circles = self._goal_circles(inputs, slots) if p.goal_circle and inputs.goal_radius is not None else None
         half = p.shepherd_px // 2
         lo, hi = center - half, center + half + 1
         for e in slots.tolist():
@@ -497,8 +503,23 @@ class ObservationRenderer:
                 cv2.line(
                     frame, (g[G_FIELD_C0], g[G_FIELD_R0]), (g[G_FIELD_C1], g[G_FIELD_R1]), v.field_line, 1, cv2.LINE_8
                 )
+            if circles is not None:
+                row, col, radius = circles[e]
+                cv2.circle(frame, (col, row), radius, v.goal, 1, cv2.LINE_8)
             if g[G_CENTRE_OUT]:
                 frame[g[G_CENTRE_ROW], g[G_CENTRE_COL]] = v.flock_center
             frame[g[G_GOAL_ROW], g[G_GOAL_COL]] = v.goal
             frame[lo:hi, lo:hi] = v.shepherd
         return self.frames
+
+    def _goal_circles(self, inputs: FrameInputs, slots: np.ndarray) -> dict[int, tuple[int, int, int]]:
+        """Frame (row, col) of each slot's goal centre, unclamped (OpenCV clips the circle),
+        and its radius in pixels, by the renderer's own pixel rule."""
+        px, center = float(self.params.px_per_m), self.params.center_px
+        shepherd = np.floor(inputs.shepherd[slots] * px).astype(np.int64)
+        shepherd = np.clip(shepherd, 0, self._world_px[slots] - 1)  # kept inside the world, as in the crop
+        goal = np.floor(inputs.goal[slots] * px).astype(np.int64)
+        rows = center - (goal[:, 1] - shepherd[:, 1])
+        cols = center + goal[:, 0] - shepherd[:, 0]
+        radii = np.maximum(np.rint(inputs.goal_radius[slots] * px), 1).astype(np.int64)
+        return {int(e): (int(r), int(c), int(d)) for e, r, c, d in zip(slots, rows, cols, radii)}
