@@ -590,16 +590,20 @@ def test_bench_env_rows():
     assert all(r["agent_steps_per_s"] > 0 for r in rows)
 
 
-@pytest.mark.parametrize("from_circle", [False, True])
-def test_the_field_line_of_a_wide_flock_starts_at_its_circle(from_circle):
+def open_env_drawn_with(n_sheep: int, **observation) -> HerdEnv:
+    """An env on the open map whose frames use these observation settings, reset with seed 0."""
     import dataclasses
 
     defaults = EnvParams()
-    params = dataclasses.replace(
-        defaults, observation=dataclasses.replace(defaults.observation, lines_from_circle=from_circle)
-    )
-    env = HerdEnv.from_scenario(open_map(), n_sheep=3, params=params)
+    params = dataclasses.replace(defaults, observation=dataclasses.replace(defaults.observation, **observation))
+    env = HerdEnv.from_scenario(open_map(), n_sheep=n_sheep, params=params)
     env.reset(seed=0)
+    return env
+
+
+@pytest.mark.parametrize("from_circle", [False, True])
+def test_the_field_line_of_a_wide_flock_starts_at_its_circle(from_circle):
+    env = open_env_drawn_with(3, lines_from_circle=from_circle)
     flock = np.array([[15.0, 25.0], [25.0, 25.0], [35.0, 25.0]])  # 10 m radius: an 11 m bounding circle
     centre = flock.mean(axis=0)
     field = env.batch.maps[0].field.force_at(centre)
@@ -621,14 +625,7 @@ def test_the_field_line_of_a_wide_flock_starts_at_its_circle(from_circle):
 
 @pytest.mark.parametrize("goal_circle", [False, True])
 def test_the_goal_circle_shows_the_goal_discs_edge(goal_circle):
-    import dataclasses
-
-    defaults = EnvParams()
-    params = dataclasses.replace(
-        defaults, observation=dataclasses.replace(defaults.observation, goal_circle=goal_circle)
-    )
-    env = HerdEnv.from_scenario(open_map(), n_sheep=1, params=params)
-    env.reset(seed=0)
+    env = open_env_drawn_with(1, goal_circle=goal_circle)
     goal = np.array([42.0, 42.0])
     shepherd = goal + np.array([-6.0, -2.0])  # the 5 m goal disc in view, its centre off the shepherd
     frame = place(env, [[10.0, 10.0]], shepherd)
