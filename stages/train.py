@@ -177,9 +177,10 @@ def stage_params_from(params: dict, source: str = "params.yaml") -> TrainStagePa
         )
     if stage.curriculum_steps < 1:
         raise ParamsError(source, f"{SECTION}.curriculum_steps", f"must be at least 1, got {stage.curriculum_steps}")
-    for key in ("goal_curriculum_m",):
-        if not getattr(stage, key) >= 0:
-            raise ParamsError(source, f"{SECTION}.{key}", f"must be >= 0 metres, got {getattr(stage, key)!r}")
+    if not stage.goal_curriculum_m >= 0:
+        raise ParamsError(
+            source, f"{SECTION}.goal_curriculum_m", f"must be >= 0 metres, got {stage.goal_curriculum_m!r}"
+        )
     for key in ("goal_curriculum_grow_m", "goal_curriculum_steps_per_m"):
         if not getattr(stage, key) > 0:
             raise ParamsError(source, f"{SECTION}.{key}", f"must be > 0, got {getattr(stage, key)!r}")
