@@ -408,7 +408,7 @@ class FrameInputs:
     :param mean_velocity: (E, 2)
     :param field_target: (E, 2) the lowest-potential point near the flock centre
     :param goal: (E, 2) goal centres
-    :param goal_radius: (E,) goal radii (drawn with ``goal_circle``; None: never drawn)
+    :param goal_radius: (E,) goal radii (drawn with ``goal_circle``)
     """
 
     shepherd: np.ndarray
@@ -419,7 +419,7 @@ class FrameInputs:
     mean_velocity: np.ndarray
     field_target: np.ndarray
     goal: np.ndarray
-    goal_radius: np.ndarray | None = None
+    goal_radius: np.ndarray
 
 
 class ObservationRenderer:
@@ -490,7 +490,7 @@ class ObservationRenderer:
             self._counts,
         )
         geometry = self._geometry.tolist()
-        circles = self._goal_circles(inputs, slots) if p.goal_circle and inputs.goal_radius is not None else None
+        circles = self._goal_circles(inputs, slots) if p.goal_circle else None
         half = p.shepherd_px // 2
         lo, hi = center - half, center + half + 1
         for e in slots.tolist():
