@@ -1,0 +1,140 @@
+"""A diagnostic of docs/learning.md: HerdDQN learning by itself (no demonstrations, no rule
+labels) on the privileged low-dimensional state of privileged_clone.py instead of images.
+
+    python docs/ablation/privileged_rl.py TAG --budget-s 2400 [--obstacle-rays 16] [--goal-curriculum-m 10]
+
+It separates what the images and the Nature CNN cost from what the task itself asks: the
+same learner (noisy head, prioritized replay, double Q, the params file's hyper-parameters),
+the same reward, the same training maps, but a small MLP on the flock's and the goal's
+positions relative to the shepherd. An agent step costs far less, so the run sees many more
+of them in the same wall-clock budget. Judged as the cloning probes: 16 held-out perturbed
+0-gap maps (7 sheep, alignment 13-17, 11 000 steps, failure limits off), μ only.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch as th
+from cloning_setup import HELD_OUT_SEED, held_out_wins, logger, parser_with_env_options
+from gymnasium import spaces
+from privileged_clone import FEATURES, features
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.torch_layers import FlattenExtractor
+from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor
+
+from herdflow.env.vec_env import HerdVecEnv
+from herdflow.params import load_params
+from herdflow.rl.config import apply_preset, learner_params_from
+from herdflow.rl.dqn import HerdDQN
+from stages.train import env_options
+
+
+class PrivilegedObservation(VecEnvWrapper):
+    """The wrapped HerdVecEnv's episodes observed through ``features`` instead of frames.
+
+    A finished episode's terminal observation is taken in the env's step hook, before the
+    slot resets, so that time-outs bootstrap from the state they ended in.
+    """
+
+    def __init__(self, venv: HerdVecEnv, rays: int) -> None:
+        self.rays = rays
+        size = FEATURES + rays
+        super().__init__(venv, observation_space=spaces.Box(-np.inf, np.inf, (size,), np.float32))
+        self._terminal: np.ndarray | None = None
+        venv.on_step = self._before_resets
+
+    def _before_resets(self, state, outcome, observations) -> None:
+        self._terminal = features(self.venv, self.rays)
+
+    def reset(self) -> np.ndarray:
+        self.venv.reset()
+        return features(self.venv, self.rays)
+
+    def step_wait(self):
+        _, rewards, dones, infos = self.venv.step_wait()
+        for e in np.flatnonzero(dones):
+            infos[e]["terminal_observation"] = self._terminal[e].copy()
+        return features(self.venv, self.rays), rewards, dones, infos
+
+
+class Budget(BaseCallback):
+    """Stops learning at a wall-clock deadline, logging the training episodes' wins on the way."""
+
+    def __init__(self, deadline: float, log, every: int) -> None:
+        super().__init__()
+        self.deadline, self.log, self.every = deadline, log, every
+        self.wins = self.episodes = 0
+        self.next_log = every
+
+    def _on_step(self) -> bool:
+        for e in np.flatnonzero(self.locals["dones"]):
+            self.episodes += 1
+            self.wins += bool(self.locals["infos"][e].get("is_success", False))
+        if self.num_timesteps >= self.next_log:
+            self.next_log += self.every
+            self.log(stage="training", agent_steps=self.num_timesteps, episodes=self.episodes, won=self.wins)
+        return time.perf_counter() < self.deadline
+
+
+def main() -> None:
+    parser = parser_with_env_options(__doc__.splitlines()[0])
+    parser.add_argument("--budget-s", type=float, default=2400.0, help="wall-clock seconds of learning")
+    parser.add_argument("--obstacle-rays", type=int, default=16, help="obstacle distances along this many rays")
+    parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256], help="the noisy MLP head's widths")
+    parser.add_argument("--gradient-steps", type=int, default=None, help="per vector step (default: the file's)")
+    parser.add_argument("--goal-curriculum-m", type=float, default=0.0, help="reverse curriculum's first reach")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    log = logger(args.tag)
+    th.manual_seed(args.seed)
+    params = apply_preset(load_params(args.params), args.params)
+    params["env"]["action"].update(waypoint_m=args.waypoint_m, stop=args.stop)
+    learner = learner_params_from(params, args.params)
+    kwargs = learner.herd_dqn_kwargs(demonstrations=False)
+    kwargs["policy_kwargs"].update(features_extractor_class=FlattenExtractor, net_arch=list(args.hidden))
+    if args.gradient_steps is not None:
+        kwargs["gradient_steps"] = args.gradient_steps
+    stage = params["train"]
+    venv = HerdVecEnv.from_options(stage["n_envs"], **env_options(params, args.field))
+    venv.seed(args.seed)
+    callbacks = []
+    if args.goal_curriculum_m > 0:
+        from herdflow.rl.curriculum import GoalEdgeCallback, GoalEdgeCurriculum
+
+        curriculum = GoalEdgeCurriculum(
+            args.goal_curriculum_m,
+            stage["goal_curriculum_grow_m"],
+            stage["goal_curriculum_promote_at"],
+            stage["goal_curriculum_window"],
+            stage["goal_curriculum_steps_per_m"],
+            seed=args.seed,
+        )
+        curriculum.attach(venv)
+        callbacks.append(GoalEdgeCallback(curriculum))
+    env = VecMonitor(PrivilegedObservation(venv, args.obstacle_rays), info_keywords=("is_success",))
+    model = HerdDQN("NoisyCnnPolicy", env, seed=args.seed, device="cpu", **kwargs)
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    started = time.perf_counter()
+    callbacks.append(Budget(started + args.budget_s, log, every=20_000))
+    model.learn(10**9, callback=CallbackList(callbacks))
+    wall = time.perf_counter() - started
+    reach = getattr(callbacks[0], "curriculum", None)
+    log(
+        stage="learned",
+        agent_steps=model.num_timesteps,
+        agent_steps_per_s=round(model.num_timesteps / wall, 1),
+        reach_m=None if reach is None else reach.reach_m,
+    )
+
+    def act(eval_venv, _observations) -> np.ndarray:
+        actions, _ = model.predict(features(eval_venv, args.obstacle_rays), deterministic=True)
+        return actions
+
+    log(stage="final", held_out=held_out_wins(params, args.field, 16, args.eval_steps, act), seed=HELD_OUT_SEED)
+
+
+if __name__ == "__main__":
+    main()
