@@ -525,11 +525,20 @@ def test_train_section_of_params_yaml_builds_a_herd_dqn():
 @pytest.mark.slow
 def test_bench_train_rows():
     from herdflow.bench import BENCHES
+    from herdflow.bench.train import STAGE_N_ENVS
+    from stages.train import TrainStageParams
 
     rows = BENCHES["train"](0.1)
-    assert [r["algorithm"] for r in rows] == ["HerdDQN (noisy+PER+double)", "HerdDQN double only", "SB3 DQN CnnPolicy"]
-    assert rows[0]["replay_gb_25k"] <= 1.0 < rows[-1]["replay_gb_25k"]
+    assert [r["algorithm"] for r in rows] == [
+        "HerdDQN (noisy+PER+double)",
+        "HerdDQN double only",
+        "SB3 DQN CnnPolicy",
+        f"HerdDQN, train stage schedule ({STAGE_N_ENVS} episodes)",
+    ]
+    assert rows[0]["replay_gb_25k"] <= 1.0 < rows[2]["replay_gb_25k"]
     assert rows[0]["replay_rss_gb_25k"] <= 1.0
+    assert rows[2]["cpu_throughput_vs_sb3_dqn"] == 1.0
+    assert STAGE_N_ENVS == TrainStageParams().n_envs  # the bench's last row is the stage's default schedule
 
 
 # --------------------------------------------------------------------------- train stage

@@ -2,6 +2,7 @@
 labels) on the privileged low-dimensional state of privileged_clone.py instead of images.
 
     python docs/ablation/privileged_rl.py TAG --budget-s 2400 [--obstacle-rays 16] [--goal-curriculum-m 10]
+        [--progress-scale 1] [--frames]
 
 It separates what the images and the Nature CNN cost from what the task itself asks: the
 same learner (noisy head, prioritized replay, double Q, the params file's hyper-parameters),
@@ -9,6 +10,10 @@ the same reward, the same training maps, but a small MLP on the flock's and the 
 positions relative to the shepherd. An agent step costs far less, so the run sees many more
 of them in the same wall-clock budget. Judged as the cloning probes: 16 held-out perturbed
 0-gap maps (7 sheep, alignment 13-17, 11 000 steps, failure limits off), μ only.
+
+``--progress-scale`` adds a reward term the paper does not have (:class:`ProgressReward`,
+the flock's progress toward the goal in metres); ``--frames`` runs the same learner on the
+frames instead, for the same comparison on HerdDQN's own observation.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor
 
 from herdflow.env.vec_env import HerdVecEnv
+from herdflow.field.potential import _nearest_free
 from herdflow.params import load_params
 from herdflow.rl.config import apply_preset, learner_params_from
 from herdflow.rl.dqn import HerdDQN
@@ -39,25 +45,87 @@ class PrivilegedObservation(VecEnvWrapper):
     slot resets, so that time-outs bootstrap from the state they ended in.
     """
 
-    def __init__(self, venv: HerdVecEnv, rays: int) -> None:
-        self.rays = rays
+    def __init__(self, venv, herd: HerdVecEnv, rays: int) -> None:
+        self.rays, self.herd = rays, herd
         size = FEATURES + rays
         super().__init__(venv, observation_space=spaces.Box(-np.inf, np.inf, (size,), np.float32))
         self._terminal: np.ndarray | None = None
-        venv.on_step = self._before_resets
+        hook = herd.on_step
 
-    def _before_resets(self, state, outcome, observations) -> None:
-        self._terminal = features(self.venv, self.rays)
+        def before_resets(state, outcome, observations) -> None:
+            self._terminal = features(herd, rays)
+            if hook is not None:
+                hook(state, outcome, observations)
+
+        herd.on_step = before_resets
 
     def reset(self) -> np.ndarray:
         self.venv.reset()
-        return features(self.venv, self.rays)
+        return features(self.herd, self.rays)
 
     def step_wait(self):
         _, rewards, dones, infos = self.venv.step_wait()
         for e in np.flatnonzero(dones):
             infos[e]["terminal_observation"] = self._terminal[e].copy()
-        return features(self.venv, self.rays), rewards, dones, infos
+        return features(self.herd, self.rays), rewards, dones, infos
+
+
+class ProgressReward(VecEnvWrapper):
+    """Adds ``scale`` per metre the flock's mean grid distance to the goal shrank during the
+    agent step (the field's 4-connected wavefront in cells times the cell; a sheep on a
+    blocked cell counts its nearest free cell's). Not in the paper: a probe of whether the
+    surrogate's projection term is what the learner lacks. Works on any HerdVecEnv, frames or
+    privileged state (wrap it around the HerdVecEnv, inside PrivilegedObservation).
+    """
+
+    def __init__(self, venv, scale: float) -> None:
+        super().__init__(venv)
+        self.scale = scale
+        self._grids: dict[int, np.ndarray] = {}
+        self._before = np.zeros(venv.num_envs)
+        self._after = np.zeros(venv.num_envs)
+        self.herd = herd = venv.unwrapped  # the HerdVecEnv under any wrappers
+        hook = herd.on_step
+
+        def measured(state, outcome, observations) -> None:
+            self._after = self._distance()
+            if hook is not None:
+                hook(state, outcome, observations)
+
+        herd.on_step = measured
+
+    def _grid(self, field) -> np.ndarray:
+        grid = self._grids.get(id(field))
+        if grid is None:
+            distance = field.goal_distance * field.cell
+            usable = np.isfinite(distance)
+            owner = _nearest_free(~usable, usable)
+            grid = self._grids[id(field)] = np.where(owner >= 0, distance.ravel()[owner], 0.0).reshape(distance.shape)
+        return grid
+
+    def _distance(self) -> np.ndarray:
+        state, out = self.herd.batch.state, np.zeros(self.num_envs)
+        for e, data in enumerate(self.herd.batch.maps):  # a probe, not a hot path
+            grid, cell = self._grid(data.field), data.field.cell
+            p = state.positions[e][state.alive[e]]
+            rows = np.clip((p[:, 1] // cell).astype(int), 0, grid.shape[0] - 1)
+            cols = np.clip((p[:, 0] // cell).astype(int), 0, grid.shape[1] - 1)
+            out[e] = grid[rows, cols].mean() if len(p) else 0.0
+        return out
+
+    def reset(self):
+        observations = self.venv.reset()
+        self._before = self._distance()
+        return observations
+
+    def step_wait(self):
+        observations, rewards, dones, infos = self.venv.step_wait()
+        rewards = rewards + (self.scale * (self._before - self._after)).astype(np.float32)
+        self._before = self._after.copy()
+        if dones.any():  # the finished slots start anew: their next step counts from the new start
+            fresh = self._distance()
+            self._before[dones] = fresh[dones]
+        return observations, rewards, dones, infos
 
 
 class Budget(BaseCallback):
@@ -86,6 +154,8 @@ def main() -> None:
     parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256], help="the noisy MLP head's widths")
     parser.add_argument("--gradient-steps", type=int, default=None, help="per vector step (default: the file's)")
     parser.add_argument("--goal-curriculum-m", type=float, default=0.0, help="reverse curriculum's first reach")
+    parser.add_argument("--progress-scale", type=float, default=0.0, help="ProgressReward per metre (0: none)")
+    parser.add_argument("--frames", action="store_true", help="learn on the frames (Nature CNN) instead")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     log = logger(args.tag)
@@ -94,7 +164,8 @@ def main() -> None:
     params["env"]["action"].update(waypoint_m=args.waypoint_m, stop=args.stop)
     learner = learner_params_from(params, args.params)
     kwargs = learner.herd_dqn_kwargs(demonstrations=False)
-    kwargs["policy_kwargs"].update(features_extractor_class=FlattenExtractor, net_arch=list(args.hidden))
+    if not args.frames:
+        kwargs["policy_kwargs"].update(features_extractor_class=FlattenExtractor, net_arch=list(args.hidden))
     if args.gradient_steps is not None:
         kwargs["gradient_steps"] = args.gradient_steps
     stage = params["train"]
@@ -114,7 +185,10 @@ def main() -> None:
         )
         curriculum.attach(venv)
         callbacks.append(GoalEdgeCallback(curriculum))
-    env = VecMonitor(PrivilegedObservation(venv, args.obstacle_rays), info_keywords=("is_success",))
+    env = ProgressReward(venv, args.progress_scale) if args.progress_scale else venv
+    if not args.frames:
+        env = PrivilegedObservation(env, venv, args.obstacle_rays)
+    env = VecMonitor(env, info_keywords=("is_success",))
     model = HerdDQN("NoisyCnnPolicy", env, seed=args.seed, device="cpu", **kwargs)
     model.set_logger(Logger(folder=None, output_formats=[]))
     started = time.perf_counter()
@@ -129,9 +203,9 @@ def main() -> None:
         reach_m=None if reach is None else reach.reach_m,
     )
 
-    def act(eval_venv, _observations) -> np.ndarray:
-        actions, _ = model.predict(features(eval_venv, args.obstacle_rays), deterministic=True)
-        return actions
+    def act(eval_venv, observations) -> np.ndarray:
+        seen = observations if args.frames else features(eval_venv, args.obstacle_rays)
+        return model.predict(seen, deterministic=True)[0]
 
     log(stage="final", held_out=held_out_wins(params, args.field, 16, args.eval_steps, act), seed=HELD_OUT_SEED)
 

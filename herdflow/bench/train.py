@@ -38,6 +38,10 @@ SEED = 0
 TORCH_THREADS = 1
 # NoisyCnnPolicy's default optimizer settings, given to the ablation row too.
 FUSED_ADAM = {"fused": True}
+# The train stage's default schedule (params.yaml ``train.n_envs``; ``train_freq`` and
+# ``gradient_steps`` are LearnerParams' defaults): episodes stepped together in one batched
+# env, 2 gradient steps per 16 agent steps, a quarter of the paper's replay ratio.
+STAGE_N_ENVS = 16
 
 
 def _make_env() -> tuple[Callable[[], gym.Env], str]:
@@ -53,6 +57,20 @@ def _make_env() -> tuple[Callable[[], gym.Env], str]:
         except Exception:  # the herd env cannot be built here; fall back, and say so
             pass
     return (lambda: CueEnv(size=84, n_actions=8)), "CueEnv 84x84 (Herd-v0 not available)"
+
+
+def _stage_schedule_env(factory: Callable[[], gym.Env], env_name: str):
+    """STAGE_N_ENVS episodes in one :class:`~herdflow.env.vec_env.HerdVecEnv` (as the train
+    stage steps them), or in SB3's ``DummyVecEnv`` for the cue task."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    if env_name == "herdflow/Herd-v0":
+        from herdflow.env.vec_env import HerdVecEnv
+
+        venv = HerdVecEnv.from_options(STAGE_N_ENVS)
+        venv.seed(SEED)
+        return venv
+    return make_vec_env(factory, n_envs=STAGE_N_ENVS, seed=SEED)
 
 
 def _interleaved_rates(models: list[Any], seconds: float) -> list[tuple[float, float]]:
@@ -179,6 +197,10 @@ def herd_gradient_steps_per_s(model, seconds: float) -> float:
 def bench_train(seconds: float = 1.0) -> list[dict]:
     """HerdDQN vs SB3 DQN("CnnPolicy"): agent steps per second while learning, and replay memory.
 
+    The first three rows learn on one episode with SB3's schedule; the last is HerdDQN as
+    the train stage runs it by default (STAGE_N_ENVS episodes batched, its replay ratio),
+    for the throughput a user sees, which is not a like-for-like comparison.
+
     :param seconds: timed learning per algorithm (after a warm-up)
     :return: one row per algorithm
     """
@@ -188,6 +210,7 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
     from stable_baselines3.common.env_util import make_vec_env
 
     from herdflow.rl.buffers import PrioritizedReplayBuffer
+    from herdflow.rl.config import LearnerParams
     from herdflow.rl.dqn import HerdDQN
 
     factory, env_name = _make_env()
@@ -219,7 +242,15 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
         ),
         ("SB3 DQN CnnPolicy", lambda env: DQN("CnnPolicy", env, **common)),
     )
+    stage_schedule = {**common, "train_freq": LearnerParams.train_freq, "gradient_steps": LearnerParams.gradient_steps}
     envs = [make_vec_env(factory, n_envs=1, seed=SEED) for _ in builds]
+    builds += (
+        (
+            f"HerdDQN, train stage schedule ({STAGE_N_ENVS} episodes)",
+            lambda env: HerdDQN("NoisyCnnPolicy", env, **stage_schedule),
+        ),
+    )
+    envs.append(_stage_schedule_env(factory, env_name))
     models = [build(env) for (_, build), env in zip(builds, envs)]
     threads = th.get_num_threads()
     th.set_num_threads(TORCH_THREADS)
@@ -254,7 +285,7 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
         env.close()
     del models
     # Ratios of CPU-time rates: the wall-clock ones also carry the other users' load.
-    sb3_rate, double_rate = rows[-1]["agent_steps_per_cpu_s"], rows[1]["agent_steps_per_cpu_s"]
+    sb3_rate, double_rate = rows[2]["agent_steps_per_cpu_s"], rows[1]["agent_steps_per_cpu_s"]
     for row in rows:
         row["cpu_throughput_vs_sb3_dqn"] = round(row["agent_steps_per_cpu_s"] / sb3_rate, 2)
         row["cpu_throughput_vs_double_only"] = round(row["agent_steps_per_cpu_s"] / double_rate, 2)
