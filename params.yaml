@@ -172,6 +172,8 @@ env:                       # the learning environment herdflow/Herd-v0 (docs/env
                                # its successful ones stay within 32 m
     success_reward: 20.0   # paper: +20
     failure_reward: -20.0  # paper: -20 on failure or time-out
+    progress_scale: 0.0    # ours, not in the paper (0: off): reward per metre the flock's mean distance to the
+                           # goal along free cells shrank in the agent step; docs/learning.md measures it
   randomization:           # paper: clipped Gaussians on the perturbed training maps
     separation: [0.5, 1.5] # paper
     alignment: [8.0, 12.0] # paper

@@ -440,6 +440,39 @@ def test_reward_constants_are_options():
     assert not terminated and info["reward_terms"]["distance"] == RewardParams().distance_penalty
 
 
+def _flock_goal_distance(env) -> float:
+    """The flock's mean goal distance, looked up here from the map's grid, sheep by sheep."""
+    state, data = env.state, env.batch.maps[0]
+    cell = data.field.cell
+    values = [
+        data.goal_distance_m[int(y // cell), int(x // cell)] for (x, y) in state.positions[0][state.alive[0]]
+    ]
+    return float(np.mean(values))
+
+
+@pytest.mark.parametrize("scale", [0.0, 1.0, 2.5])
+def test_the_progress_terms_add_up_to_the_flocks_progress_toward_the_goal(scale):
+    env = HerdEnv.from_scenario(open_map(), n_sheep=4, reward={"progress_scale": scale})
+    env.reset(seed=3)
+    start, total = _flock_goal_distance(env), 0.0
+    for step in range(12):
+        # The shepherd walks up from behind the start: toward the goal, then away.
+        _, reward, terminated, truncated, info = env.step(1 if step < 8 else 5)
+        total += info["reward_terms"]["progress"]
+        assert reward == pytest.approx(sum(info["reward_terms"].values()))
+        assert not (terminated or truncated)
+    moved = start - _flock_goal_distance(env)
+    assert abs(moved) > 0.1  # the flock did move, so the sum is not zero by accident
+    assert total == pytest.approx(scale * moved, abs=1e-9)
+    if scale == 0.0:  # the paper's reward: the term is off
+        assert total == 0.0
+
+
+def test_progress_scale_is_checked():
+    with pytest.raises(HerdflowError, match="progress_scale"):
+        HerdEnv.from_scenario(open_map(), reward={"progress_scale": -1.0})
+
+
 def test_time_limit_truncates():
     env = HerdEnv.from_scenario(open_map(), n_sheep=3, max_steps=10)
     env.reset(seed=0)

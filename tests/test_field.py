@@ -21,7 +21,7 @@ from herdflow.field.flow import (
     run_field_flow,
 )
 from herdflow.field.optimize import OptimizerParams, grid_values, optimize_field
-from herdflow.field.potential import attractive_potential, load_field_params, repulsive_potential
+from herdflow.field.potential import attractive_potential, goal_path_distance_m, load_field_params, repulsive_potential
 from herdflow.scenario import save_scenario, scenario_from_dict
 from herdflow.scenario.grid import wavefront
 from herdflow.sim import FlockSimulator
@@ -113,6 +113,49 @@ def test_wavefront_equals_reference_bfs_on_hand_made_grids(text, goal):
     sources = np.zeros_like(text)
     sources[goal] = True
     assert np.array_equal(geometry.goal_distance, wavefront(text, sources))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    rows=st.integers(1, 12),
+    cols=st.integers(1, 12),
+    data=st.data(),
+    cell=st.sampled_from([0.25, 0.5, 1.0]),
+)
+def test_goal_path_distance_on_an_open_grid_is_the_octile_distance(rows, cols, data, cell):
+    goal = (data.draw(st.integers(0, rows - 1)), data.draw(st.integers(0, cols - 1)))
+    geometry = FieldGeometry.from_blocked(np.zeros((rows, cols), bool), goal, cell)
+    r, c = np.indices((rows, cols))
+    dr, dc = np.abs(r - goal[0]), np.abs(c - goal[1])
+    octile = np.maximum(dr, dc) + (np.sqrt(2) - 1) * np.minimum(dr, dc)
+    assert np.allclose(goal_path_distance_m(geometry), octile * cell)
+
+
+def test_goal_path_distance_walks_around_walls_without_cutting_corners():
+    geometry = FieldGeometry.from_blocked(U_TURN, (0, 0), cell=1.0)
+    distance = goal_path_distance_m(geometry)
+    # Row 0, col 2 is two cells right of the goal; row 1, col 2 needs the corner at (0, 1)
+    # and (1, 2): a diagonal from (0, 1) would cut the blocked corner (1, 1), so 1 + 1 + 1.
+    assert distance[0, 2] == pytest.approx(2.0)
+    assert distance[1, 2] == pytest.approx(3.0)
+    # Every free reachable cell is at least its straight-line distance from the goal and no
+    # farther than its 4-connected wavefront distance.
+    free = np.isfinite(geometry.goal_distance)
+    r, c = np.indices(U_TURN.shape)
+    assert np.all(distance[free] >= np.hypot(r, c)[free] - 1e-9)
+    assert np.all(distance[free] <= geometry.goal_distance[free] + 1e-9)
+
+
+def test_a_blocked_cell_takes_a_neighbours_goal_path_distance():
+    blocked = grid_from_text("""
+        .....
+        ..#..
+        .....
+    """)
+    geometry = FieldGeometry.from_blocked(blocked, (0, 0), cell=1.0)
+    distance = goal_path_distance_m(geometry)
+    neighbours = [distance[0, 2], distance[2, 2], distance[1, 1], distance[1, 3]]
+    assert any(distance[1, 2] == pytest.approx(value) for value in neighbours)
 
 
 def test_obstacle_distance_counts_walls_and_obstacles():

@@ -1,5 +1,8 @@
 """Write one ablation row's params file: params.yaml with the row's train overrides, its
-wall-clock budget, and a held-out evaluation of 7-sheep perturbed cells only."""
+wall-clock budget, and a held-out evaluation of 7-sheep perturbed cells only.
+
+An override key without a dot is a key of section ``train``; a dotted key is a path from
+the top (``env.reward.progress_scale=1``), as in the presets."""
 
 import sys
 
@@ -11,7 +14,11 @@ with open(source, encoding="utf-8") as stream:
 train = params["train"]
 for item in overrides:
     key, value = item.split("=", 1)
-    train[key] = yaml.safe_load(value)
+    *path, last = key.split(".") if "." in key else ["train", key]
+    section = params
+    for name in path:
+        section = section[name]
+    section[last] = yaml.safe_load(value)
 train["budget_s"] = float(budget)
 preset = train.get("preset", "default")
 if preset != "default":  # a preset's own budget would win over the section's

@@ -21,7 +21,7 @@ wanted=" $* "
 here=$(cd "$(dirname "$0")" && pwd)
 root=$(cd "$here/../.." && pwd)
 mkdir -p "$out"
-# row name, then train-section overrides (key=value, YAML values)
+# row name, then overrides (key=value, YAML values; a key of section train, or a dotted path)
 rows=(
   "paper|preset=paper"
   "dqfd|expert=none"
@@ -31,6 +31,8 @@ rows=(
   "dqfd+rule-labels+curriculum-100k|curriculum_advance_m=80 curriculum_steps=100000"
   "dqfd+rule-labels+goal-curriculum|goal_curriculum_m=10"
   "goal-curriculum-no-demos|demos=none expert=none pretrain_steps=0 learning_starts=1000 goal_curriculum_m=10"
+  "dqfd+rule-labels+progress|env.reward.progress_scale=1"
+  "progress-no-demos|demos=none expert=none pretrain_steps=0 learning_starts=1000 env.reward.progress_scale=1"
   "behaviour-cloning|pretrain_loss=bc expert=none timesteps=0 pretrain_steps=1000000"
 )
 threads=${TORCH_THREADS:-null}

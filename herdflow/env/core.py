@@ -24,7 +24,7 @@ import numpy as np
 from herdflow.env.config import EnvParams
 from herdflow.env.maps import MapData, ScenarioSource, advance_start, build_map_data, load_scenario_spec
 from herdflow.env.observation import FrameInputs, ObservationRenderer
-from herdflow.env.reward import REWARD_TERMS, RewardOutcome, evaluate_reward, projection_terms
+from herdflow.env.reward import REWARD_TERMS, RewardOutcome, evaluate_reward, flock_goal_distance, projection_terms
 from herdflow.env.stack import FrameStacker
 from herdflow.errors import HerdflowError, OptionsError
 from herdflow.field.potential import FieldParams
@@ -149,6 +149,9 @@ class HerdBatch:
         self._cache: dict[Any, MapData] = {}
         self._force_grids = np.zeros((n_slots, 1, 1, 2))
         self._targets = np.zeros((n_slots, 1, 1, 2))
+        self._goal_distance_grids = np.zeros((n_slots, 1, 1))
+        # The flock's mean goal distance after the last step (the progress term's "before").
+        self._flock_goal_distance = np.zeros(n_slots)
         self._grid_shape = np.ones((n_slots, 2), dtype=np.int64)
         self._cell: float | None = None
         self.sim_seed = np.zeros(n_slots, dtype=np.int64)
@@ -187,13 +190,14 @@ class HerdBatch:
         rows, cols = field.shape
         if rows > self._force_grids.shape[1] or cols > self._force_grids.shape[2]:
             shape = (self.n_slots, max(rows, self._force_grids.shape[1]), max(cols, self._force_grids.shape[2]), 2)
-            for name in ("_force_grids", "_targets"):
+            for name in ("_force_grids", "_targets", "_goal_distance_grids"):
                 old = getattr(self, name)
-                new = np.zeros(shape)
+                new = np.zeros(shape[: old.ndim])
                 new[:, : old.shape[1], : old.shape[2]] = old
                 setattr(self, name, new)
         self._force_grids[e, :rows, :cols] = field.force_grid
         self._targets[e, :rows, :cols] = data.field_target
+        self._goal_distance_grids[e, :rows, :cols] = data.goal_distance_m
         self._grid_shape[e] = (rows, cols)
 
     # -- reset ----------------------------------------------------------------------------
@@ -247,6 +251,7 @@ class HerdBatch:
         self.sim_seed[e] = seed
         slots = np.array([e], dtype=np.int64)
         self._summarise()
+        self._flock_goal_distance[e] = self._goal_distances()[e]
         frames = self.renderer.render(self._frame_inputs(), slots)
         self.stacker.fill(e, frames[e])
         info = {
@@ -365,6 +370,8 @@ class HerdBatch:
             self._cell or 1.0,
             self.params.sim.fear_range,
         )
+        before, after = self._flock_goal_distance, self._goal_distances()
+        self._flock_goal_distance = after
         outcome = evaluate_reward(
             self.params.reward,
             projection,
@@ -373,9 +380,17 @@ class HerdBatch:
             self.shepherd_distance,
             state.status == SUCCESS,
             state.status == TIMEOUT,
+            progress_m=before - after,
         )
         self._push_frames()
         return outcome
+
+    def _goal_distances(self) -> np.ndarray:
+        """(E,) every slot's flock mean distance to its goal along free cells, metres."""
+        state = self.state
+        return flock_goal_distance(
+            state.positions, state.alive, self._goal_distance_grids, self._grid_shape, self._cell or 1.0
+        )
 
     def _push_frames(self) -> None:
         """Render every slot from the current summaries and push the frames onto the stacks."""

@@ -348,7 +348,7 @@ class HerdEnv(gymnasium.Env):
 
     ## Rewards
 
-    The sum of five terms (``info["reward_terms"]``), from the state at the end of the
+    The sum of six terms (``info["reward_terms"]``), from the state at the end of the
     frame skip (defaults of ``env.reward``; the paper's thresholds in brackets):
 
     - ``projection``: the fear force the shepherd puts on each sheep, projected on the
@@ -356,7 +356,9 @@ class HerdEnv(gymnasium.Env):
     - ``no_push``: -0.1 when no sheep is within the fear range;
     - ``radius``: -2 while the flock radius exceeds 12 m (6 m);
     - ``distance``: -1 while the shepherd is over 20 m (12 m) from the flock centre;
-    - ``terminal``: +20 on success, -20 on a failure or a time-out.
+    - ``terminal``: +20 on success, -20 on a failure or a time-out;
+    - ``progress`` (not in the paper; 0 by default): ``progress_scale`` per metre by which
+      the flock's mean distance to the goal along free cells shrank during the step.
 
     ## Starting State
 

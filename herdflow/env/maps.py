@@ -20,7 +20,7 @@ import numpy as np
 
 from herdflow.env.observation import MapLayer, ObservationParams, build_map_layer
 from herdflow.errors import HerdflowError
-from herdflow.field.potential import FieldParams, PotentialField
+from herdflow.field.potential import FieldParams, PotentialField, goal_path_distance_m
 from herdflow.params import check_keys
 from herdflow.scenario.grid import cell_centres
 from herdflow.scenario.layouts import (
@@ -52,12 +52,15 @@ class MapData:
     :param field_target: (rows, cols, 2) per field cell, the lowest-potential visible point
         within the field line's search radius of the cell centre (world metres)
     :param layer: the observation's static layer
+    :param goal_distance_m: (rows, cols) per field cell, metres to the goal along free cells
+        (:func:`~herdflow.field.potential.goal_path_distance_m`; the reward's progress term)
     """
 
     scenario: Scenario
     field: PotentialField
     field_target: np.ndarray
     layer: MapLayer
+    goal_distance_m: np.ndarray
 
 
 def build_map_data(scenario: Scenario, field_params: FieldParams, observation: ObservationParams) -> MapData:
@@ -65,7 +68,13 @@ def build_map_data(scenario: Scenario, field_params: FieldParams, observation: O
     field = PotentialField.build(scenario, field_params)
     centres = cell_centres(scenario.world, field.cell)
     target = field.min_point_near(centres, observation.field_search_m)
-    return MapData(scenario=scenario, field=field, field_target=target, layer=build_map_layer(scenario, observation))
+    return MapData(
+        scenario=scenario,
+        field=field,
+        field_target=target,
+        layer=build_map_layer(scenario, observation),
+        goal_distance_m=goal_path_distance_m(field.geometry),
+    )
 
 
 # ---------------------------------------------------------------------------------------

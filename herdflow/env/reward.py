@@ -16,7 +16,11 @@ Per agent step, from the state at the end of its frame skip:
   ``distance_penalty_m`` (60 px = 12 m) from the flock centre; beyond
   ``distance_terminate_m`` (80 px = 16 m) the episode ends in failure;
 - **end**: ``success_reward`` (+20) when every sheep is in the goal, ``failure_reward``
-  (-20) on a failure termination or a time-out.
+  (-20) on a failure termination or a time-out;
+- **progress** (ours, not the paper's; off by default): ``progress_scale`` per metre by
+  which the flock's mean distance to the goal, along the map's free cells, shrank during
+  the agent step (negative when the flock fell back). The paper's terms reward pushing
+  along the field at every sheep, wherever the flock is; this one rewards getting nearer.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ DISTANCE = "distance"
 CAUSES = (RUNNING, SUCCESS, RADIUS, DISTANCE, TIMEOUT)
 _RUNNING, _SUCCESS, _RADIUS, _DISTANCE, _TIMEOUT = range(len(CAUSES))
 # The terms a step's reward is the sum of (info["reward_terms"]).
-REWARD_TERMS = ("projection", "no_push", "radius", "distance", "terminal")
+REWARD_TERMS = ("projection", "no_push", "radius", "distance", "terminal", "progress")
 
 
 @dataclass(frozen=True)
@@ -60,6 +64,8 @@ class RewardParams:
         ours 35 m)
     :param success_reward: reward when the flock reaches the goal (paper: +20)
     :param failure_reward: reward on a failure or a time-out (paper: -20)
+    :param progress_scale: reward per metre the flock's mean distance to the goal along
+        free cells shrank during the agent step (not in the paper; 0: the term is off)
     """
 
     projection_scale: float = 2.0
@@ -72,6 +78,7 @@ class RewardParams:
     distance_terminate_m: float = 35.0
     success_reward: float = 20.0
     failure_reward: float = -20.0
+    progress_scale: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.radius_penalty_m <= self.radius_terminate_m:
@@ -80,6 +87,8 @@ class RewardParams:
             raise InvalidValue("distance_penalty_m", "must not exceed distance_terminate_m")
         if self.projection_scale < 0:
             raise InvalidValue("projection_scale", "must be >= 0")
+        if not self.progress_scale >= 0:
+            raise InvalidValue("progress_scale", "must be >= 0")
 
     def pack(self) -> np.ndarray:
         """The constants in the order the compiled combiner reads them."""
@@ -95,6 +104,7 @@ class RewardParams:
                 self.distance_terminate_m,
                 self.success_reward,
                 self.failure_reward,
+                self.progress_scale,
             ]
         )
 
@@ -170,6 +180,44 @@ def projection_terms(
     return projection, pushed
 
 
+@nb.njit(cache=True)
+def _flock_goal_distance(positions, alive, grids, grid_shape, cell, out):
+    """Mean over the live sheep of the goal distance at each sheep's cell, per episode."""
+    E, N = alive.shape
+    for e in range(E):
+        rows = grid_shape[e, 0]
+        cols = grid_shape[e, 1]
+        total = 0.0
+        count = 0
+        for i in range(N):
+            if not alive[e, i]:
+                continue
+            c = min(max(int(math.floor(positions[e, i, 0] / cell)), 0), cols - 1)
+            r = min(max(int(math.floor(positions[e, i, 1] / cell)), 0), rows - 1)
+            total += grids[e, r, c]
+            count += 1
+        out[e] = total / count if count > 0 else 0.0
+
+
+def flock_goal_distance(
+    positions: np.ndarray, alive: np.ndarray, distance_grids: np.ndarray, grid_shape: np.ndarray, cell: float
+) -> np.ndarray:
+    """(E,) the flock's mean distance to the goal, metres: each live sheep's cell looked up
+    in its episode's grid (:attr:`herdflow.env.maps.MapData.goal_distance_m`), averaged.
+
+    :param positions: (E, N, 2) sheep positions, metres
+    :param alive: (E, N) live-sheep mask
+    :param distance_grids: (E, rows, cols) each episode's goal-distance grid (padded)
+    :param grid_shape: (E, 2) each episode's (rows, cols)
+    :param cell: grid cell size, metres
+    """
+    out = np.zeros(alive.shape[0])
+    _flock_goal_distance(
+        np.ascontiguousarray(positions, dtype=np.float64), alive, distance_grids, grid_shape, float(cell), out
+    )
+    return out
+
+
 @dataclass
 class RewardOutcome:
     """One agent step's rewards and episode ends, per episode (arrays over E).
@@ -180,6 +228,7 @@ class RewardOutcome:
     :param radius: the radius-violation term
     :param distance: the distance-violation term
     :param terminal: the success / failure / time-out term
+    :param progress: the progress term (0 while ``progress_scale`` is 0)
     :param terminated: success or failure (the MDP ended)
     :param truncated: time-out only
     :param success: every sheep in the goal
@@ -192,6 +241,7 @@ class RewardOutcome:
     radius: np.ndarray
     distance: np.ndarray
     terminal: np.ndarray
+    progress: np.ndarray
     terminated: np.ndarray
     truncated: np.ndarray
     success: np.ndarray
@@ -210,6 +260,7 @@ def _combine(
     shepherd_distance,
     success,
     timed_out,
+    progress_m,
     c,
     total,
     projection_term,
@@ -217,6 +268,7 @@ def _combine(
     radius,
     distance,
     terminal,
+    progress,
     terminated,
     truncated,
     cause,
@@ -242,7 +294,8 @@ def _combine(
         terminated[e] = code == _SUCCESS or code == _RADIUS or code == _DISTANCE
         truncated[e] = code == _TIMEOUT
         cause[e] = code
-        total[e] = projection_term[e] + no_push[e] + radius[e] + distance[e] + terminal[e]
+        progress[e] = c[10] * progress_m[e]
+        total[e] = projection_term[e] + no_push[e] + radius[e] + distance[e] + terminal[e] + progress[e]
 
 
 def evaluate_reward(
@@ -253,6 +306,7 @@ def evaluate_reward(
     shepherd_distance: np.ndarray,
     success: np.ndarray,
     timed_out: np.ndarray,
+    progress_m: np.ndarray | None = None,
 ) -> RewardOutcome:
     """Combine the reward terms for a batch of episodes.
 
@@ -265,9 +319,12 @@ def evaluate_reward(
     :param shepherd_distance: (E,) shepherd to flock centre, metres
     :param success: (E,) the simulator reports every sheep in the goal
     :param timed_out: (E,) the simulator reports the step limit reached
+    :param progress_m: (E,) metres by which the flock's mean goal distance shrank during
+        the step (:func:`flock_goal_distance` before minus after; None: not measured, 0)
     """
     E = len(projection)
-    out = {name: np.zeros(E) for name in ("total", "projection", "no_push", "radius", "distance", "terminal")}
+    out = {name: np.zeros(E) for name in ("total", *REWARD_TERMS)}
+    progress_m = np.zeros(E) if progress_m is None else np.asarray(progress_m, dtype=np.float64)
     terminated = np.zeros(E, dtype=bool)
     truncated = np.zeros(E, dtype=bool)
     cause = np.zeros(E, dtype=np.int64)
@@ -278,6 +335,7 @@ def evaluate_reward(
         np.asarray(shepherd_distance, dtype=np.float64),
         np.asarray(success, dtype=np.bool_),
         np.asarray(timed_out, dtype=np.bool_),
+        progress_m,
         params.pack(),
         out["total"],
         out["projection"],
@@ -285,6 +343,7 @@ def evaluate_reward(
         out["radius"],
         out["distance"],
         out["terminal"],
+        out["progress"],
         terminated,
         truncated,
         cause,

@@ -17,7 +17,9 @@ once and rebuilds only the cheap parameter-dependent part per sweep value.
 
 from __future__ import annotations
 
+import heapq
 import json
+import math
 import os
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -451,6 +453,56 @@ class FieldGeometry:
         """Largest obstacle distance over free cells, cells."""
         free = ~self.blocked
         return float(self.obstacle_distance[free].max()) if free.any() else 0.0
+
+
+@nb.njit(cache=True)
+def _path_lengths(free, source_row, source_col):
+    """Shortest 8-connected path length, in cells, from the source to every free cell
+    (Dijkstra; a diagonal step costs √2 and never cuts a blocked corner); inf elsewhere."""
+    rows, cols = free.shape
+    dist = np.full((rows, cols), np.inf)
+    dist[source_row, source_col] = 0.0
+    heap = [(0.0, source_row * cols + source_col)]
+    diagonal = math.sqrt(2.0)
+    while len(heap) > 0:
+        d, k = heapq.heappop(heap)
+        r = k // cols
+        c = k % cols
+        if d > dist[r, c]:
+            continue
+        for dr in range(-1, 2):
+            for dc in range(-1, 2):
+                if dr == 0 and dc == 0:
+                    continue
+                nr = r + dr
+                nc = c + dc
+                if nr < 0 or nr >= rows or nc < 0 or nc >= cols or not free[nr, nc]:
+                    continue
+                if dr != 0 and dc != 0 and not (free[r, nc] and free[nr, c]):
+                    continue
+                nd = d + (diagonal if dr != 0 and dc != 0 else 1.0)
+                if nd < dist[nr, nc]:
+                    dist[nr, nc] = nd
+                    heapq.heappush(heap, (nd, nr * cols + nc))
+    return dist
+
+
+def goal_path_distance_m(geometry: FieldGeometry) -> np.ndarray:
+    """(rows, cols) metres from every cell to the goal cell along free cells.
+
+    8-connected shortest paths (diagonal steps √2 cells, no corner cutting), so the distance
+    does not favour one heading over another as the 4-connected wavefront does. A blocked or
+    unreachable cell gets the distance of its nearest reachable free cell: a sheep pressed
+    against a fence still has one.
+
+    :param geometry: the map's rasterised geometry
+    """
+    free = np.ascontiguousarray(~geometry.blocked)
+    cells = _path_lengths(free, *geometry.goal_cell)
+    usable = np.isfinite(cells)
+    owner = _nearest_free(~usable, usable)
+    filled = np.where(owner >= 0, cells.ravel()[np.maximum(owner, 0)], 0.0)
+    return filled.reshape(cells.shape) * geometry.cell
 
 
 def _goal_source_cell(scenario: Scenario, blocked: np.ndarray, cell: float) -> tuple[int, int]:
