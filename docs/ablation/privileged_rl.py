@@ -129,21 +129,37 @@ class ProgressReward(VecEnvWrapper):
 
 
 class Budget(BaseCallback):
-    """Stops learning at a wall-clock deadline, logging the training episodes' wins on the way."""
+    """Stops learning at a wall-clock deadline, logging on the way the training episodes'
+    wins and, per decision since the last line, the mean reward and its projection term."""
 
     def __init__(self, deadline: float, log, every: int) -> None:
         super().__init__()
         self.deadline, self.log, self.every = deadline, log, every
         self.wins = self.episodes = 0
         self.next_log = every
+        self.reward = self.projection = 0.0
+        self.decisions = 0
 
     def _on_step(self) -> bool:
+        infos = self.locals["infos"]
+        self.reward += float(np.sum(self.locals["rewards"]))
+        self.projection += sum(info["reward_terms"]["projection"] for info in infos)
+        self.decisions += len(infos)
         for e in np.flatnonzero(self.locals["dones"]):
             self.episodes += 1
-            self.wins += bool(self.locals["infos"][e].get("is_success", False))
+            self.wins += bool(infos[e].get("is_success", False))
         if self.num_timesteps >= self.next_log:
             self.next_log += self.every
-            self.log(stage="training", agent_steps=self.num_timesteps, episodes=self.episodes, won=self.wins)
+            self.log(
+                stage="training",
+                agent_steps=self.num_timesteps,
+                episodes=self.episodes,
+                won=self.wins,
+                reward_per_decision=round(self.reward / self.decisions, 4),
+                projection_per_decision=round(self.projection / self.decisions, 4),
+            )
+            self.reward = self.projection = 0.0
+            self.decisions = 0
         return time.perf_counter() < self.deadline
 
 
@@ -157,6 +173,8 @@ def main() -> None:
     parser.add_argument("--progress-scale", type=float, default=0.0, help="ProgressReward per metre (0: none)")
     parser.add_argument("--frames", action="store_true", help="learn on the frames (Nature CNN) instead")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--gamma", type=float, default=None, help="the discount (default: the file's)")
+    parser.add_argument("--save", default=None, help="write the trained model here (.zip)")
     args = parser.parse_args()
     log = logger(args.tag)
     th.manual_seed(args.seed)
@@ -168,6 +186,8 @@ def main() -> None:
         kwargs["policy_kwargs"].update(features_extractor_class=FlattenExtractor, net_arch=list(args.hidden))
     if args.gradient_steps is not None:
         kwargs["gradient_steps"] = args.gradient_steps
+    if args.gamma is not None:
+        kwargs["gamma"] = kwargs["replay_buffer_kwargs"]["gamma"] = args.gamma
     stage = params["train"]
     venv = HerdVecEnv.from_options(stage["n_envs"], **env_options(params, args.field))
     venv.seed(args.seed)
@@ -195,6 +215,8 @@ def main() -> None:
     callbacks.append(Budget(started + args.budget_s, log, every=20_000))
     model.learn(10**9, callback=CallbackList(callbacks))
     wall = time.perf_counter() - started
+    if args.save:
+        model.save(args.save)
     reach = getattr(callbacks[0], "curriculum", None)
     log(
         stage="learned",

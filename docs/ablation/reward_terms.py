@@ -84,10 +84,12 @@ def main() -> None:
         from herdflow.rl.dqn import HerdDQN
 
         model = HerdDQN.load(args.model, device="cpu")
-        log(
-            policy=args.model,
-            **play(fresh(), lambda obs: model.predict(obs, deterministic=True)[0], args.decisions, gamma),
-        )
+        for deterministic in (True, False):  # μ only (as judged), and with its exploration noise
+            log(
+                policy=args.model,
+                deterministic=deterministic,
+                **play(fresh(), lambda obs: model.predict(obs, deterministic=deterministic)[0], args.decisions, gamma),
+            )
 
 
 if __name__ == "__main__":
