@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 import torch as th
-from cloning_setup import HELD_OUT_SEED, held_out_wins, logger, parser_with_env_options
+from cloning_setup import HELD_OUT_SEED, NO_LIMITS, held_out_wins, logger, parser_with_env_options
 from gymnasium import spaces
 from privileged_clone import FEATURES, features
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
@@ -163,6 +163,19 @@ class Budget(BaseCallback):
         return time.perf_counter() < self.deadline
 
 
+def scenario_wins(options: dict, episodes: int, act) -> list[int]:
+    """[wins, episodes] of ``act`` on the training map from HELD_OUT_SEED, failure limits off."""
+    venv = HerdVecEnv.from_options(episodes, **{**options, "reward": NO_LIMITS})
+    venv.seed(HELD_OUT_SEED)
+    observations = venv.reset()
+    done, success = np.zeros(episodes, bool), np.zeros(episodes, bool)
+    while not done.all():
+        observations, _, dones, infos = venv.step(act(venv, observations))
+        for e in np.flatnonzero(dones & ~done):
+            done[e], success[e] = True, bool(infos[e].get("is_success", False))
+    return [int(success.sum()), episodes]
+
+
 def main() -> None:
     parser = parser_with_env_options(__doc__.splitlines()[0])
     parser.add_argument("--budget-s", type=float, default=2400.0, help="wall-clock seconds of learning")
@@ -174,6 +187,8 @@ def main() -> None:
     parser.add_argument("--frames", action="store_true", help="learn on the frames (Nature CNN) instead")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--gamma", type=float, default=None, help="the discount (default: the file's)")
+    parser.add_argument("--scenario", default=None, help="train and judge on this one map instead (a sanity task)")
+    parser.add_argument("--n-sheep", type=int, default=None, help="with --scenario: sheep per episode")
     parser.add_argument("--save", default=None, help="write the trained model here (.zip)")
     args = parser.parse_args()
     log = logger(args.tag)
@@ -189,7 +204,12 @@ def main() -> None:
     if args.gamma is not None:
         kwargs["gamma"] = kwargs["replay_buffer_kwargs"]["gamma"] = args.gamma
     stage = params["train"]
-    venv = HerdVecEnv.from_options(stage["n_envs"], **env_options(params, args.field))
+    options = env_options(params, args.field)
+    if args.scenario is not None:  # the same training draws of coefficients, on one map
+        options.update(family=None, perturb=False, scenario=args.scenario)
+        if args.n_sheep is not None:
+            options["n_sheep"] = args.n_sheep
+    venv = HerdVecEnv.from_options(stage["n_envs"], **options)
     venv.seed(args.seed)
     callbacks = []
     if args.goal_curriculum_m > 0:
@@ -229,7 +249,11 @@ def main() -> None:
         seen = observations if args.frames else features(eval_venv, args.obstacle_rays)
         return model.predict(seen, deterministic=True)[0]
 
-    log(stage="final", held_out=held_out_wins(params, args.field, 16, args.eval_steps, act), seed=HELD_OUT_SEED)
+    if args.scenario is None:
+        wins = held_out_wins(params, args.field, 16, args.eval_steps, act)
+    else:
+        wins = scenario_wins(options, 16, act)
+    log(stage="final", held_out=wins, seed=HELD_OUT_SEED)
 
 
 if __name__ == "__main__":
