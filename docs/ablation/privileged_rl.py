@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 import torch as th
+import yaml
 from cloning_setup import HELD_OUT_SEED, NO_LIMITS, held_out_wins, logger, parser_with_env_options
 from gymnasium import spaces
 from privileged_clone import FEATURES, features
@@ -189,12 +190,18 @@ def main() -> None:
     parser.add_argument("--gamma", type=float, default=None, help="the discount (default: the file's)")
     parser.add_argument("--scenario", default=None, help="train and judge on this one map instead (a sanity task)")
     parser.add_argument("--n-sheep", type=int, default=None, help="with --scenario: sheep per episode")
+    parser.add_argument(
+        "--set", nargs="*", default=[], metavar="KEY=VALUE", help="train-section overrides (YAML values)"
+    )
     parser.add_argument("--save", default=None, help="write the trained model here (.zip)")
     args = parser.parse_args()
     log = logger(args.tag)
     th.manual_seed(args.seed)
     params = apply_preset(load_params(args.params), args.params)
     params["env"]["action"].update(waypoint_m=args.waypoint_m, stop=args.stop)
+    for item in args.set:
+        key, value = item.split("=", 1)
+        params["train"][key] = yaml.safe_load(value)
     learner = learner_params_from(params, args.params)
     kwargs = learner.herd_dqn_kwargs(demonstrations=False)
     if not args.frames:
