@@ -33,6 +33,7 @@ rows=(
   "goal-curriculum-no-demos|demos=none expert=none pretrain_steps=0 learning_starts=1000 goal_curriculum_m=10"
   "dqfd+rule-labels+progress|env.reward.progress_scale=1"
   "progress-no-demos|demos=none expert=none pretrain_steps=0 learning_starts=1000 env.reward.progress_scale=1"
+  "dqfd+rule-labels+replay-100k|buffer_size=100000"
   "behaviour-cloning|pretrain_loss=bc expert=none timesteps=0 pretrain_steps=1000000"
 )
 threads=${TORCH_THREADS:-null}
