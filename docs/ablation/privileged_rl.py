@@ -12,8 +12,11 @@ of them in the same wall-clock budget. Judged as the cloning probes: 16 held-out
 0-gap maps (7 sheep, alignment 13-17, 11 000 steps, failure limits off), μ only.
 
 ``--progress-scale`` adds a reward term the paper does not have (:class:`ProgressReward`,
-the flock's progress toward the goal in metres); ``--frames`` runs the same learner on the
-frames instead, for the same comparison on HerdDQN's own observation.
+the flock's progress toward the goal in metres). It predates the env's own term
+(``env.reward.progress_scale``, 8-connected path distances) and measures on the field's
+4-connected wavefront instead; it stays as it was for the figures docs/learning.md reports
+with it. ``--frames`` runs the same learner on the frames instead, for the same comparison
+on HerdDQN's own observation.
 """
 
 from __future__ import annotations
