@@ -2,7 +2,7 @@
 labels) on the privileged low-dimensional state of privileged_clone.py instead of images.
 
     python docs/ablation/privileged_rl.py TAG --budget-s 2400 [--obstacle-rays 16] [--goal-curriculum-m 10]
-        [--progress-scale 1] [--frames]
+        [--progress-scale 1] [--frames] [--set gamma=0 gradient_steps=8 ...]
 
 It separates what the images and the Nature CNN cost from what the task itself asks: the
 same learner (noisy head, prioritized replay, double Q, the params file's hyper-parameters),
@@ -185,12 +185,10 @@ def main() -> None:
     parser.add_argument("--budget-s", type=float, default=2400.0, help="wall-clock seconds of learning")
     parser.add_argument("--obstacle-rays", type=int, default=16, help="obstacle distances along this many rays")
     parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256], help="the noisy MLP head's widths")
-    parser.add_argument("--gradient-steps", type=int, default=None, help="per vector step (default: the file's)")
     parser.add_argument("--goal-curriculum-m", type=float, default=0.0, help="reverse curriculum's first reach")
     parser.add_argument("--progress-scale", type=float, default=0.0, help="ProgressReward per metre (0: none)")
     parser.add_argument("--frames", action="store_true", help="learn on the frames (Nature CNN) instead")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--gamma", type=float, default=None, help="the discount (default: the file's)")
     parser.add_argument("--scenario", default=None, help="train and judge on this one map instead (a sanity task)")
     parser.add_argument("--n-sheep", type=int, default=None, help="with --scenario: sheep per episode")
     parser.add_argument(
@@ -209,10 +207,6 @@ def main() -> None:
     kwargs = learner.herd_dqn_kwargs(demonstrations=False)
     if not args.frames:
         kwargs["policy_kwargs"].update(features_extractor_class=FlattenExtractor, net_arch=list(args.hidden))
-    if args.gradient_steps is not None:
-        kwargs["gradient_steps"] = args.gradient_steps
-    if args.gamma is not None:
-        kwargs["gamma"] = kwargs["replay_buffer_kwargs"]["gamma"] = args.gamma
     stage = params["train"]
     options = env_options(params, args.field)
     if args.scenario is not None:  # the same training draws of coefficients, on one map

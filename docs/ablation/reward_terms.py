@@ -39,8 +39,9 @@ def play(venv, act, decisions: int, gamma: float) -> dict:
             for name in REWARD_TERMS:
                 terms[name] += info["reward_terms"][name]
             # What ProgressReward added (scale 1: metres); not part of the discounted return.
-            terms["progress_m"] += reward[e] - sum(info["reward_terms"].values())
-            rewards[t, e] -= reward[e] - sum(info["reward_terms"].values())
+            added = reward[e] - sum(info["reward_terms"].values())
+            terms["progress_m"] += added
+            rewards[t, e] -= added
             if done[e]:
                 endings[info["termination"]] = endings.get(info["termination"], 0) + 1
     # Discounted return from every decision, counted backwards; an episode's end cuts it.
