@@ -136,3 +136,49 @@ def test_the_head_start_probe_runs_a_model_or_a_rule_from_head_starts(shepherd, 
     assert [line["advance_m"] for line in lines] == [0.0, 90.0] and lines[0]["shepherd"] == shepherd
     assert all(sum(line["ends"].values()) == 2 for line in lines)
     assert all("mean_success_steps" in line for line in lines)
+
+
+def _probe_lines(script: str, arguments: list[str]) -> list[dict]:
+    """The JSON lines a docs/ablation probe prints, after checking that it exits 0."""
+    result = subprocess.run(
+        [sys.executable, str(DOCS / "ablation" / script), "tiny", *arguments],
+        capture_output=True,
+        text=True,
+        cwd=DOCS.parent,
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    return [yaml.safe_load(line) for line in result.stdout.splitlines() if line.startswith("{")]
+
+
+@pytest.mark.parametrize(
+    "arguments",
+    [
+        ["--set", "buffer_size=64", "gradient_steps=1", "--goal-curriculum-m", "10"],
+        ["--scenario", "docs/ablation/open-sanity.yaml", "--n-sheep", "3", "--progress-scale", "1"],
+    ],
+)
+def test_the_privileged_rl_probe_learns_and_judges_on_tiny_settings(arguments, tmp_path):
+    model = tmp_path / "model.zip"
+    lines = _probe_lines(
+        "privileged_rl.py", ["--budget-s", "1", "--eval-steps", "10", "--save", str(model), *arguments]
+    )
+    learned, final = lines[-2], lines[-1]
+    assert learned["stage"] == "learned" and learned["agent_steps"] > 0
+    assert (learned["reach_m"] is not None) == ("--goal-curriculum-m" in arguments)
+    assert final["stage"] == "final" and final["held_out"][1] == 16 and 0 <= final["held_out"][0] <= 16
+    assert model.is_file()
+
+
+def test_the_reward_terms_probe_plays_the_rule_random_and_a_model(tmp_path):
+    from herdflow.env.vec_env import HerdVecEnv
+    from herdflow.params import load_params
+    from herdflow.rl.dqn import HerdDQN
+    from stages.train import env_options
+
+    env = HerdVecEnv.from_options(1, **env_options(load_params(DOCS.parent / "params.yaml"), None))
+    HerdDQN("NoisyCnnPolicy", env, buffer_size=16, device="cpu").save(tmp_path / "model.zip")
+    lines = _probe_lines("reward_terms.py", ["--decisions", "3", "--model", str(tmp_path / "model.zip")])
+    policies = [line["policy"] for line in lines]
+    assert policies[:3] == ["complex-rule", "random", "action 0"] and len(lines) == 5
+    assert [line["deterministic"] for line in lines[3:]] == [True, False]

@@ -39,6 +39,7 @@ from herdflow.field.potential import _nearest_free
 from herdflow.params import load_params
 from herdflow.rl.config import apply_preset, learner_params_from
 from herdflow.rl.dqn import HerdDQN
+from herdflow.scenario import load_scenario
 from stages.train import env_options
 
 
@@ -167,9 +168,10 @@ class Budget(BaseCallback):
         return time.perf_counter() < self.deadline
 
 
-def scenario_wins(options: dict, episodes: int, act) -> list[int]:
-    """[wins, episodes] of ``act`` on the training map from HELD_OUT_SEED, failure limits off."""
-    venv = HerdVecEnv.from_options(episodes, **{**options, "reward": NO_LIMITS})
+def scenario_wins(options: dict, episodes: int, act, max_steps: int | None = None) -> list[int]:
+    """[wins, episodes] of ``act`` on the training map from HELD_OUT_SEED, failure limits off,
+    each episode at most ``max_steps`` simulation steps (None: the map's own limit)."""
+    venv = HerdVecEnv.from_options(episodes, **{**options, "reward": NO_LIMITS, "max_steps": max_steps})
     venv.seed(HELD_OUT_SEED)
     observations = venv.reset()
     done, success = np.zeros(episodes, bool), np.zeros(episodes, bool)
@@ -256,7 +258,9 @@ def main() -> None:
     if args.scenario is None:
         wins = held_out_wins(params, args.field, 16, args.eval_steps, act)
     else:
-        wins = scenario_wins(options, 16, act)
+        # The map's own limit, or --eval-steps where that is shorter (the default 11 000 is not).
+        limit = load_scenario(args.scenario).max_steps
+        wins = scenario_wins(options, 16, act, min(limit, args.eval_steps))
     log(stage="final", held_out=wins, seed=HELD_OUT_SEED)
 
 
