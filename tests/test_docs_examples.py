@@ -154,8 +154,17 @@ def _probe_lines(script: str, arguments: list[str]) -> list[dict]:
 @pytest.mark.parametrize(
     "arguments",
     [
-        ["--set", "buffer_size=64", "gradient_steps=1", "--goal-curriculum-m", "10"],
-        ["--scenario", "docs/ablation/open-sanity.yaml", "--n-sheep", "3", "--progress-scale", "1"],
+        ["--set", "buffer_size=64", "gradient_steps=1", "--goal-curriculum-m", "10", "--expert", "complex-rule"],
+        [
+            "--scenario",
+            "docs/ablation/open-sanity.yaml",
+            "--n-sheep",
+            "3",
+            "--progress-scale",
+            "1",
+            "--judge-every",
+            "16",
+        ],
     ],
 )
 def test_the_privileged_rl_probe_learns_and_judges_on_tiny_settings(arguments, tmp_path):
@@ -167,6 +176,9 @@ def test_the_privileged_rl_probe_learns_and_judges_on_tiny_settings(arguments, t
     assert learned["stage"] == "learned" and learned["agent_steps"] > 0
     assert (learned["reach_m"] is not None) == ("--goal-curriculum-m" in arguments)
     assert final["stage"] == "final" and final["held_out"][1] == 16 and 0 <= final["held_out"][0] <= 16
+    judged = [line for line in lines if line["stage"] == "judged"]
+    assert bool(judged) == ("--judge-every" in arguments)
+    assert all(line["held_out"][1] == 16 for line in judged)
     assert model.is_file()
 
 

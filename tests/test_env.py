@@ -444,9 +444,7 @@ def _flock_goal_distance(env) -> float:
     """The flock's mean goal distance, looked up here from the map's grid, sheep by sheep."""
     state, data = env.state, env.batch.maps[0]
     cell = data.field.cell
-    values = [
-        data.goal_distance_m[int(y // cell), int(x // cell)] for (x, y) in state.positions[0][state.alive[0]]
-    ]
+    values = [data.goal_distance_m[int(y // cell), int(x // cell)] for (x, y) in state.positions[0][state.alive[0]]]
     return float(np.mean(values))
 
 

@@ -1,8 +1,8 @@
-"""A diagnostic of docs/learning.md: HerdDQN learning by itself (no demonstrations, no rule
-labels) on the privileged low-dimensional state of privileged_clone.py instead of images.
+"""A diagnostic of docs/learning.md: HerdDQN learning without demonstrations (and without rule
+labels unless --expert) on the privileged low-dimensional state of privileged_clone.py instead of images.
 
     python docs/ablation/privileged_rl.py TAG --budget-s 2400 [--obstacle-rays 16] [--goal-curriculum-m 10]
-        [--progress-scale 1] [--frames] [--set gamma=0 gradient_steps=8 ...]
+        [--progress-scale 1] [--expert complex-rule] [--frames] [--set gamma=0 gradient_steps=8 ...]
 
 It separates what the images and the Nature CNN cost from what the task itself asks: the
 same learner (noisy head, prioritized replay, double Q, the params file's hyper-parameters),
@@ -15,7 +15,9 @@ of them in the same wall-clock budget. Judged as the cloning probes: 16 held-out
 the flock's progress toward the goal in metres). It predates the env's own term
 (``env.reward.progress_scale``, 8-connected path distances) and measures on the field's
 4-connected wavefront instead; it stays as it was for the figures docs/learning.md reports
-with it. ``--frames`` runs the same learner on the frames instead, for the same comparison
+with it. ``--expert RULE`` adds the default recipe's rule labels (the rule's action on every
+state the learner reaches, fitted by the supervised term), still without demonstrations.
+``--frames`` runs the same learner on the frames instead, for the same comparison
 on HerdDQN's own observation.
 """
 
@@ -135,11 +137,16 @@ class ProgressReward(VecEnvWrapper):
 
 class Budget(BaseCallback):
     """Stops learning at a wall-clock deadline, logging on the way the training episodes'
-    wins and, per decision since the last line, the mean reward and its projection term."""
+    wins and, per decision since the last line, the mean reward and its projection term (and a
+    reverse curriculum's reach, where ``curriculum`` is given). With ``judge`` (a function
+    of no arguments returning [wins, episodes]), every ``judge_every`` agent steps it logs the
+    held-out wins too: the probe's learning curve."""
 
-    def __init__(self, deadline: float, log, every: int) -> None:
+    def __init__(self, deadline: float, log, every: int, curriculum=None, judge=None, judge_every: int = 0) -> None:
         super().__init__()
-        self.deadline, self.log, self.every = deadline, log, every
+        self.deadline, self.log, self.every, self.curriculum = deadline, log, every, curriculum
+        self.judge, self.judge_every = judge, judge_every
+        self.next_judge = judge_every
         self.wins = self.episodes = 0
         self.next_log = every
         self.reward = self.projection = 0.0
@@ -162,9 +169,13 @@ class Budget(BaseCallback):
                 won=self.wins,
                 reward_per_decision=round(self.reward / self.decisions, 4),
                 projection_per_decision=round(self.projection / self.decisions, 4),
+                **({} if self.curriculum is None else {"reach_m": self.curriculum.reach_m}),
             )
             self.reward = self.projection = 0.0
             self.decisions = 0
+        if self.judge is not None and self.judge_every and self.num_timesteps >= self.next_judge:
+            self.next_judge += self.judge_every
+            self.log(stage="judged", agent_steps=self.num_timesteps, held_out=self.judge())
         return time.perf_counter() < self.deadline
 
 
@@ -189,12 +200,16 @@ def main() -> None:
     parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256], help="the noisy MLP head's widths")
     parser.add_argument("--goal-curriculum-m", type=float, default=0.0, help="reverse curriculum's first reach")
     parser.add_argument("--progress-scale", type=float, default=0.0, help="ProgressReward per metre (0: none)")
+    parser.add_argument("--expert", default="none", help="a rule labelling the learner's transitions (RuleLabels)")
     parser.add_argument("--frames", action="store_true", help="learn on the frames (Nature CNN) instead")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--scenario", default=None, help="train and judge on this one map instead (a sanity task)")
     parser.add_argument("--n-sheep", type=int, default=None, help="with --scenario: sheep per episode")
     parser.add_argument(
         "--set", nargs="*", default=[], metavar="KEY=VALUE", help="train-section overrides (YAML values)"
+    )
+    parser.add_argument(
+        "--judge-every", type=int, default=0, help="agent steps between held-out judgements (0: the end only)"
     )
     parser.add_argument("--save", default=None, help="write the trained model here (.zip)")
     args = parser.parse_args()
@@ -206,7 +221,7 @@ def main() -> None:
         key, value = item.split("=", 1)
         params["train"][key] = yaml.safe_load(value)
     learner = learner_params_from(params, args.params)
-    kwargs = learner.herd_dqn_kwargs(demonstrations=False)
+    kwargs = learner.herd_dqn_kwargs(demonstrations=args.expert != "none")
     if not args.frames:
         kwargs["policy_kwargs"].update(features_extractor_class=FlattenExtractor, net_arch=list(args.hidden))
     stage = params["train"]
@@ -217,7 +232,7 @@ def main() -> None:
             options["n_sheep"] = args.n_sheep
     venv = HerdVecEnv.from_options(stage["n_envs"], **options)
     venv.seed(args.seed)
-    callbacks = []
+    callbacks, curriculum = [], None
     if args.goal_curriculum_m > 0:
         from herdflow.rl.curriculum import GoalEdgeCallback, GoalEdgeCurriculum
 
@@ -232,36 +247,42 @@ def main() -> None:
         curriculum.attach(venv)
         callbacks.append(GoalEdgeCallback(curriculum))
     env = ProgressReward(venv, args.progress_scale) if args.progress_scale else venv
+    if args.expert != "none":  # the supervised term on the rule's labels of the learner's own states
+        from herdflow.rl.demos import RuleLabels
+        from stages.train import _rule
+
+        env = RuleLabels(env, _rule(args.expert, params, args.params))
     if not args.frames:
         env = PrivilegedObservation(env, venv, args.obstacle_rays)
     env = VecMonitor(env, info_keywords=("is_success",))
     model = HerdDQN("NoisyCnnPolicy", env, seed=args.seed, device="cpu", **kwargs)
     model.set_logger(Logger(folder=None, output_formats=[]))
-    started = time.perf_counter()
-    callbacks.append(Budget(started + args.budget_s, log, every=20_000))
-    model.learn(10**9, callback=CallbackList(callbacks))
-    wall = time.perf_counter() - started
-    if args.save:
-        model.save(args.save)
-    reach = getattr(callbacks[0], "curriculum", None)
-    log(
-        stage="learned",
-        agent_steps=model.num_timesteps,
-        agent_steps_per_s=round(model.num_timesteps / wall, 1),
-        reach_m=None if reach is None else reach.reach_m,
-    )
 
     def act(eval_venv, observations) -> np.ndarray:
         seen = observations if args.frames else features(eval_venv, args.obstacle_rays)
         return model.predict(seen, deterministic=True)[0]
 
-    if args.scenario is None:
-        wins = held_out_wins(params, args.field, 16, args.eval_steps, act)
-    else:
+    def judge() -> list[int]:
+        if args.scenario is None:
+            return held_out_wins(params, args.field, 16, args.eval_steps, act)
         # The map's own limit, or --eval-steps where that is shorter (the default 11 000 is not).
-        limit = load_scenario(args.scenario).max_steps
-        wins = scenario_wins(options, 16, act, min(limit, args.eval_steps))
-    log(stage="final", held_out=wins, seed=HELD_OUT_SEED)
+        return scenario_wins(options, 16, act, min(load_scenario(args.scenario).max_steps, args.eval_steps))
+
+    started = time.perf_counter()
+    budget = Budget(started + args.budget_s, log, 20_000, curriculum, judge, args.judge_every)
+    callbacks.append(budget)
+    model.learn(10**9, callback=CallbackList(callbacks))
+    wall = time.perf_counter() - started
+    if args.save:
+        model.save(args.save)
+    log(
+        stage="learned",
+        agent_steps=model.num_timesteps,
+        agent_steps_per_s=round(model.num_timesteps / wall, 1),
+        reach_m=None if curriculum is None else curriculum.reach_m,
+    )
+
+    log(stage="final", held_out=judge(), seed=HELD_OUT_SEED)
 
 
 if __name__ == "__main__":
