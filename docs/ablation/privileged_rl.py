@@ -140,7 +140,7 @@ class Budget(BaseCallback):
     wins and, per decision since the last line, the mean reward and its projection term (and a
     reverse curriculum's reach, where ``curriculum`` is given). With ``judge`` (a function
     of no arguments returning [wins, episodes]), every ``judge_every`` agent steps it logs the
-    held-out wins too: the probe's learning curve."""
+    held-out wins too: the probe's learning curve (the judgements' time counts in the budget)."""
 
     def __init__(self, deadline: float, log, every: int, curriculum=None, judge=None, judge_every: int = 0) -> None:
         super().__init__()
@@ -269,8 +269,7 @@ def main() -> None:
         return scenario_wins(options, 16, act, min(load_scenario(args.scenario).max_steps, args.eval_steps))
 
     started = time.perf_counter()
-    budget = Budget(started + args.budget_s, log, 20_000, curriculum, judge, args.judge_every)
-    callbacks.append(budget)
+    callbacks.append(Budget(started + args.budget_s, log, 20_000, curriculum, judge, args.judge_every))
     model.learn(10**9, callback=CallbackList(callbacks))
     wall = time.perf_counter() - started
     if args.save:
