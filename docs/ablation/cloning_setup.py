@@ -9,6 +9,7 @@ the params file's ``field.potential`` is used.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import time
 from collections.abc import Callable
@@ -79,10 +80,17 @@ def held_out_wins(params: dict, field: str | None, episodes: int, steps: int, ac
     )
     options["reward"] = NO_LIMITS
     venv = HerdVecEnv.from_options(episodes, **options)
+    return episode_wins(venv, act, -(-steps // params["env"]["frame_skip"]) + 1)
+
+
+def episode_wins(venv: HerdVecEnv, act: Callable, decisions: int | None = None) -> list[int]:
+    """[wins, episodes] of ``act(venv, observations)`` over one episode per slot of ``venv``,
+    seeded from HELD_OUT_SEED, each played to its end (at most ``decisions``; None: no cap)."""
+    episodes = venv.num_envs
     venv.seed(HELD_OUT_SEED)
     observations = venv.reset()
     done, success = np.zeros(episodes, bool), np.zeros(episodes, bool)
-    for _ in range(-(-steps // params["env"]["frame_skip"]) + 1):
+    for _ in itertools.count() if decisions is None else range(decisions):
         if done.all():
             break
         observations, _, dones, infos = venv.step(act(venv, observations))

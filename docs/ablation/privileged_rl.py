@@ -28,7 +28,7 @@ import time
 import numpy as np
 import torch as th
 import yaml
-from cloning_setup import HELD_OUT_SEED, NO_LIMITS, held_out_wins, logger, parser_with_env_options
+from cloning_setup import HELD_OUT_SEED, NO_LIMITS, episode_wins, held_out_wins, logger, parser_with_env_options
 from gymnasium import spaces
 from privileged_clone import FEATURES, features
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
@@ -183,14 +183,7 @@ def scenario_wins(options: dict, episodes: int, act, max_steps: int | None = Non
     """[wins, episodes] of ``act`` on the training map from HELD_OUT_SEED, failure limits off,
     each episode at most ``max_steps`` simulation steps (None: the map's own limit)."""
     venv = HerdVecEnv.from_options(episodes, **{**options, "reward": NO_LIMITS, "max_steps": max_steps})
-    venv.seed(HELD_OUT_SEED)
-    observations = venv.reset()
-    done, success = np.zeros(episodes, bool), np.zeros(episodes, bool)
-    while not done.all():
-        observations, _, dones, infos = venv.step(act(venv, observations))
-        for e in np.flatnonzero(dones & ~done):
-            done[e], success[e] = True, bool(infos[e].get("is_success", False))
-    return [int(success.sum()), episodes]
+    return episode_wins(venv, act)
 
 
 def main() -> None:
@@ -262,11 +255,13 @@ def main() -> None:
         seen = observations if args.frames else features(eval_venv, args.obstacle_rays)
         return model.predict(seen, deterministic=True)[0]
 
+    if args.scenario is not None:  # the map's own limit, or --eval-steps where shorter (the default 11 000 is not)
+        scenario_steps = min(load_scenario(args.scenario).max_steps, args.eval_steps)
+
     def judge() -> list[int]:
         if args.scenario is None:
             return held_out_wins(params, args.field, 16, args.eval_steps, act)
-        # The map's own limit, or --eval-steps where that is shorter (the default 11 000 is not).
-        return scenario_wins(options, 16, act, min(load_scenario(args.scenario).max_steps, args.eval_steps))
+        return scenario_wins(options, 16, act, scenario_steps)
 
     started = time.perf_counter()
     callbacks.append(Budget(started + args.budget_s, log, 20_000, curriculum, judge, args.judge_every))
