@@ -54,7 +54,7 @@ from stable_baselines3.common.vec_env import VecMonitor
 from herdflow.atomic import atomic_file, atomic_path
 from herdflow.errors import HerdflowError, ParamsError
 from herdflow.params import dataclass_from_section, read_params
-from herdflow.rl.config import SECTION, STAGE_KEYS, apply_preset, learner_params_from
+from herdflow.rl.config import POLICY_FOR_OBSERVATION, SECTION, STAGE_KEYS, apply_preset, learner_params_from
 from herdflow.rl.dqn import HerdDQN
 
 CHECKPOINT_PREFIX = "herd_dqn"
@@ -403,6 +403,13 @@ def train(
         torch.set_num_threads(int(stage.torch_threads))
     deadline = started + stage.budget_s if stage.budget_s is not None else None
     check_demos_source(stage, source)
+    from herdflow.env.config import env_params_from_params
+
+    if env_params_from_params(params, source).observation.kind != "frames" and stage.uses_demos:
+        raise HerdflowError(
+            f"{source}: {SECTION}.demos: demonstrations keep frames, but env.observation.kind is not "
+            f"frames: set demos: none (the rule labels of {SECTION}.expert still apply)"
+        )
     out = Path(out)
     checkpoints = out / "checkpoints"
     out.mkdir(parents=True, exist_ok=True)
@@ -411,6 +418,7 @@ def train(
     env = HerdVecEnv.from_options(stage.n_envs, **options)
     env.seed(stage.seed)
     observation_shape = env.observation_space.shape
+    observation = env.params.observation.kind
     start = last_checkpoint(checkpoints) if resume else None
     if resume and start is None:
         raise HerdflowError(f"--resume: no checkpoint in {checkpoints}")
@@ -418,7 +426,7 @@ def train(
     # (a slow machine spends it on demonstrations and pre-training): DVC expects them all.
     checkpoints.mkdir(exist_ok=True)
     (out / "eval").mkdir(exist_ok=True)
-    kwargs = learner.herd_dqn_kwargs(demonstrations=stage.uses_demos or stage.uses_expert)
+    kwargs = learner.herd_dqn_kwargs(demonstrations=stage.uses_demos or stage.uses_expert, observation=observation)
     # A checkpoint that does not fit is refused before minutes go into demonstrations.
     model = load_checkpoint(start, env, kwargs, device) if start is not None else None
     demos = demonstrations_for(stage, params, options, observation_shape, source)
@@ -465,7 +473,7 @@ def train(
         for stale in ("learning_curve.csv",):  # a fresh run starts a fresh curve
             (out / stale).unlink(missing_ok=True)
         shutil.rmtree(out / "eval" / "recordings", ignore_errors=True)  # and fresh recordings
-        model = HerdDQN("NoisyCnnPolicy", env, seed=stage.seed, device=device, **kwargs)
+        model = HerdDQN(POLICY_FOR_OBSERVATION[observation], env, seed=stage.seed, device=device, **kwargs)
     if demos is not None:
         model.replay_buffer.add_demonstrations(demos)  # type: ignore[union-attr]
     formats = ["csv"]

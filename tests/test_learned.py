@@ -16,6 +16,7 @@ from conftest import make_scenario
 
 from herdflow.env.config import ActionParams, EnvParams
 from herdflow.env.herd_env import HerdEnv
+from herdflow.errors import HerdflowError
 from herdflow.rl.dqn import HerdDQN
 from herdflow.scenario import save_scenario
 from herdflow.shepherds import make_shepherd
@@ -88,6 +89,45 @@ def test_held_action_and_next_observation_follow_the_env(model_path):
             np.testing.assert_array_equal(state.positions, env.state.positions)
     shepherd.act(state)  # the decision at this step pushes the frame the env just drew
     np.testing.assert_array_equal(shepherd.observations[0], obs)
+
+
+STATE = dataclasses.replace(
+    EnvParams(),
+    observation=dataclasses.replace(EnvParams().observation, kind="state"),
+    action=ActionParams(angle_noise_std_deg=0.0),
+)
+
+
+@pytest.fixture(scope="module")
+def state_model_path(tmp_path_factory):
+    env = HerdEnv.from_scenario(make_scenario(), n_sheep=SHEEP, params=STATE)
+    model = HerdDQN("NoisyMlpPolicy", env, **TINY)
+    path = tmp_path_factory.mktemp("state-model") / "model.zip"
+    model.save(path)
+    return path
+
+
+def test_on_the_state_observation_the_shepherd_sees_and_steps_as_the_env(state_model_path):
+    env, obs, sim, state, shepherd = _env_and_shepherd(state_model_path, STATE)
+    assert obs.shape == shepherd.observations.shape[1:] and obs.dtype == np.float32
+    np.testing.assert_array_equal(shepherd.observations[0], obs)
+    skip = STATE.frame_skip
+    for step in range(2 * skip):
+        command = shepherd.act(state)
+        if step % skip == 0:
+            action = int(shepherd.actions[0])
+        sim.step(state, command.shepherd_force)
+        if step % skip == skip - 1:
+            obs, *_ = env.step(action)
+    shepherd.act(state)
+    np.testing.assert_array_equal(shepherd.observations[0], obs)
+
+
+def test_a_model_of_the_other_observation_kind_is_refused(model_path, state_model_path):
+    with pytest.raises(HerdflowError, match=r"--model: observes \(4, 84, 84\).*env.observation.kind state"):
+        LearnedShepherd(model_path, env_params=STATE)
+    with pytest.raises(HerdflowError, match=r"--model: observes \(44,\).*env.observation.kind frames"):
+        LearnedShepherd(state_model_path)
 
 
 def test_waypoint_actions_are_re_aimed_every_step_as_in_the_env(model_path):
@@ -295,5 +335,6 @@ def test_bench_learned_reports_decisions_per_second(monkeypatch):
     monkeypatch.setattr(bench, "LEARNED_BATCHES", (2, 3))
     monkeypatch.setattr(bench, "LEARNED_STEPS", 10)
     rows = BENCHES["learned"](0.1)
-    assert [r["episodes"] for r in rows] == [2, 3]
+    kinds_and_batches = [(r["observation"], r["episodes"]) for r in rows]
+    assert kinds_and_batches == [("frames", 2), ("frames", 3), ("state", 2), ("state", 3)]
     assert all(r["decisions_per_s"] > 0 and r["decisions_per_cpu_s"] > 0 and r["steps"] == 10 for r in rows)

@@ -19,58 +19,31 @@ from cloning_setup import DEMO_SEED, ENVS, experiment_params, held_out_wins, log
 from torch import nn
 from torch.nn import functional as F
 
+from herdflow.env.state import state_observation, state_size
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.rl import demos as demo_io
 from stages.train import _rule, env_options
 
 NEAREST_SHEEP = 8
-FEATURES = 12 + 2 * NEAREST_SHEEP
+FEATURES = state_size(NEAREST_SHEEP, 0)
 # With --obstacle-rays: how far the rays from the shepherd look for obstacles and walls, m.
 RAY_RANGE_M = 10.0
 
 
-def obstacle_rays(state, rays: int) -> np.ndarray:
-    """(E, rays) distance from each shepherd to the first obstacle edge or wall along ``rays``
-    evenly spaced directions, capped at RAY_RANGE_M, in tens of metres."""
-    angles = np.arange(rays) * (2 * np.pi / rays)
-    directions = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (R, 2)
-    out = np.full((state.n_episodes, rays), RAY_RANGE_M)
-    for e in range(state.n_episodes):  # a diagnostic, not a hot path
-        width, height = state.world[e]
-        walls = np.array([[0, 0, width, 0], [width, 0, width, height], [width, height, 0, height], [0, height, 0, 0]])
-        edges = np.concatenate([state.obstacles.segments[e, : state.obstacles.count[e]], walls])
-        a, b = edges[:, :2], edges[:, 2:] - edges[:, :2]  # edge k: a + u b, u in [0, 1]
-        p = state.shepherd_position[e]
-        # p + t d = a + u b, solved for every ray and edge at once.
-        cross = directions[:, None, 0] * b[None, :, 1] - directions[:, None, 1] * b[None, :, 0]
-        offset = a[None] - p
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (offset[..., 0] * b[None, :, 1] - offset[..., 1] * b[None, :, 0]) / cross
-            u = (offset[..., 0] * directions[:, None, 1] - offset[..., 1] * directions[:, None, 0]) / cross
-        hit = (np.abs(cross) > 1e-12) & (t >= 0) & (u >= 0) & (u <= 1)
-        out[e] = np.minimum(np.where(hit, t, np.inf).min(axis=1), RAY_RANGE_M)
-    return (out / 10).astype(np.float32)
-
-
 def features(venv: HerdVecEnv, rays: int = 0) -> np.ndarray:
-    """(E, FEATURES + rays) the privileged state of every episode, relative to its shepherd (tens of metres)."""
-    batch, state = venv.batch, venv.batch.state
-    shepherd = state.shepherd_position
-    out = np.zeros((len(shepherd), FEATURES + rays), np.float32)
-    out[:, 0:2] = (batch.flock_center - shepherd) / 10
-    out[:, 2] = batch.flock_radius / 10
-    out[:, 3:5] = batch.mean_velocity
-    out[:, 5:7] = state.shepherd_velocity / 5
-    out[:, 7:9] = batch.field_target - batch.flock_center
-    out[:, 9:11] = (state.goal_center - shepherd) / 10
-    out[:, 11] = np.linalg.norm(batch.flock_center - shepherd, axis=1) / 10
-    for e in range(len(shepherd)):  # a diagnostic, not a hot path
-        offsets = state.positions[e][state.alive[e]] - shepherd[e]
-        nearest = offsets[np.argsort(np.linalg.norm(offsets, axis=1))][:NEAREST_SHEEP]
-        out[e, 12 : 12 + nearest.size] = nearest.ravel() / 10
-    if rays:
-        out[:, FEATURES:] = obstacle_rays(state, rays)
-    return out
+    """(E, FEATURES + rays) the privileged state of every episode, relative to its shepherd: the
+    env's own state observation (herdflow.env.state), whatever the env's observation kind."""
+    batch = venv.batch
+    return state_observation(
+        batch.state,
+        batch.flock_center,
+        batch.flock_radius,
+        batch.mean_velocity,
+        batch.field_target,
+        NEAREST_SHEEP,
+        rays,
+        RAY_RANGE_M,
+    )
 
 
 def main() -> None:

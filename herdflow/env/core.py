@@ -26,6 +26,7 @@ from herdflow.env.maps import MapData, ScenarioSource, advance_start, build_map_
 from herdflow.env.observation import FrameInputs, ObservationRenderer
 from herdflow.env.reward import REWARD_TERMS, RewardOutcome, evaluate_reward, flock_goal_distance, projection_terms
 from herdflow.env.stack import FrameStacker
+from herdflow.env.state import LatestState, state_observation, state_size
 from herdflow.errors import HerdflowError, OptionsError
 from herdflow.field.potential import FieldParams
 from herdflow.params import check_keys
@@ -142,8 +143,13 @@ class HerdBatch:
         self.option_field_params = option_field_params or FieldParams()
         self.sim = FlockSimulator(params.sim, parallel_threshold=params.parallel_threshold)
         obs = params.observation
-        self.renderer = ObservationRenderer(obs, n_slots)
-        self.stacker = FrameStacker(n_slots, params.frame_stack, (obs.size_px, obs.size_px))
+        # The frames' renderer and stack, or the state observation's newest rows (env.observation.kind).
+        self.renderer = ObservationRenderer(obs, n_slots) if obs.kind == "frames" else None
+        self.stacker: FrameStacker | LatestState = (
+            FrameStacker(n_slots, params.frame_stack, (obs.size_px, obs.size_px))
+            if obs.kind == "frames"
+            else LatestState(n_slots, state_size(obs.nearest_sheep, obs.obstacle_rays))
+        )
         self.state = _empty_state(n_slots, high)
         self.maps: list[MapData | None] = [None] * n_slots
         self._cache: dict[Any, MapData] = {}
@@ -181,7 +187,8 @@ class HerdBatch:
 
     def _install_map(self, e: int, data: MapData) -> None:
         self.maps[e] = data
-        self.renderer.set_map(e, data.layer)
+        if self.renderer is not None:
+            self.renderer.set_map(e, data.layer)
         field = data.field
         if self._cell is None:
             self._cell = field.cell
@@ -252,8 +259,7 @@ class HerdBatch:
         slots = np.array([e], dtype=np.int64)
         self._summarise()
         self._flock_goal_distance[e] = self._goal_distances()[e]
-        frames = self.renderer.render(self._frame_inputs(), slots)
-        self.stacker.fill(e, frames[e])
+        self.stacker.fill(e, self._observe_slots(slots)[e])
         info = {
             "scenario": scenario.name,
             "n_sheep": n,
@@ -393,8 +399,25 @@ class HerdBatch:
         )
 
     def _push_frames(self) -> None:
-        """Render every slot from the current summaries and push the frames onto the stacks."""
-        self.stacker.push(self.renderer.render(self._frame_inputs(), self._all_slots))
+        """Observe every slot from the current summaries and push the frames (or state rows) onto the stacks."""
+        self.stacker.push(self._observe_slots(self._all_slots))
+
+    def _observe_slots(self, slots: np.ndarray) -> np.ndarray:
+        """(E, ...) fresh frames of ``slots`` (the renderer's buffer; other rows stale), or
+        every slot's state row (cheap enough to compute for all)."""
+        if self.renderer is not None:
+            return self.renderer.render(self._frame_inputs(), slots)
+        obs = self.params.observation
+        return state_observation(
+            self.state,
+            self.flock_center,
+            self.flock_radius,
+            self.mean_velocity,
+            self.field_target,
+            obs.nearest_sheep,
+            obs.obstacle_rays,
+            obs.ray_range_m,
+        )
 
     # -- a batch stepped elsewhere ----------------------------------------------------------
 
@@ -446,9 +469,10 @@ class HerdBatch:
 
     def current_frames(self) -> np.ndarray:
         """(E, H, W) fresh frames of the current state, not pushed onto the stacks (for
-        callers that edited the state, e.g. tests and pictures)."""
+        callers that edited the state, e.g. tests and pictures); (E, size) rows with the
+        state observation."""
         self._summarise()
-        return self.renderer.render(self._frame_inputs(), self._all_slots).copy()
+        return self._observe_slots(self._all_slots).copy()
 
     # -- summaries ------------------------------------------------------------------------
 

@@ -42,6 +42,7 @@ from herdflow.env.maps import (
     load_scenario_spec,
 )
 from herdflow.env.reward import RewardParams
+from herdflow.env.state import state_size
 from herdflow.env.world_view import WorldView
 from herdflow.errors import HerdflowError
 from herdflow.field.potential import FieldParams
@@ -268,8 +269,13 @@ def env_settings(
 
 
 def observation_space(params: EnvParams) -> spaces.Box:
-    """uint8 (frame_stack, size, size), channel-first."""
-    size = params.observation.size_px
+    """uint8 (frame_stack, size, size), channel-first; float32 (size,) rows with the state
+    observation (:mod:`herdflow.env.state`)."""
+    obs = params.observation
+    if obs.kind == "state":
+        shape = (state_size(obs.nearest_sheep, obs.obstacle_rays),)
+        return spaces.Box(low=-np.inf, high=np.inf, shape=shape, dtype=np.float32)
+    size = obs.size_px
     return spaces.Box(low=0, high=255, shape=(params.frame_stack, size, size), dtype=np.uint8)
 
 

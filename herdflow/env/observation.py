@@ -39,6 +39,9 @@ import numpy as np
 from herdflow.errors import HerdflowError, ParamsError
 from herdflow.scenario.schema import Scenario
 
+# The learner's inputs: the paper's stacked frames, or the flock's geometry (herdflow.env.state).
+OBSERVATION_KINDS = ("frames", "state")
+
 
 @dataclass(frozen=True)
 class PixelValues:
@@ -91,6 +94,11 @@ class ObservationParams:
     :param goal_circle: also draw the goal disc's edge, in the goal's value (the paper draws
         its centre pixel only, so a frame never shows how large the goal is)
     :param values: pixel value of each kind
+    :param kind: ``frames`` (the paper's stacked images, this module) or ``state`` (the
+        flock's geometry as numbers, :mod:`herdflow.env.state`; not the paper's)
+    :param nearest_sheep: with ``state``: the nearest sheep listed, each by its offset
+    :param obstacle_rays: with ``state``: obstacle distances along this many directions
+    :param ray_range_m: with ``state``: the longest obstacle distance reported, metres
     """
 
     size_px: int = 84
@@ -105,9 +113,18 @@ class ObservationParams:
     shepherd_px: int = 3
     goal_circle: bool = False
     values: PixelValues = PixelValues()
+    kind: str = "frames"
+    nearest_sheep: int = 8
+    obstacle_rays: int = 16
+    ray_range_m: float = 10.0
 
     def __post_init__(self) -> None:
+        if self.kind not in OBSERVATION_KINDS:
+            choices = ", ".join(OBSERVATION_KINDS)
+            raise ParamsError("params.yaml", "env.observation.kind", f"expected one of {choices}, got {self.kind!r}")
         checks = (
+            (self.nearest_sheep >= 0 and self.obstacle_rays >= 0, "nearest_sheep and obstacle_rays must be >= 0"),
+            (self.ray_range_m > 0, "ray_range_m must be positive"),
             (self.size_px >= 8, "size_px must be at least 8"),
             (self.px_per_m > 0, "px_per_m must be positive"),
             (self.blob_radius_m > 0, "blob_radius_m must be positive"),

@@ -22,6 +22,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn, VecEnvWrapper
 
 from herdflow.env.reward import RewardOutcome
+from herdflow.env.stack import newest_frames
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.errors import HerdflowError
 from herdflow.sim import FlockState
@@ -58,7 +59,7 @@ class RecordingVecEnv(VecEnvWrapper):
         self._scenarios = list(state.scenarios)
         self._causes = ["running"] * self.num_envs
         self._ended[:] = False
-        self._collector.record(state, reward=np.zeros(self.num_envs), observation=observations[:, -1])
+        self._collector.record(state, reward=np.zeros(self.num_envs), observation=newest_frames(observations))
         return observations
 
     def step_wait(self) -> VecEnvStepReturn:
@@ -71,7 +72,7 @@ class RecordingVecEnv(VecEnvWrapper):
         for e in np.flatnonzero(ended & ~self._ended):
             self._causes[e] = outcome.cause[e]
         self._ended |= ended
-        self._collector.record(state, reward=outcome.total, observation=observations[:, -1], done=ended)
+        self._collector.record(state, reward=outcome.total, observation=newest_frames(observations), done=ended)
 
     @property
     def all_ended(self) -> bool:

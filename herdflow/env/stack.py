@@ -54,3 +54,10 @@ class FrameStacker:
     def observations(self) -> np.ndarray:
         """A fresh copy of every slot's observation (slots, depth, H, W), oldest first."""
         return self._ring.take(self._order(), axis=1)
+
+
+def newest_frames(observations: np.ndarray) -> np.ndarray | None:
+    """(E, H, W) the newest frame of each stacked observation (E, depth, H, W), for the
+    recordings' ``agent/observation``; None for the state observation's rows (E, columns),
+    which are not a picture."""
+    return observations[:, -1] if observations.ndim == 4 else None

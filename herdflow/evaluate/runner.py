@@ -23,6 +23,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from herdflow.env.stack import newest_frames
 from herdflow.errors import HerdflowError
 from herdflow.evaluate.metrics import Aggregate, EpisodeMetrics, MetricsAccumulator, aggregate
 from herdflow.scenario.schema import Scenario
@@ -125,7 +126,7 @@ def run_rollout(
         if hasattr(type(shepherd), "observations"):
             # A learned shepherd: record the newest frame of what it sees (agent/observation).
             def record(batch: FlockState) -> None:
-                collector.record(batch, observation=shepherd.observations[:, -1])
+                collector.record(batch, observation=newest_frames(shepherd.observations))
 
             on_step = _chain(record, on_step)
         else:

@@ -3,12 +3,13 @@
 from herdflow.rl.buffers import PrioritizedReplayBuffer, PrioritizedReplayBufferSamples, SumTree
 from herdflow.rl.dqn import HerdDQN
 from herdflow.rl.noisy import NoisyLinear, noise_disabled, reset_noise, set_noise
-from herdflow.rl.policies import NatureConv, NoisyCnnPolicy, NoisyQNetwork
+from herdflow.rl.policies import NatureConv, NoisyCnnPolicy, NoisyMlpPolicy, NoisyQNetwork
 
 __all__ = [
     "HerdDQN",
     "NatureConv",
     "NoisyCnnPolicy",
+    "NoisyMlpPolicy",
     "NoisyLinear",
     "NoisyQNetwork",
     "PrioritizedReplayBuffer",

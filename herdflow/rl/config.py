@@ -35,6 +35,8 @@ STAGE_KEYS = (
     "goal_curriculum_window",
     "goal_curriculum_steps_per_m",
 )
+# The policy for each observation kind (env.observation.kind).
+POLICY_FOR_OBSERVATION = {"frames": "NoisyCnnPolicy", "state": "NoisyMlpPolicy"}
 # Keys that choose and define presets (resolved by :func:`apply_preset` before anything reads the section).
 PRESET_KEYS = ("preset", "presets")
 
@@ -62,6 +64,8 @@ class LearnerParams:
         ``cross_entropy``
     :param n_steps: rewards summed into each sample's target (1: the paper's one-step
         targets; n: n-step returns with the discount γ^n, in the prioritized replay)
+    :param state_net_arch: the noisy head's hidden widths on the state observation
+        (``NoisyMlpPolicy``; the frames keep the paper's network)
     """
 
     learning_rate: float = 1e-4
@@ -81,12 +85,16 @@ class LearnerParams:
     demo_bonus: float = 1.0
     expert_loss: str = "cross_entropy"
     n_steps: int = 1
+    state_net_arch: tuple[int, ...] = (256, 256)
 
-    def herd_dqn_kwargs(self, demonstrations: bool = False) -> dict[str, Any]:
-        """Keyword arguments for :class:`herdflow.rl.dqn.HerdDQN` (policy ``NoisyCnnPolicy``).
+    def herd_dqn_kwargs(self, demonstrations: bool = False, observation: str = "frames") -> dict[str, Any]:
+        """Keyword arguments for :class:`herdflow.rl.dqn.HerdDQN` with the policy
+        ``POLICY_FOR_OBSERVATION[observation]``.
 
         :param demonstrations: the replay keeps demonstrations
             (:class:`~herdflow.rl.buffers.DemoPrioritizedReplayBuffer`)
+        :param observation: the env's observation kind (``state``: the head's widths are
+            ``state_net_arch``)
         """
         from herdflow.rl.buffers import DemoPrioritizedReplayBuffer, PrioritizedReplayBuffer
 
@@ -110,7 +118,9 @@ class LearnerParams:
             margin_loss_weight=self.margin_loss_weight if demonstrations else 0.0,
             margin=self.margin,
             expert_loss=self.expert_loss,
-            policy_kwargs=dict(sigma0=self.sigma0),
+            policy_kwargs=dict(sigma0=self.sigma0)
+            if observation == "frames"
+            else dict(sigma0=self.sigma0, net_arch=list(self.state_net_arch)),
         )
 
 
@@ -129,6 +139,15 @@ def learner_params_from(params: dict, source: str = "params.yaml") -> LearnerPar
         if not (isinstance(beta, (list, tuple)) and len(beta) == 2 and all(isinstance(b, (int, float)) for b in beta)):
             raise ParamsError(source, f"{SECTION}.per_beta", f"expected [initial, final], got {beta!r}")
         data["per_beta"] = (float(beta[0]), float(beta[1]))
+    widths = data.get("state_net_arch")
+    if widths is not None:
+        if not (
+            isinstance(widths, (list, tuple))
+            and widths
+            and all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths)
+        ):
+            raise ParamsError(source, f"{SECTION}.state_net_arch", f"expected a list of widths >= 1, got {widths!r}")
+        data["state_net_arch"] = tuple(widths)
     learner = dataclass_from_section(LearnerParams, data, source, SECTION)
     from herdflow.rl.dqn import EXPERT_LOSSES
 

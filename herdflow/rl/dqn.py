@@ -35,7 +35,7 @@ from torch.nn import functional as F
 
 from herdflow.rl.buffers import DEFAULT_BETA0, PrioritizedReplayBuffer
 from herdflow.rl.noisy import reset_noise
-from herdflow.rl.policies import NoisyCnnPolicy
+from herdflow.rl.policies import NoisyCnnPolicy, NoisyMlpPolicy
 
 SelfHerdDQN = TypeVar("SelfHerdDQN", bound="HerdDQN")
 EXPERT_LOSSES = ("margin", "cross_entropy")
@@ -47,8 +47,9 @@ class HerdDQN(DQN):
     Every parameter of SB3's ``DQN`` is accepted with the same meaning; the ones below are
     new or have new defaults.
 
-    :param policy: policy class or alias (default ``"NoisyCnnPolicy"``; SB3's ``"CnnPolicy"``
-        etc. also work, then without noise, so set the ε-greedy parameters yourself)
+    :param policy: policy class or alias (default ``"NoisyCnnPolicy"``; ``"NoisyMlpPolicy"``
+        on the state observation; SB3's ``"CnnPolicy"`` etc. also work, then without noise,
+        so set the ε-greedy parameters yourself)
     :param env: environment or its registered id
     :param learning_rate: Adam learning rate (paper: 1e-4)
     :param buffer_size: replay capacity (paper: 25 000)
@@ -67,7 +68,11 @@ class HerdDQN(DQN):
     :param kwargs: every other ``DQN`` parameter
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {**DQN.policy_aliases, "NoisyCnnPolicy": NoisyCnnPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        **DQN.policy_aliases,
+        "NoisyCnnPolicy": NoisyCnnPolicy,
+        "NoisyMlpPolicy": NoisyMlpPolicy,
+    }
     policy: DQNPolicy
     beta_schedule: Schedule
 

@@ -13,7 +13,7 @@ from typing import Any
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.preprocessing import is_image_space
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 from torch import nn
@@ -22,6 +22,9 @@ from herdflow.rl.noisy import DEFAULT_SIGMA0, NoisyLinear, noise_disabled, reset
 
 # The paper's (Nature DQN's) fully connected width.
 DEFAULT_HIDDEN = 512
+# The noisy head's widths on the state observation (no torso before it): two layers, as
+# docs/learning.md measured it (params.yaml train.state_net_arch gives the train stage's).
+DEFAULT_STATE_HIDDEN = (256, 256)
 
 
 class NatureConv(BaseFeaturesExtractor):
@@ -188,3 +191,51 @@ class NoisyCnnPolicy(DQNPolicy):
         data = super()._get_constructor_parameters()
         data.update(sigma0=self.sigma0)
         return data
+
+
+class NoisyMlpPolicy(NoisyCnnPolicy):
+    """:class:`NoisyCnnPolicy` on a flat vector observation (``env.observation.kind: state``,
+    :mod:`herdflow.env.state`): the observation itself is the feature, and the noisy head
+    (default widths ``[256, 256]``) is the whole network. As SB3's ``MlpPolicy`` and
+    ``CnnPolicy``, the two differ only in their default feature extractor and widths.
+
+    :param observation_space: a flat ``Box`` observation space
+    :param action_space: discrete action space
+    :param lr_schedule: learning-rate schedule
+    :param net_arch: hidden widths of the noisy head (default ``[256, 256]``)
+    :param activation_fn: activation function
+    :param features_extractor_class: feature extractor (default: SB3's ``FlattenExtractor``)
+    :param features_extractor_kwargs: its keyword arguments
+    :param normalize_images: unused for a non-image space (SB3 normalises images only)
+    :param optimizer_class: optimizer (Adam)
+    :param optimizer_kwargs: optimizer keyword arguments other than the learning rate
+    :param sigma0: initial noise scale σ0 of the noisy layers
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        sigma0: float = DEFAULT_SIGMA0,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            list(DEFAULT_STATE_HIDDEN) if net_arch is None else net_arch,
+            activation_fn,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
+            sigma0,
+        )

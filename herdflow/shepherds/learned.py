@@ -43,6 +43,7 @@ import numpy as np
 
 from herdflow.env.config import EnvParams
 from herdflow.env.core import HerdBatch
+from herdflow.env.herd_env import observation_space
 from herdflow.env.maps import FixedScenarios, MapData, build_map_data
 from herdflow.errors import HerdflowError
 from herdflow.field.potential import FieldParams
@@ -96,12 +97,13 @@ class LearnedShepherd:
         self.model = load_model(model, device) if isinstance(model, (str, os.PathLike)) else model
         self.env_params = env_params or EnvParams()
         self.field_params = field_params or FieldParams()
-        size = self.env_params.observation.size_px
-        expected = (self.env_params.frame_stack, size, size)
+        expected = observation_space(self.env_params).shape
         shape = tuple(getattr(self.model.observation_space, "shape", ()) or ())
         if shape != expected:
+            kind = self.env_params.observation.kind
+            layout = "frame_stack, size_px, size_px" if kind == "frames" else "from nearest_sheep, obstacle_rays"
             raise HerdflowError(
-                f"--model: observes {shape}, but params env gives {expected} (frame_stack, size_px, size_px)"
+                f"--model: observes {shape}, but params env gives {expected} (env.observation.kind {kind}: {layout})"
             )
         directions = getattr(self.model.action_space, "n", None)
         if directions != self.env_params.action.n_actions:
@@ -146,7 +148,7 @@ class LearnedShepherd:
     @property
     def observations(self) -> np.ndarray:
         """(E, frame_stack, H, W) the stacked observations of the latest decision (after
-        :meth:`reset`: the ones of the first decision)."""
+        :meth:`reset`: the ones of the first decision); (E, columns) with the state observation."""
         if self._batch is None:
             raise HerdflowError("learned shepherd: call reset() first")
         return self._batch.stacker.observations()
