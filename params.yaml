@@ -148,6 +148,11 @@ env:                       # the learning environment herdflow/Herd-v0 (docs/env
                            # which hides both lines whenever the authors' wider flock is more than 10 m across)
     shepherd_px: 3         # paper: the shepherd is 3 x 3 pixels
     goal_circle: false     # ours: also draw the goal disc's edge (the paper draws the goal as one pixel)
+    kind: frames           # paper: the stacked frames; state (ours): the flock's geometry as numbers (herdflow.env.state,
+                           # docs/env.md), the learner's input in train.preset state
+    nearest_sheep: 8       # ours: with kind state, the nearest sheep listed by their offsets from the shepherd
+    obstacle_rays: 16      # ours: with kind state, obstacle distances along 16 directions from the shepherd
+    ray_range_m: 10.0      # ours: with kind state, the longest obstacle distance reported
     values:                # ours: one value per kind, none a blob level (multiple of blob_step)
       background: 0
       field_line: 50       # paper: the field line is dark ("black")
@@ -214,6 +219,7 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
   demo_bonus: 1.0          # DQfD: priority bonus epsilon_d of demonstration transitions
   n_steps: 1              # paper: one-step targets; n > 1: n-step returns in the prioritized replay (Rainbow: 3)
   expert_loss: cross_entropy  # ours (DQfD: margin): the supervised term on labelled samples; cross-entropy fitted the rule's labels faster
+  state_net_arch: [256, 256]  # ours: the noisy head's widths on env.observation.kind state (the frames keep the paper's network)
   curriculum_advance_m: 0.0  # ours: curriculum (off): training episodes start with the flock up to this many metres along the field toward the goal (a three-layer map's path is ~100 m)
   curriculum_steps: 100000   # ours: agent steps over which that largest head start falls linearly to 0
   goal_curriculum_m: 0.0     # ours: reverse curriculum (off; not with curriculum_advance_m): training episodes start
@@ -224,8 +230,21 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
   goal_curriculum_steps_per_m: 100.0  # ours: step limit of a curriculum episode per metre from the goal's edge, plus
                                       # one grow_m: about 3x the complex rule's pace (310 steps from the edge, 870
                                       # from 20 m, 2 537 from 50 m, 3 550 for a whole three-layer path; 16 runs each)
-  preset: default          # ours: a named set of overrides below (default: none; e.g. dvc exp run -S train.preset=paper)
+  preset: state            # ours: a named set of overrides below (default: none, the frames recipe above; e.g.
+                           # dvc exp run -S train.preset=paper). A preset's keys win over the section's: change
+                           # them in the preset (train.json records the values a run used)
   presets:                 # ours: a key without a dot is a key of this section, a dotted key a path from the top
+    state:                 # ours: the learner that herds within the CPU budget (docs/learning.md): the state
+                           # observation, the rule's labels on the learner's own states, no demonstrations
+      env.observation.kind: state
+      demos: none          # demonstrations keep frames; the labels (expert) carry the rule's play instead
+      pretrain_steps: 0
+      buffer_size: 200000  # ours: 44 floats a transition (70 MB), so a long memory is cheap
+      gradient_steps: 8    # ours: eight per vector step of 16 agent steps (the replay ratio of the sanity task)
+      learning_rate: 2.5e-4  # ours (Mnih et al. 2015's rate): 6, 5, 4 of 16 held-out maps against 3, 1, 3 at 1e-4
+                             # (one seed each, 200 000 / 400 000 / 436 000 agent steps, docs/learning.md)
+      torch_threads: 1     # ours: the MLP's gradient step is too small for a second thread to pay
+      budget_s: 1740       # ours: the train stage within 30 minutes of wall time (a minute left for its last evaluation and save)
     paper:                 # the paper's setup as it is: pure HerdDQN, no demonstrations, the paper's env, a long run
       demos: none
       expert: none

@@ -438,7 +438,14 @@ def run_train(tmp_path, overrides: dict, *extra: str):
     "overrides, message",
     [
         ({"train.preset": "no-such-preset"}, "bad-params.yaml: train.preset: unknown preset 'no-such-preset'"),
-        ({"train.demos": "missing-demos.npz"}, "bad-params.yaml: train.demos: 'missing-demos.npz' is neither a rule"),
+        (
+            {"train.preset": "default", "train.demos": "missing-demos.npz"},
+            "bad-params.yaml: train.demos: 'missing-demos.npz' is neither a rule",
+        ),
+        (
+            {"train.preset": "default", "env.observation.kind": "state"},
+            "bad-params.yaml: train.demos: demonstrations keep frames, but env.observation.kind is not frames",
+        ),
     ],
 )
 def test_train_refuses_bad_presets_and_demonstration_sources_in_one_line(tmp_path, overrides, message):
@@ -478,15 +485,25 @@ def checkpoint_with(tmp_path, **env_overrides) -> Path:
 
 def test_resume_refuses_a_checkpoint_with_other_observations(tmp_path):
     checkpoint_with(tmp_path, size_px=64)
-    result, _ = run_train(tmp_path, {"train.n_envs": 1, "train.buffer_size": 16}, "--resume")
+    frames = {"train.preset": "default", "train.n_envs": 1, "train.buffer_size": 16}
+    result, _ = run_train(tmp_path, frames, "--resume")
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "--resume: the checkpoint does not fit" in lines[0], lines
 
 
+def test_resume_refuses_a_frames_checkpoint_under_the_state_observation(tmp_path):
+    checkpoint_with(tmp_path)
+    result, _ = run_train(tmp_path, {"train.preset": "state", "train.n_envs": 1}, "--resume")
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Observation spaces do not match" in lines[0], lines
+
+
 def test_resume_refuses_a_checkpoint_with_other_network_settings(tmp_path):
     checkpoint_with(tmp_path)
-    result, _ = run_train(tmp_path, {"train.n_envs": 1, "train.buffer_size": 16, "train.sigma0": 0.1}, "--resume")
+    frames = {"train.preset": "default", "train.n_envs": 1, "train.buffer_size": 16}
+    result, _ = run_train(tmp_path, {**frames, "train.sigma0": 0.1}, "--resume")
     assert result.returncode == 2, result.stderr
     assert "network settings" in result.stderr and len(result.stderr.strip().splitlines()) == 1
 

@@ -477,6 +477,10 @@ def _minute_params(params: dict) -> dict:
                 "pretrain_steps": 0,
             }
         )
+        # The default preset's own values of these keys would win over the section's.
+        preset = params["train"]["presets"].get(params["train"].get("preset"), {})
+        for key in ("timesteps", "buffer_size", "budget_s", "gradient_steps", "demos", "pretrain_steps"):
+            preset.pop(key, None)
     e = params["eval"]
     e["experiments"] = ["lattice", "perturbed"]  # groups 1 and 2 (group 3's cells: the suite tests)
     e["methods"] = [m for m in e["methods"] if m in ("complex-rule", "field-flow")]

@@ -560,12 +560,15 @@ def test_train_stage_params_and_last_checkpoint(tmp_path):
 
 
 def _tiny_train_params(**overrides) -> dict:
-    """params.yaml with a train section small enough for a test run, without demonstrations."""
+    """params.yaml, its default preset applied, with a train section small enough for a test
+    run, without demonstrations."""
     from pathlib import Path
 
     from herdflow.params import load_params
+    from herdflow.rl.config import apply_preset
 
-    params = load_params(Path(__file__).parents[1] / "params.yaml")
+    params = apply_preset(load_params(Path(__file__).parents[1] / "params.yaml"))
+    params["train"]["preset"] = "default"  # resolved: the overrides below win
     params["train"].update(
         timesteps=32, n_envs=2, buffer_size=200, batch_size=8, eval_episodes=2, demos="none", pretrain_steps=0
     )

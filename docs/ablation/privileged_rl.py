@@ -205,10 +205,13 @@ def main() -> None:
         "--judge-every", type=int, default=0, help="agent steps between held-out judgements (0: the end only)"
     )
     parser.add_argument("--save", default=None, help="write the trained model here (.zip)")
+    parser.add_argument("--preset", default="default", help="the train preset to start from (default: none)")
     args = parser.parse_args()
     log = logger(args.tag)
     th.manual_seed(args.seed)
-    params = apply_preset(load_params(args.params), args.params)
+    params = load_params(args.params)
+    params["train"]["preset"] = args.preset  # the file's frames recipe unless asked: the figures were made so
+    params = apply_preset(params, args.params)
     params["env"]["action"].update(waypoint_m=args.waypoint_m, stop=args.stop)
     for item in args.set:
         key, value = item.split("=", 1)

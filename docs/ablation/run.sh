@@ -35,11 +35,14 @@ rows=(
   "progress-no-demos|demos=none expert=none pretrain_steps=0 learning_starts=1000 env.reward.progress_scale=1"
   "dqfd+rule-labels+replay-100k|buffer_size=100000"
   "behaviour-cloning|pretrain_loss=bc expert=none timesteps=0 pretrain_steps=1000000"
+  "state+rule-labels|preset=state"
+  "state-no-labels|preset=state expert=none"
 )
 threads=${TORCH_THREADS:-null}
 for row in "${rows[@]}"; do
   name=${row%%|*}
-  overrides="${row#*|} torch_threads=$threads"
+  # A row starts from the frames recipe (preset default) unless it names its preset.
+  overrides="preset=default ${row#*|} torch_threads=$threads"
   if [ "$wanted" != "  " ] && [[ "$wanted" != *" $name "* ]]; then continue; fi
   dir="$out/$name"
   mkdir -p "$dir"
