@@ -91,6 +91,23 @@ def test_held_action_and_next_observation_follow_the_env(model_path):
     np.testing.assert_array_equal(shepherd.observations[0], obs)
 
 
+def _follow_the_env(env, sim, state, shepherd, decisions: int) -> np.ndarray:
+    """The runner's loop (control interval 1) for ``decisions`` decisions, the env stepped
+    with each decision's action; the shepherd and sheep agree with the env's after each.
+    Returns the env's last observation."""
+    skip = env.params.frame_skip
+    for step in range(decisions * skip):
+        command = shepherd.act(state)
+        if step % skip == 0:
+            action = int(shepherd.actions[0])
+        sim.step(state, command.shepherd_force)
+        if step % skip == skip - 1:
+            obs, *_ = env.step(action)
+            np.testing.assert_allclose(state.shepherd_position, env.state.shepherd_position, atol=1e-12)
+            np.testing.assert_allclose(state.positions, env.state.positions, atol=1e-12)
+    return obs
+
+
 STATE = dataclasses.replace(
     EnvParams(),
     observation=dataclasses.replace(EnvParams().observation, kind="state"),
@@ -111,14 +128,7 @@ def test_on_the_state_observation_the_shepherd_sees_and_steps_as_the_env(state_m
     env, obs, sim, state, shepherd = _env_and_shepherd(state_model_path, STATE)
     assert obs.shape == shepherd.observations.shape[1:] and obs.dtype == np.float32
     np.testing.assert_array_equal(shepherd.observations[0], obs)
-    skip = STATE.frame_skip
-    for step in range(2 * skip):
-        command = shepherd.act(state)
-        if step % skip == 0:
-            action = int(shepherd.actions[0])
-        sim.step(state, command.shepherd_force)
-        if step % skip == skip - 1:
-            obs, *_ = env.step(action)
+    obs = _follow_the_env(env, sim, state, shepherd, decisions=2)
     shepherd.act(state)
     np.testing.assert_array_equal(shepherd.observations[0], obs)
 
@@ -133,16 +143,7 @@ def test_a_model_of_the_other_observation_kind_is_refused(model_path, state_mode
 def test_waypoint_actions_are_re_aimed_every_step_as_in_the_env(model_path):
     params = dataclasses.replace(EnvParams(), action=ActionParams(angle_noise_std_deg=0.0, waypoint_m=1.5))
     env, obs, sim, state, shepherd = _env_and_shepherd(model_path, params)
-    skip = params.frame_skip
-    for step in range(3 * skip):
-        command = shepherd.act(state)
-        if step % skip == 0:
-            action = int(shepherd.actions[0])
-        sim.step(state, command.shepherd_force)
-        if step % skip == skip - 1:
-            obs, *_ = env.step(action)
-            np.testing.assert_allclose(state.shepherd_position, env.state.shepherd_position, atol=1e-12)
-            np.testing.assert_allclose(state.positions, env.state.positions, atol=1e-12)
+    obs = _follow_the_env(env, sim, state, shepherd, decisions=3)
     shepherd.act(state)
     np.testing.assert_array_equal(shepherd.observations[0], obs)
 

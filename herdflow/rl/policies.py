@@ -203,13 +203,9 @@ class NoisyMlpPolicy(NoisyCnnPolicy):
     :param action_space: discrete action space
     :param lr_schedule: learning-rate schedule
     :param net_arch: hidden widths of the noisy head (default ``[256, 256]``)
-    :param activation_fn: activation function
     :param features_extractor_class: feature extractor (default: SB3's ``FlattenExtractor``)
-    :param features_extractor_kwargs: its keyword arguments
-    :param normalize_images: unused for a non-image space (SB3 normalises images only)
-    :param optimizer_class: optimizer (Adam)
-    :param optimizer_kwargs: optimizer keyword arguments other than the learning rate
-    :param sigma0: initial noise scale σ0 of the noisy layers
+    :param kwargs: :class:`NoisyCnnPolicy`'s other parameters (``activation_fn``,
+        ``optimizer_class``, ``sigma0``, ...)
     """
 
     def __init__(
@@ -218,24 +214,15 @@ class NoisyMlpPolicy(NoisyCnnPolicy):
         action_space: spaces.Discrete,
         lr_schedule: Schedule,
         net_arch: list[int] | None = None,
-        activation_fn: type[nn.Module] = nn.ReLU,
         features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
-        features_extractor_kwargs: dict[str, Any] | None = None,
-        normalize_images: bool = True,
-        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
-        optimizer_kwargs: dict[str, Any] | None = None,
-        sigma0: float = DEFAULT_SIGMA0,
+        **kwargs: Any,
     ) -> None:
+        widths = list(DEFAULT_STATE_HIDDEN) if net_arch is None else net_arch
         super().__init__(
             observation_space,
             action_space,
             lr_schedule,
-            list(DEFAULT_STATE_HIDDEN) if net_arch is None else net_arch,
-            activation_fn,
-            features_extractor_class,
-            features_extractor_kwargs,
-            normalize_images,
-            optimizer_class,
-            optimizer_kwargs,
-            sigma0,
+            net_arch=widths,
+            features_extractor_class=features_extractor_class,
+            **kwargs,
         )
