@@ -37,6 +37,7 @@ rows=(
   "behaviour-cloning|pretrain_loss=bc expert=none timesteps=0 pretrain_steps=1000000"
   "state+rule-labels|preset=state"
   "state-no-labels|preset=state expert=none"
+  "state+rule-labels+n-step|preset=state n_steps=3"
 )
 threads=${TORCH_THREADS:-null}
 for row in "${rows[@]}"; do
