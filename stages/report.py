@@ -362,7 +362,9 @@ WHAT_DIFFERS = [
     "- **Step limits** of the lattice goals are ours, derived as the paper says, from the simple rule: "
     "its mean success time per goal, rounded up to 500 steps (`eval.lattice.max_steps`).",
     "- **The learned shepherd** (DRL+PF) is trained for minutes on a CPU, where the paper trained about "
-    "20 hours on a GPU; its row shows what that budget buys.",
+    "20 hours on a GPU; its row shows what that budget buys. By default (`train.preset: state`) it sees the "
+    "flock's geometry as 44 numbers (`env.observation.kind: state`, docs/env.md), not the paper's frames, and "
+    "learns with the complex rule's labels on its own states; `train.preset: paper` is the paper's learner.",
 ]
 """The report's list of the ways this reproduction departs from the paper's setup."""
 
