@@ -329,6 +329,23 @@ def test_rollout_dqn_record_logs_the_learners_observation(tmp_path, scenario_fil
         assert f"/episode/{episode}/agent/observation" in entities, sorted(entities)
 
 
+def test_a_state_models_recording_has_the_episodes_but_no_observation_image(
+    tmp_path, scenario_file, state_model_path, monkeypatch, capsys
+):
+    from rerun.chunk import RrdReader
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "params.yaml").write_text("env:\n  observation:\n    kind: state\n")
+    out = tmp_path / "state.rrd"
+    arguments = ["rollout", str(scenario_file), "--method", "dqn", "--model", str(state_model_path)]
+    arguments += ["--episodes", "2", "--max-steps", "40", "--sheep", "4", "--record", str(out)]
+    code, _stdout, err = _run_main(arguments, monkeypatch, capsys)
+    assert code in (0, None), err
+    entities = {chunk.entity_path for chunk in RrdReader(out).stream()}
+    assert any(path.startswith("/episode/001/world") for path in entities), sorted(entities)
+    assert not any(path.endswith("agent/observation") for path in entities)
+
+
 def test_bench_learned_reports_decisions_per_second(monkeypatch):
     from herdflow.bench import BENCHES
     from herdflow.bench import learned as bench
