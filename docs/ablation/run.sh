@@ -38,6 +38,7 @@ rows=(
   "state+rule-labels|preset=state"
   "state-no-labels|preset=state expert=none"
   "state+rule-labels+n-step|preset=state n_steps=3"
+  "state+rule-labels+batch-256|preset=state batch_size=256 train.presets.state.gradient_steps=1"
 )
 threads=${TORCH_THREADS:-null}
 for row in "${rows[@]}"; do
