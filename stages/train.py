@@ -405,7 +405,8 @@ def train(
     check_demos_source(stage, source)
     from herdflow.env.config import env_params_from_params
 
-    if env_params_from_params(params, source).observation.kind != "frames" and stage.uses_demos:
+    observation = env_params_from_params(params, source).observation.kind
+    if observation != "frames" and stage.uses_demos:
         raise HerdflowError(
             f"{source}: {SECTION}.demos: demonstrations keep frames, but env.observation.kind is not "
             f"frames: set demos: none (the rule labels of {SECTION}.expert still apply)"
@@ -418,7 +419,6 @@ def train(
     env = HerdVecEnv.from_options(stage.n_envs, **options)
     env.seed(stage.seed)
     observation_shape = env.observation_space.shape
-    observation = env.params.observation.kind
     start = last_checkpoint(checkpoints) if resume else None
     if resume and start is None:
         raise HerdflowError(f"--resume: no checkpoint in {checkpoints}")

@@ -144,12 +144,13 @@ class HerdBatch:
         self.sim = FlockSimulator(params.sim, parallel_threshold=params.parallel_threshold)
         obs = params.observation
         # The frames' renderer and stack, or the state observation's newest rows (env.observation.kind).
-        self.renderer = ObservationRenderer(obs, n_slots) if obs.kind == "frames" else None
-        self.stacker: FrameStacker | LatestState = (
-            FrameStacker(n_slots, params.frame_stack, (obs.size_px, obs.size_px))
-            if obs.kind == "frames"
-            else LatestState(n_slots, state_size(obs.nearest_sheep, obs.obstacle_rays))
-        )
+        self.renderer: ObservationRenderer | None = None
+        self.stacker: FrameStacker | LatestState
+        if obs.kind == "frames":
+            self.renderer = ObservationRenderer(obs, n_slots)
+            self.stacker = FrameStacker(n_slots, params.frame_stack, (obs.size_px, obs.size_px))
+        else:
+            self.stacker = LatestState(n_slots, state_size(obs.nearest_sheep, obs.obstacle_rays))
         self.state = _empty_state(n_slots, high)
         self.maps: list[MapData | None] = [None] * n_slots
         self._cache: dict[Any, MapData] = {}
