@@ -39,6 +39,8 @@ rows=(
   "state-no-labels|preset=state expert=none"
   "state+rule-labels+n-step|preset=state n_steps=3"
   "state+rule-labels+batch-256|preset=state batch_size=256 train.presets.state.gradient_steps=1"
+  "state+rule-labels+sheep-5-8|preset=state env.n_sheep=[5,8]"
+  "state+rule-labels+roadmap-400|preset=state shepherds.roadmap.nodes=400"
 )
 threads=${TORCH_THREADS:-null}
 for row in "${rows[@]}"; do
