@@ -41,6 +41,8 @@ rows=(
   "state+rule-labels+batch-256|preset=state batch_size=256 train.presets.state.gradient_steps=1"
   "state+rule-labels+sheep-5-8|preset=state env.n_sheep=[5,8]"
   "state+rule-labels+roadmap-400|preset=state shepherds.roadmap.nodes=400"
+  "state+rule-labels+roadmap-400+weight-5|preset=state shepherds.roadmap.nodes=400 margin_loss_weight=5"
+  "state+rule-labels+roadmap-400+sigma-0.1|preset=state shepherds.roadmap.nodes=400 sigma0=0.1"
 )
 threads=${TORCH_THREADS:-null}
 for row in "${rows[@]}"; do
