@@ -208,6 +208,7 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
   budget_s: 900            # ours: wall-clock cap of the whole run, seconds (demonstrations, pre-training, env steps); null: none
   demos: complex-rule      # ours: demonstrations kept in the replay (DQfD): none, a rule (complex-rule, simple-rule, strombom) or a .npz file
   expert: complex-rule     # ours: a rule (complex-rule, ...) that labels every transition the learner makes with its own action (DAgger-style), or none
+  expert_roadmap_nodes: null  # ours: roadmap nodes of that labelling rule (null: shepherds.roadmap.nodes, the rules' 80); the evaluated rules keep theirs
   demo_episodes: 240       # ours: successful rule episodes kept as demonstrations (~200 000 transitions, 1.4 GB of frames)
   demo_seed: 2000000       # ours: seed of the demonstration episodes (apart from training and held-out seeds)
   pretrain_steps: 3000     # ours: gradient steps on the demonstrations alone before the first env step

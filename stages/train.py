@@ -88,6 +88,8 @@ class TrainStageParams:
     :param expert: ``none``, or a rule that labels every transition the learner makes with
         its own action (:class:`~herdflow.rl.demos.RuleLabels`; the large-margin loss then
         applies to those transitions too)
+    :param expert_roadmap_nodes: roadmap nodes of that labelling rule (None: ``shepherds.roadmap.nodes``,
+        the rules' own). More nodes give steadier labels; the evaluated rules keep theirs
     :param demo_episodes: successful rule episodes to keep
     :param demo_seed: seed of the demonstration episodes (apart from the training and the
         held-out seeds)
@@ -122,6 +124,7 @@ class TrainStageParams:
     budget_s: float | None = 900.0
     demos: str = "complex-rule"
     expert: str = "complex-rule"
+    expert_roadmap_nodes: int | None = None
     demo_episodes: int = 240
     demo_seed: int = 2_000_000
     pretrain_steps: int = 3_000
@@ -147,10 +150,14 @@ class TrainStageParams:
         return self.expert != "none"
 
 
-def _rule(method: str, params: dict, source: str):
+def _rule(method: str, params: dict, source: str, roadmap_nodes: int | None = None):
+    """The rule ``method`` with the ``shepherds`` section's constants (``roadmap_nodes``: its roadmap's instead)."""
     from herdflow.shepherds import ShepherdsParams, make_shepherd
 
-    return make_shepherd(method, ShepherdsParams.from_dict(params.get("shepherds"), source))
+    constants = ShepherdsParams.from_dict(params.get("shepherds"), source)
+    if roadmap_nodes is not None:
+        constants = replace(constants, roadmap=replace(constants.roadmap, nodes=int(roadmap_nodes)))
+    return make_shepherd(method, constants)
 
 
 def stage_params_from(params: dict, source: str = "params.yaml") -> TrainStageParams:
@@ -168,6 +175,12 @@ def stage_params_from(params: dict, source: str = "params.yaml") -> TrainStagePa
     if stage.expert not in ("none", *RULE_METHODS):
         raise ParamsError(
             source, f"{SECTION}.expert", f"expected none or a rule ({', '.join(RULE_METHODS)}), got {stage.expert!r}"
+        )
+    if stage.expert_roadmap_nodes is not None and stage.expert_roadmap_nodes < 1:
+        raise ParamsError(
+            source,
+            f"{SECTION}.expert_roadmap_nodes",
+            f"must be null or at least 1, got {stage.expert_roadmap_nodes!r}",
         )
     if stage.record_every < 1:
         raise ParamsError(source, f"{SECTION}.record_every", f"must be at least 1, got {stage.record_every}")
@@ -455,7 +468,7 @@ def train(
     if stage.uses_expert:
         from herdflow.rl.demos import RuleLabels
 
-        env = RuleLabels(env, _rule(stage.expert, params, source))
+        env = RuleLabels(env, _rule(stage.expert, params, source, stage.expert_roadmap_nodes))
     env = VecMonitor(env, str(out / "monitor.csv"), info_keywords=("is_success",))
     eval_env = HerdVecEnv.from_options(stage.eval_episodes, **options)
     eval_env.seed(stage.seed + HELD_OUT_SEED_OFFSET)

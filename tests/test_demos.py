@@ -577,3 +577,30 @@ def test_cross_entropy_expert_loss_is_the_softmax_loss():
     assert th.allclose(model.expert_loss_values(q, th.tensor([[1]]))[0, 0], expected)
     with pytest.raises(ValueError):
         small_model(expert_loss="hinge")
+
+
+def test_the_labelling_rule_takes_its_own_roadmap_size_and_the_rules_keep_theirs():
+    from pathlib import Path
+
+    from herdflow.params import load_params
+    from stages.train import _rule
+
+    params = load_params(Path(__file__).parents[1] / "params.yaml")
+    own = params["shepherds"]["roadmap"]["nodes"]
+    labeller = _rule("complex-rule", params, "params.yaml", roadmap_nodes=own * 5)
+    assert labeller.params.roadmap.nodes == own * 5
+    assert params["shepherds"]["roadmap"]["nodes"] == own  # the section (the evaluated rules) is untouched
+    assert _rule("complex-rule", params, "params.yaml").params.roadmap.nodes == own
+
+
+@pytest.mark.parametrize("nodes", [0, -4])
+def test_a_labelling_roadmap_without_nodes_is_refused_naming_the_field(nodes):
+    from pathlib import Path
+
+    from herdflow.params import load_params
+    from stages.train import stage_params_from
+
+    params = load_params(Path(__file__).parents[1] / "params.yaml")
+    params["train"]["expert_roadmap_nodes"] = nodes
+    with pytest.raises(ParamsError, match="train.expert_roadmap_nodes"):
+        stage_params_from(params)

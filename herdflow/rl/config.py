@@ -21,6 +21,7 @@ STAGE_KEYS = (
     "budget_s",
     "demos",
     "expert",
+    "expert_roadmap_nodes",
     "demo_episodes",
     "demo_seed",
     "pretrain_steps",
