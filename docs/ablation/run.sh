@@ -43,6 +43,8 @@ rows=(
   "state+rule-labels+roadmap-400|preset=state shepherds.roadmap.nodes=400"
   "state+rule-labels+roadmap-400+weight-5|preset=state shepherds.roadmap.nodes=400 margin_loss_weight=5"
   "state+rule-labels+roadmap-400+sigma-0.1|preset=state shepherds.roadmap.nodes=400 sigma0=0.1"
+  "state+rule-labels+roadmap-400+weight-5+sigma-0.1|preset=state shepherds.roadmap.nodes=400 margin_loss_weight=5 sigma0=0.1"
+  "state+rule-labels+roadmap-400+weight-20+sigma-0.1|preset=state shepherds.roadmap.nodes=400 margin_loss_weight=20 sigma0=0.1"
 )
 threads=${TORCH_THREADS:-null}
 for row in "${rows[@]}"; do
