@@ -54,7 +54,14 @@ from stable_baselines3.common.vec_env import VecMonitor
 from herdflow.atomic import atomic_file, atomic_path
 from herdflow.errors import HerdflowError, ParamsError
 from herdflow.params import dataclass_from_section, read_params
-from herdflow.rl.config import POLICY_FOR_OBSERVATION, SECTION, STAGE_KEYS, apply_preset, learner_params_from
+from herdflow.rl.config import (
+    POLICY_FOR_OBSERVATION,
+    SECTION,
+    STAGE_KEYS,
+    apply_preset,
+    learner_params_from,
+    preset_shadows,
+)
 from herdflow.rl.dqn import HerdDQN
 
 CHECKPOINT_PREFIX = "herd_dqn"
@@ -628,6 +635,14 @@ def train_command(
 ) -> None:
     """Train the DQN shepherd and write OUT/model.zip, checkpoints, logs and the learning curve."""
     settings = read_params(params)
+    shadowed = preset_shadows(settings.raw)
+    if shadowed:  # a user editing one of these in its section should see why it has no effect
+        preset = settings.raw[SECTION]["preset"]
+        typer.echo(
+            f"{settings.source}: {SECTION}.preset {preset} sets {', '.join(shadowed)} "
+            f"(edit them in {SECTION}.presets.{preset}: the section's values are not used)",
+            err=True,
+        )
     model = train(
         settings.raw,
         out,

@@ -609,3 +609,20 @@ def test_a_budget_spent_before_the_first_env_step_still_writes_every_output(tmp_
     stage = yaml.safe_load((Path(__file__).parents[1] / "dvc.yaml").read_text())["stages"]["train"]
     for out in stage["outs"] + list(stage["metrics"][0]) + list(stage["plots"][0]):
         assert (tmp_path / Path(out).relative_to("data/models/dqn")).exists(), out
+
+
+def test_the_keys_a_preset_overrides_are_named_unless_the_file_agrees():
+    from herdflow.rl.config import preset_shadows
+
+    params = {
+        "env": {"observation": {"kind": "frames"}},
+        "train": {
+            "preset": "mine",
+            "buffer_size": 25_000,
+            "batch_size": 32,
+            "presets": {"mine": {"buffer_size": 200_000, "batch_size": 32, "env.observation.kind": "state"}},
+        },
+    }
+    assert preset_shadows(params) == ["train.buffer_size", "env.observation.kind"]  # batch_size agrees
+    params["train"]["preset"] = "default"
+    assert preset_shadows(params) == []

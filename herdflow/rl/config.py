@@ -195,3 +195,25 @@ def apply_preset(params: dict, source: str = "params.yaml") -> dict:
             node = node[part]
         node[path[-1]] = copy.deepcopy(value)
     return result
+
+
+def preset_shadows(params: dict) -> list[str]:
+    """The dotted keys that the preset ``train.preset`` sets where the file also sets them to
+    another value: edits to those keys outside the preset have no effect (the preset wins).
+
+    The preset itself is not checked here (:func:`apply_preset` raises on a bad one).
+    """
+    train = params.get(SECTION) or {}
+    name = train.get("preset", "default")
+    presets = train.get("presets") or {}
+    if name in (None, "default") or not isinstance(presets, dict) or not isinstance(presets.get(name), dict):
+        return []
+    shadowed = []
+    for key, value in presets[name].items():
+        path = str(key).split(".") if "." in str(key) else [SECTION, str(key)]
+        node = params
+        for part in path[:-1]:
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict) and path[-1] in node and node[path[-1]] != value:
+            shadowed.append(".".join(path))
+    return shadowed
