@@ -557,3 +557,14 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
     assert "Data and pipelines are up to date" in dvc("status")
     shown = dvc("metrics", "show")
     assert "data/eval/perturbed-complex-rule/metrics.json" in shown and "success_rate" in shown
+
+
+def test_the_reports_learner_section_names_the_labelling_rule_and_its_roadmap():
+    from stages.report import _learner_section
+
+    training = {"preset": "state", "timesteps": 10, "stage": {"expert": "complex-rule", "expert_roadmap_nodes": 400}}
+    text = "\n".join(_learner_section(training, [], []))
+    assert "`complex-rule` on a 400-node roadmap." in text
+    training["stage"]["expert_roadmap_nodes"] = None  # the rules' own roadmap: nothing to add
+    text = "\n".join(_learner_section(training, [], []))
+    assert "`complex-rule`. " in text and "roadmap" not in text
