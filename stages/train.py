@@ -638,10 +638,10 @@ def train_command(
     shadowed = preset_shadows(settings.raw)
     if shadowed:  # a user editing one of these in its section should see why it has no effect
         preset = settings.raw[SECTION]["preset"]
+        # On stdout, with the progress: stderr keeps bad input to its one line.
         typer.echo(
             f"{settings.source}: {SECTION}.preset {preset} sets {', '.join(shadowed)} "
-            f"(edit them in {SECTION}.presets.{preset}: the section's values are not used)",
-            err=True,
+            f"(edit them in {SECTION}.presets.{preset}: the section's values are not used)"
         )
     model = train(
         settings.raw,

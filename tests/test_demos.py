@@ -498,6 +498,8 @@ def test_resume_refuses_a_frames_checkpoint_under_the_state_observation(tmp_path
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "Observation spaces do not match" in lines[0], lines
+    # The preset's keys that shadow the section's are named, on stdout (stderr keeps its one line).
+    assert "train.preset state sets" in result.stdout and "env.observation.kind" in result.stdout
 
 
 def test_resume_refuses_a_checkpoint_with_other_network_settings(tmp_path):
