@@ -247,8 +247,9 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
       torch_threads: 1     # ours: the MLP's gradient step is too small for a second thread to pay
       expert_roadmap_nodes: 400  # ours: steadier labels (two rule copies agree on 0.8 of the states, not 0.63);
                                  # 0.40 against 0.33 held out over 0-3 gaps (one run each, docs/learning.md)
-      margin_loss_weight: 20.0   # ours: the labels weigh more against the TD loss: 0.55 [0.49, 0.62] with sigma0 0.1,
-                                 # against 0.40 at weight 1 (one run each, 29 min, docs/learning.md)
+      margin_loss_weight: 20.0   # ours: the labels weigh more against the TD loss: 0.56 [0.49, 0.62] with sigma0 0.1,
+                                 # against 0.40 at weight 1 (one run each, 29 min; the rate swings between checkpoints,
+                                 # docs/learning.md)
       sigma0: 0.1          # ours (Fortunato et al. 2018's other value): less noise on the layers the labels are fitted through
       budget_s: 1740       # ours: the train stage within 30 minutes of wall time (a minute left for its last evaluation and save)
     paper:                 # the paper's setup as it is: pure HerdDQN, no demonstrations, the paper's env, a long run
