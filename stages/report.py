@@ -375,6 +375,8 @@ def _learner_section(training: dict | None, curve: Sequence[dict], ablation: Seq
     if training:
         demos = training.get("demonstrations") or {}
         stage = training.get("stage") or {}
+        nodes = stage.get("expert_roadmap_nodes")  # None: the labelling rule plans on the rules' own roadmap
+        roadmap = f" on a {nodes}-node roadmap" if nodes else ""
         lines += [
             f"The model of the DRL+PF rows: preset `{training.get('preset', 'default')}`, "
             f"{training.get('timesteps')} agent steps in {training.get('wall_s')} s "
@@ -382,9 +384,7 @@ def _learner_section(training: dict | None, curve: Sequence[dict], ablation: Seq
             f"{training.get('pretrain_steps', 0)} pre-training steps on "
             f"{demos.get('transitions', 0)} demonstration transitions "
             f"({demos.get('episodes', 0)} episodes of `{demos.get('source', 'none')}`), "
-            f"rule labels on its own transitions: `{stage.get('expert', 'none')}`"
-            + (f" on a {stage['expert_roadmap_nodes']}-node roadmap" if stage.get("expert_roadmap_nodes") else "")
-            + ". "
+            f"rule labels on its own transitions: `{stage.get('expert', 'none')}`{roadmap}. "
             f"Last evaluation on held-out seeds of the training env: success "
             f"{training.get('final_eval_success_rate')}, mean return {training.get('final_eval_mean_reward')}.",
             "",

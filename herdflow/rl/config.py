@@ -161,6 +161,11 @@ def learner_params_from(params: dict, source: str = "params.yaml") -> LearnerPar
     return learner
 
 
+def _override_path(key) -> list[str]:
+    """A preset key's path from the top of the params file: a key without a dot is one of ``train``."""
+    return str(key).split(".") if "." in str(key) else [SECTION, str(key)]
+
+
 def apply_preset(params: dict, source: str = "params.yaml") -> dict:
     """``params`` with the preset ``train.preset`` applied (a new mapping; ``params`` is untouched).
 
@@ -187,7 +192,7 @@ def apply_preset(params: dict, source: str = "params.yaml") -> dict:
         raise ParamsError(source, f"{SECTION}.presets.{name}", "expected a mapping of keys to values")
     result = copy.deepcopy(params)
     for key, value in overrides.items():
-        path = str(key).split(".") if "." in str(key) else [SECTION, str(key)]
+        path = _override_path(key)
         node = result
         for part in path[:-1]:
             if not isinstance(node.get(part), dict):
@@ -210,7 +215,7 @@ def preset_shadows(params: dict) -> list[str]:
         return []
     shadowed = []
     for key, value in presets[name].items():
-        path = str(key).split(".") if "." in str(key) else [SECTION, str(key)]
+        path = _override_path(key)
         node = params
         for part in path[:-1]:
             node = node.get(part) if isinstance(node, dict) else None
