@@ -52,7 +52,7 @@ class NoisyLinear(nn.Module):
         self.weight_sigma = nn.Parameter(th.empty(out_features, in_features))
         self.bias_mu = nn.Parameter(th.empty(out_features))
         self.bias_sigma = nn.Parameter(th.empty(out_features))
-        # Only the two factor vectors are kept: the q×p outer product is never formed.
+        # Only the two factor vectors are kept; the q×p noise is formed in each forward pass.
         self.register_buffer("epsilon_in", th.zeros(in_features))
         self.register_buffer("epsilon_out", th.zeros(out_features))
         self.reset_parameters()
@@ -84,12 +84,14 @@ class NoisyLinear(nn.Module):
         self.noisy = enabled
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        out = F.linear(x, self.weight_mu, self.bias_mu)
         if not self.noisy:
-            return out
-        # (σ_w ⊙ (ε_out ⊗ ε_in)) x = ε_out ⊙ (σ_w (ε_in ⊙ x)): one extra matmul, no q×p noise matrix.
-        noise = F.linear(x * self.epsilon_in, self.weight_sigma) * self.epsilon_out
-        return out + noise + self.bias_sigma * self.epsilon_out
+            return F.linear(x, self.weight_mu, self.bias_mu)
+        # The noisy weight is formed (q×p multiply-adds) and used in one matmul. A batch of
+        # rows costs rows×q×p in each matmul of the forward and backward pass, so forming it
+        # is cheaper than the second matmul ε_out ⊙ (σ_w (ε_in ⊙ x)) that avoids it.
+        weight = th.addcmul(self.weight_mu, self.weight_sigma, th.outer(self.epsilon_out, self.epsilon_in))
+        bias = th.addcmul(self.bias_mu, self.bias_sigma, self.epsilon_out)
+        return F.linear(x, weight, bias)
 
     def extra_repr(self) -> str:
         return (
