@@ -113,6 +113,7 @@ stages:
       - record.shepherd_radius_m
     outs:
       - data/models/dqn/model.zip
+      - data/models/dqn/best_model.zip
       - data/models/dqn/checkpoints
       - data/models/dqn/logs
       - data/models/dqn/eval

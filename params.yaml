@@ -204,7 +204,9 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
   n_envs: 16               # ours: training episodes stepped together (one batched simulator)
   checkpoint_every: 20000  # ours: agent steps between checkpoints (--resume continues from the last)
   eval_every: 20000        # ours: agent steps between evaluations on held-out seeds (learning curve)
-  eval_episodes: 8         # ours: episodes per evaluation
+  eval_episodes: 8         # ours: episodes per evaluation (the same held-out episodes at every evaluation)
+  keep: last               # ours: model.zip is the run's last model (last) or its best evaluation's (best, by
+                           # success rate, then mean return); best_model.zip holds the best either way
   budget_s: 900            # ours: wall-clock cap of the whole run, seconds (demonstrations, pre-training, env steps); null: none
   demos: complex-rule      # ours: demonstrations kept in the replay (DQfD): none, a rule (complex-rule, simple-rule, strombom) or a .npz file
   expert: complex-rule     # ours: a rule (complex-rule, ...) that labels every transition the learner makes with its own action (DAgger-style), or none
@@ -251,6 +253,8 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
                                  # against 0.40 at weight 1 (one run each, 29 min; the rate swings between checkpoints,
                                  # docs/learning.md)
       sigma0: 0.1          # ours (Fortunato et al. 2018's other value): less noise on the layers the labels are fitted through
+      eval_episodes: 16    # ours: a steadier judge of the evaluations that keep: best chooses among
+      keep: best           # ours: the held-out rate swings between nearby checkpoints (docs/learning.md)
       budget_s: 1740       # ours: the train stage within 30 minutes of wall time (a minute left for its last evaluation and save)
     paper:                 # the paper's setup as it is: pure HerdDQN, no demonstrations, the paper's env, a long run
       demos: none

@@ -5,11 +5,13 @@ randomisation of docs/env.md (a new perturbed three-layer map every episode, 5�
 behaviour coefficients drawn per episode), HerdDQN with the ``train`` section's
 hyper-parameters, and the outputs of one run directory::
 
-    DIR/model.zip                 the final model
-    DIR/checkpoints/*.zip         periodic checkpoints (``--resume`` continues from the last)
+    DIR/model.zip                 the run's model: the last (``keep: last``) or the best evaluated (``keep: best``)
+    DIR/best_model.zip            the model of the best evaluation so far (success rate, then mean return)
+    DIR/checkpoints/*.zip         periodic checkpoints and the run's last model (``--resume`` continues from the last)
     DIR/logs/progress.csv         SB3's training log (and TensorBoard files when installed)
     DIR/monitor.csv               one row per training episode (SB3's VecMonitor)
-    DIR/learning_curve.csv        periodic evaluation on held-out seeds (``dvc plots``)
+    DIR/learning_curve.csv        periodic evaluation on held-out seeds (``dvc plots``): every
+                                  evaluation plays the same episodes, so its points compare
     DIR/eval/evaluations.npz      the same evaluations, per episode (SB3's EvalCallback)
     DIR/eval/recordings/eval-<steps>.rrd  each evaluation's episodes as one Rerun recording
                                   (``record`` section, sampled every ``train.record_every``
@@ -71,6 +73,8 @@ HELD_OUT_SEED_OFFSET = 1_000_000
 DEMO_ENVS = 16
 CURVE_FIELDS = ("timesteps", "mean_reward", "std_reward", "success_rate", "mean_length", "wall_s")
 PRETRAIN_LOSSES = ("dqfd", "bc")
+KEEP_CHOICES = ("last", "best")
+BEST_MODEL = "best_model.zip"
 # Gradient steps between wall-clock budget checks during pre-training.
 PRETRAIN_CHUNK = 250
 
@@ -85,7 +89,11 @@ class TrainStageParams:
     :param n_envs: training episodes stepped together (one batched simulator)
     :param checkpoint_every: agent steps between checkpoints
     :param eval_every: agent steps between evaluations on held-out seeds
-    :param eval_episodes: episodes per evaluation (stepped together)
+    :param eval_episodes: episodes per evaluation (stepped together; every evaluation plays
+        the same held-out episodes)
+    :param keep: which model ``model.zip`` is: ``last`` (the run's last) or ``best`` (the
+        best evaluation's, by success rate and then mean return; the last model is
+        evaluated too). Either way ``best_model.zip`` holds the best one
     :param max_steps: episode limit in simulation steps (None: each map's own, 11 000 on
         the three-layer maps)
     :param budget_s: wall-clock cap of the whole run, seconds (None: none)
@@ -127,6 +135,7 @@ class TrainStageParams:
     checkpoint_every: int = 20_000
     eval_every: int = 20_000
     eval_episodes: int = 8
+    keep: str = "last"
     max_steps: int | None = None
     budget_s: float | None = 900.0
     demos: str = "complex-rule"
@@ -179,6 +188,8 @@ def stage_params_from(params: dict, source: str = "params.yaml") -> TrainStagePa
         )
     from herdflow.shepherds import RULE_METHODS
 
+    if stage.keep not in KEEP_CHOICES:
+        raise ParamsError(source, f"{SECTION}.keep", f"expected one of {', '.join(KEEP_CHOICES)}, got {stage.keep!r}")
     if stage.expert not in ("none", *RULE_METHODS):
         raise ParamsError(
             source, f"{SECTION}.expert", f"expected none or a rule ({', '.join(RULE_METHODS)}), got {stage.expert!r}"
@@ -307,6 +318,11 @@ class LearningCurveCallback(BaseCallback):
         super().__init__()
         self.path = path
         self.start = time.perf_counter() if start is None else start
+        self.last_row: dict[str, Any] | None = None
+        # The model's gradient-step count at the last evaluation: SB3 runs a vector step's
+        # gradient steps after its callbacks, so a run that ends on an evaluation step has
+        # changed the model since.
+        self.evaluated_updates: int | None = None
 
     def _on_step(self) -> bool:
         parent = self.parent
@@ -314,12 +330,19 @@ class LearningCurveCallback(BaseCallback):
         lengths = parent.evaluations_length[-1] if parent.evaluations_length else [np.nan]
         successes = parent.evaluations_successes[-1] if parent.evaluations_successes else [np.nan]
         self.append(self.num_timesteps, parent.evaluations_results[-1], lengths, successes)
+        self.evaluated_updates = self.model._n_updates
         return True
 
-    def evaluate_now(self, model, eval_env, episodes: int) -> None:
-        """Evaluate ``model`` μ-only on ``eval_env`` outside ``learn`` (after pre-training) and add the row."""
+    def evaluate_now(self, model, eval_env, episodes: int, seed: int | None = None) -> None:
+        """Evaluate ``model`` μ-only on ``eval_env`` outside ``learn`` (after pre-training, at the
+        end) and add the row.
+
+        :param seed: the held-out episodes' seed (None: the env's stream goes on)
+        """
         from stable_baselines3.common.evaluation import evaluate_policy
 
+        if seed is not None:
+            eval_env.seed(seed)
         successes: list[bool] = []
 
         def note_success(local: dict, _globals: dict) -> None:
@@ -335,6 +358,7 @@ class LearningCurveCallback(BaseCallback):
             callback=note_success,
         )
         self.append(model.num_timesteps, results, lengths, successes or [np.nan])
+        self.evaluated_updates = model._n_updates
 
     def append(self, timesteps: int, results, lengths, successes) -> None:
         row = {
@@ -351,6 +375,73 @@ class LearningCurveCallback(BaseCallback):
             if new:
                 writer.writeheader()
             writer.writerow(row)
+        self.last_row = row
+
+
+class HeldOutEvalCallback(EvalCallback):
+    """SB3's ``EvalCallback`` that plays the same held-out episodes at every evaluation.
+
+    The evaluation env is re-seeded before each evaluation, so two points of the learning
+    curve differ by the model only, and the best of them (:class:`BestModelCallback`) is
+    picked on equal terms.
+
+    :param eval_env: the evaluation environment (a VecEnv)
+    :param seed: the held-out episodes' seed
+    :param kwargs: ``EvalCallback``'s other parameters
+    """
+
+    def __init__(self, eval_env, seed: int, **kwargs: Any) -> None:
+        super().__init__(eval_env, **kwargs)
+        self.seed = seed
+
+    def _on_step(self) -> bool:
+        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:  # the parent's own test
+            self.eval_env.seed(self.seed)
+        return super()._on_step()
+
+
+def _score(row: dict[str, Any]) -> tuple[float, float]:
+    """An evaluation row's rank: success rate first (an unknown one last), then mean return."""
+    success = float(row["success_rate"])
+    return (success if success == success else -np.inf, float(row["mean_reward"]))
+
+
+def best_row(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The learning-curve row of the best evaluation (the earliest of equals; None for no rows)."""
+    best = None
+    for row in rows:
+        if best is None or _score(row) > _score(best):
+            best = row
+    return best
+
+
+class BestModelCallback(BaseCallback):
+    """After each evaluation, saves the model when its evaluation is the best so far
+    (higher success rate, then higher mean return; the earlier of equals stays).
+
+    :param curve: the run's :class:`LearningCurveCallback`, whose last row is the evaluation to judge
+    :param path: where the best model goes (replaced atomically)
+    :param best: the best row so far (a resumed run's), or None
+    """
+
+    def __init__(self, curve: LearningCurveCallback, path: Path, best: dict[str, Any] | None = None) -> None:
+        super().__init__()
+        self.curve = curve
+        self.path = Path(path)
+        self.best = best
+
+    def _on_step(self) -> bool:
+        self.consider(self.model)
+        return True
+
+    def consider(self, model) -> None:
+        """Judge the curve's last row, the evaluation of ``model``, and save ``model`` if it is the best."""
+        row = self.curve.last_row
+        if row is None or (self.best is not None and not _score(row) > _score(self.best)):
+            return
+        with atomic_path(self.path) as tmp:
+            model.save(tmp)
+        self.best = row
 
 
 class RecordEvaluationCallback(BaseCallback):
@@ -490,7 +581,7 @@ def train(
     if model is not None:
         model.set_env(env)  # the wrapped env (labels, monitor)
     else:
-        for stale in ("learning_curve.csv",):  # a fresh run starts a fresh curve
+        for stale in ("learning_curve.csv", BEST_MODEL):  # a fresh run starts a fresh curve
             (out / stale).unlink(missing_ok=True)
         shutil.rmtree(out / "eval" / "recordings", ignore_errors=True)  # and fresh recordings
         model = HerdDQN(POLICY_FOR_OBSERVATION[observation], env, seed=stage.seed, device=device, **kwargs)
@@ -505,6 +596,12 @@ def train(
         pass
     model.set_logger(configure(str(out / "logs"), formats))
     curve = LearningCurveCallback(out / "learning_curve.csv", started)
+    held_out_seed = stage.seed + HELD_OUT_SEED_OFFSET
+    resumed_best = None
+    if start is not None and (out / "learning_curve.csv").exists():
+        earlier = list(csv.DictReader((out / "learning_curve.csv").open(encoding="utf-8")))
+        resumed_best = best_row(earlier) if (out / BEST_MODEL).exists() else None
+    best = BestModelCallback(curve, out / BEST_MODEL, resumed_best)
 
     pretrained = 0
     if demos is not None and start is None and stage.pretrain_steps > 0:
@@ -517,13 +614,14 @@ def train(
             else:
                 model.pretrain(chunk)
             pretrained += chunk
-        curve.evaluate_now(model, eval_env, stage.eval_episodes)
+        curve.evaluate_now(model, eval_env, stage.eval_episodes, held_out_seed)
+        best.consider(model)
         if recorder is not None:  # the pre-trained policy's episodes, as every evaluation's
             RecordEvaluationCallback(recorder, out / "eval" / "recordings", record).write(model.num_timesteps)
 
     # SB3 counts callback calls in vector steps: n_envs agent steps each.
     per_call = stage.n_envs
-    after_eval: list[BaseCallback] = [curve]
+    after_eval: list[BaseCallback] = [curve, best]
     if recorder is not None:
         after_eval.append(RecordEvaluationCallback(recorder, out / "eval" / "recordings", record))
     if curriculum is not None:
@@ -536,8 +634,9 @@ def train(
             CheckpointCallback(
                 max(stage.checkpoint_every // per_call, 1), str(checkpoints), name_prefix=CHECKPOINT_PREFIX
             ),
-            EvalCallback(
+            HeldOutEvalCallback(
                 eval_env,
+                held_out_seed,
                 n_eval_episodes=stage.eval_episodes,
                 eval_freq=max(stage.eval_every // per_call, 1),
                 log_path=str(out / "eval"),
@@ -552,11 +651,23 @@ def train(
     if remaining > 0 and (deadline is None or time.perf_counter() < deadline):
         model.learn(remaining, callback=callbacks, reset_num_timesteps=start is None, progress_bar=progress)
     learn_wall = time.perf_counter() - learn_started
-    if not (out / "learning_curve.csv").exists():  # no evaluation yet: the curve gets its one point
-        curve.evaluate_now(model, eval_env, stage.eval_episodes)
+    if curve.last_row is None or curve.evaluated_updates != model._n_updates:
+        # The curve ends at the run's last model, so that keep: best can choose it too.
+        curve.evaluate_now(model, eval_env, stage.eval_episodes, held_out_seed)
+        best.consider(model)
+        if recorder is not None:
+            RecordEvaluationCallback(recorder, out / "eval" / "recordings", record).write(model.num_timesteps)
     stepped = model.num_timesteps - before
+    last = checkpoints / f"{CHECKPOINT_PREFIX}_{model.num_timesteps}_steps.zip"
+    if model.num_timesteps > 0:  # --resume continues from the very end (a periodic one may predate its gradient steps)
+        with atomic_path(last) as tmp:
+            model.save(tmp)
+    kept = best.best if stage.keep == "best" and best.best is not None else curve.last_row
     with atomic_path(out / "model.zip") as tmp:  # an interrupted save keeps the previous model whole
-        model.save(tmp)  # SB3 appends .zip to a name without it: the temporary ends in .zip
+        if kept is curve.last_row:
+            model.save(tmp)  # SB3 appends .zip to a name without it: the temporary ends in .zip
+        else:
+            shutil.copyfile(out / BEST_MODEL, tmp)
     wall = time.perf_counter() - started
 
     rows = (
@@ -582,6 +693,12 @@ def train(
         "pretrain_steps": pretrained,
         "final_eval_success_rate": float(rows[-1]["success_rate"]) if rows else None,
         "final_eval_mean_reward": float(rows[-1]["mean_reward"]) if rows else None,
+        "model": {
+            "keep": stage.keep,
+            "timesteps": int(kept["timesteps"]) if kept else None,
+            "eval_success_rate": float(kept["success_rate"]) if kept else None,
+            "eval_mean_reward": float(kept["mean_reward"]) if kept else None,
+        },
         "learner": asdict(learner),
         "stage": asdict(stage),
     }

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import csv
 import math
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -15,6 +17,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.vec_env import VecEnvWrapper
 from torch import nn
 from torch.nn import functional as F
 
@@ -89,6 +92,28 @@ def test_noisy_linear_init_and_output_moments_match_theory():
     std_err = (var / draws).sqrt()
     assert th.all((outs.mean(0) - mean).abs() < 4 * std_err)
     assert th.allclose(outs.var(0), var, rtol=0.06)
+
+
+def test_noisy_linear_output_and_gradients_follow_the_factorised_formula():
+    """y = (μ_w + σ_w ⊙ (ε_out ⊗ ε_in)) x + μ_b + σ_b ⊙ ε_out, and the gradients reach μ and σ as that formula says."""
+    th.manual_seed(3)
+    layer = NoisyLinear(7, 5, sigma0=0.4)
+    with th.no_grad():
+        layer.weight_sigma.uniform_(0.05, 0.3)
+    x = th.randn(4, 7)
+    upstream = th.randn(4, 5)
+    (layer(x) * upstream).sum().backward()
+    eps_w = th.outer(layer.epsilon_out, layer.epsilon_in)
+    with th.no_grad():
+        expected = (
+            x @ (layer.weight_mu + layer.weight_sigma * eps_w).T + layer.bias_mu + layer.bias_sigma * layer.epsilon_out
+        )
+        assert th.allclose(layer(x), expected, atol=1e-6)
+    grad_weight = upstream.T @ x
+    assert th.allclose(layer.weight_mu.grad, grad_weight, atol=1e-5)
+    assert th.allclose(layer.weight_sigma.grad, grad_weight * eps_w, atol=1e-5)
+    assert th.allclose(layer.bias_mu.grad, upstream.sum(0), atol=1e-5)
+    assert th.allclose(layer.bias_sigma.grad, upstream.sum(0) * layer.epsilon_out, atol=1e-5)
 
 
 def test_noise_changes_on_resample_is_independent_of_train_mode_and_vanishes_in_evaluation():
@@ -626,3 +651,95 @@ def test_the_keys_a_preset_overrides_are_named_unless_the_file_agrees():
     assert preset_shadows(params) == ["train.buffer_size", "env.observation.kind"]  # batch_size agrees
     params["train"]["preset"] = "default"
     assert preset_shadows(params) == []
+
+
+class _ResetLog(VecEnvWrapper):
+    """Keeps the first observations of every ``reset`` (an evaluation's episode starts)."""
+
+    def __init__(self, venv) -> None:
+        super().__init__(venv)
+        self.starts: list[np.ndarray] = []
+
+    def reset(self):
+        observations = self.venv.reset()
+        self.starts.append(observations.copy())
+        return observations
+
+    def step_wait(self):
+        return self.venv.step_wait()
+
+
+def test_every_evaluation_plays_the_same_held_out_episodes():
+    from stages.train import HeldOutEvalCallback
+
+    eval_env = _ResetLog(make_vec_env(lambda: CueEnv(noise=60), n_envs=2, seed=5))
+    callback = HeldOutEvalCallback(eval_env, seed=7, n_eval_episodes=2, eval_freq=8, verbose=0)
+    small_model().learn(32, callback=callback)
+    assert len(eval_env.starts) == 4
+    for later in eval_env.starts[1:]:
+        np.testing.assert_array_equal(later, eval_env.starts[0])
+    eval_env.seed(8)
+    assert not np.array_equal(eval_env.reset(), eval_env.starts[0])  # the seed, not the env, fixes them
+
+
+def test_the_best_evaluation_wins_by_success_then_return_and_ties_keep_the_earlier(tmp_path):
+    from stages.train import BestModelCallback, LearningCurveCallback, best_row
+
+    class Saves:
+        def __init__(self) -> None:
+            self.saved: list[int] = []
+
+        def save(self, path) -> None:
+            Path(path).write_bytes(b"model")
+            self.saved.append(self.steps)
+
+    model = Saves()
+    curve = LearningCurveCallback(tmp_path / "curve.csv")
+    best = BestModelCallback(curve, tmp_path / "best.zip")
+    evaluations = [(10, 0.25, -50.0), (20, 0.5, -80.0), (30, 0.5, -20.0), (40, 0.5, -20.0), (50, 0.25, 90.0)]
+    for steps, success, mean_return in evaluations:
+        model.steps = steps
+        curve.append(steps, [mean_return], [100], [success])
+        best.consider(model)
+    assert model.saved == [10, 20, 30]
+    assert int(best.best["timesteps"]) == 30 and (tmp_path / "best.zip").exists()
+    rows = list(csv.DictReader((tmp_path / "curve.csv").open(encoding="utf-8")))
+    assert int(best_row(rows)["timesteps"]) == 30  # a resumed run finds the same best in the curve
+    assert best_row([]) is None
+
+
+def _policy_weights(path) -> dict:
+    return {k: v.clone() for k, v in HerdDQN.load(path, device="cpu").policy.state_dict().items()}
+
+
+@pytest.mark.parametrize("keep", ["best", "last"])
+def test_the_run_keeps_the_model_it_is_told_to_and_says_which(tmp_path, keep):
+    import json
+
+    from stages.train import best_row, train
+
+    params = _tiny_train_params(
+        learning_starts=8, checkpoint_every=16, eval_every=16, max_steps=50, budget_s=None, timesteps=48, keep=keep
+    )
+    model = train(params, tmp_path, device="cpu", progress=False)
+    summary = json.loads((tmp_path / "train.json").read_text())
+    rows = list(csv.DictReader((tmp_path / "learning_curve.csv").open(encoding="utf-8")))
+    assert int(rows[-1]["timesteps"]) == model.num_timesteps == 48  # the last model is evaluated too
+    expected = best_row(rows) if keep == "best" else rows[-1]
+    assert summary["model"]["keep"] == keep
+    assert summary["model"]["timesteps"] == int(expected["timesteps"])
+    assert summary["model"]["eval_success_rate"] == float(expected["success_rate"])
+    kept = _policy_weights(tmp_path / "model.zip")
+    source = tmp_path / ("best_model.zip" if keep == "best" else "checkpoints/herd_dqn_48_steps.zip")
+    reference = _policy_weights(source)
+    assert all(th.equal(kept[k], reference[k]) for k in reference)
+    assert (tmp_path / "best_model.zip").exists()
+
+
+@pytest.mark.parametrize("keep", ["first", "", 3])
+def test_an_unknown_model_choice_is_refused_naming_the_field(keep):
+    from herdflow.errors import ParamsError
+    from stages.train import stage_params_from
+
+    with pytest.raises(ParamsError, match=r"train\.keep"):
+        stage_params_from({"train": {"keep": keep}})

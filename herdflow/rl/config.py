@@ -17,6 +17,7 @@ STAGE_KEYS = (
     "checkpoint_every",
     "eval_every",
     "eval_episodes",
+    "keep",
     "max_steps",
     "budget_s",
     "demos",
