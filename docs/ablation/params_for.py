@@ -2,7 +2,8 @@
 wall-clock budget, and a held-out evaluation of 7-sheep perturbed cells only.
 
 An override key without a dot is a key of section ``train``; a dotted key is a path from
-the top (``env.reward.progress_scale=1``), as in the presets."""
+the top (``env.reward.progress_scale=1``), as in the presets. A row's override wins over its
+preset's value of the same key (a preset's keys otherwise win over the section's)."""
 
 import sys
 
@@ -19,10 +20,15 @@ for item in overrides:
     for name in path:
         section = section[name]
     section[last] = yaml.safe_load(value)
-train["budget_s"] = float(budget)
 preset = train.get("preset", "default")
+chosen = train["presets"][preset] if preset != "default" else {}
+for item in overrides:  # the row's value, not the preset's
+    key, value = item.split("=", 1)
+    if key in chosen and not key.startswith("train."):
+        chosen[key] = yaml.safe_load(value)
+train["budget_s"] = float(budget)
 if preset != "default":  # a preset's own budget would win over the section's
-    train["presets"][preset]["budget_s"] = float(budget)
+    chosen["budget_s"] = float(budget)
 params["record"]["train"] = params["record"]["evaluate"] = False  # no recordings: only the numbers
 perturbed = params["eval"]["perturbed"]
 perturbed.update(sheep=[7], episodes=int(episodes))

@@ -45,6 +45,8 @@ rows=(
   "state+rule-labels+roadmap-400+sigma-0.1|preset=state shepherds.roadmap.nodes=400 sigma0=0.1"
   "state+rule-labels+roadmap-400+weight-5+sigma-0.1|preset=state shepherds.roadmap.nodes=400 margin_loss_weight=5 sigma0=0.1"
   "state+rule-labels+roadmap-400+weight-20+sigma-0.1|preset=state shepherds.roadmap.nodes=400 margin_loss_weight=20 sigma0=0.1"
+  "state+faster-noisy-step|preset=state keep=last eval_episodes=8"
+  "state+faster-noisy-step+keep-best|preset=state"
 )
 threads=${TORCH_THREADS:-null}
 for row in "${rows[@]}"; do
