@@ -377,6 +377,13 @@ def _learner_section(training: dict | None, curve: Sequence[dict], ablation: Seq
         stage = training.get("stage") or {}
         nodes = stage.get("expert_roadmap_nodes")  # None: the labelling rule plans on the rules' own roadmap
         roadmap = f" on a {nodes}-node roadmap" if nodes else ""
+        kept = training.get("model") or {}  # absent in a summary written before train.keep
+        chosen = (
+            f" The model is the {kept.get('keep')} one: {kept.get('timesteps')} agent steps, held-out success "
+            f"{kept.get('eval_success_rate')}, mean return {kept.get('eval_mean_reward')}."
+            if kept
+            else ""
+        )
         lines += [
             f"The model of the DRL+PF rows: preset `{training.get('preset', 'default')}`, "
             f"{training.get('timesteps')} agent steps in {training.get('wall_s')} s "
@@ -386,7 +393,8 @@ def _learner_section(training: dict | None, curve: Sequence[dict], ablation: Seq
             f"({demos.get('episodes', 0)} episodes of `{demos.get('source', 'none')}`), "
             f"rule labels on its own transitions: `{stage.get('expert', 'none')}`{roadmap}. "
             f"Last evaluation on held-out seeds of the training env: success "
-            f"{training.get('final_eval_success_rate')}, mean return {training.get('final_eval_mean_reward')}.",
+            f"{training.get('final_eval_success_rate')}, mean return {training.get('final_eval_mean_reward')}."
+            f"{chosen}",
             "",
         ]
     else:
