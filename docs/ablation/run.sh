@@ -47,6 +47,8 @@ rows=(
   "state+rule-labels+roadmap-400+weight-20+sigma-0.1|preset=state shepherds.roadmap.nodes=400 margin_loss_weight=20 sigma0=0.1"
   "state+faster-noisy-step|preset=state keep=last eval_episodes=8"
   "state+faster-noisy-step+keep-best|preset=state"
+  "state+keep-best+sheep-5-8|preset=state env.n_sheep=[5,8]"
+  "state+keep-best+nearest-5|preset=state env.observation.nearest_sheep=5"
 )
 threads=${TORCH_THREADS:-null}
 for row in "${rows[@]}"; do
