@@ -240,9 +240,9 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
     state:                 # ours: the learner that herds within the CPU budget (docs/learning.md): the state
                            # observation, the rule's labels on the learner's own states, no demonstrations
       env.observation.kind: state
-      env.n_sheep: [5, 8]  # ours (paper: 5-6): the observation lists 8 sheep, and a held-out flock of 7 fills a slot
-                           # 5-6 sheep never fill; 0.76 [0.70, 0.81] held out over 0-3 gaps against 0.47 (one run each,
-                           # docs/learning.md). The evaluated flocks stay the paper's
+      env.n_sheep: [5, 8]  # ours (paper: 5-6): the held-out flock of 7 is larger than any in training (and fills a slot
+                           # of the observation 5-6 sheep never fill); 0.76 [0.70, 0.81] held out over 0-3 gaps against
+                           # 0.47 (one run each, docs/learning.md). The evaluated flocks stay the paper's
       demos: none          # demonstrations keep frames; the labels (expert) carry the rule's play instead
       pretrain_steps: 0
       buffer_size: 200000  # ours: 44 floats a transition (70 MB), so a long memory is cheap

@@ -1,8 +1,8 @@
 """Stage ``train`` (``herdflow train``): HerdDQN on the perturbed three-layer family (docs/method.md).
 
 :func:`train` is the whole run: the environment with the domain
-randomisation of docs/env.md (a new perturbed three-layer map every episode, 5–6 sheep,
-behaviour coefficients drawn per episode), HerdDQN with the ``train`` section's
+randomisation of docs/env.md (a new perturbed three-layer map every episode, ``env.n_sheep``
+sheep, behaviour coefficients drawn per episode), HerdDQN with the ``train`` section's
 hyper-parameters, and the outputs of one run directory::
 
     DIR/model.zip                 the run's model: the last (``keep: last``) or the best evaluated (``keep: best``)

@@ -43,7 +43,9 @@ for folder in sorted(p for p in out.iterdir() if (p / "run" / "train.json").exis
             "ci95_high": round(high, 3),
             **{f"success_{c['gaps']}gap": round(c["success_rate"], 3) for c in cells},
             "episodes_per_gap": cells[0]["episodes"] if cells else 0,
-            "mean_return": summary.get("final_eval_mean_reward"),
+            # The evaluated model's return on the training env's held-out episodes (the last
+            # evaluation's for runs before train.keep).
+            "mean_return": (summary.get("model") or {}).get("eval_mean_reward", summary.get("final_eval_mean_reward")),
             "agent_steps": summary.get("timesteps"),
             "agent_steps_per_s": summary.get("agent_steps_per_s"),
             "pretrain_steps": summary.get("pretrain_steps"),
