@@ -86,9 +86,10 @@ class NoisyLinear(nn.Module):
     def forward(self, x: th.Tensor) -> th.Tensor:
         if not self.noisy:
             return F.linear(x, self.weight_mu, self.bias_mu)
-        # The noisy weight is formed (q×p multiply-adds) and used in one matmul. A batch of
-        # rows costs rows×q×p in each matmul of the forward and backward pass, so forming it
-        # is cheaper than the second matmul ε_out ⊙ (σ_w (ε_in ⊙ x)) that avoids it.
+        # The noisy weight is formed (q×p multiply-adds) and used in one matmul, instead of a
+        # second matmul ε_out ⊙ (σ_w (ε_in ⊙ x)) that avoids forming it. On the state
+        # learner's 256-wide layers that is cheaper; on the frames' 3136 × 512 layer at
+        # batch 32 the two cost about the same (docs/learning.md, Cost).
         weight = th.addcmul(self.weight_mu, self.weight_sigma, th.outer(self.epsilon_out, self.epsilon_in))
         bias = th.addcmul(self.bias_mu, self.bias_sigma, self.epsilon_out)
         return F.linear(x, weight, bias)
