@@ -94,26 +94,30 @@ def test_noisy_linear_init_and_output_moments_match_theory():
     assert th.allclose(outs.var(0), var, rtol=0.06)
 
 
-def test_noisy_linear_output_and_gradients_follow_the_factorised_formula():
+@pytest.mark.parametrize("shape", [(7, 5), (600, 500)])  # a formed weight, and one too large to form
+def test_noisy_linear_output_and_gradients_follow_the_factorised_formula(shape):
     """y = (μ_w + σ_w ⊙ (ε_out ⊗ ε_in)) x + μ_b + σ_b ⊙ ε_out, and the gradients reach μ and σ as that formula says."""
+    from herdflow.rl.noisy import FORM_WEIGHT_MAX_ELEMENTS
+
     th.manual_seed(3)
-    layer = NoisyLinear(7, 5, sigma0=0.4)
+    layer = NoisyLinear(*shape, sigma0=0.4)
+    assert (shape[0] * shape[1] <= FORM_WEIGHT_MAX_ELEMENTS) == (shape == (7, 5))
     with th.no_grad():
         layer.weight_sigma.uniform_(0.05, 0.3)
-    x = th.randn(4, 7)
-    upstream = th.randn(4, 5)
+    x = th.randn(4, shape[0])
+    upstream = th.randn(4, shape[1])
     (layer(x) * upstream).sum().backward()
     eps_w = th.outer(layer.epsilon_out, layer.epsilon_in)
     with th.no_grad():
         expected = (
             x @ (layer.weight_mu + layer.weight_sigma * eps_w).T + layer.bias_mu + layer.bias_sigma * layer.epsilon_out
         )
-        assert th.allclose(layer(x), expected, atol=1e-6)
+        assert th.allclose(layer(x), expected, rtol=1e-4, atol=1e-4)
     grad_weight = upstream.T @ x
-    assert th.allclose(layer.weight_mu.grad, grad_weight, atol=1e-5)
-    assert th.allclose(layer.weight_sigma.grad, grad_weight * eps_w, atol=1e-5)
-    assert th.allclose(layer.bias_mu.grad, upstream.sum(0), atol=1e-5)
-    assert th.allclose(layer.bias_sigma.grad, upstream.sum(0) * layer.epsilon_out, atol=1e-5)
+    assert th.allclose(layer.weight_mu.grad, grad_weight, rtol=1e-4, atol=1e-4)
+    assert th.allclose(layer.weight_sigma.grad, grad_weight * eps_w, rtol=1e-4, atol=1e-4)
+    assert th.allclose(layer.bias_mu.grad, upstream.sum(0), rtol=1e-4, atol=1e-4)
+    assert th.allclose(layer.bias_sigma.grad, upstream.sum(0) * layer.epsilon_out, rtol=1e-4, atol=1e-4)
 
 
 def test_noise_changes_on_resample_is_independent_of_train_mode_and_vanishes_in_evaluation():

@@ -18,6 +18,13 @@ from torch.nn import functional as F
 
 # Fortunato et al. §3.2: σ0 = 0.5 for factorised noise.
 DEFAULT_SIGMA0 = 0.5
+# Weights up to this many elements (1 MB of float32) are formed with their noise and used in
+# one matmul; larger ones run a second matmul on the noise instead. Forming a small weight
+# stays in the CPU's cache and saves a matmul per pass (the state learner's 256-wide layers:
+# 3.74 against 4.22 ms per gradient step); forming the frames' 3136 × 512 weight streams
+# 6 MB through memory three times and was slower than the second matmul at every batch size
+# measured (docs/learning.md, Cost).
+FORM_WEIGHT_MAX_ELEMENTS = 1 << 18
 
 
 def _scaled_noise(size: int, generator: th.Generator | None, device: th.device) -> th.Tensor:
@@ -52,7 +59,7 @@ class NoisyLinear(nn.Module):
         self.weight_sigma = nn.Parameter(th.empty(out_features, in_features))
         self.bias_mu = nn.Parameter(th.empty(out_features))
         self.bias_sigma = nn.Parameter(th.empty(out_features))
-        # Only the two factor vectors are kept; the q×p noise is formed in each forward pass.
+        # Only the two factor vectors are kept (a small layer forms its q×p noise in each forward pass).
         self.register_buffer("epsilon_in", th.zeros(in_features))
         self.register_buffer("epsilon_out", th.zeros(out_features))
         self.reset_parameters()
@@ -86,13 +93,12 @@ class NoisyLinear(nn.Module):
     def forward(self, x: th.Tensor) -> th.Tensor:
         if not self.noisy:
             return F.linear(x, self.weight_mu, self.bias_mu)
-        # The noisy weight is formed (q×p multiply-adds) and used in one matmul, instead of a
-        # second matmul ε_out ⊙ (σ_w (ε_in ⊙ x)) that avoids forming it. On the state
-        # learner's 256-wide layers that is cheaper; on the frames' 3136 × 512 layer at
-        # batch 32 the two cost about the same (docs/learning.md, Cost).
-        weight = th.addcmul(self.weight_mu, self.weight_sigma, th.outer(self.epsilon_out, self.epsilon_in))
         bias = th.addcmul(self.bias_mu, self.bias_sigma, self.epsilon_out)
-        return F.linear(x, weight, bias)
+        if self.weight_mu.numel() <= FORM_WEIGHT_MAX_ELEMENTS:
+            weight = th.addcmul(self.weight_mu, self.weight_sigma, th.outer(self.epsilon_out, self.epsilon_in))
+            return F.linear(x, weight, bias)
+        # (σ_w ⊙ (ε_out ⊗ ε_in)) x = ε_out ⊙ (σ_w (ε_in ⊙ x)): no q×p noise matrix.
+        return F.linear(x, self.weight_mu, bias) + F.linear(x * self.epsilon_in, self.weight_sigma) * self.epsilon_out
 
     def extra_repr(self) -> str:
         return (
