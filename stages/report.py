@@ -379,8 +379,8 @@ def _learner_section(training: dict | None, curve: Sequence[dict], ablation: Seq
         roadmap = f" on a {nodes}-node roadmap" if nodes else ""
         kept = training.get("model") or {}  # absent in a summary written before train.keep
         chosen = (
-            f" The model is the {kept.get('keep')} one: {kept.get('timesteps')} agent steps, held-out success "
-            f"{kept.get('eval_success_rate')}, mean return {kept.get('eval_mean_reward')}."
+            f" The rows' model is the {kept.get('keep')} one (`train.keep`): {kept.get('timesteps')} agent steps, "
+            f"success {kept.get('eval_success_rate')} and mean return {kept.get('eval_mean_reward')} on those episodes."
             if kept
             else ""
         )

@@ -574,7 +574,7 @@ def test_the_reports_learner_section_says_which_model_the_rows_come_from():
     from stages.report import _learner_section
 
     training = {"preset": "state", "timesteps": 10, "stage": {"expert": "complex-rule"}}
-    assert "The model is" not in "\n".join(_learner_section(training, [], []))  # an older summary
+    assert "The rows' model" not in "\n".join(_learner_section(training, [], []))  # an older summary
     training["model"] = {"keep": "best", "timesteps": 8, "eval_success_rate": 0.75, "eval_mean_reward": 3.5}
     text = "\n".join(_learner_section(training, [], []))
-    assert "The model is the best one: 8 agent steps, held-out success 0.75, mean return 3.5." in text
+    assert "model is the best one (`train.keep`): 8 agent steps, success 0.75 and mean return 3.5 on those" in text
