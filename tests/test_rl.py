@@ -747,3 +747,26 @@ def test_an_unknown_model_choice_is_refused_naming_the_field(keep):
 
     with pytest.raises(ParamsError, match=r"train\.keep"):
         stage_params_from({"train": {"keep": keep}})
+
+
+def test_a_resumed_run_keeps_the_best_model_of_its_earlier_part(tmp_path):
+    import json
+
+    from stages.train import train
+
+    params = _tiny_train_params(
+        learning_starts=8, checkpoint_every=16, eval_every=16, max_steps=50, budget_s=None, timesteps=32, keep="best"
+    )
+    train(params, tmp_path, device="cpu", progress=False)
+    curve = tmp_path / "learning_curve.csv"
+    rows = list(csv.DictReader(curve.open(encoding="utf-8")))
+    rows[0]["success_rate"] = "1.5"  # an earlier evaluation no later one can beat
+    with curve.open("w", newline="", encoding="utf-8") as stream:
+        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    earlier_best = (tmp_path / "best_model.zip").read_bytes()
+    train(params, tmp_path, timesteps=48, resume=True, device="cpu", progress=False)
+    assert (tmp_path / "best_model.zip").read_bytes() == earlier_best
+    assert (tmp_path / "model.zip").read_bytes() == earlier_best
+    assert json.loads((tmp_path / "train.json").read_text())["model"]["timesteps"] == int(rows[0]["timesteps"])
