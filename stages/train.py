@@ -569,7 +569,8 @@ def train(
         env = RuleLabels(env, _rule(stage.expert, params, source, stage.expert_roadmap_nodes))
     env = VecMonitor(env, str(out / "monitor.csv"), info_keywords=("is_success",))
     eval_env = HerdVecEnv.from_options(stage.eval_episodes, **options)
-    eval_env.seed(stage.seed + HELD_OUT_SEED_OFFSET)
+    held_out_seed = stage.seed + HELD_OUT_SEED_OFFSET
+    eval_env.seed(held_out_seed)
     recorder = None
     if record is not None:
         from herdflow.env.recording import RecordingVecEnv
@@ -596,7 +597,6 @@ def train(
         pass
     model.set_logger(configure(str(out / "logs"), formats))
     curve = LearningCurveCallback(out / "learning_curve.csv", started)
-    held_out_seed = stage.seed + HELD_OUT_SEED_OFFSET
     resumed_best = None
     if start is not None and (out / "learning_curve.csv").exists():
         earlier = list(csv.DictReader((out / "learning_curve.csv").open(encoding="utf-8")))
@@ -695,9 +695,9 @@ def train(
         "final_eval_mean_reward": float(rows[-1]["mean_reward"]) if rows else None,
         "model": {
             "keep": stage.keep,
-            "timesteps": int(kept["timesteps"]) if kept else None,
-            "eval_success_rate": float(kept["success_rate"]) if kept else None,
-            "eval_mean_reward": float(kept["mean_reward"]) if kept else None,
+            "timesteps": int(kept["timesteps"]),  # the run always ends with an evaluated model
+            "eval_success_rate": float(kept["success_rate"]),
+            "eval_mean_reward": float(kept["mean_reward"]),
         },
         "learner": asdict(learner),
         "stage": asdict(stage),
