@@ -736,7 +736,7 @@ def load_checkpoint(path: Path, env, kwargs: dict[str, Any], device: str) -> Her
         raise HerdflowError(
             f"{path}: --resume: the checkpoint's network settings {saved} differ from this run's {wanted}"
         )
-    for key in ("margin_loss_weight", "margin"):
+    for key in ("margin_loss_weight", "margin", "precision"):  # the arithmetic is this run's choice too
         setattr(model, key, kwargs[key])
     return model
 

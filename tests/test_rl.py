@@ -461,8 +461,66 @@ def test_train_step_resamples_both_networks_and_updates_priorities():
     assert model.replay_buffer.beta == pytest.approx(model.beta_schedule(model._current_progress_remaining))
 
 
+def test_bfloat16_train_step_updates_every_weight_of_the_online_network():
+    """Gradients reach every parameter through the autocast region, whose bfloat16 copies of the
+    online weights are first made for the target pass, under no_grad."""
+    model = small_model(learning_starts=16, batch_size=16, train_freq=16, gradient_steps=1, precision="bfloat16")
+    model.learn(total_timesteps=16)
+    before = [p.detach().clone() for p in model.q_net.parameters()]
+    model.train(gradient_steps=1, batch_size=16)
+    unchanged = [name for (name, p), b in zip(model.q_net.named_parameters(), before) if th.equal(p, b)]
+    assert not unchanged
+    assert all(p.dtype == th.float32 for p in model.policy.parameters())  # the weights stay float32
+
+
+def test_bfloat16_q_values_targets_and_gradients_follow_float32():
+    model = small_model(learning_starts=0, batch_size=32, train_freq=64, gradient_steps=0, policy_kwargs={})
+    model.learn(total_timesteps=64)
+    samples = model.replay_buffer.sample(32)
+
+    def pass_in(precision: str):
+        model.precision = precision
+        model.q_net.zero_grad()
+        with model.network_precision():
+            q_values = model.q_net(samples.observations)
+            with th.no_grad():
+                targets = model.td_targets(samples)
+        F.smooth_l1_loss(q_values.gather(1, samples.actions.long()), targets).backward()
+        grads = th.cat([p.grad.flatten() for p in model.q_net.parameters()])
+        return q_values.detach(), targets, grads
+
+    q32, t32, g32 = pass_in("float32")
+    q16, t16, g16 = pass_in("bfloat16")
+    assert q16.dtype == t16.dtype == th.float32
+    scale = q32.abs().max()
+    assert (q16 - q32).abs().max() <= 0.02 * scale and (t16 - t32).abs().max() <= 0.02 * scale
+    assert F.cosine_similarity(g16, g32, dim=0) > 0.99
+
+
+def test_images_reach_the_first_convolution_as_under_float32_then_cast():
+    model = small_model(policy_kwargs={})
+    obs = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(4)]))
+    seen = []
+    extractor = model.q_net.features_extractor
+    handle = extractor.register_forward_pre_hook(lambda module, args: seen.append(args[0]))
+    with th.autocast("cpu", dtype=th.bfloat16):
+        model.q_net(obs)
+    handle.remove()
+    assert seen[0].dtype == th.bfloat16 and th.equal(seen[0], (obs.float() / 255.0).to(th.bfloat16))
+
+
+def test_an_unknown_precision_is_refused():
+    from herdflow.errors import ParamsError
+    from herdflow.rl.config import learner_params_from
+
+    with pytest.raises(ParamsError, match=r"train\.precision"):
+        learner_params_from({"train": {"precision": "float16"}})
+    with pytest.raises(ValueError, match="precision"):
+        small_model(precision="half")
+
+
 def test_save_load_keeps_predictions(tmp_path):
-    model = small_model(learning_starts=8, train_freq=4)
+    model = small_model(learning_starts=8, train_freq=4, precision="bfloat16")
     model.learn(total_timesteps=24)
     obs = np.stack([model.observation_space.sample() for _ in range(6)])
     actions, _ = model.predict(obs, deterministic=True)
@@ -476,6 +534,7 @@ def test_save_load_keeps_predictions(tmp_path):
     with th.no_grad():
         assert th.allclose(loaded.q_net(th.as_tensor(obs)), q_mu)  # same μ, σ and noise
     assert loaded.exploration_rate == 0.0
+    assert loaded.precision == "bfloat16"
 
 
 def test_learn_runs_with_several_envs():
@@ -565,13 +624,15 @@ def test_bench_train_rows():
     rows = BENCHES["train"](0.1)
     assert [r["algorithm"] for r in rows] == [
         "HerdDQN (noisy+PER+double)",
+        "HerdDQN bfloat16 (noisy+PER+double)",
         "HerdDQN double only",
         "SB3 DQN CnnPolicy",
         f"HerdDQN, train stage schedule ({STAGE_N_ENVS} episodes)",
     ]
-    assert rows[0]["replay_gb_25k"] <= 1.0 < rows[2]["replay_gb_25k"]
+    assert rows[0]["replay_gb_25k"] <= 1.0 < rows[3]["replay_gb_25k"]
     assert rows[0]["replay_rss_gb_25k"] <= 1.0
-    assert rows[2]["cpu_throughput_vs_sb3_dqn"] == 1.0
+    assert rows[3]["cpu_throughput_vs_sb3_dqn"] == 1.0
+    assert all(row["grad_steps_per_s"] > 0 for row in rows[:2])
     assert STAGE_N_ENVS == TrainStageParams().n_envs  # the bench's last row is the stage's default schedule
 
 

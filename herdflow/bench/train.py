@@ -1,16 +1,18 @@
 """``herdflow bench --only train``: learner throughput and replay memory.
 
 Agent steps per second of :class:`~herdflow.rl.dqn.HerdDQN` (noisy head, prioritized replay,
-double Q) next to HerdDQN without noise and PER and to plain SB3 ``DQN("CnnPolicy")``, all
+double Q; in float32 and with its gradient step in bfloat16 mixed precision) next to HerdDQN
+without noise and PER and to plain SB3 ``DQN("CnnPolicy")``, all
 learning on the same environment in the same run with the same schedule (one gradient step
 of batch 32 every 4 agent steps), and the replay memory each needs for 25 000 transitions
 of the observations (4 × 84 × 84 uint8); for HerdDQN also the resident memory measured on
 a filled buffer.
 
 ``bare_net_grad_steps_per_s`` is the paper's network alone doing a double-Q gradient step
-(plain torch layers, random batches: no replay, no noise, no SB3); ``grad_steps_per_s`` is
-HerdDQN's own ``train`` step on its filled replay, and ``grad_step_cost_vs_bare`` the ratio
-of their costs, HerdDQN's overhead on the bare network.
+(plain torch layers in float32, random batches: no replay, no noise, no SB3);
+``grad_steps_per_s`` is HerdDQN's own ``train`` step on its filled replay (both HerdDQN
+rows), and ``grad_step_cost_vs_bare`` the ratio of their costs, HerdDQN's overhead on the
+bare network (below 1 where bfloat16 saves more than the overhead costs).
 
 The environment is ``herdflow/Herd-v0`` when it can be built, else the 84×84 cue task of
 :mod:`herdflow.bench.cue_env`; the ``env`` column says which.
@@ -197,7 +199,7 @@ def herd_gradient_steps_per_s(model, seconds: float) -> float:
 def bench_train(seconds: float = 1.0) -> list[dict]:
     """HerdDQN vs SB3 DQN("CnnPolicy"): agent steps per second while learning, and replay memory.
 
-    The first three rows learn on one episode with SB3's schedule; the last is HerdDQN as
+    The first four rows learn on one episode with SB3's schedule; the last is HerdDQN as
     the train stage runs it by default (STAGE_N_ENVS episodes batched, its replay ratio),
     for the throughput a user sees, which is not a like-for-like comparison.
 
@@ -222,13 +224,18 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
         seed=SEED,
         device="cpu",
     )
-    # The middle row is HerdDQN without its two costly parts (noisy head, prioritized replay):
+    # The second row is the first with its gradient step in mixed precision (bfloat16 autocast).
+    # The third is HerdDQN without its two costly parts (noisy head, prioritized replay):
     # double-Q DQN with SB3's CnnPolicy, uniform replay and SB3's ε-greedy defaults, with the
     # fused Adam that NoisyCnnPolicy uses. The first row next to it is the cost of PER + noisy
-    # layers alone; next to the last (SB3 as shipped), HerdDQN's whole cost.
+    # layers alone; next to SB3 as shipped, HerdDQN's whole cost.
     sb3_eps = dict(exploration_initial_eps=1.0, exploration_final_eps=0.05)
     builds = (
         ("HerdDQN (noisy+PER+double)", lambda env: HerdDQN("NoisyCnnPolicy", env, **common)),
+        (
+            "HerdDQN bfloat16 (noisy+PER+double)",
+            lambda env: HerdDQN("NoisyCnnPolicy", env, precision="bfloat16", **common),
+        ),
         (
             "HerdDQN double only",
             lambda env: HerdDQN(
@@ -257,7 +264,7 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
     try:
         rates = _interleaved_rates(models, seconds)
         bare_rate = bare_gradient_steps_per_s(models[0].observation_space, int(models[0].action_space.n), seconds)
-        herd_rate = herd_gradient_steps_per_s(models[0], seconds)
+        herd_rates = [herd_gradient_steps_per_s(model, seconds) for model in models[:2]]
     finally:
         th.set_num_threads(threads)
     space, actions = models[0].observation_space, models[0].action_space
@@ -285,7 +292,7 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
         env.close()
     del models
     # Ratios of CPU-time rates: the wall-clock ones also carry the other users' load.
-    sb3_rate, double_rate = rows[2]["agent_steps_per_cpu_s"], rows[1]["agent_steps_per_cpu_s"]
+    sb3_rate, double_rate = rows[3]["agent_steps_per_cpu_s"], rows[2]["agent_steps_per_cpu_s"]
     for row in rows:
         row["cpu_throughput_vs_sb3_dqn"] = round(row["agent_steps_per_cpu_s"] / sb3_rate, 2)
         row["cpu_throughput_vs_double_only"] = round(row["agent_steps_per_cpu_s"] / double_rate, 2)
@@ -293,7 +300,8 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
         row["bare_net_grad_steps_per_s"] = round(bare_rate, 1)
         row["grad_steps_per_s"] = "-"
         row["grad_step_cost_vs_bare"] = "-"
-    rows[0]["grad_steps_per_s"] = round(herd_rate, 1)
-    rows[0]["grad_step_cost_vs_bare"] = round(bare_rate / herd_rate, 2)
+    for row, herd_rate in zip(rows, herd_rates):
+        row["grad_steps_per_s"] = round(herd_rate, 1)
+        row["grad_step_cost_vs_bare"] = round(bare_rate / herd_rate, 2)
     rows[0]["replay_rss_gb_25k"] = round(_filled_replay_rss(space, actions) / 1e9, 3)
     return rows

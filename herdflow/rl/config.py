@@ -68,6 +68,9 @@ class LearnerParams:
         targets; n: n-step returns with the discount γ^n, in the prioritized replay)
     :param state_net_arch: the noisy head's hidden widths on the state observation
         (``NoisyMlpPolicy``; the frames keep the paper's network)
+    :param precision: arithmetic of the gradient step's network passes: ``float32``, or
+        ``bfloat16`` (autocast: the convolutions and the head's hidden layers in bfloat16, the
+        Q-values, the loss and Adam in float32)
     """
 
     learning_rate: float = 1e-4
@@ -88,6 +91,7 @@ class LearnerParams:
     expert_loss: str = "cross_entropy"
     n_steps: int = 1
     state_net_arch: tuple[int, ...] = (256, 256)
+    precision: str = "float32"
 
     def herd_dqn_kwargs(self, demonstrations: bool = False, observation: str = "frames") -> dict[str, Any]:
         """Keyword arguments for :class:`herdflow.rl.dqn.HerdDQN` with the policy
@@ -120,6 +124,7 @@ class LearnerParams:
             margin_loss_weight=self.margin_loss_weight if demonstrations else 0.0,
             margin=self.margin,
             expert_loss=self.expert_loss,
+            precision=self.precision,
             policy_kwargs=dict(sigma0=self.sigma0)
             if observation == "frames"
             else dict(sigma0=self.sigma0, net_arch=list(self.state_net_arch)),
@@ -151,13 +156,17 @@ def learner_params_from(params: dict, source: str = "params.yaml") -> LearnerPar
             raise ParamsError(source, f"{SECTION}.state_net_arch", f"expected a list of widths >= 1, got {widths!r}")
         data["state_net_arch"] = tuple(widths)
     learner = dataclass_from_section(LearnerParams, data, source, SECTION)
-    from herdflow.rl.dqn import EXPERT_LOSSES
+    from herdflow.rl.dqn import EXPERT_LOSSES, PRECISIONS
 
     if learner.n_steps < 1:
         raise ParamsError(source, f"{SECTION}.n_steps", f"must be >= 1, got {learner.n_steps}")
     if learner.expert_loss not in EXPERT_LOSSES:
         raise ParamsError(
             source, f"{SECTION}.expert_loss", f"expected one of {', '.join(EXPERT_LOSSES)}, got {learner.expert_loss!r}"
+        )
+    if learner.precision not in PRECISIONS:
+        raise ParamsError(
+            source, f"{SECTION}.precision", f"expected one of {', '.join(PRECISIONS)}, got {learner.precision!r}"
         )
     return learner
 

@@ -7,6 +7,10 @@ docs/method.md describes the learner. Only ``train`` (and the constructor defaul
   transitions' priorities are set from |δ|; β goes linearly from ``per_beta_initial`` to
   ``per_beta_final`` over the training progress;
 - before each gradient step the noise of the online and of the target network is resampled;
+- with ``precision="bfloat16"`` the gradient step's network passes run under torch's
+  autocast to bfloat16 (mixed precision): convolutions and matrix products in bfloat16,
+  the weights, the Q-values, the loss and Adam in float32. On a CPU with native bfloat16
+  (AVX512-BF16, AMX) this is the cheaper gradient step; acting stays float32;
 - with demonstrations in the replay (:class:`~herdflow.rl.buffers.DemoPrioritizedReplayBuffer`)
   the large-margin loss of DQfD (Hester et al. 2018) is added on the labelled samples
   (demonstrations, and agent transitions an expert labelled),
@@ -39,6 +43,8 @@ from herdflow.rl.policies import NoisyCnnPolicy, NoisyMlpPolicy
 
 SelfHerdDQN = TypeVar("SelfHerdDQN", bound="HerdDQN")
 EXPERT_LOSSES = ("margin", "cross_entropy")
+# The gradient step's arithmetic: float32, or bfloat16 autocast (mixed precision).
+PRECISIONS = ("float32", "bfloat16")
 
 
 class HerdDQN(DQN):
@@ -65,6 +71,8 @@ class HerdDQN(DQN):
     :param margin: ℓ, the margin the demonstrator's action must win by
     :param expert_loss: the supervised term on labelled samples: ``"margin"`` (DQfD) or
         ``"cross_entropy"`` (softmax of the Q-values against the label)
+    :param precision: arithmetic of the gradient step's network passes, ``"float32"`` or
+        ``"bfloat16"`` (autocast; the Q-values and everything after them stay float32)
     :param kwargs: every other ``DQN`` parameter
     """
 
@@ -92,6 +100,7 @@ class HerdDQN(DQN):
         margin_loss_weight: float = 0.0,
         margin: float = 0.8,
         expert_loss: str = "margin",
+        precision: str = "float32",
         _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
@@ -102,6 +111,9 @@ class HerdDQN(DQN):
         if expert_loss not in EXPERT_LOSSES:
             raise ValueError(f"expert_loss must be one of {EXPERT_LOSSES}, got {expert_loss!r}")
         self.expert_loss = expert_loss
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        self.precision = precision
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -123,6 +135,11 @@ class HerdDQN(DQN):
         # Annealed over the whole run: LinearSchedule reads progress_remaining (1 -> 0).
         self.beta_schedule = LinearSchedule(self.per_beta_initial, self.per_beta_final, 1.0)
 
+    def network_precision(self) -> th.autocast:
+        """The context the gradient step's network passes run in: autocast to bfloat16 when
+        ``precision="bfloat16"``, else a no-op. Enter it once per pass (see :meth:`train`)."""
+        return th.autocast(self.device.type, dtype=th.bfloat16, enabled=self.precision == "bfloat16")
+
     def td_targets(self, replay_data: ReplayBufferSamples) -> th.Tensor:
         """Double-Q targets r + γ_k·(1 − done)·Q_target(s′, argmax_a Q_online(s′, a)), shape (batch, 1).
 
@@ -132,7 +149,7 @@ class HerdDQN(DQN):
         """
         discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
         next_actions = self.q_net(replay_data.next_observations).argmax(dim=1, keepdim=True)
-        next_q_values = th.gather(self.q_net_target(replay_data.next_observations), dim=1, index=next_actions)
+        next_q_values = th.gather(self.q_net_target(replay_data.next_observations).float(), dim=1, index=next_actions)
         return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
 
     def margin_loss(self, q_values: th.Tensor, actions: th.Tensor) -> th.Tensor:
@@ -189,10 +206,13 @@ class HerdDQN(DQN):
             reset_noise(self.q_net)
             reset_noise(self.q_net_target)
 
-            with th.no_grad():
-                target_q_values = self.td_targets(replay_data)
+            # One autocast region for the three passes: it casts each weight to bfloat16 once,
+            # and the online network's copies serve both of its passes.
+            with self.network_precision():
+                with th.no_grad():
+                    target_q_values = self.td_targets(replay_data)
+                q_values = self.q_net(replay_data.observations).float()
             actions = replay_data.actions.long()
-            q_values = self.q_net(replay_data.observations)
             current_q_values = th.gather(q_values, dim=1, index=actions)
 
             elementwise = F.smooth_l1_loss(current_q_values, target_q_values, reduction="none")

@@ -98,6 +98,27 @@ class NoisyQNetwork(QNetwork):
             layers.append(NoisyLinear(n_in, n_out, sigma0=sigma0))
         self.q_net = nn.Sequential(*layers)
 
+    def extract_features(self, obs: PyTorchObs, features_extractor: BaseFeaturesExtractor) -> th.Tensor:
+        if (
+            isinstance(obs, th.Tensor)
+            and th.is_autocast_enabled(device := obs.device.type)
+            and obs.dtype == th.uint8
+            and self.normalize_images
+            and is_image_space(self.observation_space)
+        ):
+            # Under autocast a uint8 image goes straight to the autocast dtype: the division is
+            # done in float32 and rounded once, the same values as SB3's x / 255 cast by the
+            # first convolution, with a third of the memory traffic.
+            return features_extractor(obs.to(th.get_autocast_dtype(device)).div_(255.0))
+        return super().extract_features(obs, features_extractor)
+
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
+        hidden = self.q_net[:-1](self.extract_features(obs, self.features_extractor))
+        # The Q-values in float32 even under bfloat16 autocast (HerdDQN's precision): the last
+        # layer is tiny, and bfloat16's 8-bit mantissa would blur action gaps and TD errors.
+        with th.autocast(hidden.device.type, enabled=False):
+            return self.q_net[-1](hidden.float())
+
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(sigma0=self.sigma0)
