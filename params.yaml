@@ -225,7 +225,8 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
   state_net_arch: [256, 256]  # ours: the noisy head's widths on env.observation.kind state (the frames keep the paper's network)
   precision: float32       # ours: the gradient step's arithmetic; bfloat16 = mixed precision (convolutions and hidden
                            # layers in bfloat16, Q-values, loss and Adam in float32): on a CPU with native bfloat16
-                           # (AVX512-BF16) the frames learner outruns SB3's DQN (herdflow bench --only train; docs/learning.md)
+                           # (AVX512-BF16) the frames learner outruns SB3's DQN (herdflow bench --only train); the state
+                           # learner's small layers are slower in it (4.9 against 4.2 ms a step; docs/learning.md)
   curriculum_advance_m: 0.0  # ours: curriculum (off): training episodes start with the flock up to this many metres along the field toward the goal (a three-layer map's path is ~100 m)
   curriculum_steps: 100000   # ours: agent steps over which that largest head start falls linearly to 0
   goal_curriculum_m: 0.0     # ours: reverse curriculum (off; not with curriculum_advance_m): training episodes start
