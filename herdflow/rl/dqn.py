@@ -8,9 +8,10 @@ docs/method.md describes the learner. Only ``train`` (and the constructor defaul
   ``per_beta_final`` over the training progress;
 - before each gradient step the noise of the online and of the target network is resampled;
 - with ``precision="bfloat16"`` the gradient step's network passes run under torch's
-  autocast to bfloat16 (mixed precision): convolutions and matrix products in bfloat16,
-  the weights, the Q-values, the loss and Adam in float32. On a CPU with native bfloat16
-  (AVX512-BF16, AMX) this is the cheaper gradient step; acting stays float32;
+  autocast to bfloat16 (mixed precision): the convolutions and the hidden layers in
+  bfloat16; the weights, the last layer (so the Q-values), the loss and Adam in float32.
+  On a CPU with native bfloat16 (AVX512-BF16, AMX) this is the cheaper gradient step;
+  acting stays float32;
 - with demonstrations in the replay (:class:`~herdflow.rl.buffers.DemoPrioritizedReplayBuffer`)
   the large-margin loss of DQfD (Hester et al. 2018) is added on the labelled samples
   (demonstrations, and agent transitions an expert labelled),
@@ -137,7 +138,8 @@ class HerdDQN(DQN):
 
     def network_precision(self) -> th.autocast:
         """The context the gradient step's network passes run in: autocast to bfloat16 when
-        ``precision="bfloat16"``, else a no-op. Enter it once per pass (see :meth:`train`)."""
+        ``precision="bfloat16"``, else a no-op. :meth:`train` enters it once for the three
+        passes of a step."""
         return th.autocast(self.device.type, dtype=th.bfloat16, enabled=self.precision == "bfloat16")
 
     def td_targets(self, replay_data: ReplayBufferSamples) -> th.Tensor:

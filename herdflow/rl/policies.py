@@ -108,7 +108,7 @@ class NoisyQNetwork(QNetwork):
         ):
             # Under autocast a uint8 image goes straight to the autocast dtype: the division is
             # done in float32 and rounded once, the same values as SB3's x / 255 cast by the
-            # first convolution, with a third of the memory traffic.
+            # first convolution, in one pass over the batch instead of three.
             return features_extractor(obs.to(th.get_autocast_dtype(device)).div_(255.0))
         return super().extract_features(obs, features_extractor)
 
