@@ -49,7 +49,6 @@ rows=(
   "state+faster-noisy-step+keep-best|preset=state"
   "state+keep-best+sheep-5-8|preset=state env.n_sheep=[5,8]"
   "state+keep-best+nearest-5|preset=state env.observation.nearest_sheep=5"
-  "state+keep-best+sheep-3-8|preset=state env.n_sheep=[3,8]"
 )
 threads=${TORCH_THREADS:-null}
 for row in "${rows[@]}"; do
