@@ -113,11 +113,17 @@ class NoisyQNetwork(QNetwork):
         return super().extract_features(obs, features_extractor)
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
-        hidden = self.q_net[:-1](self.extract_features(obs, self.features_extractor))
+        features = self.extract_features(obs, self.features_extractor)
+        device = features.device.type
+        if not th.is_autocast_enabled(device):
+            return self.q_net(features)
+        *hidden_layers, last = self.q_net
+        for layer in hidden_layers:
+            features = layer(features)
         # The Q-values in float32 even under bfloat16 autocast (HerdDQN's precision): the last
         # layer is tiny, and bfloat16's 8-bit mantissa would blur action gaps and TD errors.
-        with th.autocast(hidden.device.type, enabled=False):
-            return self.q_net[-1](hidden.float())
+        with th.autocast(device, enabled=False):
+            return last(features.float())
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
