@@ -510,18 +510,19 @@ def test_resume_refuses_a_checkpoint_with_other_network_settings(tmp_path):
     assert "network settings" in result.stderr and len(result.stderr.strip().splitlines()) == 1
 
 
-def test_resume_builds_the_replay_with_this_runs_replay_settings(tmp_path):
+def test_resume_builds_the_replay_with_this_runs_replay_settings_and_precision(tmp_path):
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.params import load_params
     from stages.train import env_options, load_checkpoint
 
     folder = checkpoint_with(tmp_path)
     params = load_params(ROOT / "params.yaml")
-    params["train"].update(n_steps=3, per_alpha=0.5)
+    params["train"].update(n_steps=3, per_alpha=0.5, precision="bfloat16")
     kwargs = learner_params_from(params).herd_dqn_kwargs()
     env = HerdVecEnv.from_options(1, **env_options(params, None))
     model = load_checkpoint(next(folder.glob("*.zip")), env, kwargs, "cpu")
     assert model.replay_buffer.n_steps == 3 and model.replay_buffer.alpha == 0.5
+    assert model.precision == "bfloat16"  # the arithmetic is this run's, not the checkpoint's
 
 
 # --------------------------------------------------------------------------- interactive labels
