@@ -39,7 +39,6 @@ from stable_baselines3.dqn.policies import DQNPolicy
 from torch.nn import functional as F
 
 from herdflow.rl.buffers import DEFAULT_BETA0, PrioritizedReplayBuffer
-from herdflow.rl.noisy import reset_noise
 from herdflow.rl.policies import NoisyCnnPolicy, NoisyMlpPolicy
 
 SelfHerdDQN = TypeVar("SelfHerdDQN", bound="HerdDQN")
@@ -198,6 +197,10 @@ class HerdDQN(DQN):
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         prioritized = isinstance(self.replay_buffer, PrioritizedReplayBuffer)
+        noisy = isinstance(self.policy, NoisyCnnPolicy)  # SB3's own policies have no noise to draw
+        # The optimizer's parameters are the online network's, the ones with gradients: listed
+        # here, not walked over both networks at every step (the same list, the same norm).
+        trained = [p for group in self.policy.optimizer.param_groups for p in group["params"]]
         if prioritized:
             self.replay_buffer.beta = self.beta_schedule(self._current_progress_remaining)  # type: ignore[union-attr]
 
@@ -205,8 +208,8 @@ class HerdDQN(DQN):
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             # Fresh, independent noise for both networks at every gradient step.
-            reset_noise(self.q_net)
-            reset_noise(self.q_net_target)
+            if noisy:
+                self.policy.reset_noise()
 
             # One autocast region for the three passes: it casts each weight to bfloat16 once,
             # and the online network's copies serve both of its passes.
@@ -232,7 +235,7 @@ class HerdDQN(DQN):
 
             self.policy.optimizer.zero_grad()
             loss.backward()
-            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            th.nn.utils.clip_grad_norm_(trained, self.max_grad_norm)
             self.policy.optimizer.step()
 
             if prioritized:

@@ -9,7 +9,7 @@ that only adds noise in training mode would act greedily on μ and never explore
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 
 import torch as th
@@ -27,10 +27,13 @@ DEFAULT_SIGMA0 = 0.5
 FORM_WEIGHT_MAX_ELEMENTS = 1 << 18
 
 
-def _scaled_noise(size: int, generator: th.Generator | None, device: th.device) -> th.Tensor:
-    """f(x) = sgn(x)·√|x| of x ~ N(0, 1): the factorised-noise transform."""
-    x = th.randn(size, generator=generator, device=device)
-    return x.sign() * x.abs().sqrt()
+def _draw_scaled_noise(out: th.Tensor, generator: th.Generator | None) -> None:
+    """Fill ``out`` with f(x) = sgn(x)·√|x| of x ~ N(0, 1): the factorised-noise transform.
+
+    In place, with two temporaries instead of five (a gradient step redraws 12 vectors).
+    """
+    th.randn(out.shape, generator=generator, out=out)
+    th.mul(out.abs().sqrt_(), out.sign(), out=out)
 
 
 class NoisyLinear(nn.Module):
@@ -79,9 +82,8 @@ class NoisyLinear(nn.Module):
 
         :param generator: optional torch generator (default: torch's global RNG, which SB3 seeds)
         """
-        device = self.weight_mu.device
-        self.epsilon_in.copy_(_scaled_noise(self.in_features, generator, device))
-        self.epsilon_out.copy_(_scaled_noise(self.out_features, generator, device))
+        _draw_scaled_noise(self.epsilon_in, generator)
+        _draw_scaled_noise(self.epsilon_out, generator)
 
     def set_noise(self, enabled: bool) -> None:
         """Switch the noise on (exploration, training) or off (evaluation: μ only).
@@ -129,9 +131,12 @@ def set_noise(module: nn.Module, enabled: bool) -> None:
 
 
 @contextmanager
-def noise_disabled(module: nn.Module) -> Iterator[None]:
-    """Evaluate ``module`` on μ only inside the block, restoring each layer's flag afterwards."""
-    layers = noisy_layers(module)
+def noise_disabled(module: nn.Module | Sequence[NoisyLinear]) -> Iterator[None]:
+    """Evaluate ``module`` on μ only inside the block, restoring each layer's flag afterwards.
+
+    :param module: a network, or the noisy layers themselves (no walk over the modules)
+    """
+    layers = list(module) if not isinstance(module, nn.Module) else noisy_layers(module)
     flags = [layer.noisy for layer in layers]
     try:
         for layer in layers:

@@ -18,7 +18,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 from torch import nn
 
-from herdflow.rl.noisy import DEFAULT_SIGMA0, NoisyLinear, noise_disabled, reset_noise, set_noise
+from herdflow.rl.noisy import DEFAULT_SIGMA0, NoisyLinear, noise_disabled, noisy_layers, set_noise
 
 # The paper's (Nature DQN's) fully connected width.
 DEFAULT_HIDDEN = 512
@@ -97,6 +97,14 @@ class NoisyQNetwork(QNetwork):
                 layers.append(activation_fn())
             layers.append(NoisyLinear(n_in, n_out, sigma0=sigma0))
         self.q_net = nn.Sequential(*layers)
+        # Listed once: walking the modules at every action and every gradient step (twice,
+        # online and target) cost the state learner about 0.1 ms a step.
+        self.noisy_layers: tuple[NoisyLinear, ...] = tuple(noisy_layers(self.q_net))
+
+    def reset_noise(self) -> None:
+        """Resample the noise of every noisy layer (in the network's order)."""
+        for layer in self.noisy_layers:
+            layer.reset_noise()
 
     def extract_features(self, obs: PyTorchObs, features_extractor: BaseFeaturesExtractor) -> th.Tensor:
         if (
@@ -195,8 +203,8 @@ class NoisyCnnPolicy(DQNPolicy):
 
     def reset_noise(self) -> None:
         """Resample the noise of the online and of the target network (independently)."""
-        reset_noise(self.q_net)
-        reset_noise(self.q_net_target)
+        self.q_net.reset_noise()
+        self.q_net_target.reset_noise()
 
     def set_noise(self, enabled: bool) -> None:
         """Switch the noise of both networks on or off (off: μ only).
@@ -208,10 +216,10 @@ class NoisyCnnPolicy(DQNPolicy):
 
     def _predict(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         if deterministic:
-            with noise_disabled(self.q_net):
+            with noise_disabled(self.q_net.noisy_layers):
                 return self.q_net._predict(obs, deterministic=True)
         # A fresh noise sample per action selection is the exploration (ε-greedy is off).
-        reset_noise(self.q_net)
+        self.q_net.reset_noise()
         return self.q_net._predict(obs, deterministic=False)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
