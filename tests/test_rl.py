@@ -218,6 +218,66 @@ def test_sum_tree_totals_and_find():
     assert np.array_equal(top, [9, 9])
 
 
+def _numpy_tree(capacity: int, updates) -> tuple[np.ndarray, int, int]:
+    """The sum tree's nodes after ``updates``, level by level in numpy (the reference)."""
+    depth = max(0, (capacity - 1).bit_length())
+    first_leaf = 1 << depth
+    nodes = np.zeros(2 * first_leaf)
+    for indices, values in updates:
+        node = first_leaf + np.asarray(indices, dtype=np.int64)
+        nodes[node] = values
+        for _ in range(depth):
+            node //= 2
+            nodes[node] = nodes[2 * node] + nodes[2 * node + 1]
+    return nodes, depth, first_leaf
+
+
+def _numpy_descent(nodes: np.ndarray, depth: int, targets: np.ndarray) -> np.ndarray:
+    v = np.minimum(targets, np.nextafter(nodes[1], 0.0))
+    node = np.ones(v.shape, dtype=np.int64)
+    for _ in range(depth):
+        left = nodes[2 * node]
+        go_right = v >= left
+        v = np.where(go_right, v - left, v)
+        node = 2 * node + go_right
+    return node
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    capacity=st.integers(1, 70),
+    updates=st.lists(
+        st.lists(st.tuples(st.integers(0, 69), st.floats(0.0, 1e3, allow_subnormal=False)), min_size=1, max_size=12),
+        min_size=1,
+        max_size=6,
+    ),
+    fractions=st.lists(st.floats(0.0, 1.0), min_size=1, max_size=16),
+)
+def test_the_compiled_sum_tree_equals_the_numpy_tree_bit_for_bit(capacity, updates, fractions):
+    """The tree's compiled loops change its speed, not one bit of its sums or its draws."""
+    batches = [
+        (np.array([i % capacity for i, _ in batch]), np.array([value for _, value in batch])) for batch in updates
+    ]
+    tree = SumTree(capacity)
+    for indices, values in batches:
+        tree.update(indices, values)
+    nodes, depth, first_leaf = _numpy_tree(capacity, batches)
+    assert np.array_equal(tree.nodes, nodes)
+    if tree.total > 0:
+        targets = np.array(fractions) * tree.total
+        expected = np.minimum(_numpy_descent(nodes, depth, targets) - first_leaf, capacity - 1)
+        found = tree.find(targets)
+        landed = tree.leaves(expected) > 0  # the rest are clamped onto a non-empty leaf, as before
+        assert np.array_equal(found[landed], expected[landed])
+        assert (tree.leaves(found) > 0).all()
+
+
+def test_a_scalar_priority_sets_every_given_leaf():
+    tree = SumTree(5)
+    tree.update(np.array([0, 3]), 2.5)
+    assert np.array_equal(tree.leaves(), [2.5, 0.0, 0.0, 2.5, 0.0]) and tree.total == 5.0
+
+
 def filled_buffer(priorities: np.ndarray, n_envs: int = 1) -> PrioritizedReplayBuffer:
     obs_space = spaces.Box(0, 255, (2,), np.uint8)
     n = len(priorities)
@@ -699,6 +759,44 @@ def test_a_budget_spent_before_the_first_env_step_still_writes_every_output(tmp_
     stage = yaml.safe_load((Path(__file__).parents[1] / "dvc.yaml").read_text())["stages"]["train"]
     for out in stage["outs"] + list(stage["metrics"][0]) + list(stage["plots"][0]):
         assert (tmp_path / Path(out).relative_to("data/models/dqn")).exists(), out
+
+
+def test_a_run_stopped_at_stop_steps_is_the_start_of_the_full_run(tmp_path):
+    """``stop_steps`` ends the run early on the full run's schedules: its last model is the
+    full run's checkpoint at that step, weight for weight, and train.json says what stopped it."""
+    import json
+
+    from stages.train import train
+
+    common = dict(max_steps=20, budget_s=None, expert="none", timesteps=64, checkpoint_every=32, eval_every=32)
+    train(_tiny_train_params(**common), tmp_path / "full", device="cpu", progress=False)
+    stopped = train(_tiny_train_params(**common, stop_steps=32), tmp_path / "stopped", device="cpu", progress=False)
+    assert stopped.num_timesteps == 32
+    full_at_32 = HerdDQN.load(tmp_path / "full" / "checkpoints" / "herd_dqn_32_steps.zip", device="cpu")
+    for name, weight in stopped.policy.state_dict().items():
+        assert th.equal(weight, full_at_32.policy.state_dict()[name]), name
+    summaries = {run: json.loads((tmp_path / run / "train.json").read_text()) for run in ("full", "stopped")}
+    assert summaries["stopped"]["stopped_by"] == "stop_steps" and summaries["full"]["stopped_by"] == "timesteps"
+    with (tmp_path / "stopped" / "learning_curve.csv").open() as rows:
+        assert [int(row["timesteps"]) for row in csv.DictReader(rows)] == [32]  # no second look at the same model
+
+
+def test_a_run_the_budget_stopped_says_so(tmp_path):
+    import json
+
+    from stages.train import train
+
+    train(_tiny_train_params(max_steps=20, budget_s=1e-9, expert="none"), tmp_path, device="cpu", progress=False)
+    assert json.loads((tmp_path / "train.json").read_text())["stopped_by"] == "budget_s"
+
+
+@pytest.mark.parametrize("value", [0, -5])
+def test_stop_steps_must_be_positive(value):
+    from herdflow.errors import ParamsError
+    from stages.train import stage_params_from
+
+    with pytest.raises(ParamsError, match=r"train\.stop_steps"):
+        stage_params_from({"train": {"stop_steps": value}})
 
 
 def test_the_keys_a_preset_overrides_are_named_unless_the_file_agrees():

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
+import numba as nb
 import numpy as np
 import torch as th
 from gymnasium import spaces
@@ -80,12 +81,46 @@ def _truncated_returns(
     return steps[np.arange(len(steps)), used - 1], returns, gamma**used
 
 
+@nb.njit(cache=True)
+def _set_leaves(nodes: np.ndarray, first_leaf: int, depth: int, leaves: np.ndarray, values: np.ndarray) -> None:
+    """Set ``nodes[first_leaf + leaves] = values`` and refresh their ancestors, level by level."""
+    node = first_leaf + leaves
+    for i in range(node.shape[0]):
+        nodes[node[i]] = values[i]
+    for _ in range(depth):
+        # Shared ancestors appear several times but all get the same (complete) sum: a level
+        # is refreshed only after the level below it.
+        for i in range(node.shape[0]):
+            node[i] //= 2
+            nodes[node[i]] = nodes[2 * node[i]] + nodes[2 * node[i] + 1]
+
+
+@nb.njit(cache=True)
+def _descend(nodes: np.ndarray, depth: int, targets: np.ndarray, largest: float) -> np.ndarray:
+    """The node each prefix-sum target (capped at ``largest``) ends at after ``depth`` steps down."""
+    found = np.empty(targets.shape[0], dtype=np.int64)
+    for i in range(targets.shape[0]):
+        v = min(targets[i], largest)
+        node = 1
+        for _ in range(depth):
+            left = nodes[2 * node]
+            if v >= left:
+                v -= left
+                node = 2 * node + 1
+            else:
+                node = 2 * node
+        found[i] = node
+    return found
+
+
 class SumTree:
     """Binary sum tree over ``capacity`` non-negative leaves, stored in one float64 array.
 
     Node k has children 2k and 2k + 1; the root is node 1 and the leaves are the last
     ``2**depth`` nodes (``capacity`` rounded up to a power of two, so every leaf has the
-    same depth and one loop of ``depth`` vectorised steps serves a whole batch).
+    same depth). Updates and descents are compiled loops (numba): at the state learner's
+    200 000 leaves the numpy version's 18 levels of small array operations cost about
+    0.3 ms of each gradient step.
 
     :param capacity: number of leaves
     """
@@ -113,13 +148,9 @@ class SumTree:
         :param indices: leaf indices (duplicates allowed: the last value wins)
         :param values: new non-negative leaf values
         """
-        node = self.first_leaf + np.asarray(indices, dtype=np.int64).reshape(-1)
-        self.nodes[node] = values
-        for _ in range(self.depth):
-            # Shared ancestors appear several times but all get the same (complete) sum, so
-            # no np.unique is needed: a level is refreshed only after the level below it.
-            node //= 2
-            self.nodes[node] = self.nodes[2 * node] + self.nodes[2 * node + 1]
+        leaves = np.asarray(indices, dtype=np.int64).reshape(-1)
+        values = np.ascontiguousarray(np.broadcast_to(np.asarray(values, dtype=np.float64).reshape(-1), leaves.shape))
+        _set_leaves(self.nodes, self.first_leaf, self.depth, leaves, values)
 
     def find(self, values: np.ndarray) -> np.ndarray:
         """Leaf i with cumsum[i−1] ≤ v < cumsum[i] for each v in [0, total), vectorised.
@@ -129,13 +160,8 @@ class SumTree:
         """
         total = self.nodes[1]
         # Float round-off: a target at (or a hair above) the total would walk off the right end.
-        v = np.minimum(np.asarray(values, dtype=np.float64), np.nextafter(total, 0.0))
-        node = np.ones(v.shape, dtype=np.int64)
-        for _ in range(self.depth):
-            left = self.nodes[2 * node]
-            go_right = v >= left
-            v = np.where(go_right, v - left, v)
-            node = 2 * node + go_right
+        targets = np.ascontiguousarray(np.asarray(values, dtype=np.float64).reshape(-1))
+        node = _descend(self.nodes, self.depth, targets, float(np.nextafter(total, 0.0)))
         leaf = np.minimum(node - self.first_leaf, self.capacity - 1)
         # A parent is the rounded sum of its children, so a descent can still end a few ulps
         # into an empty leaf; clamp such a leaf to the nearest non-empty one on its left.
@@ -313,15 +339,16 @@ class PrioritizedReplayBuffer(ReplayBuffer):
             (self.dones[last, env_indices] * (1 - self.timeouts[last, env_indices])).reshape(-1, 1),
             rewards,
         )
-        obs, actions, next_obs_t, dones, rewards_t = map(self.to_torch, data)
+        # Every array here is a fresh copy (fancy indexing): the tensors may share its memory.
+        obs, actions, next_obs_t, dones, rewards_t = (self.to_torch(array, copy=False) for array in data)
         return PrioritizedReplayBufferSamples(
             obs,
             actions,
             next_obs_t,
             dones,
             rewards_t,
-            None if discounts is None else self.to_torch(discounts.astype(np.float32).reshape(-1, 1)),
-            self.to_torch(weights.astype(np.float32).reshape(-1, 1)),
+            None if discounts is None else self.to_torch(discounts.astype(np.float32).reshape(-1, 1), copy=False),
+            self.to_torch(weights.astype(np.float32).reshape(-1, 1), copy=False),
             np.asarray(leaves),
         )
 
