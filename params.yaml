@@ -208,6 +208,8 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
   keep: last               # ours: model.zip is the run's last model (last) or its best evaluation's (best, by
                            # success rate, then mean return); best_model.zip holds the best either way
   budget_s: 900            # ours: wall-clock cap of the whole run, seconds (demonstrations, pre-training, env steps); null: none
+  stop_steps: null         # ours: agent steps after which the run stops (null: at timesteps); the schedules (beta) still
+                           # run over timesteps, so the run is the full run's first stop_steps steps, on any machine
   demos: complex-rule      # ours: demonstrations kept in the replay (DQfD): none, a rule (complex-rule, simple-rule, strombom) or a .npz file
   expert: complex-rule     # ours: a rule (complex-rule, ...) that labels every transition the learner makes with its own action (DAgger-style), or none
   expert_roadmap_nodes: null  # ours: roadmap nodes of that labelling rule (null: shepherds.roadmap.nodes, the rules' 80); the evaluated rules keep theirs
@@ -262,7 +264,10 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
       sigma0: 0.1          # ours (Fortunato et al. 2018's other value): less noise on the layers the labels are fitted through
       eval_episodes: 16    # ours: a steadier judge of the evaluations that keep: best chooses among
       keep: best           # ours: the held-out rate swings between nearby checkpoints (docs/learning.md)
-      budget_s: 1740       # ours: the train stage within 30 minutes of wall time (a minute left for its last evaluation and save)
+      stop_steps: 840000   # ours: the same model on any machine: the last evaluation (and the best) that the 1 740 s
+                           # budget reached on this 2-core machine at its normal speed (docs/learning.md)
+      budget_s: 1740       # ours: a cap: the train stage within 30 minutes of wall time (a minute left for its last
+                           # evaluation and save); a slower machine stops here, earlier, with another model
     paper:                 # the paper's setup as it is: pure HerdDQN, no demonstrations, the paper's env, a long run
       demos: none
       expert: none

@@ -97,6 +97,10 @@ class TrainStageParams:
     :param max_steps: episode limit in simulation steps (None: each map's own, 11 000 on
         the three-layer maps)
     :param budget_s: wall-clock cap of the whole run, seconds (None: none)
+    :param stop_steps: agent steps after which the run stops (None: at ``timesteps``). The
+        schedules (β) still run over ``timesteps``, so a run stopped here is the first
+        ``stop_steps`` steps of the full run, step for step, on any machine that gets there
+        within ``budget_s``
     :param demos: demonstrations: ``none``, a rule method (``complex-rule``,
         ``simple-rule``, ``strombom``) that plays them now, or a ``.npz`` file written by
         :func:`herdflow.rl.demos.save`
@@ -138,6 +142,7 @@ class TrainStageParams:
     keep: str = "last"
     max_steps: int | None = None
     budget_s: float | None = 900.0
+    stop_steps: int | None = None
     demos: str = "complex-rule"
     expert: str = "complex-rule"
     expert_roadmap_nodes: int | None = None
@@ -231,6 +236,10 @@ def stage_params_from(params: dict, source: str = "params.yaml") -> TrainStagePa
             f"{SECTION}.goal_curriculum_m",
             "one curriculum at a time: curriculum_advance_m is also > 0 (set one of them to 0)",
         )
+    if stage.stop_steps is not None and stage.stop_steps < 1:
+        raise ParamsError(
+            source, f"{SECTION}.stop_steps", f"expected null or a positive step count, got {stage.stop_steps!r}"
+        )
     if stage.budget_s is not None and not stage.budget_s > 0:
         raise ParamsError(
             source, f"{SECTION}.budget_s", f"expected a positive number of seconds, got {stage.budget_s!r}"
@@ -275,6 +284,23 @@ def demonstrations_for(
         env.seed(stage.demo_seed)
         return demo_io.collect(env, _rule(stage.demos, params, source), stage.demo_episodes)
     return demo_io.load(Path(stage.demos), observation_shape).take_episodes(stage.demo_episodes)
+
+
+class StepBudget(BaseCallback):
+    """Stops ``learn`` once the model has made ``stop_steps`` agent steps.
+
+    SB3 runs every callback of the step before it stops, so an evaluation due at that step
+    is made, and no gradient step follows it: the run's last model is the evaluated one.
+
+    :param stop_steps: agent steps to stop at (None: never)
+    """
+
+    def __init__(self, stop_steps: int | None) -> None:
+        super().__init__()
+        self.stop_steps = stop_steps
+
+    def _on_step(self) -> bool:
+        return self.stop_steps is None or self.num_timesteps < self.stop_steps
 
 
 class WallClockBudget(BaseCallback):
@@ -631,6 +657,7 @@ def train(
         [
             *curriculum_callbacks,
             WallClockBudget(deadline),
+            StepBudget(stage.stop_steps),
             CheckpointCallback(
                 max(stage.checkpoint_every // per_call, 1), str(checkpoints), name_prefix=CHECKPOINT_PREFIX
             ),
@@ -647,8 +674,9 @@ def train(
     )
     before = model.num_timesteps
     remaining = max(total - model.num_timesteps, 0)
+    stopped = stage.stop_steps is not None and model.num_timesteps >= stage.stop_steps
     learn_started = time.perf_counter()
-    if remaining > 0 and (deadline is None or time.perf_counter() < deadline):
+    if remaining > 0 and not stopped and (deadline is None or time.perf_counter() < deadline):
         model.learn(remaining, callback=callbacks, reset_num_timesteps=start is None, progress_bar=progress)
     learn_wall = time.perf_counter() - learn_started
     if curve.last_row is None or curve.evaluated_updates != model._n_updates:
@@ -679,6 +707,8 @@ def train(
         "timesteps": int(model.num_timesteps),
         "wall_s": round(wall, 1),
         "agent_steps_per_s": round(stepped / learn_wall, 1) if stepped > 0 and learn_wall > 0 else None,
+        # What ended the run: a run that budget_s stopped depends on the machine's speed.
+        "stopped_by": stopped_by(model.num_timesteps, total, stage.stop_steps),
         "device": str(model.device),
         "resumed_from": start.name if start is not None else None,
         "preset": (params.get(SECTION) or {}).get("preset", "default"),
@@ -707,6 +737,13 @@ def train(
     env.close()
     eval_env.close()
     return model
+
+
+def stopped_by(steps: int, timesteps: int, stop_steps: int | None) -> str:
+    """What ended a run of ``steps`` agent steps: ``stop_steps``, ``timesteps`` or ``budget_s``."""
+    if stop_steps is not None and steps >= stop_steps and stop_steps <= timesteps:
+        return "stop_steps"
+    return "timesteps" if steps >= timesteps else "budget_s"
 
 
 def load_checkpoint(path: Path, env, kwargs: dict[str, Any], device: str) -> HerdDQN:

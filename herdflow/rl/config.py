@@ -20,6 +20,7 @@ STAGE_KEYS = (
     "keep",
     "max_steps",
     "budget_s",
+    "stop_steps",
     "demos",
     "expert",
     "expert_roadmap_nodes",
