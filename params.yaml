@@ -263,6 +263,9 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
                                  # docs/learning.md)
       sigma0: 0.1          # ours (Fortunato et al. 2018's other value): less noise on the layers the labels are fitted through
       eval_episodes: 16    # ours: a steadier judge of the evaluations that keep: best chooses among
+      eval_every: 40000    # ours: half the section's evaluations (each plays 16 episodes of up to 2 200 decisions);
+                           # they never change the training run (the same weights at every step), only which
+                           # models keep: best can choose from
       keep: best           # ours: the held-out rate swings between nearby checkpoints (docs/learning.md)
       stop_steps: 840000   # ours: the same model on any machine: the last evaluation (and the best) that the 1 740 s
                            # budget reached on this 2-core machine at its normal speed (docs/learning.md)

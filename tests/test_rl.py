@@ -781,6 +781,20 @@ def test_a_run_stopped_at_stop_steps_is_the_start_of_the_full_run(tmp_path):
         assert [int(row["timesteps"]) for row in csv.DictReader(rows)] == [32]  # no second look at the same model
 
 
+def test_evaluations_do_not_change_the_training_run(tmp_path):
+    """The held-out evaluations play their own seeded env: evaluating more often changes the
+    curve, never the weights (so eval_every is a cost, not a hyper-parameter of learning)."""
+    from stages.train import train
+
+    weights = []
+    for eval_every in (16, 64):
+        params = _tiny_train_params(max_steps=20, budget_s=None, expert="none", timesteps=64, eval_every=eval_every)
+        model = train(params, tmp_path / str(eval_every), device="cpu", progress=False)
+        weights.append(model.policy.state_dict())
+    for name, weight in weights[0].items():
+        assert th.equal(weight, weights[1][name]), name
+
+
 def test_a_run_the_budget_stopped_says_so(tmp_path):
     import json
 
