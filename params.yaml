@@ -267,8 +267,8 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
                            # they never change the training run (the same weights at every step), only which
                            # models keep: best can choose from
       keep: best           # ours: the held-out rate swings between nearby checkpoints (docs/learning.md)
-      stop_steps: 840000   # ours: the same model on any machine: the last evaluation (and the best) that the 1 740 s
-                           # budget reached on this 2-core machine at its normal speed (docs/learning.md)
+      stop_steps: 840000   # ours: the same model on any machine: the best evaluation (the last periodic one) of the
+                           # run the 1 740 s budget gave on this 2-core machine at its normal speed (docs/learning.md)
       budget_s: 1740       # ours: a cap: the train stage within 30 minutes of wall time (a minute left for its last
                            # evaluation and save); a slower machine stops here, earlier, with another model
     paper:                 # the paper's setup as it is: pure HerdDQN, no demonstrations, the paper's env, a long run
