@@ -252,7 +252,10 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
       demos: none          # demonstrations keep frames; the labels (expert) carry the rule's play instead
       pretrain_steps: 0
       buffer_size: 200000  # ours: 44 floats a transition (70 MB), so a long memory is cheap
-      gradient_steps: 8    # ours: eight per vector step of 16 agent steps (the replay ratio of the sanity task)
+      batch_size: 64       # ours: four gradient steps of 64 per vector step of 16 agent steps, not eight of 32: the same
+      gradient_steps: 4    # samples per agent step at 0.6x the cost (a step is per-op overhead, not arithmetic); held
+                           # out 0.78 / 0.75 over 0-3 gaps at 560 000 steps, where eight of 32 needed 840 000 for
+                           # 0.80 / 0.81 (one run each, docs/learning.md)
       learning_rate: 2.5e-4  # ours (Mnih et al. 2015's rate): 6, 5, 4 of 16 held-out maps against 3, 1, 3 at 1e-4
                              # (one seed each, 200 000 / 400 000 / 436 000 agent steps, docs/learning.md)
       torch_threads: 1     # ours: the MLP's gradient step is too small for a second thread to pay
@@ -267,10 +270,10 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
                            # they never change the training run (the same weights at every step), only which
                            # models keep: best can choose from
       keep: best           # ours: the held-out rate swings between nearby checkpoints (docs/learning.md)
-      stop_steps: 840000   # ours: the same model on any machine: the best evaluation (the last periodic one) of the
-                           # run the 1 740 s budget gave on this 2-core machine at its normal speed (docs/learning.md)
+      stop_steps: 560000   # ours: the same model on any machine: the best evaluation of a 1 040 000-step run of this
+                           # recipe (15 of 16; docs/learning.md), about 15 minutes on one core of this 2-core machine
       budget_s: 1740       # ours: a cap: the train stage within 30 minutes of wall time (a minute left for its last
-                           # evaluation and save); a slower machine stops here, earlier, with another model
+                           # evaluation and save); a machine less than half as fast stops here, earlier, with another model
     paper:                 # the paper's setup as it is: pure HerdDQN, no demonstrations, the paper's env, a long run
       demos: none
       expert: none
