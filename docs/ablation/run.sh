@@ -49,6 +49,10 @@ rows=(
   "state+faster-noisy-step+keep-best|preset=state"
   "state+keep-best+sheep-5-8|preset=state env.n_sheep=[5,8]"
   "state+keep-best+nearest-5|preset=state env.observation.nearest_sheep=5"
+  # The sixteenth batch ran to step budgets, not to a time: give these a BUDGET_S that never binds (e.g. 100000).
+  "state+batch-32x8|preset=state batch_size=32 gradient_steps=8 stop_steps=840000"
+  "state+batch-64x4|preset=state stop_steps=1040000"
+  "state+batch-128x2|preset=state batch_size=128 gradient_steps=2 stop_steps=1400000"
 )
 threads=${TORCH_THREADS:-null}
 for row in "${rows[@]}"; do
