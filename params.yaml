@@ -271,7 +271,7 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
                            # models keep: best can choose from
       keep: best           # ours: the held-out rate swings between nearby checkpoints (docs/learning.md)
       stop_steps: 560000   # ours: the same model on any machine: the best evaluation of a 1 040 000-step run of this
-                           # recipe (15 of 16; docs/learning.md); 1 455 s on one core of this 2-core machine in a slow hour
+                           # recipe (15 of 16; docs/learning.md); 868 s on one core of this 2-core machine (1 455 s in a slow hour)
       budget_s: 1740       # ours: a cap: the train stage within 30 minutes of wall time (a minute left for its last
                            # evaluation and save); a machine 1.2 times slower than that stops here, earlier, with another model
     paper:                 # the paper's setup as it is: pure HerdDQN, no demonstrations, the paper's env, a long run
