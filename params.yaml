@@ -253,7 +253,7 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
       pretrain_steps: 0
       buffer_size: 200000  # ours: 44 floats a transition (70 MB), so a long memory is cheap
       batch_size: 64       # ours: four gradient steps of 64 per vector step of 16 agent steps, not eight of 32: the same
-      gradient_steps: 4    # samples per agent step at 0.6x the cost (a step is per-op overhead, not arithmetic); held
+      gradient_steps: 4    # samples per agent step at 0.65x the cost (1.55x the agent steps in 120 s; a step is per-op overhead); held
                            # out 0.78 / 0.75 over 0-3 gaps at 560 000 steps, where eight of 32 needed 840 000 for
                            # 0.80 / 0.81 (one run each, docs/learning.md)
       learning_rate: 2.5e-4  # ours (Mnih et al. 2015's rate): 6, 5, 4 of 16 held-out maps against 3, 1, 3 at 1e-4
