@@ -5,9 +5,11 @@ randomisation of docs/env.md (a new perturbed three-layer map every episode, ``e
 sheep, behaviour coefficients drawn per episode), HerdDQN with the ``train`` section's
 hyper-parameters, and the outputs of one run directory::
 
+    DIR/run.json                  the run's id (:mod:`herdflow.rl.runs`), written before training: one run a folder
     DIR/model.zip                 the run's model: the last (``keep: last``) or the best evaluated (``keep: best``)
     DIR/best_model.zip            the model of the best evaluation so far (success rate, then mean return)
-    DIR/checkpoints/*.zip         periodic checkpoints and the run's last model (``--resume`` continues from the last)
+    DIR/checkpoints/herd_dqn_<run id>_<steps>_steps.zip  periodic checkpoints and the run's last model
+                                  (``--resume`` continues from the last of the folder's own run)
     DIR/logs/progress.csv         SB3's training log (and TensorBoard files when installed)
     DIR/monitor.csv               one row per training episode (SB3's VecMonitor)
     DIR/learning_curve.csv        periodic evaluation on held-out seeds (``dvc plots``): every
@@ -17,6 +19,12 @@ hyper-parameters, and the outputs of one run directory::
                                   (``record`` section, sampled every ``train.record_every``
                                   steps; none with ``record.train: false``)
     DIR/train.json                the run's summary (``dvc metrics``)
+
+A fresh run refuses a folder that holds another run's files (``--overwrite`` removes them
+first); ``--resume`` continues the folder's own run, and its logs (``monitor.csv``,
+``logs/progress.csv``, ``learning_curve.csv``, ``eval/evaluations.npz``) go on after the
+earlier rows. SIGINT (Ctrl-C) or SIGTERM stops a run at its next agent step with a
+checkpoint, ``model.zip`` and ``train.json`` (``stopped_by: interrupt``); exit 130 / 143.
 
 Before the first env step a run may learn from **demonstrations** (``train.demos``): a
 rule shepherd plays ``demo_episodes`` episodes of the same training environment
@@ -40,18 +48,14 @@ from __future__ import annotations
 
 import csv
 import json
-import re
 import shutil
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import typer
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
-from stable_baselines3.common.logger import configure
-from stable_baselines3.common.vec_env import VecMonitor
 
 from herdflow.atomic import atomic_file, atomic_path
 from herdflow.errors import HerdflowError, ParamsError
@@ -64,19 +68,58 @@ from herdflow.rl.config import (
     learner_params_from,
     preset_shadows,
 )
-from herdflow.rl.dqn import HerdDQN
 
-CHECKPOINT_PREFIX = "herd_dqn"
+# CHECKPOINT_PREFIX stays importable from here, as before the run folder had a module of its own.
+from herdflow.rl.runs import (  # noqa: F401
+    CHECKPOINT_PREFIX,
+    CHECKPOINTS,
+    RUN_ID_ATTRIBUTE,
+    StopSignals,
+    begin_run,
+    last_checkpoint,
+    plan_run,
+    read_run_record,
+)
+
+if TYPE_CHECKING:
+    from herdflow.rl.dqn import HerdDQN
+
 # Evaluation episodes use seeds this far from the training seed: never seen in training.
 HELD_OUT_SEED_OFFSET = 1_000_000
 # Rule episodes played together while collecting demonstrations (one batched simulator).
 DEMO_ENVS = 16
-CURVE_FIELDS = ("timesteps", "mean_reward", "std_reward", "success_rate", "mean_length", "wall_s")
 PRETRAIN_LOSSES = ("dqfd", "bc")
 KEEP_CHOICES = ("last", "best")
 BEST_MODEL = "best_model.zip"
-# Gradient steps between wall-clock budget checks during pre-training.
+# The run's SB3 pieces, defined in herdflow.rl.callbacks and still importable from here
+# (on first use: they import stable-baselines3, which this module defers).
+_FROM_CALLBACKS = (
+    "CURVE_FIELDS",
+    "BestModelCallback",
+    "HeldOutEvalCallback",
+    "LearningCurveCallback",
+    "RecordEvaluationCallback",
+    "StepBudget",
+    "WallClockBudget",
+    "best_row",
+)
+# Gradient steps between wall-clock budget (and stop request) checks during pre-training.
 PRETRAIN_CHUNK = 250
+# The least value of each count of the section (null stays allowed where the key is optional):
+# seeds from 0, and at least one of every step, episode, environment and thread.
+STAGE_MINIMUMS = {
+    "timesteps": 0,
+    "seed": 0,
+    "n_envs": 1,
+    "checkpoint_every": 1,
+    "eval_every": 1,
+    "eval_episodes": 1,
+    "max_steps": 1,
+    "demo_episodes": 1,
+    "demo_seed": 0,
+    "pretrain_steps": 0,
+    "torch_threads": 1,
+}
 
 
 @dataclass(frozen=True)
@@ -185,6 +228,10 @@ def stage_params_from(params: dict, source: str = "params.yaml") -> TrainStagePa
     """The stage part of section ``train``."""
     data = {k: v for k, v in (params.get(SECTION) or {}).items() if k in STAGE_KEYS}
     stage = dataclass_from_section(TrainStageParams, data, source, SECTION)
+    for key, least in STAGE_MINIMUMS.items():
+        value = getattr(stage, key)
+        if value is not None and value < least:
+            raise ParamsError(source, f"{SECTION}.{key}", f"must be at least {least}, got {value!r}")
     if stage.pretrain_loss not in PRETRAIN_LOSSES:
         raise ParamsError(
             source,
@@ -286,35 +333,13 @@ def demonstrations_for(
     return demo_io.load(Path(stage.demos), observation_shape).take_episodes(stage.demo_episodes)
 
 
-class StepBudget(BaseCallback):
-    """Stops ``learn`` once the model has made ``stop_steps`` agent steps.
+def __getattr__(name: str) -> Any:
+    """The names that moved to :mod:`herdflow.rl.callbacks`, imported on first use."""
+    if name in _FROM_CALLBACKS:
+        from herdflow.rl import callbacks
 
-    SB3 runs every callback of the step before it stops, so an evaluation due at that step
-    is made, and no gradient step follows it: the run's last model is the evaluated one.
-
-    :param stop_steps: agent steps to stop at (None: never)
-    """
-
-    def __init__(self, stop_steps: int | None) -> None:
-        super().__init__()
-        self.stop_steps = stop_steps
-
-    def _on_step(self) -> bool:
-        return self.stop_steps is None or self.num_timesteps < self.stop_steps
-
-
-class WallClockBudget(BaseCallback):
-    """Stops ``learn`` once ``time.perf_counter()`` passes ``deadline``.
-
-    :param deadline: the ``time.perf_counter()`` value to stop at (None: never)
-    """
-
-    def __init__(self, deadline: float | None) -> None:
-        super().__init__()
-        self.deadline = deadline
-
-    def _on_step(self) -> bool:
-        return self.deadline is None or time.perf_counter() < self.deadline
+        return getattr(callbacks, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def env_options(params: dict, field: str | Path | None, max_steps: int | None = None) -> dict[str, Any]:
@@ -327,175 +352,19 @@ def env_options(params: dict, field: str | Path | None, max_steps: int | None = 
     return options
 
 
-def last_checkpoint(directory: Path) -> Path | None:
-    """The checkpoint with the most steps in ``directory`` (None when there is none)."""
-    pattern = re.compile(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip$")
-    found = [(int(m.group(1)), p) for p in directory.glob("*.zip") if (m := pattern.search(p.name))]
-    return max(found)[1] if found else None
+def check_device(device: str) -> None:
+    """Refuse a ``--device`` torch does not know, before any environment or model is built.
 
-
-class LearningCurveCallback(BaseCallback):
-    """After each evaluation of its parent ``EvalCallback``, appends one row to a CSV.
-
-    :param path: the CSV file (created with a header if missing)
+    :raises HerdflowError: naming the option
     """
+    if device == "auto":
+        return
+    import torch  # deferred: the CLI imports this module for every command
 
-    def __init__(self, path: Path, start: float | None = None) -> None:
-        super().__init__()
-        self.path = path
-        self.start = time.perf_counter() if start is None else start
-        self.last_row: dict[str, Any] | None = None
-        # The model's gradient-step count at the last evaluation: SB3 runs a vector step's
-        # gradient steps after its callbacks, so a run that ends on an evaluation step has
-        # changed the model since.
-        self.evaluated_updates: int | None = None
-
-    def _on_step(self) -> bool:
-        parent = self.parent
-        assert isinstance(parent, EvalCallback)
-        lengths = parent.evaluations_length[-1] if parent.evaluations_length else [np.nan]
-        successes = parent.evaluations_successes[-1] if parent.evaluations_successes else [np.nan]
-        self.append(self.num_timesteps, parent.evaluations_results[-1], lengths, successes)
-        self.evaluated_updates = self.model._n_updates
-        return True
-
-    def evaluate_now(self, model, eval_env, episodes: int, seed: int | None = None) -> None:
-        """Evaluate ``model`` μ-only on ``eval_env`` outside ``learn`` (after pre-training, at the
-        end) and add the row.
-
-        :param seed: the held-out episodes' seed (None: the env's stream goes on)
-        """
-        from stable_baselines3.common.evaluation import evaluate_policy
-
-        if seed is not None:
-            eval_env.seed(seed)
-        successes: list[bool] = []
-
-        def note_success(local: dict, _globals: dict) -> None:
-            if local["done"] and "is_success" in local["info"]:
-                successes.append(bool(local["info"]["is_success"]))
-
-        results, lengths = evaluate_policy(
-            model,
-            eval_env,
-            n_eval_episodes=episodes,
-            deterministic=True,
-            return_episode_rewards=True,
-            callback=note_success,
-        )
-        self.append(model.num_timesteps, results, lengths, successes or [np.nan])
-        self.evaluated_updates = model._n_updates
-
-    def append(self, timesteps: int, results, lengths, successes) -> None:
-        row = {
-            "timesteps": timesteps,
-            "mean_reward": round(float(np.mean(results)), 4),
-            "std_reward": round(float(np.std(results)), 4),
-            "success_rate": round(float(np.mean(successes)), 4),
-            "mean_length": round(float(np.mean(lengths)), 1),
-            "wall_s": round(time.perf_counter() - self.start, 1),
-        }
-        new = not self.path.exists()
-        with self.path.open("a", newline="", encoding="utf-8") as stream:
-            writer = csv.DictWriter(stream, fieldnames=CURVE_FIELDS)
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
-        self.last_row = row
-
-
-class HeldOutEvalCallback(EvalCallback):
-    """SB3's ``EvalCallback`` that plays the same held-out episodes at every evaluation.
-
-    The evaluation env is re-seeded before each evaluation, so two points of the learning
-    curve differ by the model only, and the best of them (:class:`BestModelCallback`) is
-    picked on equal terms.
-
-    :param eval_env: the evaluation environment (a VecEnv)
-    :param seed: the held-out episodes' seed
-    :param kwargs: ``EvalCallback``'s other parameters
-    """
-
-    def __init__(self, eval_env, seed: int, **kwargs: Any) -> None:
-        super().__init__(eval_env, **kwargs)
-        self.seed = seed
-
-    def _on_step(self) -> bool:
-        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:  # the parent's own test
-            self.eval_env.seed(self.seed)
-        return super()._on_step()
-
-
-def _score(row: dict[str, Any]) -> tuple[float, float]:
-    """An evaluation row's rank: success rate first (an unknown one last), then mean return."""
-    success = float(row["success_rate"])
-    return (success if success == success else -np.inf, float(row["mean_reward"]))
-
-
-def best_row(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
-    """The learning-curve row of the best evaluation (the earliest of equals; None for no rows)."""
-    best = None
-    for row in rows:
-        if best is None or _score(row) > _score(best):
-            best = row
-    return best
-
-
-class BestModelCallback(BaseCallback):
-    """After each evaluation, saves the model when its evaluation is the best so far
-    (higher success rate, then higher mean return; the earlier of equals stays).
-
-    :param curve: the run's :class:`LearningCurveCallback`, whose last row is the evaluation to judge
-    :param path: where the best model goes (replaced atomically)
-    :param best: the best row so far (a resumed run's), or None
-    """
-
-    def __init__(self, curve: LearningCurveCallback, path: Path, best: dict[str, Any] | None = None) -> None:
-        super().__init__()
-        self.curve = curve
-        self.path = Path(path)
-        self.best = best
-
-    def _on_step(self) -> bool:
-        self.consider(self.model)
-        return True
-
-    def consider(self, model) -> None:
-        """Judge the curve's last row, the evaluation of ``model``, and save ``model`` if it is the best."""
-        row = self.curve.last_row
-        if row is None or (self.best is not None and not _score(row) > _score(self.best)):
-            return
-        with atomic_path(self.path) as tmp:
-            model.save(tmp)
-        self.best = row
-
-
-class RecordEvaluationCallback(BaseCallback):
-    """After each evaluation of its parent ``EvalCallback``, writes the evaluation's episodes
-    (traced by a :class:`~herdflow.env.recording.RecordingVecEnv`) as ``eval-<steps>.rrd``.
-
-    :param recorder: the evaluation environment's recorder
-    :param folder: where the recordings go
-    :param params: a :class:`~herdflow.record.RecordParams`
-    """
-
-    def __init__(self, recorder, folder: Path, params) -> None:
-        super().__init__()
-        self.recorder = recorder
-        self.folder = Path(folder)
-        self.record_params = params
-
-    def _on_step(self) -> bool:
-        self.write(self.num_timesteps)
-        return True
-
-    def write(self, timesteps: int) -> None:
-        """Write the recorder's latest episodes as ``eval-<timesteps>.rrd``."""
-        path = self.folder / f"eval-{timesteps:09d}.rrd"
-        try:
-            self.recorder.write(path, self.record_params)
-        except OSError as exc:  # disk full, permissions: one line from the CLI, not a traceback
-            raise HerdflowError(f"{path}: cannot write the evaluation's recording: {exc.strerror or exc}") from exc
+    try:
+        torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise HerdflowError(f"--device: {device!r} is not a torch device (cpu, cuda, cuda:0, auto ...)") from exc
 
 
 def train(
@@ -505,28 +374,39 @@ def train(
     timesteps: int | None = None,
     field: str | Path | None = None,
     resume: bool = False,
+    overwrite: bool = False,
     device: str = "auto",
     progress: bool = True,
     source: str = "params.yaml",
     record=None,
+    stop: StopSignals | None = None,
 ) -> HerdDQN:
     """Train HerdDQN and write the run directory ``out`` (see the module docstring).
+
+    Every input is checked, and the environments, the model and the demonstrations are
+    built, before anything is written in ``out``; then the run's folders and its
+    ``run.json`` come first (:func:`herdflow.rl.runs.begin_run`). SIGINT and SIGTERM stop
+    the run at its next agent step (or pre-training chunk): it saves a checkpoint, the
+    model ``keep`` keeps so far and ``train.json`` with ``stopped_by: interrupt``, and
+    returns; ``stop.received`` says which signal came.
 
     :param params: the parsed params file (sections ``train``, ``env`` and the map sections)
     :param out: run directory
     :param timesteps: total agent steps (default: ``train.timesteps``)
     :param field: ``field.json`` of the three-layer map (default: params ``field.potential``)
-    :param resume: continue from the last checkpoint in ``out/checkpoints``
+    :param resume: continue from the last checkpoint of the folder's own run (``out/run.json``)
+    :param overwrite: a fresh run first removes the files of the run ``out`` holds
     :param device: torch device; ``"auto"`` uses CUDA when present
     :param progress: show a progress bar
     :param source: params file name for error messages
     :param record: a :class:`~herdflow.record.RecordParams`: record every evaluation's
         episodes under ``out/eval/recordings``, sampled every ``train.record_every`` steps
         (None: none)
+    :param stop: the signals' stop request to honour (None: a new one; SIGINT and SIGTERM
+        are handled during training either way)
     :return: the trained model
+    :raises HerdflowError: for bad input, before anything is written
     """
-    from herdflow.env.vec_env import HerdVecEnv
-
     started = time.perf_counter()
     params = apply_preset(params, source)
     learner = learner_params_from(params, source)
@@ -534,11 +414,6 @@ def train(
     total = stage.timesteps if timesteps is None else int(timesteps)
     if total < 0 or (total == 0 and stage.pretrain_steps <= 0):
         raise HerdflowError(f"timesteps: expected a positive count (0 only with pretrain_steps), got {total}")
-    if stage.torch_threads is not None:
-        import torch
-
-        torch.set_num_threads(int(stage.torch_threads))
-    deadline = started + stage.budget_s if stage.budget_s is not None else None
     check_demos_source(stage, source)
     from herdflow.env.config import env_params_from_params
 
@@ -548,24 +423,38 @@ def train(
             f"{source}: {SECTION}.demos: demonstrations keep frames, but env.observation.kind is not "
             f"frames: set demos: none (the rule labels of {SECTION}.expert still apply)"
         )
-    out = Path(out)
-    checkpoints = out / "checkpoints"
-    out.mkdir(parents=True, exist_ok=True)
-    options = env_options(params, field, stage.max_steps)
+    check_device(device)
+    plan = plan_run(Path(out), resume=resume, overwrite=overwrite)
+    stop = StopSignals() if stop is None else stop
 
+    # Read and build everything; nothing is written in `out` until begin_run.
+    # Deferred imports: torch and stable-baselines3 load only when a run trains.
+    from stable_baselines3.common.callbacks import CallbackList
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from herdflow.env.vec_env import HerdVecEnv
+    from herdflow.rl import callbacks as run_callbacks
+    from herdflow.rl.dqn import HerdDQN
+
+    if stage.torch_threads is not None:
+        import torch
+
+        torch.set_num_threads(int(stage.torch_threads))
+    deadline = started + stage.budget_s if stage.budget_s is not None else None
+    out = plan.out
+    checkpoints = out / CHECKPOINTS
+    options = env_options(params, field, stage.max_steps)
     env = HerdVecEnv.from_options(stage.n_envs, **options)
     env.seed(stage.seed)
     observation_shape = env.observation_space.shape
-    start = last_checkpoint(checkpoints) if resume else None
-    if resume and start is None:
-        raise HerdflowError(f"--resume: no checkpoint in {checkpoints}")
-    # Every output folder exists even when the budget runs out before the first env step
-    # (a slow machine spends it on demonstrations and pre-training): DVC expects them all.
-    checkpoints.mkdir(exist_ok=True)
-    (out / "eval").mkdir(exist_ok=True)
     kwargs = learner.herd_dqn_kwargs(demonstrations=stage.uses_demos or stage.uses_expert, observation=observation)
     # A checkpoint that does not fit is refused before minutes go into demonstrations.
-    model = load_checkpoint(start, env, kwargs, device) if start is not None else None
+    model = load_checkpoint(plan.start, env, kwargs, device) if plan.start is not None else None
+    earlier_evaluations = (
+        run_callbacks.earlier_evaluations(out / "eval" / "evaluations.npz", stage.eval_episodes)
+        if plan.resumed
+        else None
+    )
     demos = demonstrations_for(stage, params, options, observation_shape, source)
     curriculum, curriculum_callbacks = None, []
     if stage.curriculum_advance_m > 0:
@@ -593,7 +482,7 @@ def train(
         from herdflow.rl.demos import RuleLabels
 
         env = RuleLabels(env, _rule(stage.expert, params, source, stage.expert_roadmap_nodes))
-    env = VecMonitor(env, str(out / "monitor.csv"), info_keywords=("is_success",))
+    monitor = env = run_callbacks.episode_monitor(env, info_keywords=("is_success",))
     eval_env = HerdVecEnv.from_options(stage.eval_episodes, **options)
     held_out_seed = stage.seed + HELD_OUT_SEED_OFFSET
     eval_env.seed(held_out_seed)
@@ -604,136 +493,152 @@ def train(
         record = replace(record, every=stage.record_every)  # the stage's own sampling, not record.every
         eval_env = recorder = RecordingVecEnv(eval_env, every=record.every)
     eval_env = VecMonitor(eval_env)
-
     if model is not None:
         model.set_env(env)  # the wrapped env (labels, monitor)
     else:
-        for stale in ("learning_curve.csv", BEST_MODEL):  # a fresh run starts a fresh curve
-            (out / stale).unlink(missing_ok=True)
-        shutil.rmtree(out / "eval" / "recordings", ignore_errors=True)  # and fresh recordings
         model = HerdDQN(POLICY_FOR_OBSERVATION[observation], env, seed=stage.seed, device=device, **kwargs)
+    # Every checkpoint (and model) carries the run's id: --resume checks it before loading.
+    setattr(model, RUN_ID_ATTRIBUTE, plan.record.run_id)
     if demos is not None:
         model.replay_buffer.add_demonstrations(demos)  # type: ignore[union-attr]
-    formats = ["csv"]
-    try:
-        import tensorboard  # noqa: F401
 
-        formats.append("tensorboard")
-    except ImportError:  # optional: SB3 writes TensorBoard only when it is installed
-        pass
-    model.set_logger(configure(str(out / "logs"), formats))
-    curve = LearningCurveCallback(out / "learning_curve.csv", started)
+    # The run's folder: a resumed run's logs go on after their earlier rows.
+    begin_run(plan)
+    run_id = plan.record.run_id
+    run_callbacks.monitor_to(monitor, out / "monitor.csv", append=plan.resumed)
+    model.set_logger(run_callbacks.run_logger(out / "logs", append=plan.resumed))
+    curve = run_callbacks.LearningCurveCallback(out / "learning_curve.csv", started)
     resumed_best = None
-    if start is not None and (out / "learning_curve.csv").exists():
+    if plan.resumed and (out / "learning_curve.csv").exists():
         earlier = list(csv.DictReader((out / "learning_curve.csv").open(encoding="utf-8")))
-        resumed_best = best_row(earlier) if (out / BEST_MODEL).exists() else None
-    best = BestModelCallback(curve, out / BEST_MODEL, resumed_best)
+        resumed_best = run_callbacks.best_row(earlier) if (out / BEST_MODEL).exists() else None
+    best = run_callbacks.BestModelCallback(curve, out / BEST_MODEL, resumed_best)
+    recordings = out / "eval" / "recordings"
 
-    pretrained = 0
-    if demos is not None and start is None and stage.pretrain_steps > 0:
-        from herdflow.rl.bc import clone_behaviour
+    with stop.installed():
+        pretrained = 0
+        if demos is not None and not plan.resumed and stage.pretrain_steps > 0:
+            from herdflow.rl.bc import clone_behaviour
 
-        while pretrained < stage.pretrain_steps and (deadline is None or time.perf_counter() < deadline):
-            chunk = min(PRETRAIN_CHUNK, stage.pretrain_steps - pretrained)
-            if stage.pretrain_loss == "bc":
-                clone_behaviour(model, demos, chunk, rng=np.random.default_rng(stage.seed + pretrained))
-            else:
-                model.pretrain(chunk)
-            pretrained += chunk
-        curve.evaluate_now(model, eval_env, stage.eval_episodes, held_out_seed)
-        best.consider(model)
-        if recorder is not None:  # the pre-trained policy's episodes, as every evaluation's
-            RecordEvaluationCallback(recorder, out / "eval" / "recordings", record).write(model.num_timesteps)
+            while (
+                pretrained < stage.pretrain_steps
+                and not stop.requested
+                and (deadline is None or time.perf_counter() < deadline)
+            ):
+                chunk = min(PRETRAIN_CHUNK, stage.pretrain_steps - pretrained)
+                if stage.pretrain_loss == "bc":
+                    clone_behaviour(model, demos, chunk, rng=np.random.default_rng(stage.seed + pretrained))
+                else:
+                    model.pretrain(chunk)
+                pretrained += chunk
+            if not stop.requested:
+                curve.evaluate_now(model, eval_env, stage.eval_episodes, held_out_seed)
+                best.consider(model)
+                if recorder is not None:  # the pre-trained policy's episodes, as every evaluation's
+                    run_callbacks.RecordEvaluationCallback(recorder, recordings, record).write(model.num_timesteps)
 
-    # SB3 counts callback calls in vector steps: n_envs agent steps each.
-    per_call = stage.n_envs
-    after_eval: list[BaseCallback] = [curve, best]
-    if recorder is not None:
-        after_eval.append(RecordEvaluationCallback(recorder, out / "eval" / "recordings", record))
-    if curriculum is not None:
-        # SB3 resets the env before any callback runs: a resumed run's first episodes continue the schedule.
-        curriculum.agent_steps = model.num_timesteps
-    callbacks = CallbackList(
-        [
-            *curriculum_callbacks,
-            WallClockBudget(deadline),
-            StepBudget(stage.stop_steps),
-            CheckpointCallback(
-                max(stage.checkpoint_every // per_call, 1), str(checkpoints), name_prefix=CHECKPOINT_PREFIX
-            ),
-            HeldOutEvalCallback(
-                eval_env,
-                held_out_seed,
-                n_eval_episodes=stage.eval_episodes,
-                eval_freq=max(stage.eval_every // per_call, 1),
-                log_path=str(out / "eval"),
-                deterministic=True,
-                callback_after_eval=CallbackList(after_eval),
-            ),
-        ]
-    )
-    before = model.num_timesteps
-    remaining = max(total - model.num_timesteps, 0)
-    stopped = stage.stop_steps is not None and model.num_timesteps >= stage.stop_steps
-    learn_started = time.perf_counter()
-    if remaining > 0 and not stopped and (deadline is None or time.perf_counter() < deadline):
-        model.learn(remaining, callback=callbacks, reset_num_timesteps=start is None, progress_bar=progress)
-    learn_wall = time.perf_counter() - learn_started
-    if curve.last_row is None or curve.evaluated_updates != model._n_updates:
-        # The curve ends at the run's last model, so that keep: best can choose it too.
-        curve.evaluate_now(model, eval_env, stage.eval_episodes, held_out_seed)
-        best.consider(model)
+        # SB3 counts callback calls in vector steps: n_envs agent steps each.
+        per_call = stage.n_envs
+        after_eval: list = [curve, best]
         if recorder is not None:
-            RecordEvaluationCallback(recorder, out / "eval" / "recordings", record).write(model.num_timesteps)
-    stepped = model.num_timesteps - before
-    last = checkpoints / f"{CHECKPOINT_PREFIX}_{model.num_timesteps}_steps.zip"
-    if model.num_timesteps > 0:  # --resume continues from the very end (a periodic one may predate its gradient steps)
-        with atomic_path(last) as tmp:
-            model.save(tmp)
-    kept = best.best if stage.keep == "best" and best.best is not None else curve.last_row
-    with atomic_path(out / "model.zip") as tmp:  # an interrupted save keeps the previous model whole
-        if kept is curve.last_row:
-            model.save(tmp)  # SB3 appends .zip to a name without it: the temporary ends in .zip
+            after_eval.append(run_callbacks.RecordEvaluationCallback(recorder, recordings, record))
+        if curriculum is not None:
+            # SB3 resets the env before any callback runs: a resumed run's first episodes continue the schedule.
+            curriculum.agent_steps = model.num_timesteps
+        callbacks = CallbackList(
+            [
+                run_callbacks.StopOnRequest(stop),
+                *curriculum_callbacks,
+                run_callbacks.WallClockBudget(deadline),
+                run_callbacks.StepBudget(stage.stop_steps),
+                run_callbacks.RunCheckpoints(max(stage.checkpoint_every // per_call, 1), checkpoints, run_id),
+                run_callbacks.HeldOutEvalCallback(
+                    eval_env,
+                    held_out_seed,
+                    earlier=earlier_evaluations,
+                    n_eval_episodes=stage.eval_episodes,
+                    eval_freq=max(stage.eval_every // per_call, 1),
+                    log_path=str(out / "eval"),
+                    deterministic=True,
+                    callback_after_eval=CallbackList(after_eval),
+                ),
+            ]
+        )
+        before = model.num_timesteps
+        remaining = max(total - model.num_timesteps, 0)
+        stopped = stage.stop_steps is not None and model.num_timesteps >= stage.stop_steps
+        learn_started = time.perf_counter()
+        in_budget = deadline is None or time.perf_counter() < deadline
+        if remaining > 0 and not stopped and not stop.requested and in_budget:
+            model.learn(remaining, callback=callbacks, reset_num_timesteps=not plan.resumed, progress_bar=progress)
+        learn_wall = time.perf_counter() - learn_started
+        last_evaluated = curve.last_row is not None and curve.evaluated_updates == model._n_updates
+        if not last_evaluated and not stop.requested:
+            # The curve ends at the run's last model, so that keep: best can choose it too.
+            # An interrupted run skips it: the user asked to stop now.
+            curve.evaluate_now(model, eval_env, stage.eval_episodes, held_out_seed)
+            best.consider(model)
+            if recorder is not None:
+                run_callbacks.RecordEvaluationCallback(recorder, recordings, record).write(model.num_timesteps)
+            last_evaluated = True
+        stepped = model.num_timesteps - before
+        last = None
+        # --resume continues from the very end (a periodic checkpoint may predate its gradient steps).
+        if model.num_timesteps > 0:
+            last = run_callbacks.save_checkpoint(model, checkpoints, run_id)
+        # The model keep keeps: the best evaluation's, or the last one (which an interrupted
+        # run may not have evaluated: train.json then says so).
+        if stage.keep == "best" and best.best is not None:
+            kept = best.best
+            with atomic_path(out / "model.zip") as tmp:  # an interrupted save keeps the previous model whole
+                shutil.copyfile(out / BEST_MODEL, tmp)
         else:
-            shutil.copyfile(out / BEST_MODEL, tmp)
-    wall = time.perf_counter() - started
+            kept = curve.last_row if last_evaluated else None
+            with atomic_path(out / "model.zip") as tmp:
+                model.save(tmp)  # SB3 appends .zip to a name without it: the temporary ends in .zip
+        wall = time.perf_counter() - started
 
-    rows = (
-        list(csv.DictReader((out / "learning_curve.csv").open(encoding="utf-8")))
-        if (out / "learning_curve.csv").exists()
-        else []
-    )
-    summary = {
-        "timesteps": int(model.num_timesteps),
-        "wall_s": round(wall, 1),
-        "agent_steps_per_s": round(stepped / learn_wall, 1) if stepped > 0 and learn_wall > 0 else None,
-        # What ended the run: a run that budget_s stopped depends on the machine's speed.
-        "stopped_by": stopped_by(model.num_timesteps, total, stage.stop_steps),
-        "device": str(model.device),
-        "resumed_from": start.name if start is not None else None,
-        "preset": (params.get(SECTION) or {}).get("preset", "default"),
-        "demonstrations": None
-        if demos is None
-        else {
-            "source": stage.demos,
-            "episodes": demos.n_episodes,
-            "transitions": len(demos),
-            "mean_return": round(float(demos.returns().mean()), 2) if demos.n_episodes else None,
-        },
-        "pretrain_steps": pretrained,
-        "final_eval_success_rate": float(rows[-1]["success_rate"]) if rows else None,
-        "final_eval_mean_reward": float(rows[-1]["mean_reward"]) if rows else None,
-        "model": {
-            "keep": stage.keep,
-            "timesteps": int(kept["timesteps"]),  # the run always ends with an evaluated model
-            "eval_success_rate": float(kept["success_rate"]),
-            "eval_mean_reward": float(kept["mean_reward"]),
-        },
-        "learner": asdict(learner),
-        "stage": asdict(stage),
-    }
-    with atomic_file(out / "train.json", "w", encoding="utf-8") as stream:
-        stream.write(json.dumps(summary, indent=2) + "\n")
+        rows = (
+            list(csv.DictReader((out / "learning_curve.csv").open(encoding="utf-8")))
+            if (out / "learning_curve.csv").exists()
+            else []
+        )
+        summary = {
+            "run_id": run_id,
+            "timesteps": int(model.num_timesteps),
+            "wall_s": round(wall, 1),
+            "agent_steps_per_s": round(stepped / learn_wall, 1) if stepped > 0 and learn_wall > 0 else None,
+            # What ended the run: a run that budget_s stopped depends on the machine's speed.
+            "stopped_by": "interrupt" if stop.requested else stopped_by(model.num_timesteps, total, stage.stop_steps),
+            "signal": stop.name or None,
+            "device": str(model.device),
+            "resumed_from": plan.start.name if plan.start is not None else None,
+            "last_checkpoint": last.name if last is not None else None,
+            "preset": (params.get(SECTION) or {}).get("preset", "default"),
+            "demonstrations": None
+            if demos is None
+            else {
+                "source": stage.demos,
+                "episodes": demos.n_episodes,
+                "transitions": len(demos),
+                "mean_return": round(float(demos.returns().mean()), 2) if demos.n_episodes else None,
+            },
+            "pretrain_steps": pretrained,
+            "final_eval_success_rate": float(rows[-1]["success_rate"]) if rows else None,
+            "final_eval_mean_reward": float(rows[-1]["mean_reward"]) if rows else None,
+            "model": {
+                "keep": stage.keep,
+                # The run ends with an evaluated model unless it was interrupted before one.
+                "timesteps": int(kept["timesteps"]) if kept is not None else int(model.num_timesteps),
+                "evaluated": kept is not None,
+                "eval_success_rate": float(kept["success_rate"]) if kept is not None else None,
+                "eval_mean_reward": float(kept["mean_reward"]) if kept is not None else None,
+            },
+            "learner": asdict(learner),
+            "stage": asdict(stage),
+        }
+        with atomic_file(out / "train.json", "w", encoding="utf-8") as stream:
+            stream.write(json.dumps(summary, indent=2) + "\n")
     env.close()
     eval_env.close()
     return model
@@ -755,6 +660,8 @@ def load_checkpoint(path: Path, env, kwargs: dict[str, Any], device: str) -> Her
     :raises HerdflowError: when the checkpoint's observation or action space, or its network
         settings (``policy_kwargs``), differ from this run's
     """
+    from herdflow.rl.dqn import HerdDQN  # deferred: torch and stable-baselines3
+
     try:
         model = HerdDQN.load(
             path,
@@ -781,13 +688,26 @@ def load_checkpoint(path: Path, env, kwargs: dict[str, Any], device: str) -> Her
 def train_command(
     params: Path = typer.Option(Path("params.yaml"), "--params", help="The params file (section train, env, ...)."),
     timesteps: int = typer.Option(None, "--timesteps", help="Agent steps of training (default: train.timesteps)."),
-    out: Path = typer.Option(Path("data/models/dqn"), "--out", help="Run directory."),
+    out: Path = typer.Option(
+        Path("data/models/dqn"), "--out", help="Run folder: new or empty (or --overwrite); it holds one run."
+    ),
     field: Path = typer.Option(None, "--field", help="field.json of the three-layer map (stage field)."),
-    resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint in OUT/checkpoints."),
+    resume: bool = typer.Option(
+        False, "--resume", help="Continue OUT's own run (OUT/run.json) from its last checkpoint; logs are appended."
+    ),
+    overwrite: bool = typer.Option(
+        False,
+        "--overwrite",
+        help="Start afresh in an OUT that holds another run: first remove that run's files (only those).",
+    ),
     device: str = typer.Option("auto", "--device", help="Torch device; auto uses CUDA when present."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
-    """Train the DQN shepherd and write OUT/model.zip, checkpoints, logs and the learning curve."""
+    """Train the DQN shepherd and write OUT/model.zip, checkpoints, logs and the learning curve.
+
+    OUT holds one run: a fresh run needs a new or empty OUT (or --overwrite), --resume
+    continues OUT's own run. Ctrl-C (SIGINT) or SIGTERM stops the run with a checkpoint.
+    """
     settings = read_params(params)
     shadowed = preset_shadows(settings.raw)
     if shadowed:  # a user editing one of these in its section should see why it has no effect
@@ -797,15 +717,33 @@ def train_command(
             f"{settings.source}: {SECTION}.preset {preset} sets {', '.join(shadowed)} "
             f"(edit them in {SECTION}.presets.{preset}: the section's values are not used)"
         )
-    model = train(
-        settings.raw,
-        out,
-        timesteps=timesteps,
-        field=field,
-        resume=resume,
-        device=device,
-        progress=progress,
-        source=settings.source,
-        record=settings.record if settings.record.train else None,
-    )
+    stop = StopSignals()
+    try:
+        model = train(
+            settings.raw,
+            out,
+            timesteps=timesteps,
+            field=field,
+            resume=resume,
+            overwrite=overwrite,
+            device=device,
+            progress=progress,
+            source=settings.source,
+            record=settings.record if settings.record.train else None,
+            stop=stop,
+        )
+    except KeyboardInterrupt:
+        # Before training began (nothing of the run written yet), or a second Ctrl-C during
+        # the save (every file is whole: the last checkpoint, or the one before it).
+        typer.echo(f"interrupted: stopped without saving; what {out} holds is whole", err=True)
+        raise typer.Exit(128 + 2) from None
+    if stop.requested:
+        checkpoint = last_checkpoint(out / CHECKPOINTS, read_run_record(out).run_id)
+        where = (
+            f"checkpoint {checkpoint}; continue with --resume"
+            if checkpoint is not None
+            else "no checkpoint (before the first agent step); start again with --overwrite"
+        )
+        typer.echo(f"interrupted by {stop.name} at {model.num_timesteps} agent steps: {where}", err=True)
+        raise typer.Exit(stop.exit_code)
     typer.echo(f"trained {model.num_timesteps} agent steps on {model.device}: {out / 'model.zip'}")

@@ -460,7 +460,8 @@ def checkpoint_with(tmp_path, **env_overrides) -> Path:
     """A checkpoint of an untrained HerdDQN on the training env with some env settings changed."""
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.params import load_params
-    from stages.train import CHECKPOINT_PREFIX, env_options
+    from herdflow.rl.runs import RUN_ID_ATTRIBUTE, RunRecord, checkpoint_name, write_run_record
+    from stages.train import env_options
 
     params = load_params(ROOT / "params.yaml")
     params["env"]["observation"].update(env_overrides)
@@ -477,9 +478,13 @@ def checkpoint_with(tmp_path, **env_overrides) -> Path:
             if k not in ("buffer_size", "learning_starts")
         },
     )
-    folder = tmp_path / "run" / "checkpoints"
+    run = tmp_path / "run"
+    folder = run / "checkpoints"
     folder.mkdir(parents=True)
-    model.save(folder / f"{CHECKPOINT_PREFIX}_16_steps.zip")
+    record = RunRecord.new()
+    write_run_record(run, record)  # the folder's own run, so that --resume considers the checkpoint
+    setattr(model, RUN_ID_ATTRIBUTE, record.run_id)
+    model.save(folder / checkpoint_name(record.run_id, 16))
     return folder
 
 

@@ -733,12 +733,15 @@ def _tiny_train_params(**overrides) -> dict:
 
 @pytest.mark.slow
 def test_train_writes_the_run_directory_and_resumes(tmp_path):
+    from herdflow.rl.runs import read_run_record
     from stages.train import train
 
     params = _tiny_train_params(learning_starts=8, checkpoint_every=16, eval_every=16, max_steps=50, budget_s=None)
     model = train(params, tmp_path, device="cpu", progress=False)
     assert model.num_timesteps == 32
-    for name in ("model.zip", "train.json", "learning_curve.csv", "monitor.csv", "checkpoints/herd_dqn_32_steps.zip"):
+    run_id = read_run_record(tmp_path).run_id
+    last = f"checkpoints/herd_dqn_{run_id}_32_steps.zip"
+    for name in ("model.zip", "train.json", "learning_curve.csv", "monitor.csv", last):
         assert (tmp_path / name).exists(), name
     resumed = train(params, tmp_path, timesteps=48, resume=True, device="cpu", progress=False)
     assert resumed.num_timesteps == 48
@@ -766,13 +769,15 @@ def test_a_run_stopped_at_stop_steps_is_the_start_of_the_full_run(tmp_path):
     full run's checkpoint at that step, weight for weight, and train.json says what stopped it."""
     import json
 
+    from herdflow.rl.runs import checkpoint_name, read_run_record
     from stages.train import train
 
     common = dict(max_steps=20, budget_s=None, expert="none", timesteps=64, checkpoint_every=32, eval_every=32)
     train(_tiny_train_params(**common), tmp_path / "full", device="cpu", progress=False)
     stopped = train(_tiny_train_params(**common, stop_steps=32), tmp_path / "stopped", device="cpu", progress=False)
     assert stopped.num_timesteps == 32
-    full_at_32 = HerdDQN.load(tmp_path / "full" / "checkpoints" / "herd_dqn_32_steps.zip", device="cpu")
+    full_run = read_run_record(tmp_path / "full").run_id
+    full_at_32 = HerdDQN.load(tmp_path / "full" / "checkpoints" / checkpoint_name(full_run, 32), device="cpu")
     for name, weight in stopped.policy.state_dict().items():
         assert th.equal(weight, full_at_32.policy.state_dict()[name]), name
     summaries = {run: json.loads((tmp_path / run / "train.json").read_text()) for run in ("full", "stopped")}
@@ -847,7 +852,7 @@ class _ResetLog(VecEnvWrapper):
 
 
 def test_every_evaluation_plays_the_same_held_out_episodes():
-    from stages.train import HeldOutEvalCallback
+    from herdflow.rl.callbacks import HeldOutEvalCallback
 
     eval_env = _ResetLog(make_vec_env(lambda: CueEnv(noise=60), n_envs=2, seed=5))
     callback = HeldOutEvalCallback(eval_env, seed=7, n_eval_episodes=2, eval_freq=8, verbose=0)
@@ -860,7 +865,7 @@ def test_every_evaluation_plays_the_same_held_out_episodes():
 
 
 def test_the_best_evaluation_wins_by_success_then_return_and_ties_keep_the_earlier(tmp_path):
-    from stages.train import BestModelCallback, LearningCurveCallback, best_row
+    from herdflow.rl.callbacks import BestModelCallback, LearningCurveCallback, best_row
 
     class Saves:
         def __init__(self) -> None:
@@ -893,7 +898,9 @@ def _policy_weights(path) -> dict:
 def test_the_run_keeps_the_model_it_is_told_to_and_says_which(tmp_path, keep):
     import json
 
-    from stages.train import best_row, train
+    from herdflow.rl.callbacks import best_row
+    from herdflow.rl.runs import checkpoint_name, read_run_record
+    from stages.train import train
 
     params = _tiny_train_params(
         learning_starts=8, checkpoint_every=16, eval_every=16, max_steps=50, budget_s=None, timesteps=48, keep=keep
@@ -907,7 +914,8 @@ def test_the_run_keeps_the_model_it_is_told_to_and_says_which(tmp_path, keep):
     assert summary["model"]["timesteps"] == int(expected["timesteps"])
     assert summary["model"]["eval_success_rate"] == float(expected["success_rate"])
     kept = _policy_weights(tmp_path / "model.zip")
-    source = tmp_path / ("best_model.zip" if keep == "best" else "checkpoints/herd_dqn_48_steps.zip")
+    last = f"checkpoints/{checkpoint_name(read_run_record(tmp_path).run_id, 48)}"
+    source = tmp_path / ("best_model.zip" if keep == "best" else last)
     reference = _policy_weights(source)
     assert all(th.equal(kept[k], reference[k]) for k in reference)
     assert (tmp_path / "best_model.zip").exists()
