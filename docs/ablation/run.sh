@@ -65,7 +65,7 @@ for row in "${rows[@]}"; do
   git -C "$root" rev-parse --short HEAD > "$dir/commit"  # the row's batch (table.py)
   python "$here/params_for.py" "$root/params.yaml" "$dir/params.yaml" "$budget" "$episodes" $overrides
   herdflow train --params "$dir/params.yaml" --field "$root/data/fields/three-layer-3gap/field.json" \
-    --out "$dir/run" --no-progress
+    --out "$dir/run" --overwrite --no-progress  # a re-run row starts afresh
   herdflow evaluate --params "$dir/params.yaml" --out "$dir/eval" --group perturbed --method dqn \
     --model "$dir/run/model.zip" --scenarios "$root/data/scenarios" --fields "$root/data/fields"
 done
