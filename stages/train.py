@@ -705,8 +705,8 @@ def train_command(
 ) -> None:
     """Train the DQN shepherd and write OUT/model.zip, checkpoints, logs and the learning curve.
 
-    OUT holds one run: a fresh run needs a new or empty OUT (or --overwrite), --resume
-    continues OUT's own run. Ctrl-C (SIGINT) or SIGTERM stops the run with a checkpoint.
+    OUT holds one run: a fresh run needs a new or empty OUT (or --overwrite); --resume continues OUT's own run.
+    Ctrl-C (SIGINT) or SIGTERM stops the run with a checkpoint, model.zip and train.json.
     """
     settings = read_params(params)
     shadowed = preset_shadows(settings.raw)
