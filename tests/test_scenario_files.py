@@ -62,7 +62,17 @@ INVALID = [
     ("wrong type version", variant(version="1"), "version"),
     ("non-finite", variant(goal__center=[10.0, float("inf")]), "goal.center[1]"),
     ("nan", variant(start__radius=float("nan")), "start.radius"),
+    ("non-finite name", variant(name=float("inf")), "name"),
+    ("world too large", variant(world=[50.0, 1.0e6]), "world"),
+    ("world overflowing", variant(world=[1.0e308, 1.0e308]), "world"),
+    ("max_steps too large", variant(max_steps=10**30), "max_steps"),
     ("too few vertices", variant(obstacles__0__polygon=[[0, 20], [35, 20]]), "obstacles[0].polygon"),
+    ("collinear vertices", variant(obstacles__0__polygon=[[0, 20], [10, 20], [35, 20]]), "obstacles[0].polygon"),
+    (
+        "repeated vertices",
+        variant(obstacles__0__polygon=[[0, 20], [35, 20], [0, 20], [35, 20]]),
+        "obstacles[0].polygon",
+    ),
     (
         "self-intersecting",
         variant(obstacles__0__polygon=[[0, 20], [35, 21.5], [35, 20], [0, 21.5]]),

@@ -20,7 +20,7 @@ import yaml
 
 from herdflow.atomic import atomic_file
 from herdflow.errors import ScenarioError
-from herdflow.geometry import points_in_polygons, polygon_self_intersects
+from herdflow.geometry import points_in_polygons, polygon_area, polygon_self_intersects
 from herdflow.params import check_keys
 
 SUPPORTED_VERSIONS = (1,)
@@ -28,6 +28,21 @@ TOP_LEVEL_KEYS = {"version", "name", "world", "obstacles", "start", "shepherd", 
 REQUIRED_KEYS = ("version", "name", "world", "obstacles", "start", "goal")
 DISC_KEYS = {"center", "radius"}
 OBSTACLE_KEYS = {"name", "polygon"}
+
+# The longest side a world may have, metres. The paper's maps are 50 m; every load
+# rasterises a map at 0.5 m and the herdability check at 0.1 m, so cost grows with the
+# area. Measured (one core, a fence plus a diagonal fence spanning the world):
+# 500 m x 500 m checks in about 0.5 s with a 200 MB peak; 1000 m takes 1.6-2.8 s and
+# 800 MB, and 5000 m took 16 s and 4.6 GB before this cap.
+MAX_WORLD_SIDE_M = 500.0
+# Polygons enclosing less than this (square metres) are lines, not solids: the simulator
+# and the field need an inside to tell a fence's sides apart. A square millimetre.
+MIN_POLYGON_AREA_M2 = 1e-6
+# Vertices closer than this (metres) count as one, for the distinct-vertex count.
+SAME_VERTEX_M = 1e-9
+# The largest episode limit, simulation steps: 10^9 steps are 1.6 years of simulated time
+# at dt = 0.05 s, far beyond any episode, and well inside the simulator's int64 counters.
+MAX_EPISODE_STEPS = 10**9
 
 
 @dataclass(frozen=True)
@@ -133,6 +148,26 @@ def _disc(value: Any, source: str, where: str) -> Disc:
     return Disc(center, radius)
 
 
+def _check_polygon_shape(vertices: np.ndarray, source: str, where: str) -> None:
+    """Refuse a polygon that is no solid: fewer than 3 distinct vertices, no area (its
+    vertices on one line), or edges that cross.
+
+    :param vertices: (k, 2) the polygon's vertices
+    :param source: the file named in the error
+    :param where: the field named in the error
+    :raises ScenarioError: for the first of these faults
+    """
+    distinct = np.unique(np.round(vertices / SAME_VERTEX_M), axis=0)
+    if len(distinct) < 3:
+        raise ScenarioError(source, where, f"needs at least 3 distinct vertices, got {len(distinct)}")
+    if polygon_self_intersects(vertices):
+        raise ScenarioError(source, where, "polygon is self-intersecting (or has a zero-length edge)")
+    # After the crossing test: a figure-eight's two loops cancel to zero signed area.
+    area = abs(polygon_area(vertices))
+    if area < MIN_POLYGON_AREA_M2:
+        raise ScenarioError(source, where, f"encloses no area ({area:g} m^2): its vertices lie on one line")
+
+
 def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
     """Parse and validate a scenario from already-loaded YAML data.
 
@@ -153,6 +188,8 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
     name = data["name"]
     if not isinstance(name, (str, int, float)) or isinstance(name, bool):
         raise ScenarioError(source, "name", f"expected text, got {type(name).__name__}")
+    if isinstance(name, float) and not math.isfinite(name):
+        raise ScenarioError(source, "name", f"expected text, got the number {name!r}")
     name = str(name)
 
     world_raw = data["world"]
@@ -161,6 +198,10 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
     world = (_number(world_raw[0], source, "world[0]"), _number(world_raw[1], source, "world[1]"))
     if world[0] <= 0 or world[1] <= 0:
         raise ScenarioError(source, "world", "width and height must be positive")
+    if max(world) > MAX_WORLD_SIDE_M:
+        raise ScenarioError(
+            source, "world", f"each side must be at most {MAX_WORLD_SIDE_M:g} m, got {world[0]:g} x {world[1]:g}"
+        )
 
     obstacles_raw = data["obstacles"]
     if obstacles_raw is None:
@@ -183,8 +224,7 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
         for i, (x, y) in enumerate(vertices):
             if not (0.0 <= x <= world[0] and 0.0 <= y <= world[1]):
                 raise ScenarioError(source, f"{where}.polygon[{i}]", f"vertex ({x:g}, {y:g}) is outside the world")
-        if polygon_self_intersects(np.asarray(vertices)):
-            raise ScenarioError(source, f"{where}.polygon", "polygon is self-intersecting (or has a zero-length edge)")
+        _check_polygon_shape(np.asarray(vertices), source, f"{where}.polygon")
         obstacles.append(Obstacle(vertices, ob_name))
 
     start = _disc(data["start"], source, "start")
@@ -198,8 +238,8 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
     if max_steps is not None:
         if isinstance(max_steps, bool) or not isinstance(max_steps, int):
             raise ScenarioError(source, "max_steps", f"expected an integer, got {max_steps!r}")
-        if max_steps <= 0:
-            raise ScenarioError(source, "max_steps", f"must be positive, got {max_steps}")
+        if not 0 < max_steps <= MAX_EPISODE_STEPS:
+            raise ScenarioError(source, "max_steps", f"must be in 1..{MAX_EPISODE_STEPS}, got {max_steps}")
 
     scenario = Scenario(
         name=name,
