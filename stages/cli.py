@@ -36,10 +36,10 @@ scenario_app = typer.Typer(help="Check or draw one scenario file.", no_args_is_h
 
 @scenario_app.command("check")
 def check(file: Path = typer.Argument(..., help="Scenario YAML file.")) -> None:
-    """Validate FILE; print a one-line summary, or one error line and exit 2."""
+    """Validate FILE and check it can be herded; print a one-line summary, or one error line and exit 2."""
     from herdflow.scenario import load_scenario
 
-    typer.echo(f"ok: {file.name}: {load_scenario(file).summary()}")
+    typer.echo(f"ok: {file.name}: {load_scenario(file, herdable=True).summary()}")
 
 
 @scenario_app.command("show")
@@ -181,7 +181,7 @@ def rollout(
     settings = read_params(params)
     sim_params, coefficients, shepherd_params = settings.sim, settings.behaviour, settings.shepherds
     record_params = settings.record if record is not None else None
-    scenario = load_scenario(scenario_file)
+    scenario = load_scenario(scenario_file, herdable=True, body_radius=sim_params.body_radius)
     env_params = settings.with_preset().env if method == "dqn" else None
     try:
         shepherd = controller_for(method, settings, model, field, env_params)

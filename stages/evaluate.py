@@ -149,7 +149,7 @@ def _load_inputs(cells, settings, scenarios_dir: Path, fields_dir: Path):
         path = scenarios_dir / f"{name}.yaml"
         if not path.exists():
             raise HerdflowError(f"{path}: no such file (run `dvc repro scenarios`, or pass --scenarios)")
-        fixed[name] = load_scenario(path)
+        fixed[name] = load_scenario(path, herdable=True, body_radius=sim_params.body_radius)
     field_params = {}
     # field-flow steers by the field; dqn draws its field line from it (as in training).
     for env in sorted({c.field_environment for c in cells if c.method in ("field-flow", "dqn")}):

@@ -58,10 +58,10 @@ def optimize(
     from herdflow.field.optimize import SWEEP_COLUMNS, optimize_field
     from herdflow.scenario import load_scenario
 
-    scenario = load_scenario(scenario_file)
     settings_file = read_params(params)
     base, settings = settings_file.field_potential, settings_file.field_optimize
     sim_params, coefficients = settings_file.sim, settings_file.behaviour
+    scenario = load_scenario(scenario_file, herdable=True, body_radius=sim_params.body_radius)
     overrides = {k: v for k, v in (("runs", runs), ("workers", workers)) if v is not None}
     if overrides:
         try:

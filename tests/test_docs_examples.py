@@ -26,8 +26,8 @@ def test_the_docs_have_example_maps_and_scripts():
 
 @pytest.mark.parametrize("path", MAPS, ids=lambda p: p.name)
 def test_every_example_map_passes_the_scenario_check(path):
-    # The loader validates as `herdflow scenario check` does (schema, geometry, reachable goal).
-    scenario = load_scenario(path)
+    # As `herdflow scenario check` does: schema, geometry, reachable goal, herdable.
+    scenario = load_scenario(path, herdable=True)
     assert scenario.name and scenario.obstacles and scenario.summary()
 
 

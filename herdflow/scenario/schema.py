@@ -284,9 +284,15 @@ def validate_geometry(scenario: Scenario, source: str = "<scenario>") -> None:
         raise ScenarioError(source, "goal", "unreachable from the start through free space")
 
 
-def load_scenario(path: str | os.PathLike) -> Scenario:
+def load_scenario(path: str | os.PathLike, herdable: bool = False, body_radius: float | None = None) -> Scenario:
     """Load and validate a scenario file.
 
+    :param path: the file
+    :param herdable: also refuse a map that cannot be herded
+        (:func:`herdflow.scenario.grid.check_herdable`: start and goal overlap, or no path
+        as wide as a sheep); the commands that run or check a user's map ask for it
+    :param body_radius: the sheep's body radius for that check, metres (default the
+        simulator's)
     :raises ScenarioError: for every invalid case, naming the file and the field
     """
     path = Path(path)
@@ -303,7 +309,12 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         raise ScenarioError(source, "(document)", f"not valid YAML{where}") from None
-    return scenario_from_dict(data, source)
+    scenario = scenario_from_dict(data, source)
+    if herdable:
+        from herdflow.scenario.grid import check_herdable  # local: grid imports this module
+
+        check_herdable(scenario, source, body_radius)
+    return scenario
 
 
 def scenario_to_dict(scenario: Scenario) -> dict:
