@@ -7,6 +7,12 @@ needs a software Vulkan driver such as Debian's ``mesa-vulkan-drivers``), lets i
 the recording with its blueprint and writes a PNG. ``HOME`` and ``XDG_RUNTIME_DIR`` point
 to a temporary folder there, so the viewer writes no settings or analytics state anywhere
 else.
+
+Both check the file first (:func:`check_recording`: it must start with the ``.rrd`` header),
+so a file that is not a recording is refused before any viewer starts. The viewer's server
+(rerun listens on 0.0.0.0 unless told otherwise) is bound to 127.0.0.1, and the viewer runs
+in a process group of its own that is stopped as a whole when herdflow returns, fails, is
+interrupted or is terminated.
 """
 
 from __future__ import annotations
@@ -20,8 +26,12 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from contextlib import contextmanager
+from importlib.util import find_spec
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -32,6 +42,17 @@ DEFAULT_WINDOW_SIZE = "1200x800"
 # Rendering on a software rasteriser takes seconds; a viewer still running after this
 # long is stuck (e.g. a driver that never presents a frame).
 SCREENSHOT_TIMEOUT_S = 120.0
+# A viewer that answers but still has no recording this long after it started has found
+# nothing it can load in the file (the header was right, the rest is not).
+LOAD_TIMEOUT_S = 30.0
+# The first bytes of an .rrd file of rerun-sdk 0.41 (its encoder's file header: these four,
+# then the writer's version and the encoding options, 12 bytes in all); older releases wrote
+# RRF0 and RRF1, which `rerun rrd migrate` converts.
+RRD_MAGIC = b"RRF2"
+OLD_RRD_MAGICS = (b"RRF0", b"RRF1")
+RRD_HEADER_BYTES = 12
+# The viewer's servers listen here only: a recording is for this machine's user.
+BIND_ADDRESS = "127.0.0.1"
 # Waiting for the viewer: how often to ask whether it has loaded, how long between two
 # screenshots compared, and when two count as the same picture (the notification toasts
 # fade and the data arrive on demand, so a picture is final once it stops changing).
@@ -43,7 +64,16 @@ _WINDOW_SIZE = re.compile(r"^[1-9][0-9]{1,4}x[1-9][0-9]{1,4}$")
 
 
 def rerun_executable() -> str:
-    """The ``rerun`` CLI of the environment herdflow runs in (the venv's first)."""
+    """The ``rerun`` CLI of the environment herdflow runs in.
+
+    The binary inside the ``rerun_cli`` package comes first: the ``rerun`` script beside the
+    interpreter is a Python wrapper that starts it as a child, one more process to stop.
+    """
+    spec = find_spec("rerun_cli")
+    if spec is not None and spec.origin is not None:
+        binary = Path(spec.origin).with_name("rerun")
+        if binary.is_file() and os.access(binary, os.X_OK):
+            return str(binary)
     beside = Path(sys.executable).with_name("rerun")
     if beside.exists():
         return str(beside)
@@ -53,9 +83,105 @@ def rerun_executable() -> str:
     return found
 
 
-def _check_recording(path: Path) -> None:
+def check_recording(path: Path) -> None:
+    """Refuse ``path`` unless it is a file that starts like a Rerun recording.
+
+    Only the header is read, so this takes no time whatever the file's size; a file with
+    the right header and broken contents is left to the viewer (and the screenshot's
+    timeouts).
+
+    :param path: the ``.rrd`` to open
+    :raises HerdflowError: one line naming the file, when it is missing, a folder,
+        unreadable, not a recording, one of an older format, or a header with nothing after it
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise HerdflowError(f"{path}: is a folder, not a recording (.rrd file)")
     if not path.is_file():
         raise HerdflowError(f"{path}: no such recording")
+    try:
+        with path.open("rb") as stream:
+            head = stream.read(RRD_HEADER_BYTES + 1)
+    except OSError as exc:
+        raise HerdflowError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    magic = head[:4]
+    if magic in OLD_RRD_MAGICS:
+        raise HerdflowError(
+            f"{path}: a recording of an older Rerun format ({magic.decode()}); `rerun rrd migrate` converts it"
+        )
+    if magic != RRD_MAGIC or len(head) < RRD_HEADER_BYTES:
+        what = "an empty file" if not head else "it does not start with the .rrd header"
+        raise HerdflowError(f"{path}: not a Rerun recording ({what})")
+    if len(head) == RRD_HEADER_BYTES:
+        raise HerdflowError(f"{path}: a Rerun recording with nothing in it (only the header)")
+
+
+def viewer_command(
+    rerun: str, recording: Path, *, headless: bool = False, port: int | None = None, window_size: str | None = None
+) -> list[str]:
+    """The command line of a viewer of ``recording``, its servers bound to :data:`BIND_ADDRESS`.
+
+    :param rerun: the ``rerun`` executable
+    :param recording: the ``.rrd`` to show
+    :param headless: no window, software Vulkan (for :func:`screenshot`)
+    :param port: the viewer server's port (rerun's default, 9876, when None)
+    :param window_size: ``WIDTHxHEIGHT`` in logical points, or None for rerun's default
+    """
+    command = [rerun, str(Path(recording).resolve()), "--bind", BIND_ADDRESS]
+    if port is not None:
+        command += ["--port", str(port)]
+    if headless:
+        command += ["--headless", "--renderer", "vulkan"]
+    if window_size is not None:
+        command += ["--window-size", window_size]
+    if headless:
+        command.append("--hide-welcome-screen")
+    return command
+
+
+def spawn_viewer(command: list[str], **popen: object) -> subprocess.Popen:
+    """Start ``command`` in a session (and process group) of its own, so that
+    :func:`stop_viewer` can stop it with everything it started.
+
+    :param command: the viewer's command line (:func:`viewer_command`)
+    :param popen: further :class:`subprocess.Popen` arguments (env, stdout, ...)
+    :raises HerdflowError: when the executable cannot be started
+    """
+    try:
+        return subprocess.Popen(command, start_new_session=True, **popen)  # type: ignore[arg-type]
+    except OSError as exc:
+        raise HerdflowError(f"{command[0]}: cannot start the Rerun viewer: {exc.strerror or exc}") from None
+
+
+class _Terminated(BaseException):
+    """SIGTERM or SIGHUP arrived while a viewer ran (raised so that the viewer is stopped)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+@contextmanager
+def _stopped_on_exit(viewer: subprocess.Popen) -> Iterator[None]:
+    """Stop ``viewer`` however the block ends: normally, by an error, by Ctrl-C, or by
+    SIGTERM/SIGHUP (which would otherwise end herdflow at once and leave the viewer, in a
+    session of its own, running). After a signal, herdflow exits with 128 + its number."""
+    handled = (signal.SIGTERM, signal.SIGHUP)
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+
+        def terminate(signum: int, _frame: object) -> None:
+            raise _Terminated(signum)
+
+        previous = {signum: signal.signal(signum, terminate) for signum in handled}
+    try:
+        yield
+    except _Terminated as exc:
+        raise SystemExit(128 + exc.signum) from None
+    finally:
+        stop_viewer(viewer)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 def _last_error_line(text: str) -> str:
@@ -107,7 +233,7 @@ def screenshot(
     :raises HerdflowError: when the file is missing, the size is malformed, or the viewer
         (or its graphics driver) fails
     """
-    _check_recording(recording)
+    check_recording(recording)
     if not _WINDOW_SIZE.match(window_size):
         raise HerdflowError(f"window size: expected WIDTHxHEIGHT such as {DEFAULT_WINDOW_SIZE}, got {window_size!r}")
     out = Path(out)
@@ -124,54 +250,46 @@ def screenshot(
             XDG_DATA_HOME=str(Path(home) / ".local" / "share"),
             XDG_CACHE_HOME=str(Path(home) / ".cache"),
         )
-        subprocess.run([rerun, "analytics", "disable"], env=env, capture_output=True, check=False)
+        try:
+            subprocess.run([rerun, "analytics", "disable"], env=env, capture_output=True, check=False, timeout=30)
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            raise HerdflowError(f"{rerun}: cannot run the Rerun CLI: {exc}") from None
         port = _free_port()
         log_path = Path(home) / "viewer.log"
-        command = [
-            rerun,
-            str(recording.resolve()),
-            "--headless",
-            "--renderer",
-            "vulkan",
-            "--bind",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--window-size",
-            window_size,
-            "--hide-welcome-screen",
-        ]
+        command = viewer_command(rerun, recording, headless=True, port=port, window_size=window_size)
         with log_path.open("w") as log:
-            # Its own session: the `rerun` entry point is a Python wrapper around the real
-            # binary, so stopping the viewer means signalling the whole process group.
-            viewer = subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-        try:
-            png = _capture(viewer, f"rerun+http://127.0.0.1:{port}/proxy", deadline, home)
-        except HerdflowError as exc:
-            detail = _last_error_line(log_path.read_text(errors="replace")) if viewer.poll() is not None else ""
-            if "adapter" in detail.lower():
-                detail += " (needs a Vulkan driver; without a GPU: apt-get install mesa-vulkan-drivers)"
-            raise HerdflowError(f"{recording}: {exc}" + (f": {detail}" if detail else "")) from None
-        finally:
-            _stop(viewer)
+            viewer = spawn_viewer(command, env=env, stdout=log, stderr=subprocess.STDOUT)
+        with _stopped_on_exit(viewer):
+            try:
+                png = _capture(viewer, f"rerun+http://{BIND_ADDRESS}:{port}/proxy", deadline, home)
+            except HerdflowError as exc:
+                detail = _last_error_line(log_path.read_text(errors="replace")) if viewer.poll() is not None else ""
+                if "adapter" in detail.lower():
+                    detail += " (needs a Vulkan driver; without a GPU: apt-get install mesa-vulkan-drivers)"
+                raise HerdflowError(f"{recording}: {exc}" + (f": {detail}" if detail else "")) from None
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_file(out, "wb") as stream:
         stream.write(png)
     return out
 
 
-def _stop(viewer: subprocess.Popen) -> None:
-    """Stop the viewer's process group (the wrapper and the binary it started)."""
+def stop_viewer(viewer: subprocess.Popen, grace_s: float = 5.0) -> None:
+    """Stop the viewer's process group: SIGTERM, then SIGKILL for whatever is left after
+    ``grace_s`` (a wrapper's child too, when the ``rerun`` script was started).
+
+    :param viewer: a process of :func:`spawn_viewer`
+    :param grace_s: how long the group has to exit on SIGTERM
+    """
     try:
         os.killpg(viewer.pid, signal.SIGTERM)
     except ProcessLookupError:
-        return
+        pass
     try:
-        viewer.wait(timeout=10)
+        viewer.wait(timeout=grace_s)
     except subprocess.TimeoutExpired:
         pass
     try:
-        # Whatever of the group is left (the binary, when only the wrapper honoured SIGTERM).
+        # The group outlives its leader when a child of it ignored SIGTERM.
         os.killpg(viewer.pid, signal.SIGKILL)
     except ProcessLookupError:
         pass
@@ -185,7 +303,8 @@ def _capture(viewer: subprocess.Popen, url: str, deadline: float, scratch: str) 
 
     client = None
     state = None
-    while time.monotonic() < deadline:
+    load_deadline = min(deadline, time.monotonic() + LOAD_TIMEOUT_S)
+    while time.monotonic() < load_deadline:
         if viewer.poll() is not None:
             raise HerdflowError(f"the headless viewer exited with status {viewer.returncode}")
         try:
@@ -193,8 +312,6 @@ def _capture(viewer: subprocess.Popen, url: str, deadline: float, scratch: str) 
             state = client.get_state()
             if state.recordings and not state.loading:
                 break
-        except HerdflowError:
-            raise
         except Exception:  # noqa: BLE001 - not listening yet; the viewer is still starting
             client = None
         time.sleep(POLL_INTERVAL_S)
@@ -234,11 +351,15 @@ def _capture(viewer: subprocess.Popen, url: str, deadline: float, scratch: str) 
 
 
 def open_viewer(recording: Path) -> None:
-    """Open ``recording`` in the Rerun viewer and return when the viewer is closed."""
-    _check_recording(recording)
-    try:
-        done = subprocess.run([rerun_executable(), str(recording)], check=False)
-    except OSError as exc:
-        raise HerdflowError(f"{recording}: cannot start the Rerun viewer: {exc}") from None
-    if done.returncode != 0:
-        raise HerdflowError(f"{recording}: the Rerun viewer exited with status {done.returncode}")
+    """Open ``recording`` in the Rerun viewer and return when the viewer is closed.
+
+    :param recording: the ``.rrd`` to show
+    :raises HerdflowError: when the file is not a recording (:func:`check_recording`; no
+        viewer is started then) or the viewer fails
+    """
+    check_recording(recording)
+    viewer = spawn_viewer(viewer_command(rerun_executable(), recording))
+    with _stopped_on_exit(viewer):
+        status = viewer.wait()
+    if status != 0:
+        raise HerdflowError(f"{recording}: the Rerun viewer exited with status {status}")
