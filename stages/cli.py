@@ -5,28 +5,89 @@ The pipeline's stages have their own modules in this package (``stages/scenarios
 module assembles them, adds the user's tools (``rollout``, ``view``, ``env show``,
 ``scenario check|show``, ``bench``) and turns the library's typed errors into one
 ``error: FILE: FIELD: message`` line, exit 2.
+
+Every command line imports this module, so it imports only what the command line itself
+needs: torch, Stable-Baselines3, matplotlib, rerun and the simulator's numba kernels load
+inside the commands that use them, and ``train`` (whose module subclasses SB3's callbacks)
+is registered as a :class:`LazyCommand`.
 """
 
 from __future__ import annotations
 
 import json
 import sys
+from importlib import import_module
 from pathlib import Path
+from typing import Any
 
+import click
 import typer
+from typer.core import TyperGroup
 
 from herdflow.atomic import atomic_file
 from herdflow.errors import HerdflowError, ParamsError
 from herdflow.record.viewer import DEFAULT_WINDOW_SIZE
-from stages import evaluate, field, report, scenarios, train
+from stages import evaluate, field, report, scenarios
 
 # Below this many episode-steps a run is over before a progress bar would help.
 PROGRESS_MIN_EPISODE_STEPS = 100_000
 
+
+class LazyCommand(click.Command):
+    """A command whose module is imported only when the command runs (or shows its own help).
+
+    The command list of ``herdflow --help`` shows :attr:`help`, given here, so listing the
+    commands imports nothing.
+
+    :param name: the command's name
+    :param target: ``"module:function"``, the Typer command function
+    :param summary: the one line of ``herdflow --help`` (the function's docstring's first line)
+    """
+
+    def __init__(self, name: str, target: str, summary: str) -> None:
+        super().__init__(name, help=summary)
+        self.target = target
+        self._loaded: click.Command | None = None
+
+    def load(self) -> click.Command:
+        """The real command: the target function as Typer builds it."""
+        if self._loaded is None:
+            module, function = self.target.split(":")
+            single = typer.Typer(pretty_exceptions_enable=False, add_completion=False, rich_markup_mode=None)
+            single.command(self.name)(getattr(import_module(module), function))
+            self._loaded = typer.main.get_command(single)
+        return self._loaded
+
+    def make_context(self, info_name: str | None, args: list[str], parent: click.Context | None = None, **extra: Any):
+        # The group runs ``ctx.command.invoke(ctx)`` on the context made here: the real command's.
+        return self.load().make_context(info_name, args, parent=parent, **extra)
+
+
+# name -> (module:function, the line of `herdflow --help`)
+LAZY_COMMANDS = {
+    "train": (
+        "stages.train:train_command",
+        "Train the DQN shepherd and write OUT/model.zip, checkpoints, logs and the learning curve.",
+    ),
+}
+
+
+class HerdflowGroup(TyperGroup):
+    """The app's group: Typer's, plus :data:`LAZY_COMMANDS` after the others."""
+
+    def __init__(self, **attrs: Any) -> None:
+        super().__init__(**attrs)
+        for name, (target, summary) in LAZY_COMMANDS.items():
+            self.add_command(LazyCommand(name, target, summary))
+
+
 app = typer.Typer(
     name="herdflow",
     help="Learning to herd amongst obstacles from an optimized surrogate: the pipeline's commands.",
+    cls=HerdflowGroup,
     no_args_is_help=True,
+    # Click's plain help and usage errors: Typer's rich panels import rich, 0.2 s on each start.
+    rich_markup_mode=None,
     pretty_exceptions_enable=False,
     add_completion=False,
 )
@@ -241,7 +302,11 @@ def view(
         help="Viewer window size in logical points (with --screenshot).",
     ),
 ) -> None:
-    """Open a recording in the Rerun viewer (or save a headless screenshot of it)."""
+    """Open a recording in the Rerun viewer (or save a headless screenshot of it).
+
+    FILE must be an .rrd recording: anything else is refused before a viewer starts. The
+    viewer's server listens on 127.0.0.1 only, and no viewer process outlives the command.
+    """
     from herdflow.record.viewer import open_viewer, screenshot
 
     if screenshot_out is not None:
@@ -254,7 +319,7 @@ def view(
 def bench(
     json_out: Path = typer.Option(None, "--json", help="Also write the figures to this JSON file."),
     only: list[str] = typer.Option(
-        None, "--only", help="Run only these lists (sim, field, rollout, env, train, learned)."
+        None, "--only", help="Run only these lists (sim, field, rollout, env, train, learned, startup)."
     ),
     seconds: float = typer.Option(1.0, help="Approximate measuring time per row, seconds."),
     authors: Path = typer.Option(
@@ -306,10 +371,13 @@ app.add_typer(field.field_app, name="field")
 app.add_typer(env_app, name="env")
 app.command("bench")(bench)
 app.command("rollout")(rollout)
-app.command("evaluate")(evaluate.evaluate)
-app.command("report")(report.report)
+# Click's plain help cuts a summary at its first ". ": these two have abbreviations in it.
+app.command("evaluate", short_help="Run the paper's experiments (its Sec. V) and write metrics per cell.")(
+    evaluate.evaluate
+)
+app.command("report", short_help="Draw the paper's Figs. 5–10 and write report.md beside them.")(report.report)
 app.command("view")(view)
-app.command("train")(train.train_command)
+# train: LAZY_COMMANDS
 
 
 def main() -> None:

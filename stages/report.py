@@ -109,10 +109,10 @@ def report(
     ablation: Path = typer.Option(None, "--ablation", help="The learner's ablation table (a CSV)."),
 ) -> None:
     """Draw the paper's Figs. 5–10 from the evaluation and write report.md beside them."""
-    import matplotlib.pyplot as plt
-
-    from herdflow.evaluate.report import FIGURE_DPI, ReportParams, all_figures
+    from herdflow.evaluate.report import FIGURE_DPI, ReportParams, all_figures, pyplot
     from herdflow.params import read_params
+
+    plt = pyplot()  # the Agg backend before any figure
 
     settings = read_params(params).report if params.exists() else ReportParams()
     documents = load_documents(eval_dir)

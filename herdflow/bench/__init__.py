@@ -4,8 +4,9 @@ Each list is a function ``(seconds) -> rows`` (rows: flat dicts) in its own modu
 :mod:`~herdflow.bench.sim` (the simulator), :mod:`~herdflow.bench.field` (field build and
 optimisation), :mod:`~herdflow.bench.rollout` (rule rollouts, beside the authors' C++
 simulator: docs/benchmarks.md), :mod:`~herdflow.bench.env` (the learning environment),
-:mod:`~herdflow.bench.train` (the learner) and :mod:`~herdflow.bench.learned` (the learned
-shepherd). A list is added by registering its function in :data:`BENCHES`;
+:mod:`~herdflow.bench.train` (the learner), :mod:`~herdflow.bench.learned` (the learned
+shepherd) and :mod:`~herdflow.bench.startup` (how long commands take to start, each a fresh
+process). A list is added by registering its function in :data:`BENCHES`;
 :func:`format_tables` prints the results. :mod:`~herdflow.bench.cue_env` is the small image
 task the train list (and the learner's tests) fall back on.
 """
@@ -19,6 +20,7 @@ from herdflow.bench.field import bench_field
 from herdflow.bench.learned import bench_learned
 from herdflow.bench.rollout import bench_rollout, with_authors_figures
 from herdflow.bench.sim import bench_sim
+from herdflow.bench.startup import bench_startup
 from herdflow.bench.train import bench_train
 
 __all__ = ["BENCHES", "MISSING", "format_tables", "run_benchmarks", "with_authors_figures"]
@@ -31,6 +33,7 @@ BENCHES: dict[str, Callable[[float], list[dict]]] = {
     "env": bench_env,
     "train": bench_train,
     "learned": bench_learned,
+    "startup": bench_startup,
 }
 
 

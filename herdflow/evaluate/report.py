@@ -22,11 +22,7 @@ import math
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
-import matplotlib
-
-matplotlib.use("Agg")  # files only; never a window
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
 
 # The paper's headline numbers, Sec. VI and Figs. 5-7 (Zhi & Lien, IROS 2022).
 PAPER_LATTICE = {
@@ -70,6 +66,26 @@ SWEEPS = (("fear", "fig7_fear"), ("alignment", "fig8_alignment"), ("separation-c
 # Width of all bars of one x position together (1 = touching the next position).
 GROUP_WIDTH = 0.8
 FIGURE_DPI = 110  # ours: readable on screen, small files
+
+
+def pyplot():
+    """``matplotlib.pyplot`` on the file-only Agg backend (never a window).
+
+    matplotlib is imported here, at the first figure, not with the module: the report stage
+    imports this module's names and tables for every command line, and matplotlib would add
+    about 0.4 s to each start.
+    """
+    import matplotlib  # deferred to the first figure: about 0.4 s to import
+
+    matplotlib.use("Agg")  # files only; never a window
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _subplots(*args, **kwargs):
+    """``matplotlib.pyplot.subplots`` on the Agg backend (:func:`pyplot`)."""
+    return pyplot().subplots(*args, **kwargs)
 
 
 def methods_of(documents: Iterable[dict]) -> list[str]:
@@ -190,7 +206,7 @@ def episodes_note(documents: Sequence[dict]) -> str:
 def figure_goals(documents: Sequence[dict]):
     """Paper Fig. 5: success per goal area, lattice and pachinko."""
     methods = methods_of(documents)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5.0))
+    fig, axes = _subplots(1, 2, figsize=(12, 5.0))
     for ax, experiment in zip(axes, ("lattice", "pachinko")):
         docs = documents_of(documents, experiment)
         if not docs:
@@ -214,7 +230,7 @@ def figure_perturbed(documents: Sequence[dict]):
     docs = documents_of(documents, "perturbed")
     counts = sorted({d["sheep"] for d in docs}) or [7, 8]
     methods = methods_of(documents)
-    fig, axes = plt.subplots(1, len(counts), figsize=(6 * len(counts), 5.0), squeeze=False)
+    fig, axes = _subplots(1, len(counts), figsize=(6 * len(counts), 5.0), squeeze=False)
     for ax, sheep in zip(axes[0], counts):
         part = documents_of(docs, "perturbed", sheep)
         if not part:
@@ -245,7 +261,7 @@ def figure_sweep(documents: Sequence[dict], experiment: str, number: int):
     """Paper Figs. 7–9: one robustness sweep, success and the four quality metrics over the swept value."""
     docs = documents_of(documents, experiment)
     methods = methods_of(docs) if docs else []
-    fig, axes = plt.subplots(1, 5, figsize=(20, 3.8))
+    fig, axes = _subplots(1, 5, figsize=(20, 3.8))
     if not docs:
         for ax in axes:
             _empty(ax, f"no {experiment} cells")
@@ -294,7 +310,7 @@ def figure_quality(documents: Sequence[dict]):
     """Paper Fig. 10: control quality on goal maps and perturbed maps (mean ± std over successes)."""
     docs = [d for d in documents if d["experiment"] in ("lattice", "pachinko", "perturbed")]
     methods = methods_of(docs) if docs else []
-    fig, axes = plt.subplots(4, 1, figsize=(13, 12), sharex=True)
+    fig, axes = _subplots(4, 1, figsize=(13, 12), sharex=True)
     if not docs:
         for ax in axes:
             _empty(ax, "no goal-map or perturbed cells")
@@ -382,9 +398,7 @@ class ReportParams:
 
 def figure_learning_curve(curve: Sequence[dict]):
     """Success and mean return on held-out seeds against agent steps and against wall time."""
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6), constrained_layout=True)
+    fig, axes = _subplots(2, 2, figsize=(10, 6), constrained_layout=True)
     for column, (x_key, x_label) in enumerate((("timesteps", "agent steps"), ("wall_s", "wall time (s)"))):
         x = [float(row[x_key]) for row in curve]
         for row_index, (y_key, y_label) in enumerate(

@@ -1,8 +1,30 @@
 """Rerun recordings of rollouts (docs/recordings.md): traces collected while a batch runs, written
 as one ``.rrd`` per batch with a default blueprint. See :mod:`herdflow.record.rrd` for the
-entity layout and :mod:`herdflow.record.trace` for how steps are sampled."""
+entity layout and :mod:`herdflow.record.trace` for how steps are sampled.
 
-from herdflow.record.rrd import RecordParams, episode_path, make_blueprint, write_recording
-from herdflow.record.trace import EpisodeTrace, TraceCollector
+Kept light on purpose: the command line imports :mod:`herdflow.record.viewer` and
+:mod:`herdflow.record.output` for every command, so the names below (which bring numba through
+the simulator's state) load lazily, on first use.
+"""
 
-__all__ = ["EpisodeTrace", "RecordParams", "TraceCollector", "episode_path", "make_blueprint", "write_recording"]
+from __future__ import annotations
+
+from importlib import import_module
+from typing import Any
+
+_LAZY = {
+    "RecordParams": "herdflow.record.rrd",
+    "episode_path": "herdflow.record.rrd",
+    "make_blueprint": "herdflow.record.rrd",
+    "write_recording": "herdflow.record.rrd",
+    "EpisodeTrace": "herdflow.record.trace",
+    "TraceCollector": "herdflow.record.trace",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'herdflow.record' has no attribute {name!r}")

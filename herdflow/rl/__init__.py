@@ -1,21 +1,34 @@
-"""Learner (docs/method.md, the learner): noisy layers, prioritized replay and the double-Q DQN subclass on SB3."""
+"""Learner (docs/method.md, the learner): noisy layers, prioritized replay and the double-Q DQN subclass on SB3.
 
-from herdflow.rl.buffers import PrioritizedReplayBuffer, PrioritizedReplayBufferSamples, SumTree
-from herdflow.rl.dqn import HerdDQN
-from herdflow.rl.noisy import NoisyLinear, noise_disabled, reset_noise, set_noise
-from herdflow.rl.policies import NatureConv, NoisyCnnPolicy, NoisyMlpPolicy, NoisyQNetwork
+Kept light on purpose: the train command's options come from :mod:`herdflow.rl.config`, which
+must not bring torch and Stable-Baselines3 to every command, so the names below load lazily,
+on first use.
+"""
 
-__all__ = [
-    "HerdDQN",
-    "NatureConv",
-    "NoisyCnnPolicy",
-    "NoisyMlpPolicy",
-    "NoisyLinear",
-    "NoisyQNetwork",
-    "PrioritizedReplayBuffer",
-    "PrioritizedReplayBufferSamples",
-    "SumTree",
-    "noise_disabled",
-    "reset_noise",
-    "set_noise",
-]
+from __future__ import annotations
+
+from importlib import import_module
+from typing import Any
+
+_LAZY = {
+    "PrioritizedReplayBuffer": "herdflow.rl.buffers",
+    "PrioritizedReplayBufferSamples": "herdflow.rl.buffers",
+    "SumTree": "herdflow.rl.buffers",
+    "HerdDQN": "herdflow.rl.dqn",
+    "NoisyLinear": "herdflow.rl.noisy",
+    "noise_disabled": "herdflow.rl.noisy",
+    "reset_noise": "herdflow.rl.noisy",
+    "set_noise": "herdflow.rl.noisy",
+    "NatureConv": "herdflow.rl.policies",
+    "NoisyCnnPolicy": "herdflow.rl.policies",
+    "NoisyMlpPolicy": "herdflow.rl.policies",
+    "NoisyQNetwork": "herdflow.rl.policies",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'herdflow.rl' has no attribute {name!r}")
