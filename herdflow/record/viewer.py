@@ -181,7 +181,8 @@ def _stopped_on_exit(viewer: subprocess.Popen) -> Iterator[None]:
     finally:
         stop_viewer(viewer)
         for signum, handler in previous.items():
-            signal.signal(signum, handler)
+            if handler is not None:  # None: a handler not set from Python, left as it is
+                signal.signal(signum, handler)
 
 
 def _last_error_line(text: str) -> str:
