@@ -36,8 +36,8 @@ from herdflow.scenario.grid import (  # noqa: F401  (rasterise: re-exported, the
     rasterise,
     world_to_cell,
 )
-from herdflow.scenario.grid import NEIGHBOURS as _NEIGHBOURS
-from herdflow.scenario.grid import wavefront_cells as _wavefront
+from herdflow.scenario.grid_kernels import NEIGHBOURS as _NEIGHBOURS
+from herdflow.scenario.grid_kernels import wavefront_cells as _wavefront
 from herdflow.scenario.schema import Scenario
 
 FIELD_FILE_VERSION = 1

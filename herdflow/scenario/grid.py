@@ -1,16 +1,19 @@
 """Occupancy grids of a scenario and reachability on them.
 
-The same rasterisation serves validation (is the goal reachable?) and the potential
-field (docs/method.md; cell 0.5 m, 4-connected wavefront).
+The same rasterisation serves validation (is the goal reachable? can a sheep get there?)
+and the potential field (docs/method.md; cell 0.5 m, 4-connected wavefront). Validation
+runs on numpy and OpenCV (:func:`blocked_cells`, :func:`connects`) so that loading and
+checking a map start fast; the field's hot loops use the compiled kernels of
+:mod:`herdflow.scenario.grid_kernels` (:func:`rasterise`, :func:`wavefront`), which
+give the same cells.
 """
 
 from __future__ import annotations
 
-import numba as nb
 import numpy as np
 
 from herdflow.errors import ScenarioError
-from herdflow.geometry import distance_to_segments, points_in_polygons, polygon_edges
+from herdflow.geometry import distance_to_segments, points_in_polygon, points_in_polygons, polygon_edges
 from herdflow.scenario.schema import Scenario
 
 DEFAULT_CELL_M = 0.5
@@ -56,6 +59,8 @@ def world_to_cell(points: np.ndarray, cell: float, shape: tuple[int, int]) -> np
 
 def wavefront(blocked: np.ndarray, sources: np.ndarray) -> np.ndarray:
     """4-connected BFS distance (in cells) from the ``sources`` mask; inf where unreachable."""
+    from herdflow.scenario.grid_kernels import wavefront_cells  # numba: only the field needs it
+
     init = np.where(sources & ~blocked, 0, -1).astype(np.int64)
     return wavefront_cells(np.ascontiguousarray(~blocked), init)
 
@@ -85,15 +90,70 @@ def disc_cells(shape: tuple[int, int], cell: float, center, radius: float) -> np
 
 def goal_reachable(scenario: Scenario, cell: float = DEFAULT_CELL_M) -> bool:
     """Whether free space connects the start disc's centre to the goal disc."""
-    blocked = rasterise(scenario, cell)
+    blocked = blocked_cells(scenario, cell)
     goal = disc_cells(blocked.shape, cell, scenario.goal.center, scenario.goal.radius) & ~blocked
     if not goal.any():
         return False
     start = disc_cells(blocked.shape, cell, scenario.start.center, max(scenario.start.radius, cell)) & ~blocked
     if not start.any():
         return False
-    dist = wavefront(blocked, goal)
-    return bool(np.isfinite(dist[start]).any())
+    return connects(~blocked, start, goal)
+
+
+# Cells x edges measured at once by blocked_cells: bounds its scratch memory (about 40
+# bytes each, so 40 MB) on the largest maps the schema allows.
+_CHUNK_CELL_EDGES = 1_000_000
+
+
+def blocked_cells(scenario: Scenario, cell: float = DEFAULT_CELL_M, clearance: float | None = None) -> np.ndarray:
+    """Blocked cells (rows, cols): centre inside an obstacle or nearer than ``clearance``
+    to one of its edges.
+
+    The rule of :func:`occupancy_grid` (and of the compiled :func:`rasterise`), in numpy,
+    measuring each polygon only over the cells of its bounding box grown by
+    ``clearance``, a few rows at a time, so memory stays bounded on a large map.
+
+    :param scenario: the map
+    :param cell: cell size in metres
+    :param clearance: metres; default half a cell, the rule of :func:`occupancy_grid`
+    """
+    clearance = 0.5 * cell if clearance is None else float(clearance)
+    rows, cols = grid_shape(scenario.world, cell)
+    blocked = np.zeros((rows, cols), dtype=bool)
+    for polygon in scenario.polygons:
+        polygon = np.asarray(polygon, dtype=float)
+        edges = polygon_edges(polygon)
+        (xmin, ymin), (xmax, ymax) = polygon.min(axis=0), polygon.max(axis=0)
+        c0 = max(0, int(np.floor((xmin - clearance) / cell - 0.5)))
+        c1 = min(cols - 1, int(np.ceil((xmax + clearance) / cell - 0.5)))
+        r0 = max(0, int(np.floor((ymin - clearance) / cell - 0.5)))
+        r1 = min(rows - 1, int(np.ceil((ymax + clearance) / cell - 0.5)))
+        if c0 > c1 or r0 > r1:
+            continue
+        xs = (np.arange(c0, c1 + 1) + 0.5) * cell
+        step = max(1, _CHUNK_CELL_EDGES // (len(xs) * len(edges)))
+        for lo in range(r0, r1 + 1, step):
+            hi = min(lo + step, r1 + 1)
+            ys = (np.arange(lo, hi) + 0.5) * cell
+            centres = np.stack(np.broadcast_arrays(xs[None, :], ys[:, None]), axis=-1)
+            near = points_in_polygon(centres, polygon) | (distance_to_segments(centres, edges) < clearance)
+            blocked[lo:hi, c0 : c1 + 1] |= near
+    return blocked
+
+
+def connects(passable: np.ndarray, sources: np.ndarray, targets: np.ndarray) -> bool:
+    """Whether a 4-connected path of ``passable`` cells joins a ``sources`` cell to a
+    ``targets`` cell (sources and targets outside ``passable`` count for nothing).
+
+    OpenCV labels the 4-connected components of the passable cells once; the path exists
+    when a source and a target share a label.
+    """
+    import cv2  # 0.15 s to import: only the checks that flood a grid pay it
+
+    _, labels = cv2.connectedComponents(np.ascontiguousarray(passable, dtype=np.uint8), connectivity=4)
+    ours = np.unique(labels[sources & passable])
+    theirs = np.unique(labels[targets & passable])
+    return bool(np.intersect1d(ours, theirs).size)
 
 
 # The herdability check's grid, metres. The field's 0.5 m cell is too coarse for it: a
@@ -120,7 +180,7 @@ def sheep_free_cells(scenario: Scenario, body_radius: float, cell: float = HERDA
     :returns: (rows, cols) bool, True where free
     """
     clearance = max(body_radius - cell / np.sqrt(2.0), 0.5 * cell)
-    blocked = rasterise(scenario, cell, clearance)
+    blocked = blocked_cells(scenario, cell, clearance)
     rows, cols = blocked.shape
     xs = (np.arange(cols) + 0.5) * cell
     ys = (np.arange(rows) + 0.5) * cell
@@ -179,145 +239,8 @@ def check_herdable(
     targets = disc_cells(free.shape, cell, goal.center, goal.radius + reach) & free
     if not targets.any():
         raise ScenarioError(source, "goal", f"no room for {body} in the goal disc")
-    if not flood_reaches(free, sources, targets):
+    if not connects(free, sources, targets):
         raise ScenarioError(source, "goal", f"no path as wide as {body} leads from the start disc to the goal disc")
-
-
-# ---------------------------------------------------------------------------------------
-# compiled kernels (shared with the potential field, herdflow.field.potential)
-
-# 4-connected neighbour offsets (row, col).
-NEIGHBOURS = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.int64)
-
-
-@nb.njit(cache=True)
-def wavefront_cells(passable, init):
-    """4-connected BFS distance in cells.
-
-    ``init`` is 0 at sources, 1 at cells that start one step away (the cells next to the
-    world's walls), -1 elsewhere; only passable cells are entered. Keeping the initial
-    values within one step keeps the FIFO queue sorted, so plain BFS stays exact.
-    """
-    rows, cols = passable.shape
-    dist = np.full((rows, cols), np.inf)
-    queue = np.empty(rows * cols, dtype=np.int64)
-    head = 0
-    tail = 0
-    for level in range(2):
-        for r in range(rows):
-            for c in range(cols):
-                if init[r, c] == level and dist[r, c] == np.inf:
-                    dist[r, c] = level
-                    queue[tail] = r * cols + c
-                    tail += 1
-    while head < tail:
-        k = queue[head]
-        head += 1
-        r = k // cols
-        c = k % cols
-        d = dist[r, c] + 1.0
-        for n in range(4):
-            nr = r + NEIGHBOURS[n, 0]
-            nc = c + NEIGHBOURS[n, 1]
-            if nr < 0 or nr >= rows or nc < 0 or nc >= cols:
-                continue
-            if passable[nr, nc] and dist[nr, nc] > d:
-                dist[nr, nc] = d
-                queue[tail] = nr * cols + nc
-                tail += 1
-    return dist
-
-
-@nb.njit(cache=True)
-def flood_reaches(passable, sources, targets):
-    """Whether a 4-connected path of ``passable`` cells joins a ``sources`` cell to a
-    ``targets`` cell (every source and target must be passable).
-
-    Breadth-first, stopping at the first target; one byte per cell for the visited mark
-    and four for the queue (so fewer than 2**31 cells), the least a flood of a fine grid
-    can hold.
-    """
-    rows, cols = passable.shape
-    if rows * cols >= 2**31:
-        raise ValueError("flood_reaches: the grid has 2**31 cells or more")
-    seen = np.zeros((rows, cols), dtype=np.bool_)
-    queue = np.empty(rows * cols, dtype=np.int32)
-    tail = 0
-    for r in range(rows):
-        for c in range(cols):
-            if sources[r, c]:
-                if targets[r, c]:
-                    return True
-                seen[r, c] = True
-                queue[tail] = r * cols + c
-                tail += 1
-    head = 0
-    while head < tail:
-        k = queue[head]
-        head += 1
-        r = k // cols
-        c = k % cols
-        for n in range(4):
-            nr = r + NEIGHBOURS[n, 0]
-            nc = c + NEIGHBOURS[n, 1]
-            if nr < 0 or nr >= rows or nc < 0 or nc >= cols:
-                continue
-            if passable[nr, nc] and not seen[nr, nc]:
-                if targets[nr, nc]:
-                    return True
-                seen[nr, nc] = True
-                queue[tail] = nr * cols + nc
-                tail += 1
-    return False
-
-
-@nb.njit(cache=True)
-def _rasterise(segments, first_edge, n_edges, rows, cols, cell, clearance):
-    """Blocked cells: centre inside a polygon (even-odd) or nearer than ``clearance`` to an edge.
-
-    With ``clearance`` half a cell, the same arithmetic as :func:`occupancy_grid`, cell by
-    cell, but each polygon only visits the cells of its bounding box grown by ``clearance``.
-    """
-    blocked = np.zeros((rows, cols), dtype=np.bool_)
-    half = clearance
-    for k in range(first_edge.shape[0]):
-        lo = first_edge[k]
-        hi = lo + n_edges[k]
-        xmin = segments[lo:hi, 0].min()
-        xmax = segments[lo:hi, 0].max()
-        ymin = segments[lo:hi, 1].min()
-        ymax = segments[lo:hi, 1].max()
-        c0 = max(0, int(np.floor((xmin - half) / cell - 0.5)))
-        c1 = min(cols - 1, int(np.ceil((xmax + half) / cell - 0.5)))
-        r0 = max(0, int(np.floor((ymin - half) / cell - 0.5)))
-        r1 = min(rows - 1, int(np.ceil((ymax + half) / cell - 0.5)))
-        for r in range(r0, r1 + 1):
-            py = (r + 0.5) * cell
-            for c in range(c0, c1 + 1):
-                if blocked[r, c]:
-                    continue
-                px = (c + 0.5) * cell
-                inside = False
-                near = False
-                for s in range(lo, hi):
-                    x0 = segments[s, 0]
-                    y0 = segments[s, 1]
-                    x1 = segments[s, 2]
-                    y1 = segments[s, 3]
-                    if (y0 > py) != (y1 > py):
-                        if px < x0 + (py - y0) * (x1 - x0) / (y1 - y0):
-                            inside = not inside
-                    abx = x1 - x0
-                    aby = y1 - y0
-                    denom = max(abx * abx + aby * aby, 1e-18)
-                    t = ((px - x0) * abx + (py - y0) * aby) / denom
-                    t = min(max(t, 0.0), 1.0)
-                    dx = px - (x0 + t * abx)
-                    dy = py - (y0 + t * aby)
-                    if np.sqrt(dx * dx + dy * dy) < half:
-                        near = True
-                blocked[r, c] = inside or near
-    return blocked
 
 
 def rasterise(scenario: Scenario, cell: float = DEFAULT_CELL_M, clearance: float | None = None) -> np.ndarray:
@@ -331,6 +254,8 @@ def rasterise(scenario: Scenario, cell: float = DEFAULT_CELL_M, clearance: float
     :param clearance: a cell is blocked when its centre is nearer than this to an obstacle
         edge (metres); default half a cell, the rule of :func:`occupancy_grid`
     """
+    from herdflow.scenario.grid_kernels import rasterise_kernel  # numba: only the field needs it
+
     clearance = 0.5 * cell if clearance is None else float(clearance)
     rows, cols = grid_shape(scenario.world, cell)
     polygons = scenario.polygons
@@ -340,4 +265,4 @@ def rasterise(scenario: Scenario, cell: float = DEFAULT_CELL_M, clearance: float
     counts = np.array([len(e) for e in edges], dtype=np.int64)
     first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
     segments = np.ascontiguousarray(np.concatenate(edges))
-    return _rasterise(segments, first, counts, rows, cols, float(cell), clearance)
+    return rasterise_kernel(segments, first, counts, rows, cols, float(cell), clearance)
