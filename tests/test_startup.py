@@ -70,7 +70,7 @@ def test_scenario_check_imports_only_the_simulator_kernels():
 def test_a_rule_rollout_imports_no_learner_plotting_or_viewer():
     probe = _imports_of(["rollout", str(MAP), "--method", "complex-rule", "--episodes", "1", "--max-steps", "5"])
     assert probe["code"] == 0
-    assert set(probe["loaded"]) <= {"numba"}
+    assert set(probe["loaded"]) <= {"cv2", "numba"}  # the simulator kernels, the map check
 
 
 def test_train_is_listed_with_its_own_summary_and_loads_when_it_runs():
