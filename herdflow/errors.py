@@ -36,6 +36,19 @@ class OptionsError(FieldError):
     """Keyword options given to a call are invalid (``source``: what took them, e.g. ``reset``)."""
 
 
+class OutputError(FieldError):
+    """An output path may not or cannot be written: ``PATH: OPTION: message``.
+
+    Raised by the checks of :mod:`herdflow.atomic` before any work starts (and by the
+    writers themselves when the disk refuses), so a command that cannot put its output in
+    place never runs for minutes first.
+
+    :param source: the output path, as the user gave it
+    :param field: what named it (an option such as ``--out``, or a params key)
+    :param message: what is wrong and what to do about it
+    """
+
+
 class InvalidValue(HerdflowError):
     """A value of a parameters dataclass is out of range; raised by its ``__post_init__``.
 

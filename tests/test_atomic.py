@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -14,6 +15,7 @@ from hypothesis import strategies as st
 
 from herdflow import atomic
 from herdflow.atomic import atomic_dir, atomic_file, atomic_path
+from herdflow.errors import OutputError
 from herdflow.field import FieldParams, PotentialField
 from herdflow.scenario import load_scenario, save_scenario
 from herdflow.scenario.config import scenarios_config_from_params
@@ -146,15 +148,33 @@ def test_atomic_file_writes_only(tmp_path):
 # folders
 
 
+MARKER = f"out/{atomic.OWNER_MARKER}"
+
+
+def written_by_herdflow(out: Path, *names: str) -> None:
+    """Make ``out`` a folder herdflow wrote, holding ``names`` (each file holds its name)."""
+    with atomic_dir(out) as tmp:
+        for name in names:
+            (tmp / name).write_text(name)
+
+
 def test_a_new_folder_replaces_an_older_one_as_a_whole(tmp_path):
     out = tmp_path / "out"
-    out.mkdir()
+    written_by_herdflow(out)
     (out / "stale.csv").write_text("from an earlier run")
     with atomic_dir(out) as tmp:
         assert tmp.is_dir() and not any(tmp.iterdir()) and tmp.name.startswith(".out.tmp-")
         assert (out / "stale.csv").exists()  # the older output stays readable while the new is built
         (tmp / "fresh.csv").write_text("new")
-    assert listing(tmp_path) == {"out": None, "out/fresh.csv": b"new"}
+    assert set(listing(tmp_path)) == {"out", "out/fresh.csv", MARKER}
+    assert json.loads((tmp_path / MARKER).read_text()) == {"written_by": atomic.DEFAULT_WRITER}
+
+
+def test_an_empty_folder_is_filled(tmp_path):
+    (tmp_path / "out").mkdir()
+    with atomic_dir(tmp_path / "out") as tmp:
+        (tmp / "a").write_text("1")
+    assert set(listing(tmp_path)) == {"out", "out/a", MARKER}
 
 
 def test_a_folder_gets_ordinary_permissions(tmp_path):
@@ -165,16 +185,60 @@ def test_a_folder_gets_ordinary_permissions(tmp_path):
     assert (tmp_path / "out").stat().st_mode == probe.stat().st_mode
 
 
-def test_a_folder_replaces_a_file_of_the_same_name(tmp_path):
+def test_a_folder_never_replaces_a_file_of_the_same_name(tmp_path):
     (tmp_path / "out").write_text("a file")
-    with atomic_dir(tmp_path / "out") as tmp:
-        (tmp / "a").write_text("1")
-    assert listing(tmp_path) == {"out": None, "out/a": b"1"}
+    with pytest.raises(OutputError, match="is a file"):
+        with atomic_dir(tmp_path / "out"):
+            raise AssertionError("the block must not run")
+    assert listing(tmp_path) == {"out": b"a file"}
+
+
+def test_a_folder_herdflow_did_not_write_is_refused_whole(tmp_path):
+    out = tmp_path / "out"
+    (out / "sub").mkdir(parents=True)
+    (out / "notes.txt").write_text("mine")
+    before = listing(tmp_path)
+    with pytest.raises(OutputError, match=f"no {atomic.OWNER_MARKER}"):
+        with atomic_dir(out):
+            raise AssertionError("the block must not run")
+    assert listing(tmp_path) == before
+
+
+def test_a_folder_another_command_wrote_is_refused(tmp_path):
+    out = tmp_path / "out"
+    with atomic_dir(out, writer="herdflow scenarios generate") as tmp:
+        (tmp / "map.yaml").write_text("kept")
+    before = listing(tmp_path)
+    with pytest.raises(OutputError, match="output of `herdflow scenarios generate`, not of `herdflow report`"):
+        with atomic_dir(out, writer="herdflow report"):
+            raise AssertionError("the block must not run")
+    assert listing(tmp_path) == before
+
+
+def test_a_folder_that_stopped_being_herdflows_during_the_block_is_not_replaced(tmp_path):
+    out = tmp_path / "out"
+    written_by_herdflow(out, "a")
+    with pytest.raises(OutputError):
+        with atomic_dir(out) as tmp:
+            (tmp / "a").write_text("new")
+            (out / atomic.OWNER_MARKER).unlink()  # e.g. someone put their own folder there meanwhile
+    assert set(listing(tmp_path)) == {"out", "out/a"}
+
+
+def test_a_link_is_refused_and_what_it_points_to_kept(tmp_path):
+    target = tmp_path / "target"
+    written_by_herdflow(target, "a")
+    (tmp_path / "out").symlink_to(target)
+    with pytest.raises(OutputError, match="is a link"):
+        with atomic_dir(tmp_path / "out"):
+            raise AssertionError("the block must not run")
+    assert (tmp_path / "out").is_symlink() and (target / "a").read_text() == "a"
 
 
 @pytest.mark.parametrize("error", [WriterFailed, KeyboardInterrupt])
 def test_a_folder_write_that_fails_midway_leaves_the_older_folder_and_no_stray_one(tmp_path, error):
     out = tmp_path / "out"
+    written_by_herdflow(out)
     (out / "cells").mkdir(parents=True)
     (out / "cells" / "a.json").write_text("older")
     before = listing(tmp_path)
@@ -188,8 +252,8 @@ def test_a_folder_write_that_fails_midway_leaves_the_older_folder_and_no_stray_o
 
 def test_a_failed_swap_puts_the_older_folder_back(tmp_path, monkeypatch):
     out = tmp_path / "out"
-    out.mkdir()
-    (out / "a").write_text("older")
+    written_by_herdflow(out, "a")
+    before = listing(tmp_path)
     real_replace = os.replace
     calls = []
 
@@ -203,7 +267,7 @@ def test_a_failed_swap_puts_the_older_folder_back(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="disk trouble"):
         with atomic_dir(out) as tmp:
             (tmp / "a").write_text("new")
-    assert listing(tmp_path) == {"out": None, "out/a": b"older"}
+    assert listing(tmp_path) == before
 
 
 @REUSED_TMP_PATH
@@ -213,8 +277,7 @@ def test_a_failed_swap_puts_the_older_folder_back(tmp_path, monkeypatch):
 )
 def test_a_folder_is_either_the_new_one_whole_or_the_old_one_untouched(tmp_path, names, fail):
     out = tmp_path / "out"
-    out.mkdir()
-    (out / "old.txt").write_text("old")
+    written_by_herdflow(out, "old.txt")
     before = listing(tmp_path)
     try:
         with atomic_dir(out) as tmp:
@@ -228,7 +291,7 @@ def test_a_folder_is_either_the_new_one_whole_or_the_old_one_untouched(tmp_path,
     if fail:
         assert after == before
     else:
-        assert after == {"out": None, **{f"out/{n}": n.encode() for n in names}}
+        assert after == {"out": None, MARKER: after[MARKER], **{f"out/{n}": n.encode() for n in names}}
     atomic._remove(out)
 
 
@@ -260,7 +323,7 @@ def test_a_scenario_set_whose_contact_sheet_fails_leaves_the_older_set_and_no_te
     with pytest.raises(WriterFailed):
         write_scenario_set(cfg, out)
     assert listing(tmp_path) == before
-    assert not [p for p in tmp_path.rglob(".*")]  # no hidden temporary anywhere
+    assert [p.name for p in tmp_path.rglob(".*")] == [atomic.OWNER_MARKER]  # no hidden temporary anywhere
 
 
 def test_a_scenario_file_whose_write_fails_leaves_the_older_file(tmp_path, monkeypatch):
