@@ -82,7 +82,7 @@ def check_keys(
 def load_params(path: str | os.PathLike) -> dict:
     """The whole params file as a mapping (a copy: the caller may change it).
 
-    :raises ParamsError: when it is missing, unparsable or not a mapping
+    :raises ParamsError: when it is missing, a folder, unreadable, unparsable or not a mapping
     """
     path = Path(path)
     try:
@@ -93,6 +93,12 @@ def load_params(path: str | os.PathLike) -> dict:
         data = _PARSED[key]
     except FileNotFoundError:
         raise ParamsError(path.name, "(file)", "no such file") from None
+    except IsADirectoryError:
+        raise ParamsError(str(path), "(file)", "is a folder; give the parameters file (a YAML file)") from None
+    except OSError as exc:
+        raise ParamsError(str(path), "(file)", f"cannot be read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise ParamsError(str(path), "(file)", "not UTF-8 text") from None
     except yaml.YAMLError:
         raise ParamsError(path.name, "(document)", "not valid YAML") from None
     if not isinstance(data, dict):
