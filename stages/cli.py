@@ -15,7 +15,7 @@ from pathlib import Path
 
 import typer
 
-from herdflow.atomic import atomic_file
+from herdflow.atomic import atomic_file, check_writable, output_errors
 from herdflow.errors import HerdflowError, ParamsError
 from herdflow.record.viewer import DEFAULT_WINDOW_SIZE
 from stages import evaluate, field, report, scenarios, train
@@ -51,9 +51,11 @@ def show_scenario(
     from herdflow.scenario import load_scenario
     from herdflow.scenario.draw import save_scenario_png
 
+    check_writable(out, "--out")
     scenario = load_scenario(file)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    save_scenario_png(scenario, out)
+    with output_errors(out, "--out"):
+        out.parent.mkdir(parents=True, exist_ok=True)
+        save_scenario_png(scenario, out)
     typer.echo(f"wrote {out}")
 
 
@@ -63,7 +65,12 @@ scenarios_app = typer.Typer(help="Generate the scenario set (the DVC stage `scen
 @scenarios_app.command("generate")
 def generate(
     params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file (its `scenarios` section)."),
-    out: Path = typer.Option(Path("data/scenarios"), "--out", help="Folder to write (replaced as a whole)."),
+    out: Path = typer.Option(
+        Path("data/scenarios"),
+        "--out",
+        help="Folder to write: created, or replaced as a whole if empty or written by `scenarios generate` "
+        "before; any other existing file or folder is refused.",
+    ),
 ) -> None:
     """Write every map of the `scenarios` section as OUT/<name>.yaml, plus OUT/contact-sheet.png."""
     names = scenarios.run(params, out)
@@ -91,7 +98,9 @@ def show_env(
     the stacked frames below) of one episode of SCENARIO to a PNG."""
     from herdflow.env.picture import save_env_picture
 
-    save_env_picture(scenario, out, seed=seed, n_sheep=sheep, steps=steps, field=field, params=params)
+    check_writable(out, "--out")  # before the episode's steps
+    with output_errors(out, "--out"):
+        save_env_picture(scenario, out, seed=seed, n_sheep=sheep, steps=steps, field=field, params=params)
     typer.echo(f"wrote {out}")
 
 
@@ -176,8 +185,8 @@ def rollout(
         raise HerdflowError(f"--episodes must be at least 1, got {episodes}")
     if max_steps is not None and max_steps < 1:
         raise HerdflowError(f"--max-steps must be at least 1, got {max_steps}")
-    if json_out is not None and json_out.exists() and json_out.is_dir():
-        raise HerdflowError(f"--json: {json_out} is a directory")
+    if json_out is not None:
+        check_writable(json_out, "--json")
     settings = read_params(params)
     sim_params, coefficients, shepherd_params = settings.sim, settings.behaviour, settings.shepherds
     record_params = settings.record if record is not None else None
@@ -216,9 +225,10 @@ def rollout(
         )
     typer.echo(format_table(result, sheep, seed))
     if json_out is not None:
-        json_out.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_file(json_out, "w", encoding="utf-8") as stream:
-            stream.write(json.dumps(rollout_json(result), indent=2) + "\n")
+        with output_errors(json_out, "--json"):
+            json_out.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_file(json_out, "w", encoding="utf-8") as stream:
+                stream.write(json.dumps(rollout_json(result), indent=2) + "\n")
     if record is not None:
         write_recording_file(
             record, scenario, result.traces, recording_field(shepherd, scenario), record_params, "--record"
@@ -245,6 +255,7 @@ def view(
     from herdflow.record.viewer import open_viewer, screenshot
 
     if screenshot_out is not None:
+        check_writable(screenshot_out, "--screenshot")  # before the viewer starts
         written = screenshot(recording, screenshot_out, window_size)
         typer.echo(f"wrote {written}")
         return
@@ -267,15 +278,18 @@ def bench(
     """Measure throughput and print it as tables (and JSON with --json)."""
     from herdflow.bench import format_tables, run_benchmarks, with_authors_figures
 
+    if json_out is not None:
+        check_writable(json_out, "--json")  # before minutes of measuring
     reference = _authors_figures(authors) if authors is not None else None
     results = run_benchmarks(only=only or None, seconds=seconds)
     if reference:
         results = with_authors_figures(results, reference)
     typer.echo(format_tables(results))
     if json_out is not None:
-        json_out.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_file(json_out, "w", encoding="utf-8") as stream:
-            stream.write(json.dumps(results, indent=2) + "\n")
+        with output_errors(json_out, "--json"):
+            json_out.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_file(json_out, "w", encoding="utf-8") as stream:
+                stream.write(json.dumps(results, indent=2) + "\n")
 
 
 def _authors_figures(path: Path) -> dict[str, float]:

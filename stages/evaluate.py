@@ -8,7 +8,10 @@ the scenarios stage's recipe), so a cell of 200 runs gets 200 different maps wit
 scenarios stage writing them.
 
 Output, one folder per (experiment, method) — the unit of one DVC stage instance
-``evaluate@<experiment>-<method>``, replaced as a whole (temporary folder, then rename)::
+``evaluate@<experiment>-<method>``, replaced as a whole (temporary folder, then rename).
+``OUT`` itself is shared and never replaced; each of its sub-folders the run writes is
+checked before any episode runs and replaced only when absent, empty or written by
+``herdflow evaluate`` before (:func:`herdflow.atomic.check_output_dir`)::
 
     OUT/<experiment>-<method>/cells/<cell>.json   the rollout JSON (docs/method.md) + cell info
     OUT/<experiment>-<method>/metrics.json        success rate and 95 % Wilson bounds per condition
@@ -32,13 +35,15 @@ from pathlib import Path
 
 import typer
 
-from herdflow.atomic import atomic_dir
+from herdflow.atomic import atomic_dir, check_output_dir
 from herdflow.errors import HerdflowError
 
 CELLS_DIR = "cells"
 RECORDINGS_DIR = "recordings"
 METRICS_JSON = "metrics.json"
 SUMMARY_CSV = "summary.csv"
+# The command recorded as each output folder's writer: only it replaces the folder again.
+WRITER = "herdflow evaluate"
 SUMMARY_COLUMNS = (
     "cell",
     "experiment",
@@ -197,7 +202,10 @@ def _select(config, behaviour, group: str | None, method: str | None, cell: str 
 def evaluate(
     params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file (its `eval` section)."),
     out: Path = typer.Option(
-        Path("data/eval"), "--out", help="Output folder (one sub-folder per experiment and method)."
+        Path("data/eval"),
+        "--out",
+        help="Output folder, shared: one sub-folder per experiment and method, each replaced as a whole if "
+        "empty or written by `evaluate` before; any other file or folder in its place is refused.",
     ),
     group: str = typer.Option(
         None,
@@ -223,8 +231,12 @@ def evaluate(
     cells, folder_cells = _select(config, settings.behaviour, group, method, cell)
     if workers is not None and workers < 1:
         raise HerdflowError(f"--workers must be at least 1, got {workers}")
+    uses_model = any(c.method == "dqn" for c in cells)
+    for name in sorted({folder_name(c.experiment, c.method) for c in cells}):
+        # Before any episode: a folder the run may not replace fails now, not after the run.
+        check_output_dir(out / name, "--out", WRITER, inputs=[params, scenarios, fields, model if uses_model else None])
     env_params = None
-    if any(c.method == "dqn" for c in cells):
+    if uses_model:
         if not model.is_file():
             raise HerdflowError(
                 f"method dqn needs a trained model: {model} does not exist (run `dvc repro train`, "
@@ -272,7 +284,7 @@ def evaluate(
                 docs.append(documents[i])
             elif (previous / f"{i}.json").exists():  # --cell: keep the folder's other cells
                 docs.append(json.loads((previous / f"{i}.json").read_text(encoding="utf-8")))
-        with atomic_dir(out / name) as tmp:
+        with atomic_dir(out / name, writer=WRITER) as tmp:
             _write_folder(tmp, docs)
             _write_recordings(
                 tmp,

@@ -1,9 +1,10 @@
 """Stage ``field`` (``herdflow field optimize``), and ``herdflow field show`` to draw any field.
 
 The library (:mod:`herdflow.field`) knows nothing of files; this module reads the params
-sections (``field.potential``, ``field.optimize``, ``sim``, ``behaviour``), writes the
-stage's outputs into a temporary folder and renames it into place, so a failed run leaves
-nothing half-written.
+sections (``field.potential``, ``field.optimize``, ``sim``, ``behaviour``), checks the output
+before the search starts (only a folder this stage wrote is replaced), writes the stage's
+outputs into a temporary folder and renames it into place, so a failed run leaves nothing
+half-written.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import typer
 
-from herdflow.atomic import atomic_dir
+from herdflow.atomic import atomic_dir, check_output_dir, check_writable, output_errors
 from herdflow.params import read_params
 
 field_app = typer.Typer(help="Potential-field surrogate: optimise its parameters, draw it.", no_args_is_help=True)
@@ -27,6 +28,8 @@ SWEEP_BETA_CSV = "sweep_beta.csv"  # step 1 only, for `dvc plots` (x = beta)
 SWEEP_REPULSION_CSV = "sweep_repulsion.csv"  # step 2 only, for `dvc plots` (x = gamma)
 FIELD_NPZ = "field.npz"
 FIELD_PNG = "field.png"
+# The command recorded as the output folder's writer: only it replaces the folder again.
+WRITER = "herdflow field optimize"
 
 
 def _write_csv(path: Path, rows: list[dict], columns) -> None:
@@ -40,7 +43,12 @@ def _write_csv(path: Path, rows: list[dict], columns) -> None:
 @field_app.command("optimize")
 def optimize(
     scenario_file: Path = typer.Argument(..., metavar="SCENARIO", help="Scenario YAML file."),
-    out: Path = typer.Option(..., "--out", help="Folder to write (replaced as a whole)."),
+    out: Path = typer.Option(
+        ...,
+        "--out",
+        help="Folder to write: created, or replaced as a whole if empty or written by `field optimize` before; "
+        "any other existing file or folder is refused.",
+    ),
     runs: int = typer.Option(None, "--runs", help="Episodes per tried value (default: params field.optimize.runs)."),
     workers: int = typer.Option(None, "--workers", help="Processes (default: params field.optimize.workers)."),
     params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file."),
@@ -78,10 +86,11 @@ def optimize(
                 err=True,
             )
 
+    check_output_dir(out, "--out", WRITER, inputs=[scenario_file, params])  # before the search, not after
     result = optimize_field(scenario, settings, base, sim_params, coefficients, progress=progress)
 
     out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, writer=WRITER) as tmp:
         (tmp / FIELD_JSON).write_text(json.dumps(result.to_json(scenario.name), indent=2) + "\n", encoding="utf-8")
         rows = [r.as_dict() for r in result.rows]
         _write_csv(tmp / SWEEP_CSV, rows, SWEEP_COLUMNS)
@@ -114,6 +123,7 @@ def show(
     from herdflow.field.potential import PotentialField, load_field_params
     from herdflow.scenario import load_scenario
 
+    check_writable(out, "--out")
     scenario = load_scenario(scenario_file)
     base = read_params(params).field_potential
     if field_json is not None:
@@ -124,6 +134,7 @@ def show(
     except HerdflowError as exc:
         raise HerdflowError(f"--alpha/--beta/--gamma/--delta: {str(exc).removeprefix('field parameters: ')}") from None
     field = PotentialField.build(scenario, field_params)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    save_field_png(field, scenario, out)
+    with output_errors(out, "--out"):
+        out.parent.mkdir(parents=True, exist_ok=True)
+        save_field_png(field, scenario, out)
     typer.echo(f"wrote {out} ({field!r})")

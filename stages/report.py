@@ -7,8 +7,9 @@ here.
 Reads every cell document under ``--eval`` (``<experiment>-<method>/cells/*.json``, as
 ``herdflow evaluate`` writes them), draws the figures, renders one cell's recording per
 experiment group in the headless Rerun viewer (``viewer-group<g>.png``, params ``report``)
-and writes ``report.md`` next to them; the output folder is built in a temporary folder
-and renamed into place. Where the viewer cannot run (no Vulkan driver: ``make
+and writes ``report.md`` next to them; the output folder is checked before anything is
+drawn (only a folder this stage wrote is replaced), built in a temporary folder and
+renamed into place. Where the viewer cannot run (no Vulkan driver: ``make
 viewer-deps``), the report says so in place of the picture and a warning is printed.
 """
 
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import typer
 
-from herdflow.atomic import atomic_dir
+from herdflow.atomic import atomic_dir, check_output_dir
 from herdflow.errors import HerdflowError
 from herdflow.evaluate.report import (
     PAPER_FEAR,
@@ -41,6 +42,8 @@ from herdflow.evaluate.report import (
 )
 
 REPORT_MD = "report.md"
+# The command recorded as the output folder's writer: only it replaces the folder again.
+WRITER = "herdflow report"
 
 
 def load_documents(eval_dir: Path) -> list[dict]:
@@ -97,7 +100,12 @@ def _viewer_pictures(documents: list[dict], eval_dir: Path, folder: Path, settin
 
 def report(
     eval_dir: Path = typer.Option(Path("data/eval"), "--eval", help="The evaluate stage's folder."),
-    out: Path = typer.Option(Path("data/report"), "--out", help="Folder to write (replaced as a whole)."),
+    out: Path = typer.Option(
+        Path("data/report"),
+        "--out",
+        help="Folder to write: created, or replaced as a whole if empty or written by `report` before; "
+        "any other existing file or folder is refused.",
+    ),
     params: Path = typer.Option(
         Path("params.yaml"),
         "--params",
@@ -115,6 +123,7 @@ def report(
     from herdflow.params import read_params
 
     settings = read_params(params).report if params.exists() else ReportParams()
+    check_output_dir(out, "--out", WRITER, inputs=[eval_dir, params, model_dir, ablation])
     documents = load_documents(eval_dir)
     figures = all_figures(documents)
     training, curve = _training(model_dir)
@@ -124,7 +133,7 @@ def report(
         figures["learning_curve"] = figure_learning_curve(curve)
     ablation_rows = _csv_rows(ablation, "--ablation") if ablation is not None else []
     out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, writer=WRITER) as tmp:
         names = []
         for stem, figure in figures.items():
             figure.savefig(tmp / f"{stem}.png", dpi=FIGURE_DPI)

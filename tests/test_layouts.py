@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
+from herdflow.atomic import OWNER_MARKER
 from herdflow.errors import ParamsError
 from herdflow.geometry import distance_to_segments, polygon_area, polygon_edges, polygon_self_intersects
 from herdflow.params import read_params
@@ -416,12 +417,13 @@ def test_scenario_show_of_an_invalid_file_exits_2_without_a_picture(tmp_path, mo
 def test_scenarios_generate_writes_the_yamls_and_the_contact_sheet(tmp_path):
     params = small_params_file(tmp_path / "params.yaml")
     out = tmp_path / "data" / "scenarios"
-    out.mkdir(parents=True)
+    args = ["scenarios", "generate", "--params", str(params), "--out", str(out)]
+    assert CliRunner().invoke(cli.app, args).exit_code == 0  # an earlier run: the folder is herdflow's
     (out / "stale-map.yaml").write_text("left over from an earlier run")
-    result = CliRunner().invoke(cli.app, ["scenarios", "generate", "--params", str(params), "--out", str(out)])
+    result = CliRunner().invoke(cli.app, args)
     assert result.exit_code == 0, result.output
     expected = {"lattice-goal1.yaml", "three-layer-1gap.yaml", "three-layer-1gap-p000.yaml", CONTACT_SHEET}
-    assert {p.name for p in out.iterdir()} == expected  # the stale file is gone
+    assert {p.name for p in out.iterdir()} == expected | {OWNER_MARKER}  # the stale file is gone
     assert (out / CONTACT_SHEET).read_bytes().startswith(PNG_MAGIC)
     for name in expected - {CONTACT_SHEET}:
         assert load_scenario(out / name).name == name.removesuffix(".yaml")

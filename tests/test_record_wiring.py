@@ -137,7 +137,7 @@ def test_rollout_record_bad_path_is_one_line_exit_2(tmp_path, monkeypatch, capsy
     with pytest.raises(SystemExit) as exc:
         cli.main()
     err = capsys.readouterr().err
-    assert exc.value.code == 2 and err.startswith("error: --record") and len(err.strip().splitlines()) == 1
+    assert exc.value.code == 2 and err.startswith(f"error: {target}: --record: ") and len(err.strip().splitlines()) == 1
 
 
 @pytest.fixture(scope="module")

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
-from herdflow.errors import HerdflowError
+from herdflow.atomic import check_writable
+from herdflow.errors import OutputError
 
 
 def check_recording_path(path: Path, label: str) -> None:
@@ -13,20 +13,13 @@ def check_recording_path(path: Path, label: str) -> None:
 
     :param path: the recording's path
     :param label: what names the path in the message (an option name, a params key)
+    :raises OutputError: for a name not ending in ``.rrd``, or a path
+        :func:`herdflow.atomic.check_writable` refuses
     """
     path = Path(path)
     if path.suffix != ".rrd":
-        raise HerdflowError(f"{label}: {path}: a recording's name must end in .rrd")
-    if path.is_dir():
-        raise HerdflowError(f"{label}: {path} is a directory")
-    # The nearest existing ancestor must be a writable directory (the rest is created).
-    parent = path.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        raise HerdflowError(f"{label}: {path}: {parent} is not a directory")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise HerdflowError(f"{label}: {path}: {parent} is not writable")
+        raise OutputError(str(path), label, "a recording's name must end in .rrd")
+    check_writable(path, label)
 
 
 def write_recording_file(path: Path, scenario, traces, field, params, label: str, episode_scenarios=None) -> None:
@@ -40,7 +33,7 @@ def write_recording_file(path: Path, scenario, traces, field, params, label: str
     try:
         write_recording(path, scenario, traces, field=field, params=params, episode_scenarios=episode_scenarios)
     except OSError as exc:
-        raise HerdflowError(f"{label}: {path}: {exc.strerror or exc}") from exc
+        raise OutputError(str(path), label, f"cannot write it: {exc.strerror or exc}") from exc
 
 
 def recording_field(shepherd, scenario):
