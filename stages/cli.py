@@ -99,8 +99,7 @@ def show_env(
     from herdflow.env.picture import save_env_picture
 
     check_writable(out, "--out")  # before the episode's steps
-    with output_errors(out, "--out"):
-        save_env_picture(scenario, out, seed=seed, n_sheep=sheep, steps=steps, field=field, params=params)
+    save_env_picture(scenario, out, seed=seed, n_sheep=sheep, steps=steps, field=field, params=params)
     typer.echo(f"wrote {out}")
 
 

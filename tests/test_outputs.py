@@ -487,3 +487,15 @@ def test_dvc_repro_replaces_the_outputs_of_an_older_herdflow(tmp_path, stage, it
             target.unlink()
     assert not out.exists() or not any(out.iterdir())  # every file the stage writes is declared
     check_output_dir(out, "--out", f"herdflow {written}")
+
+
+def test_env_show_with_a_field_that_is_a_folder_is_one_line_and_no_picture(
+    tmp_path, scenario_file, monkeypatch, capsys
+):
+    folder = tmp_path / "fields"
+    folder.mkdir()
+    out = tmp_path / "env.png"
+    args = ["env", "show", scenario_file, "--out", out, "--params", REPO_PARAMS, "--field", folder]
+    code, err = herdflow(args, monkeypatch, capsys)
+    assert code == 2 and err == f"error: {folder}: is a folder; give a field.json\n"
+    assert not out.exists()

@@ -153,6 +153,10 @@ def read_field_json(path: str | os.PathLike, base: FieldParams) -> FieldParams:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise HerdflowError(f"{path.name}: no such file") from None
+    except IsADirectoryError:
+        raise HerdflowError(f"{path}: is a folder; give a field.json") from None
+    except OSError as exc:
+        raise HerdflowError(f"{path}: cannot be read ({exc.strerror or exc})") from None
     except (json.JSONDecodeError, UnicodeDecodeError):
         raise HerdflowError(f"{path.name}: not valid JSON") from None
     if not isinstance(data, dict):
