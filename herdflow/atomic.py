@@ -37,6 +37,7 @@ so a command calls them before any rollout or training starts.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import secrets
@@ -187,9 +188,10 @@ def check_output_dir(
     :raises OutputError: naming ``path`` and ``option``, saying what to do
     """
     path = Path(path)
-    _refuse_protected(path, option, inputs)
-    _check_owned(path, option, writer)
-    _check_creatable(path, option)
+    with output_errors(path, option):  # a name too long, a loop of links: one line too
+        _refuse_protected(path, option, inputs)
+        _check_owned(path, option, writer)
+        _check_creatable(path, option)
 
 
 def check_writable(path: str | os.PathLike[str], option: str) -> None:
@@ -204,9 +206,10 @@ def check_writable(path: str | os.PathLike[str], option: str) -> None:
     :raises OutputError: naming ``path`` and ``option``
     """
     path = Path(path)
-    if path.is_dir():
-        raise OutputError(str(path), option, "is a folder; give the name of a file to write")
-    _check_creatable(path, option)
+    with output_errors(path, option):
+        if path.is_dir():
+            raise OutputError(str(path), option, "is a folder; give the name of a file to write")
+        _check_creatable(path, option)
 
 
 def check_folder_writable(path: str | os.PathLike[str], option: str) -> None:
@@ -223,12 +226,13 @@ def check_folder_writable(path: str | os.PathLike[str], option: str) -> None:
     :raises OutputError: naming ``path`` and ``option``
     """
     path = Path(path)
-    if path.is_dir():
-        _probe(path, path, option)
-    elif path.exists() or path.is_symlink():
-        raise OutputError(str(path), option, f"is a file, not a folder: remove it, or give another {option}")
-    else:
-        _check_creatable(path, option)
+    with output_errors(path, option):
+        if path.is_dir():
+            _probe(path / f".herdflow-probe-{os.getpid()}-{secrets.token_hex(_TOKEN_BYTES)}", path, option)
+        elif path.exists() or path.is_symlink():
+            raise OutputError(str(path), option, f"is a file, not a folder: remove it, or give another {option}")
+        else:
+            _check_creatable(path, option)
 
 
 @contextmanager
@@ -320,24 +324,28 @@ def _check_creatable(path: Path, option: str) -> None:
     """Refuse ``path`` when nothing can be created in its nearest existing ancestor folder."""
     # The given form where it is plain, so the message names what the user typed; a name
     # ending in ".." (or empty) has no lexical parent: take the absolute one.
-    ancestor = (Path(os.path.abspath(path)) if path.name in ("", "..") else path).parent
+    plain = Path(os.path.abspath(path)) if path.name in ("", "..") else path
+    ancestor = plain.parent
     while not ancestor.exists() and ancestor != ancestor.parent:
         ancestor = ancestor.parent
     if not ancestor.is_dir():
         raise OutputError(str(path), option, f"{ancestor} is a file, not a folder: give another {option}")
-    _probe(ancestor, path, option)
+    # Named as the writers' temporaries are (the longest name they create), so a name too
+    # long for them fails here too.
+    _probe(_sibling(ancestor / plain.name, "probe"), path, option)
 
 
-def _probe(folder: Path, path: Path, option: str) -> None:
-    """Refuse ``path`` when no entry can be created in the existing ``folder``."""
+def _probe(probe: Path, path: Path, option: str) -> None:
+    """Refuse ``path`` when the folder ``probe`` cannot be created (then remove it)."""
     # os.access is no answer for root, nor for read-only or virtual file systems (/proc):
     # create and remove a probe instead.
-    probe = folder / f".herdflow-probe-{os.getpid()}-{secrets.token_hex(_TOKEN_BYTES)}"
     try:
         probe.mkdir()
     except OSError as exc:
+        if exc.errno == errno.ENAMETOOLONG:
+            raise OutputError(str(path), option, f"its name is too long: give another {option}") from None
         raise OutputError(
-            str(path), option, f"nothing can be created in {folder} ({exc.strerror}): give another {option}"
+            str(path), option, f"nothing can be created in {probe.parent} ({exc.strerror}): give another {option}"
         ) from None
     probe.rmdir()
 

@@ -499,3 +499,18 @@ def test_env_show_with_a_field_that_is_a_folder_is_one_line_and_no_picture(
     code, err = herdflow(args, monkeypatch, capsys)
     assert code == 2 and err == f"error: {folder}: is a folder; give a field.json\n"
     assert not out.exists()
+
+
+@pytest.mark.parametrize("length", [240, 300])  # too long for the temporary beside it; for the name itself
+def test_a_name_too_long_is_one_line_before_the_work(tmp_path, scenario_file, monkeypatch, capsys, length):
+    monkeypatch.setattr("herdflow.evaluate.runner.run_rollout", must_not_run)
+    monkeypatch.chdir(tmp_path)
+    params = small_params(tmp_path / "p.yaml")
+    for args, out, option in (
+        (["rollout", scenario_file, "--method", "complex-rule", "--json"], "j" * length + ".json", "--json"),
+        (["scenario", "show", scenario_file, "--out"], "s" * length + ".png", "--out"),
+        (["scenarios", "generate", "--params", params, "--out"], "g" * length, "--out"),
+    ):
+        code, err = herdflow([*args, out], monkeypatch, capsys)
+        assert code == 2 and one_error_line(err, out, option) and "too long" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["map.yaml", "p.yaml"]
