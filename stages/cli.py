@@ -16,7 +16,7 @@ from pathlib import Path
 import typer
 
 from herdflow.atomic import atomic_file
-from herdflow.errors import HerdflowError, ParamsError
+from herdflow.errors import HerdflowError
 from herdflow.record.viewer import DEFAULT_WINDOW_SIZE
 from stages import evaluate, field, report, scenarios, train
 
@@ -137,7 +137,8 @@ def rollout(
     model: Path = typer.Option(
         None,
         "--model",
-        help="dqn: the trained model; field-flow: the optimiser's field.json (default: params.yaml field.potential).",
+        help="dqn: the trained model.zip (JSON settings and torch tensors: loading reads them, never runs code "
+        "from the file); field-flow: the optimiser's field.json (default: params.yaml field.potential).",
     ),
     sheep: int = typer.Option(7, "--sheep", help="Sheep per episode."),
     episodes: int = typer.Option(10, "--episodes", help="Episodes K, run as one batch."),
@@ -157,7 +158,7 @@ def rollout(
     from herdflow.params import read_params
     from herdflow.record.output import check_recording_path, recording_field, write_recording_file
     from herdflow.scenario import load_scenario
-    from herdflow.shepherds import METHODS, controller_for
+    from herdflow.shepherds import METHODS, controller_for, field_params_for
 
     # Every check before any work, so a bad option costs nothing and writes nothing.
     if method not in METHODS:
@@ -183,12 +184,21 @@ def rollout(
     record_params = settings.record if record is not None else None
     scenario = load_scenario(scenario_file)
     env_params = settings.with_preset().env if method == "dqn" else None
+    if field is not None:  # read here first, so that a bad file is named --field (controller_for reads it again)
+        try:
+            field_params_for(settings.field_potential, field)
+        except HerdflowError as exc:
+            raise HerdflowError(f"--field: {exc}") from None
     try:
         shepherd = controller_for(method, settings, model, field, env_params)
     except HerdflowError as exc:
-        if method != "dqn" or isinstance(exc, ParamsError):
-            raise
-        raise HerdflowError(f"--model: {exc}") from None
+        from herdflow.shepherds.learned import ModelError
+
+        # The model file, a model that does not fit params env, or no --model at all; any
+        # other error (params) names its own source.
+        if isinstance(exc, ModelError) or (method == "dqn" and model is None):
+            raise HerdflowError(f"--model: {exc}") from None
+        raise
 
     limit = max_steps or scenario.max_steps or sim_params.default_max_steps
     show_progress = episodes * limit >= PROGRESS_MIN_EPISODE_STEPS and sys.stderr.isatty()

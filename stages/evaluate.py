@@ -210,7 +210,10 @@ def evaluate(
     scenarios: Path = typer.Option(Path("data/scenarios"), "--scenarios", help="The scenarios stage's folder."),
     fields: Path = typer.Option(Path("data/fields"), "--fields", help="The field stage's folder."),
     model: Path = typer.Option(
-        Path("data/models/dqn/model.zip"), "--model", help="dqn: the trained model (the train stage's output)."
+        Path("data/models/dqn/model.zip"),
+        "--model",
+        help="dqn: the trained model (the train stage's output: a zip of JSON settings and torch tensors; "
+        "loading reads them, never runs code from the file).",
     ),
     workers: int = typer.Option(None, "--workers", help="Processes (default: eval.workers)."),
 ) -> None:

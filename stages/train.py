@@ -760,6 +760,7 @@ def load_checkpoint(path: Path, env, kwargs: dict[str, Any], device: str) -> Her
             path,
             env=env,
             device=device,
+            train_freq=kwargs["train_freq"],  # this run's; a checkpoint SB3 wrote keeps none of it readable
             replay_buffer_class=kwargs["replay_buffer_class"],
             replay_buffer_kwargs=kwargs["replay_buffer_kwargs"],
         )
@@ -783,7 +784,12 @@ def train_command(
     timesteps: int = typer.Option(None, "--timesteps", help="Agent steps of training (default: train.timesteps)."),
     out: Path = typer.Option(Path("data/models/dqn"), "--out", help="Run directory."),
     field: Path = typer.Option(None, "--field", help="field.json of the three-layer map (stage field)."),
-    resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint in OUT/checkpoints."),
+    resume: bool = typer.Option(
+        False,
+        "--resume",
+        help="Continue from the last checkpoint in OUT/checkpoints (a zip of JSON settings and torch tensors; "
+        "loading reads them, never runs code from the file).",
+    ),
     device: str = typer.Option("auto", "--device", help="Torch device; auto uses CUDA when present."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:

@@ -134,9 +134,9 @@ def test_on_the_state_observation_the_shepherd_sees_and_steps_as_the_env(state_m
 
 
 def test_a_model_of_the_other_observation_kind_is_refused(model_path, state_model_path):
-    with pytest.raises(HerdflowError, match=r"--model: observes \(4, 84, 84\).*env.observation.kind state"):
+    with pytest.raises(HerdflowError, match=r"^observes \(4, 84, 84\).*env.observation.kind state"):
         LearnedShepherd(model_path, env_params=STATE)
-    with pytest.raises(HerdflowError, match=r"--model: observes \(44,\).*env.observation.kind frames"):
+    with pytest.raises(HerdflowError, match=r"^observes \(44,\).*env.observation.kind frames"):
         LearnedShepherd(state_model_path)
 
 

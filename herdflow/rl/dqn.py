@@ -19,6 +19,10 @@ docs/method.md describes the learner. Only ``train`` (and the constructor defaul
   demonstrator's action stays the greedy one until the TD targets say otherwise; and
   :meth:`HerdDQN.pretrain` learns from the demonstrations alone before the first env step.
 
+Model files are read without unpickling (:mod:`herdflow.rl.model_file`): :meth:`HerdDQN.save`
+adds plain JSON of the settings SB3 pickles, and :meth:`HerdDQN.load` rebuilds those from
+JSON and reads the weights as tensors only, so loading a file never runs code from it.
+
 Acting is the policy's business (:class:`~herdflow.rl.policies.NoisyCnnPolicy`): each
 ``predict(..., deterministic=False)`` — which SB3's ``collect_rollouts`` uses — resamples the
 online noise, and ``deterministic=True`` uses μ only. ε-greedy therefore defaults to ε = 0.
@@ -26,6 +30,9 @@ online noise, and ``deterministic=True`` uses μ only. ε-greedy therefore defau
 
 from __future__ import annotations
 
+import io
+import pathlib
+from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -33,11 +40,13 @@ import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import open_path
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import LinearSchedule, polyak_update
 from stable_baselines3.dqn.policies import DQNPolicy
 from torch.nn import functional as F
 
+from herdflow.rl import model_file
 from herdflow.rl.buffers import DEFAULT_BETA0, PrioritizedReplayBuffer
 from herdflow.rl.policies import NoisyCnnPolicy, NoisyMlpPolicy
 
@@ -129,6 +138,83 @@ class HerdDQN(DQN):
         )
         if _init_setup_model:
             self._setup_model()
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfHerdDQN],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfHerdDQN:
+        """SB3's ``load``, reading the file as JSON and tensors only: no value in it is unpickled.
+
+        Every value SB3 would unpickle from the ``data`` entry is rebuilt from plain JSON first
+        (:func:`herdflow.rl.model_file.safe_replacements`: herdflow's ``herdflow.json``, else the
+        readable attributes SB3 writes beside it) and handed to SB3 as ``custom_objects``, which
+        it takes instead of decoding, from a copy of the file without the pickles; SB3 reads the
+        ``.pth`` tensors with ``torch.load(weights_only=True)``. The file is read once, into memory.
+
+        :param path: the model ``.zip`` (or an open binary stream)
+        :param env: the env to train on (its spaces must be the model's), or None to act only
+        :param device: torch device
+        :param custom_objects: values that replace the file's (as in SB3)
+        :param print_system_info: print the saving and the current system's info (as in SB3)
+        :param force_reset: reset ``env`` before training (as in SB3)
+        :param kwargs: attributes to set on the loaded model (as in SB3; e.g. ``replay_buffer_class``)
+        :raises HerdflowError: when a setting cannot be rebuilt without unpickling, or the file
+            is not a zip of JSON settings and torch tensors
+        """
+        source = model_file.source_name(path)
+        contents = model_file.read_model_bytes(path)
+        data, settings = model_file.read_entries(contents, source)
+        replacements = model_file.safe_replacements(
+            data,
+            settings,
+            source,
+            cls.policy_aliases,
+            given=set(kwargs),
+            replaced=set(custom_objects or {}),
+            for_training=env is not None,
+        )
+        return super().load(
+            io.BytesIO(model_file.without_pickles(contents)),  # the bytes just checked, not the file again
+            env=env,
+            device=device,
+            custom_objects={**replacements, **(custom_objects or {})},
+            print_system_info=print_system_info,
+            force_reset=force_reset,
+            **kwargs,
+        )
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """SB3's ``save``, plus ``herdflow.json``: plain JSON of the settings SB3 pickles, so
+        that :meth:`load` needs none of SB3's pickles.
+
+        :param path: where to write (SB3 appends ``.zip`` to a name without a suffix), or a binary stream
+        :param exclude: attributes not to save (as in SB3)
+        :param include: attributes to save that SB3 leaves out by default (as in SB3)
+        """
+        buffer = io.BytesIO()
+        super().save(buffer, exclude=exclude, include=include)
+        data, _ = model_file.read_entries(buffer.getvalue(), "<model>")
+        contents = model_file.with_settings(
+            buffer.getvalue(), model_file.settings_json(self, data, self.policy_aliases)
+        )
+        stream = open_path(path, "w", verbose=0, suffix="zip")
+        try:
+            stream.write(contents)
+        finally:
+            if isinstance(path, (str, pathlib.Path)):
+                stream.close()
 
     def _setup_model(self) -> None:
         super()._setup_model()

@@ -56,23 +56,33 @@ from herdflow.sim import FlockState
 ANGLE_NOISE_STREAM = 0xA9CE
 
 
+class ModelError(HerdflowError):
+    """A model file cannot be loaded, or the model does not fit the params' env; the CLI
+    names the option it came from (``--model: ...``)."""
+
+
 def load_model(path: str | os.PathLike, device: str = "cpu"):
     """A trained :class:`~herdflow.rl.HerdDQN` from its ``.zip``.
 
+    The file is a zip of JSON settings and torch tensors; loading reads those and never runs
+    code from the file (:mod:`herdflow.rl.model_file`).
+
     :param path: the model file (e.g. the train stage's ``data/models/dqn/model.zip``)
     :param device: torch device to run it on (rollout batches are small: CPU by default)
-    :raises HerdflowError: one line, when the file is missing or is not a loadable model
+    :raises ModelError: one line, when the file is missing or is not a loadable model
     """
     from herdflow.rl.dqn import HerdDQN
 
     path = Path(path)
     if not path.is_file():
-        raise HerdflowError(f"{path}: no such file (a trained model.zip, as the train stage writes)")
+        raise ModelError(f"{path}: no such file (a trained model.zip, as the train stage writes)")
     try:
         return HerdDQN.load(path, device=device)
-    except Exception as exc:  # SB3 raises whatever zipfile, pickle or torch raise on a bad file
+    except HerdflowError as exc:  # a setting that cannot be rebuilt without unpickling, or not a model zip
+        raise ModelError(str(exc)) from None
+    except Exception as exc:  # SB3 raises whatever zipfile or torch raise on a bad file
         detail = " ".join(str(exc).split())[:200]
-        raise HerdflowError(f"{path}: not a loadable HerdDQN model ({type(exc).__name__}: {detail})") from None
+        raise ModelError(f"{path}: not a loadable HerdDQN model ({type(exc).__name__}: {detail})") from None
 
 
 class LearnedShepherd:
@@ -84,7 +94,8 @@ class LearnedShepherd:
         frame skip and stack; default: the defaults, equal to params.yaml's)
     :param field_params: the field parameters of the field line (default: the defaults)
     :param device: torch device when ``model`` is a path
-    :raises HerdflowError: when the model does not fit the observation or action space
+    :raises ModelError: when the model file cannot be loaded, or the model does not fit the
+        observation or action space
     """
 
     name = "dqn"
@@ -102,13 +113,13 @@ class LearnedShepherd:
         if shape != expected:
             kind = self.env_params.observation.kind
             layout = "frame_stack, size_px, size_px" if kind == "frames" else "from nearest_sheep, obstacle_rays"
-            raise HerdflowError(
-                f"--model: observes {shape}, but params env gives {expected} (env.observation.kind {kind}: {layout})"
+            raise ModelError(
+                f"observes {shape}, but params env gives {expected} (env.observation.kind {kind}: {layout})"
             )
         directions = getattr(self.model.action_space, "n", None)
         if directions != self.env_params.action.n_actions:
-            raise HerdflowError(
-                f"--model: has {directions} actions, but params env.action gives "
+            raise ModelError(
+                f"has {directions} actions, but params env.action gives "
                 f"{self.env_params.action.n_actions} (directions, plus stop)"
             )
         self._maps: dict[Scenario, MapData] = {}
