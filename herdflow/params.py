@@ -92,11 +92,11 @@ def load_params(path: str | os.PathLike) -> dict:
             _PARSED[key] = yaml.safe_load(path.read_text(encoding="utf-8"))
         data = _PARSED[key]
     except FileNotFoundError:
-        raise ParamsError(path.name, "(file)", "no such file") from None
+        raise ParamsError(str(path), "(file)", "no such file") from None
     except yaml.YAMLError:
-        raise ParamsError(path.name, "(document)", "not valid YAML") from None
+        raise ParamsError(str(path), "(document)", "not valid YAML") from None
     if not isinstance(data, dict):
-        raise ParamsError(path.name, "(document)", "expected a mapping of stage sections")
+        raise ParamsError(str(path), "(document)", "expected a mapping of stage sections")
     return copy.deepcopy(data)
 
 
@@ -260,4 +260,4 @@ def read_params(path: str | os.PathLike | None = None) -> Params:
         if not Path(DEFAULT_PARAMS_FILE).exists():
             return Params({}, DEFAULT_PARAMS_FILE)
         path = DEFAULT_PARAMS_FILE
-    return Params(load_params(path), Path(path).name)
+    return Params(load_params(path), str(path))

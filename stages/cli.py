@@ -18,6 +18,7 @@ import typer
 from herdflow.atomic import atomic_file
 from herdflow.errors import HerdflowError
 from herdflow.record.viewer import DEFAULT_WINDOW_SIZE
+from herdflow.words import counted
 from stages import evaluate, field, report, scenarios, train
 
 # Below this many episode-steps a run is over before a progress bar would help.
@@ -39,7 +40,7 @@ def check(file: Path = typer.Argument(..., help="Scenario YAML file.")) -> None:
     """Validate FILE; print a one-line summary, or one error line and exit 2."""
     from herdflow.scenario import load_scenario
 
-    typer.echo(f"ok: {file.name}: {load_scenario(file).summary()}")
+    typer.echo(f"ok: {file}: {load_scenario(file).summary()}")
 
 
 @scenario_app.command("show")
@@ -67,7 +68,7 @@ def generate(
 ) -> None:
     """Write every map of the `scenarios` section as OUT/<name>.yaml, plus OUT/contact-sheet.png."""
     names = scenarios.run(params, out)
-    typer.echo(f"wrote {len(names)} scenarios and contact-sheet.png to {out}")
+    typer.echo(f"wrote {counted(len(names), 'scenario')} and contact-sheet.png to {out}")
 
 
 env_app = typer.Typer(help="Look at the learning environment (herdflow/Herd-v0).", no_args_is_help=True)
@@ -111,6 +112,7 @@ def _fmt_all(mean, digits: int) -> str:
 def format_table(result, n_sheep: int, seed: int) -> str:
     """The short terminal summary of a rollout."""
     s = result.summary
+    seeds = f"seed {seed}" if s.episodes == 1 else f"seeds {seed}..{seed + s.episodes - 1}"
     lo, hi = s.success_ci95
     rows = [
         ("success rate", f"{s.success_rate:.2f}  [{lo:.2f}, {hi:.2f}] (95 % Wilson)  {s.successes}/{s.episodes}"),
@@ -124,8 +126,8 @@ def format_table(result, n_sheep: int, seed: int) -> str:
         ("wall time (s)", f"{result.wall_seconds:.1f}"),
     ]
     head = (
-        f"{result.scenario} · {result.method} · {s.episodes} episodes · {n_sheep} sheep · "
-        f"seeds {seed}..{seed + s.episodes - 1}  (means ± std over successes)"
+        f"{result.scenario} · {result.method} · {counted(s.episodes, 'episode')} · {n_sheep} sheep · "
+        f"{seeds}  (means ± std over successes)"
     )
     width = max(len(name) for name, _ in rows)
     return "\n".join([head] + [f"  {name:<{width}}  {value}" for name, value in rows])
@@ -233,7 +235,7 @@ def rollout(
         write_recording_file(
             record, scenario, result.traces, recording_field(shepherd, scenario), record_params, "--record"
         )
-        typer.echo(f"recording ({episodes} episodes) -> {record}")
+        typer.echo(f"recording ({counted(episodes, 'episode')}) -> {record}")
 
 
 def view(

@@ -34,6 +34,7 @@ import typer
 
 from herdflow.atomic import atomic_dir
 from herdflow.errors import HerdflowError
+from herdflow.words import counted
 
 CELLS_DIR = "cells"
 RECORDINGS_DIR = "recordings"
@@ -286,4 +287,4 @@ def evaluate(
                 out / name / RECORDINGS_DIR,
                 [i for i in ids if i not in documents],
             )
-    typer.echo(f"evaluated {len(cells)} cells ({config.scale} scale) -> {out}")
+    typer.echo(f"evaluated {counted(len(cells), 'cell')} ({config.scale} scale) -> {out}")

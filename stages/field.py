@@ -17,6 +17,7 @@ import typer
 
 from herdflow.atomic import atomic_dir
 from herdflow.params import read_params
+from herdflow.words import counted
 
 field_app = typer.Typer(help="Potential-field surrogate: optimise its parameters, draw it.", no_args_is_help=True)
 
@@ -93,7 +94,7 @@ def optimize(
     typer.echo(
         f"{scenario.name}: alpha={b.alpha:g} beta={b.beta:g} gamma={b.gamma:g} delta={b.delta:g} "
         f"success {result.best_row.success_rate:.2f} objective {result.best_row.objective:.4f} "
-        f"({len(result.rows)} values x {settings.runs} runs in {result.seconds:.1f} s) -> {out}"
+        f"({counted(len(result.rows), 'value')} x {counted(settings.runs, 'run')} in {result.seconds:.1f} s) -> {out}"
     )
 
 

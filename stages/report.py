@@ -39,6 +39,7 @@ from herdflow.evaluate.report import (
     methods_of,
     x_values,
 )
+from herdflow.words import counted
 
 REPORT_MD = "report.md"
 
@@ -139,7 +140,8 @@ def report(
         )
     shots = sum(p.image is not None for p in pictures)
     typer.echo(
-        f"wrote {REPORT_MD}, {len(names)} figures and {shots} viewer pictures from {len(documents)} cells -> {out}"
+        f"wrote {REPORT_MD}, {counted(len(names), 'figure')} and {counted(shots, 'viewer picture')} "
+        f"from {counted(len(documents), 'cell')} -> {out}"
     )
 
 
@@ -390,7 +392,7 @@ def _learner_section(training: dict | None, curve: Sequence[dict], ablation: Seq
             f"({training.get('agent_steps_per_s')} agent steps/s while learning, on {training.get('device')}), "
             f"{training.get('pretrain_steps', 0)} pre-training steps on "
             f"{demos.get('transitions', 0)} demonstration transitions "
-            f"({demos.get('episodes', 0)} episodes of `{demos.get('source', 'none')}`), "
+            f"({counted(demos.get('episodes', 0), 'episode')} of `{demos.get('source', 'none')}`), "
             f"rule labels on its own transitions: `{stage.get('expert', 'none')}`{roadmap}. "
             f"Last evaluation on held-out seeds of the training env: success "
             f"{training.get('final_eval_success_rate')}, mean return {training.get('final_eval_mean_reward')}."
@@ -443,7 +445,7 @@ def report_markdown(
         "",
         f"Scale: **{', '.join(scales)}** (`eval.scale`; `paper` = the paper's run counts and limits). "
         f"Methods: {', '.join(PAPER_NAMES.get(m, m) for m in methods)}. "
-        f"{len(documents)} cells, {sum(d['episodes'] for d in documents)} episodes, "
+        f"{counted(len(documents), 'cell')}, {counted(sum(d['episodes'] for d in documents), 'episode')}, "
         f"{seconds / 60:.1f} worker-minutes of rollouts ({cpu / 60:.1f} CPU-minutes).",
         "",
         "Success rates are shown as rate [95 % Wilson interval]; means are over successful runs only. "

@@ -609,7 +609,7 @@ def test_env_show_bad_scenario_is_a_typed_error(tmp_path):
     out = tmp_path / "x.png"
     # stages.cli.main turns this error into one "error: ..." line and exit code 2.
     result = CliRunner().invoke(app, ["env", "show", str(bad), "--out", str(out)])
-    assert isinstance(result.exception, HerdflowError) and str(result.exception).startswith("bad.yaml:")
+    assert isinstance(result.exception, HerdflowError) and str(result.exception).startswith(f"{bad}:")
     assert not out.exists()
 
 

@@ -602,11 +602,11 @@ def test_cli_bad_input_is_one_line_exit_2_nothing_written(tmp_path, monkeypatch,
     code, err = _run_main(
         ["field", "optimize", str(scenario_path), "--out", str(out), "--params", bad_params], monkeypatch, capsys
     )
-    assert code == 2 and err.startswith("error: params.yaml: field.optimize.runs") and err.count("\n") == 1
+    assert code == 2 and err.startswith(f"error: {bad_params}: field.optimize.runs") and err.count("\n") == 1
     assert not out.exists()
 
     code, err = _run_main(["field", "optimize", str(tmp_path / "missing.yaml"), "--out", str(out)], monkeypatch, capsys)
-    assert code == 2 and err.startswith("error: missing.yaml") and not out.exists()
+    assert code == 2 and err.startswith(f"error: {tmp_path / 'missing.yaml'}: ") and not out.exists()
 
     code, err = _run_main(
         [

@@ -409,7 +409,7 @@ def test_scenario_show_of_an_invalid_file_exits_2_without_a_picture(tmp_path, mo
     out = tmp_path / "bend.png"
     assert _run_main(monkeypatch, ["scenario", "show", str(path), "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: bend.yaml: ") and len(err.strip().splitlines()) == 1
+    assert err.startswith(f"error: {path}: ") and len(err.strip().splitlines()) == 1
     assert not out.exists()
 
 
@@ -448,7 +448,7 @@ def test_bad_params_exit_2_with_one_line_and_write_nothing(tmp_path, monkeypatch
     code = _run_main(monkeypatch, ["scenarios", "generate", "--params", str(params), "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 2
-    assert len(err.strip().splitlines()) == 1 and err.startswith("error: params.yaml: ")
+    assert len(err.strip().splitlines()) == 1 and err.startswith(f"error: {params}: ")
     assert not (tmp_path / "out").exists()
 
 

@@ -285,7 +285,7 @@ def test_invalid_scenario_is_one_line_exit_2_nothing_written(tmp_path, monkeypat
     code, _out, err = _run_main(
         ["rollout", str(bad), "--method", "complex-rule", "--json", str(out)], monkeypatch, capsys
     )
-    assert code == 2 and err.startswith("error: bad.yaml") and len(err.strip().splitlines()) == 1
+    assert code == 2 and err.startswith(f"error: {bad}: ") and len(err.strip().splitlines()) == 1
     assert not out.exists()
 
 

@@ -89,13 +89,13 @@ def test_every_invalid_scenario_is_one_line_and_exit_2(case, text, field, tmp_pa
     assert code == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1, err
-    assert lines[0].startswith(f"error: bend.yaml: {field}:"), lines[0]
+    assert lines[0].startswith(f"error: {path}: {field}:"), lines[0]
     assert "Traceback" not in err and out == ""
 
 
 def test_a_missing_file_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys):
     code, _, err = run_cli("scenario", "check", str(tmp_path / "nope.yaml"), monkeypatch=monkeypatch, capsys=capsys)
-    assert code == 2 and err.strip() == "error: nope.yaml: (file): no such file"
+    assert code == 2 and err.strip() == f"error: {tmp_path / 'nope.yaml'}: (file): no such file"
 
 
 def test_a_valid_scenario_prints_a_summary_and_exits_0(tmp_path, monkeypatch, capsys):
@@ -103,7 +103,7 @@ def test_a_valid_scenario_prints_a_summary_and_exits_0(tmp_path, monkeypatch, ca
     path.write_text(yaml.safe_dump(VALID))
     code, out, err = run_cli("scenario", "check", str(path), monkeypatch=monkeypatch, capsys=capsys)
     assert code == 0 and err == ""
-    assert len(out.strip().splitlines()) == 1 and "1 obstacles" in out
+    assert len(out.strip().splitlines()) == 1 and " 1 obstacle, " in out
 
 
 def test_a_scenario_round_trips_through_save_and_load(tmp_path):

@@ -152,20 +152,20 @@ def read_field_json(path: str | os.PathLike, base: FieldParams) -> FieldParams:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise HerdflowError(f"{path.name}: no such file") from None
+        raise HerdflowError(f"{path}: no such file") from None
     except (json.JSONDecodeError, UnicodeDecodeError):
-        raise HerdflowError(f"{path.name}: not valid JSON") from None
+        raise HerdflowError(f"{path}: not valid JSON") from None
     if not isinstance(data, dict):
-        raise HerdflowError(f"{path.name}: expected a JSON object with alpha, beta, gamma, delta")
+        raise HerdflowError(f"{path}: expected a JSON object with alpha, beta, gamma, delta")
     names = {f.name for f in fields(FieldParams)}
     block = data.get("field") if isinstance(data.get("field"), dict) else {}
     values = {k: v for k, v in block.items() if k in names}
     for key in ("alpha", "beta", "gamma", "delta"):
         if key not in values:
             if key not in data:
-                raise HerdflowError(f"{path.name}: {key}: missing")
+                raise HerdflowError(f"{path}: {key}: missing")
             values[key] = data[key]
-    return field_params_from(values, base, source=path.name)
+    return field_params_from(values, base, source=str(path))
 
 
 def field_params_from(spec: FieldSpec, base: FieldParams, source: str = "field") -> FieldParams:

@@ -84,7 +84,7 @@ def save_env_picture(
     picture = env_picture(env, observation)
     ok, data = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
     if not ok:
-        raise HerdflowError(f"{Path(out).name}: could not encode the PNG")
+        raise HerdflowError(f"{out}: could not encode the PNG")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_file(out, "wb") as stream:

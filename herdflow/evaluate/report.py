@@ -184,7 +184,8 @@ def _empty(ax, text: str) -> None:
 def episodes_note(documents: Sequence[dict]) -> str:
     counts = sorted({d["episodes"] for d in documents})
     steps = sorted({d["max_steps"] for d in documents})
-    return f"{'/'.join(map(str, counts))} runs per cell, ≤ {'/'.join(map(str, steps))} steps"
+    runs = "run" if counts == [1] else "runs"
+    return f"{'/'.join(map(str, counts))} {runs} per cell, ≤ {'/'.join(map(str, steps))} steps"
 
 
 def figure_goals(documents: Sequence[dict]):

@@ -698,7 +698,7 @@ class PotentialField:
             with np.load(path, allow_pickle=False) as data:
                 version = int(data["version"])
                 if version != FIELD_FILE_VERSION:
-                    raise HerdflowError(f"{path.name}: unknown field file version {version}")
+                    raise HerdflowError(f"{path}: unknown field file version {version}")
                 params = FieldParams(**json.loads(str(data["params"])))
                 geometry = FieldGeometry(
                     blocked=data["blocked"].astype(bool),
@@ -709,9 +709,9 @@ class PotentialField:
                     goal_cell=tuple(int(v) for v in data["goal_cell"]),
                 )
         except FileNotFoundError:
-            raise HerdflowError(f"{path.name}: no such file") from None
+            raise HerdflowError(f"{path}: no such file") from None
         except (KeyError, ValueError, OSError) as exc:
-            raise HerdflowError(f"{path.name}: not a herdflow field file ({exc})") from None
+            raise HerdflowError(f"{path}: not a herdflow field file ({exc})") from None
         return cls(geometry, params)
 
     def __repr__(self) -> str:
@@ -734,11 +734,11 @@ def load_field_params(path: str | os.PathLike, base: FieldParams | None = None) 
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise HerdflowError(f"{path.name}: no such file") from None
+        raise HerdflowError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise HerdflowError(f"{path.name}: not valid JSON ({exc})") from None
+        raise HerdflowError(f"{path}: not valid JSON ({exc})") from None
     if not isinstance(data, dict):
-        raise HerdflowError(f"{path.name}: expected a JSON object")
+        raise HerdflowError(f"{path}: expected a JSON object")
     names = set(FieldParams.__dataclass_fields__)
     nested = data.get("field")
     try:
@@ -746,7 +746,7 @@ def load_field_params(path: str | os.PathLike, base: FieldParams | None = None) 
             return FieldParams(**{k: float(v) for k, v in nested.items() if k in names})
         values = {k: float(data[k]) for k in ("alpha", "beta", "gamma", "delta") if k in data}
     except (TypeError, ValueError) as exc:
-        raise HerdflowError(f"{path.name}: bad field parameter ({exc})") from None
+        raise HerdflowError(f"{path}: bad field parameter ({exc})") from None
     if len(values) < 4:
-        raise HerdflowError(f"{path.name}: needs alpha, beta, gamma and delta")
+        raise HerdflowError(f"{path}: needs alpha, beta, gamma and delta")
     return (base or FieldParams()).with_values(**values)

@@ -39,6 +39,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 
 from herdflow.atomic import atomic_path
 from herdflow.errors import HerdflowError
+from herdflow.words import counted
 
 if TYPE_CHECKING:
     from herdflow.env.config import ActionParams
@@ -255,7 +256,8 @@ def collect(
                 episode["frames"].append(observations[e][-1].copy())
         if finished >= max_attempts and len(kept) < episodes:
             raise HerdflowError(
-                f"demonstrations: {rule.name} won only {len(kept)} of {finished} episodes (wanted {episodes})"
+                f"demonstrations: {rule.name} won only {len(kept)} of {counted(finished, 'episode')} "
+                f"(wanted {episodes})"
             )
     return _pack([episode for episode, _ in kept[:episodes]], [s for _, s in kept[:episodes]])
 

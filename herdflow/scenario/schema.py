@@ -22,6 +22,7 @@ from herdflow.atomic import atomic_file
 from herdflow.errors import ScenarioError
 from herdflow.geometry import points_in_polygons, polygon_self_intersects
 from herdflow.params import check_keys
+from herdflow.words import counted
 
 SUPPORTED_VERSIONS = (1,)
 TOP_LEVEL_KEYS = {"version", "name", "world", "obstacles", "start", "shepherd", "goal", "max_steps"}
@@ -93,7 +94,7 @@ class Scenario:
         limit = f", max_steps {self.max_steps}" if self.max_steps is not None else ""
         return (
             f"{self.name}: world {self.world[0]:g} x {self.world[1]:g} m, "
-            f"{len(self.obstacles)} obstacles, start ({self.start.center[0]:g}, {self.start.center[1]:g}) "
+            f"{counted(len(self.obstacles), 'obstacle')}, start ({self.start.center[0]:g}, {self.start.center[1]:g}) "
             f"r {self.start.radius:g}, goal ({self.goal.center[0]:g}, {self.goal.center[1]:g}) "
             f"r {self.goal.radius:g}{limit}"
         )
@@ -250,7 +251,7 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
     :raises ScenarioError: for every invalid case, naming the file and the field
     """
     path = Path(path)
-    source = path.name
+    source = str(path)  # as the user gave it, so that the message finds the file
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:

@@ -28,6 +28,7 @@ from herdflow.scenario.schema import Scenario, dump_scenario
 from herdflow.shepherds.params import RoadmapParams
 from herdflow.shepherds.planning import edge_boxes, entry_nodes, goal_milestones, lookup_visible, waypoints
 from herdflow.shepherds.visibility import visibility_matrix
+from herdflow.words import counted
 
 
 def _all_segments(scenario: Scenario) -> np.ndarray:
@@ -159,7 +160,8 @@ class Roadmap:
                     return roadmap
             n_nodes *= 2
         raise HerdflowError(
-            f"{scenario.name}: roadmap: no path from the start to the goal after {params.max_attempts} attempts"
+            f"{scenario.name}: roadmap: no path from the start to the goal "
+            f"after {counted(params.max_attempts, 'attempt')}"
         )
 
     @classmethod
