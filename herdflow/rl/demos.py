@@ -333,7 +333,7 @@ def load(path: str | os.PathLike, observation_shape: tuple[int, ...] | None = No
     if not path.is_file():
         raise HerdflowError(f"{path}: demonstrations file not found")
     try:
-        with np.load(path) as data:
+        with np.load(path, allow_pickle=False) as data:  # a demonstrations file is arrays only
             missing = [key for key in FILE_KEYS if key not in data]
             if missing:
                 raise HerdflowError(f"{path}: not a demonstrations file (missing {', '.join(missing)})")
