@@ -50,3 +50,8 @@ class InvalidValue(HerdflowError):
         self.key = key
         self.message = message
         super().__init__(f"{key}: {message}")
+
+
+class ModelError(HerdflowError):
+    """A model file cannot be loaded, or the model does not fit the params' env; the CLI
+    names the option it came from (``--model: ...``)."""

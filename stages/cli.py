@@ -16,7 +16,7 @@ from pathlib import Path
 import typer
 
 from herdflow.atomic import atomic_file
-from herdflow.errors import HerdflowError
+from herdflow.errors import HerdflowError, ModelError
 from herdflow.record.viewer import DEFAULT_WINDOW_SIZE
 from herdflow.words import counted
 from stages import evaluate, field, report, scenarios, train
@@ -194,8 +194,6 @@ def rollout(
     try:
         shepherd = controller_for(method, settings, model, field, env_params)
     except HerdflowError as exc:
-        from herdflow.shepherds.learned import ModelError
-
         # The model file, a model that does not fit params env, or no --model at all; any
         # other error (params) names its own source.
         if isinstance(exc, ModelError) or (method == "dqn" and model is None):

@@ -33,7 +33,7 @@ from pathlib import Path
 import typer
 
 from herdflow.atomic import atomic_dir
-from herdflow.errors import HerdflowError
+from herdflow.errors import HerdflowError, ModelError
 from herdflow.words import counted
 
 CELLS_DIR = "cells"
@@ -240,7 +240,7 @@ def evaluate(
         # Fails here, before any episode, if it cannot load or does not fit params env.
         try:
             controller_for("dqn", settings, model, env_params=env_params)
-        except HerdflowError as exc:
+        except ModelError as exc:  # a params error names its own file
             raise HerdflowError(f"--model: {exc}") from None
     record_params = settings.record
     context = replace(

@@ -294,7 +294,9 @@ def space_from_readable(value: Mapping[str, Any]) -> spaces.Space:
     if kind in BOX_TYPES:
         shape = _shape(value["_shape"])
         low, high = (_printed_bound(value[side], shape, dtype) for side in ("low", "high"))
-        return spaces.Box(low=low, high=high, shape=shape, dtype=dtype)
+        # numpy prints floats to 8 digits, each array in its own format: a bound equal to the
+        # other side can come back a rounding below it.
+        return spaces.Box(low=low, high=np.maximum(low, high), shape=shape, dtype=dtype)
     if kind in DISCRETE_TYPES:
         return _discrete(value["n"], value.get("start", 0), dtype)
     raise ValueError(f"a {kind} is not rebuilt (a Box or a Discrete is)")

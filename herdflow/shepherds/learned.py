@@ -45,7 +45,7 @@ from herdflow.env.config import EnvParams
 from herdflow.env.core import HerdBatch
 from herdflow.env.herd_env import observation_space
 from herdflow.env.maps import FixedScenarios, MapData, build_map_data
-from herdflow.errors import HerdflowError
+from herdflow.errors import HerdflowError, ModelError
 from herdflow.field.potential import FieldParams
 from herdflow.scenario.schema import Scenario
 from herdflow.shepherds.base import ShepherdCommand
@@ -54,11 +54,6 @@ from herdflow.sim import FlockState
 # Mixed into each episode's simulator noise seed for its angle-noise generator, so the
 # angle noise is a stream of its own (not a replay of the sheep's noise).
 ANGLE_NOISE_STREAM = 0xA9CE
-
-
-class ModelError(HerdflowError):
-    """A model file cannot be loaded, or the model does not fit the params' env; the CLI
-    names the option it came from (``--model: ...``)."""
 
 
 def load_model(path: str | os.PathLike, device: str = "cpu"):
