@@ -525,3 +525,22 @@ def test_resume_loads_a_checkpoint_without_running_its_pickles(tmp_path, name):
             load_checkpoint(path, env, kwargs, "cpu")
     assert not marker.exists()
     env.close()
+
+
+def test_a_weights_entry_that_carries_code_is_refused_in_one_line(model_files, tmp_path):
+    """The tensors are read with torch's weights-only unpickler: a ``.pth`` holding anything
+    else is refused, and its payload never runs."""
+    marker = tmp_path / MARKER
+    with zipfile.ZipFile(model_files / "model.zip") as archive:
+        entries = {name: archive.read(name) for name in archive.namelist()}
+    weights = io.BytesIO()
+    th.save({"q_net.weight": RunsCode(marker)}, weights)
+    entries["policy.pth"] = weights.getvalue()
+    path = tmp_path / "evil.zip"
+    with zipfile.ZipFile(path, "w") as archive:
+        for name, raw in entries.items():
+            archive.writestr(name, raw)
+    with pytest.raises(ModelError, match=r"evil\.zip: a \.pth entry holds more than tensors") as refused:
+        load_model(path)
+    assert "\n" not in str(refused.value)
+    assert not marker.exists()

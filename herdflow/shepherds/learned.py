@@ -37,6 +37,7 @@ distance failures, and the sheep count and coefficients are the rollout's.
 from __future__ import annotations
 
 import os
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -75,6 +76,11 @@ def load_model(path: str | os.PathLike, device: str = "cpu"):
         return HerdDQN.load(path, device=device)
     except HerdflowError as exc:  # a setting that cannot be rebuilt without unpickling, or not a model zip
         raise ModelError(str(exc)) from None
+    except pickle.UnpicklingError:  # torch's weights-only reader met something else in a .pth entry
+        raise ModelError(
+            f"{path}: a .pth entry holds more than tensors, which herdflow never loads "
+            "(a model file is JSON settings and torch tensors)"
+        ) from None
     except Exception as exc:  # SB3 raises whatever zipfile or torch raise on a bad file
         detail = " ".join(str(exc).split())[:200]
         raise ModelError(f"{path}: not a loadable HerdDQN model ({type(exc).__name__}: {detail})") from None
