@@ -92,7 +92,7 @@ def load_params(path: str | os.PathLike) -> dict:
             _PARSED[key] = yaml.safe_load(path.read_text(encoding="utf-8"))
         data = _PARSED[key]
     except FileNotFoundError:
-        raise ParamsError(path.name, "(file)", "no such file") from None
+        raise ParamsError(str(path), "(file)", "no such file") from None
     except IsADirectoryError:
         raise ParamsError(str(path), "(file)", "is a folder; give the parameters file (a YAML file)") from None
     except OSError as exc:
@@ -100,9 +100,9 @@ def load_params(path: str | os.PathLike) -> dict:
     except UnicodeDecodeError:
         raise ParamsError(str(path), "(file)", "not UTF-8 text") from None
     except yaml.YAMLError:
-        raise ParamsError(path.name, "(document)", "not valid YAML") from None
+        raise ParamsError(str(path), "(document)", "not valid YAML") from None
     if not isinstance(data, dict):
-        raise ParamsError(path.name, "(document)", "expected a mapping of stage sections")
+        raise ParamsError(str(path), "(document)", "expected a mapping of stage sections")
     return copy.deepcopy(data)
 
 
@@ -266,4 +266,4 @@ def read_params(path: str | os.PathLike | None = None) -> Params:
         if not Path(DEFAULT_PARAMS_FILE).exists():
             return Params({}, DEFAULT_PARAMS_FILE)
         path = DEFAULT_PARAMS_FILE
-    return Params(load_params(path), Path(path).name)
+    return Params(load_params(path), str(path))

@@ -25,8 +25,9 @@ import typer
 from typer.core import TyperGroup
 
 from herdflow.atomic import atomic_file, check_writable, output_errors
-from herdflow.errors import HerdflowError, ParamsError
+from herdflow.errors import HerdflowError, ModelError, ParamsError
 from herdflow.record.viewer import DEFAULT_WINDOW_SIZE
+from herdflow.words import counted
 from stages import evaluate, field, report, scenarios
 
 # Below this many episode-steps a run is over before a progress bar would help.
@@ -100,7 +101,7 @@ def check(file: Path = typer.Argument(..., help="Scenario YAML file.")) -> None:
     """Validate FILE and check it can be herded; print a one-line summary, or one error line and exit 2."""
     from herdflow.scenario import load_scenario
 
-    typer.echo(f"ok: {file.name}: {load_scenario(file, herdable=True).summary()}")
+    typer.echo(f"ok: {file}: {load_scenario(file, herdable=True).summary()}")
 
 
 @scenario_app.command("show")
@@ -135,7 +136,7 @@ def generate(
 ) -> None:
     """Write every map of the `scenarios` section as OUT/<name>.yaml, plus OUT/contact-sheet.png."""
     names = scenarios.run(params, out)
-    typer.echo(f"wrote {len(names)} scenarios and contact-sheet.png to {out}")
+    typer.echo(f"wrote {counted(len(names), 'scenario')} and contact-sheet.png to {out}")
 
 
 env_app = typer.Typer(help="Look at the learning environment (herdflow/Herd-v0).", no_args_is_help=True)
@@ -180,6 +181,7 @@ def _fmt_all(mean, digits: int) -> str:
 def format_table(result, n_sheep: int, seed: int) -> str:
     """The short terminal summary of a rollout."""
     s = result.summary
+    seeds = f"seed {seed}" if s.episodes == 1 else f"seeds {seed}..{seed + s.episodes - 1}"
     lo, hi = s.success_ci95
     rows = [
         ("success rate", f"{s.success_rate:.2f}  [{lo:.2f}, {hi:.2f}] (95 % Wilson)  {s.successes}/{s.episodes}"),
@@ -193,8 +195,8 @@ def format_table(result, n_sheep: int, seed: int) -> str:
         ("wall time (s)", f"{result.wall_seconds:.1f}"),
     ]
     head = (
-        f"{result.scenario} · {result.method} · {s.episodes} episodes · {n_sheep} sheep · "
-        f"seeds {seed}..{seed + s.episodes - 1}  (means ± std over successes)"
+        f"{result.scenario} · {result.method} · {counted(s.episodes, 'episode')} · {n_sheep} sheep · "
+        f"{seeds}  (means ± std over successes)"
     )
     width = max(len(name) for name, _ in rows)
     return "\n".join([head] + [f"  {name:<{width}}  {value}" for name, value in rows])
@@ -206,7 +208,8 @@ def rollout(
     model: Path = typer.Option(
         None,
         "--model",
-        help="dqn: the trained model; field-flow: the optimiser's field.json (default: params.yaml field.potential).",
+        help="dqn: the trained model.zip (JSON settings and torch tensors: loading reads them, never runs code "
+        "from the file); field-flow: the optimiser's field.json (default: params.yaml field.potential).",
     ),
     sheep: int = typer.Option(7, "--sheep", help="Sheep per episode."),
     episodes: int = typer.Option(10, "--episodes", help="Episodes K, run as one batch."),
@@ -226,7 +229,7 @@ def rollout(
     from herdflow.params import read_params
     from herdflow.record.output import check_recording_path, recording_field, write_recording_file
     from herdflow.scenario import load_scenario
-    from herdflow.shepherds import METHODS, controller_for
+    from herdflow.shepherds import METHODS, controller_for, field_params_for
 
     # Every check before any work, so a bad option costs nothing and writes nothing.
     if method not in METHODS:
@@ -252,12 +255,19 @@ def rollout(
     record_params = settings.record if record is not None else None
     scenario = load_scenario(scenario_file, herdable=True, body_radius=sim_params.body_radius)
     env_params = settings.with_preset().env if method == "dqn" else None
+    if field is not None:  # read here first, so that a bad file is named --field (controller_for reads it again)
+        try:
+            field_params_for(settings.field_potential, field)
+        except HerdflowError as exc:
+            raise HerdflowError(f"--field: {exc}") from None
     try:
         shepherd = controller_for(method, settings, model, field, env_params)
     except HerdflowError as exc:
-        if method != "dqn" or isinstance(exc, ParamsError):
-            raise
-        raise HerdflowError(f"--model: {exc}") from None
+        # The model file, a model that does not fit params env, or no --model at all; any
+        # other error (params) names its own source.
+        if isinstance(exc, ModelError) or (method == "dqn" and model is None):
+            raise HerdflowError(f"--model: {exc}") from None
+        raise
 
     limit = max_steps or scenario.max_steps or sim_params.default_max_steps
     show_progress = episodes * limit >= PROGRESS_MIN_EPISODE_STEPS and sys.stderr.isatty()
@@ -293,7 +303,7 @@ def rollout(
         write_recording_file(
             record, scenario, result.traces, recording_field(shepherd, scenario), record_params, "--record"
         )
-        typer.echo(f"recording ({episodes} episodes) -> {record}")
+        typer.echo(f"recording ({counted(episodes, 'episode')}) -> {record}")
 
 
 def view(
@@ -360,7 +370,6 @@ def _authors_figures(path: Path) -> dict[str, float]:
     """The ``env_steps_per_s`` of each map in the authors' figures file."""
     import yaml
 
-    from herdflow.errors import ParamsError
 
     try:
         data = yaml.safe_load(path.read_text())

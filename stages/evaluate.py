@@ -36,7 +36,8 @@ from pathlib import Path
 import typer
 
 from herdflow.atomic import atomic_dir, check_output_dir
-from herdflow.errors import HerdflowError
+from herdflow.errors import HerdflowError, ModelError
+from herdflow.words import counted
 
 CELLS_DIR = "cells"
 RECORDINGS_DIR = "recordings"
@@ -218,7 +219,10 @@ def evaluate(
     scenarios: Path = typer.Option(Path("data/scenarios"), "--scenarios", help="The scenarios stage's folder."),
     fields: Path = typer.Option(Path("data/fields"), "--fields", help="The field stage's folder."),
     model: Path = typer.Option(
-        Path("data/models/dqn/model.zip"), "--model", help="dqn: the trained model (the train stage's output)."
+        Path("data/models/dqn/model.zip"),
+        "--model",
+        help="dqn: the trained model (the train stage's output: a zip of JSON settings and torch tensors; "
+        "loading reads them, never runs code from the file).",
     ),
     workers: int = typer.Option(None, "--workers", help="Processes (default: eval.workers)."),
 ) -> None:
@@ -248,7 +252,7 @@ def evaluate(
         # Fails here, before any episode, if it cannot load or does not fit params env.
         try:
             controller_for("dqn", settings, model, env_params=env_params)
-        except HerdflowError as exc:
+        except ModelError as exc:  # a params error names its own file
             raise HerdflowError(f"--model: {exc}") from None
     record_params = settings.record
     context = replace(
@@ -295,4 +299,4 @@ def evaluate(
                 out / name / RECORDINGS_DIR,
                 [i for i in ids if i not in documents],
             )
-    typer.echo(f"evaluated {len(cells)} cells ({config.scale} scale) -> {out}")
+    typer.echo(f"evaluated {counted(len(cells), 'cell')} ({config.scale} scale) -> {out}")

@@ -18,6 +18,7 @@ import typer
 
 from herdflow.atomic import atomic_dir, check_output_dir, check_writable, output_errors
 from herdflow.params import read_params
+from herdflow.words import counted
 
 field_app = typer.Typer(help="Potential-field surrogate: optimise its parameters, draw it.", no_args_is_help=True)
 
@@ -102,7 +103,7 @@ def optimize(
     typer.echo(
         f"{scenario.name}: alpha={b.alpha:g} beta={b.beta:g} gamma={b.gamma:g} delta={b.delta:g} "
         f"success {result.best_row.success_rate:.2f} objective {result.best_row.objective:.4f} "
-        f"({len(result.rows)} values x {settings.runs} runs in {result.seconds:.1f} s) -> {out}"
+        f"({counted(len(result.rows), 'value')} x {counted(settings.runs, 'run')} in {result.seconds:.1f} s) -> {out}"
     )
 
 

@@ -667,6 +667,7 @@ def load_checkpoint(path: Path, env, kwargs: dict[str, Any], device: str) -> Her
             path,
             env=env,
             device=device,
+            train_freq=kwargs["train_freq"],  # this run's; a checkpoint SB3 wrote keeps none of it readable
             replay_buffer_class=kwargs["replay_buffer_class"],
             replay_buffer_kwargs=kwargs["replay_buffer_kwargs"],
         )
@@ -693,7 +694,8 @@ def train_command(
     ),
     field: Path = typer.Option(None, "--field", help="field.json of the three-layer map (stage field)."),
     resume: bool = typer.Option(
-        False, "--resume", help="Continue OUT's own run (OUT/run.json) from its last checkpoint; logs are appended."
+        False, "--resume", help="Continue OUT's own run (OUT/run.json) from its last checkpoint; logs are appended. "
+        "A checkpoint is a zip of JSON settings and torch tensors: loading it never runs code from the file."
     ),
     overwrite: bool = typer.Option(
         False,

@@ -39,6 +39,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 
 from herdflow.atomic import atomic_path
 from herdflow.errors import HerdflowError
+from herdflow.words import counted
 
 if TYPE_CHECKING:
     from herdflow.env.config import ActionParams
@@ -255,7 +256,8 @@ def collect(
                 episode["frames"].append(observations[e][-1].copy())
         if finished >= max_attempts and len(kept) < episodes:
             raise HerdflowError(
-                f"demonstrations: {rule.name} won only {len(kept)} of {finished} episodes (wanted {episodes})"
+                f"demonstrations: {rule.name} won only {len(kept)} of {counted(finished, 'episode')} "
+                f"(wanted {episodes})"
             )
     return _pack([episode for episode, _ in kept[:episodes]], [s for _, s in kept[:episodes]])
 
@@ -331,7 +333,7 @@ def load(path: str | os.PathLike, observation_shape: tuple[int, ...] | None = No
     if not path.is_file():
         raise HerdflowError(f"{path}: demonstrations file not found")
     try:
-        with np.load(path) as data:
+        with np.load(path, allow_pickle=False) as data:  # a demonstrations file is arrays only
             missing = [key for key in FILE_KEYS if key not in data]
             if missing:
                 raise HerdflowError(f"{path}: not a demonstrations file (missing {', '.join(missing)})")
