@@ -5,9 +5,11 @@
 by the dataclass that owns the section's defaults (for example :class:`herdflow.sim.SimParams`).
 :func:`read_params` parses a file once per process and hands out the same model.
 
-Every section goes through the same two checks, :func:`check_keys` (unknown and missing
-keys) and :func:`dataclass_from_section` (types), so every bad value reads the same way::
+Every section goes through the same checks, :func:`check_keys` (unknown and missing
+keys) and :func:`dataclass_from_section` (types, and the range each numeric field declares
+next to its default, :mod:`herdflow.ranges`), so every bad value reads the same way::
 
+    error: params.yaml: sim.dt: must be > 0, got -0.05
     error: params.yaml: env.reward.radius_penalty_m: must not exceed radius_terminate_m
 """
 
@@ -17,14 +19,16 @@ import copy
 import dataclasses
 import math
 import os
+import types
 from collections.abc import Iterable, Mapping
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar, get_type_hints
+from typing import TYPE_CHECKING, Any, TypeVar, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
 from herdflow.errors import HerdflowError, InvalidValue, ParamsError
+from herdflow.ranges import RANGE, range_problem
 
 if TYPE_CHECKING:
     from herdflow.env.config import EnvParams
@@ -108,35 +112,96 @@ def section(params: Mapping, name: str, source: str = "params.yaml") -> dict:
     return value
 
 
-def dataclass_from_section(cls: type[T], data: Any, source: str, where: str) -> T:
-    """Instantiate a (frozen) dataclass from a params mapping, checking keys and types.
+def _optional(hint: Any) -> Any:
+    """``X`` for a hint ``X | None`` (else None)."""
+    if get_origin(hint) in (Union, types.UnionType):
+        rest = [a for a in get_args(hint) if a is not type(None)]
+        if len(rest) == 1 and len(rest) < len(get_args(hint)):
+            return rest[0]
+    return None
 
-    The dataclass holds the defaults; a key the mapping leaves out takes its default.
+
+def _typed(hint: Any, value: Any, source: str, where: str) -> Any:
+    """``value`` checked against a field's type (numbers, optional numbers, booleans)."""
+    inner = _optional(hint)
+    if inner is not None:
+        if value is None:
+            return None
+        typed = _typed(inner, value, source, where)
+        # An optional float keeps the number as written (900, not 900.0, in the records that copy it).
+        return value if inner is float else typed
+    if hint in (float, int):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParamsError(source, where, f"expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ParamsError(source, where, "must be finite")
+        if hint is int and float(value) != int(value):
+            raise ParamsError(source, where, f"expected an integer, got {value!r}")
+        return hint(value)
+    if hint is bool and not isinstance(value, bool):
+        raise ParamsError(source, where, f"expected true or false, got {value!r}")
+    return value
+
+
+def construct(cls: type[T], kwargs: Mapping[str, Any], source: str, where: str) -> T:
+    """``cls(**kwargs)``, its :class:`InvalidValue` turned into a :class:`ParamsError` naming
+    the key's whole path (``where`` + the field); for parsers that build a dataclass by hand.
+
+    :param cls: the dataclass
+    :param kwargs: its fields
+    :param source: the file name, for the message
+    :param where: the dotted path of the section in the file
+    """
+    try:
+        return cls(**kwargs)
+    except InvalidValue as exc:
+        raise ParamsError(source, f"{where}.{exc.key}" if where else exc.key, exc.message) from None
+
+
+def check_range(cls: type, name: str, value: Any, source: str, where: str) -> None:
+    """The range field ``name`` of ``cls`` declares, checked on a value read by hand.
+
+    :param cls: the dataclass that declares the range
+    :param name: its field
+    :param value: the value read
+    :param source: the file name, for the message
+    :param where: the dotted path of the value in the file
+    :raises ParamsError: naming ``where`` (and the item, for a list)
+    """
+    declared = next(f.metadata.get(RANGE) for f in dataclasses.fields(cls) if f.name == name)
+    if declared is not None and value is not None:
+        problem = range_problem(value, declared, where)
+        if problem is not None:
+            raise ParamsError(source, *problem)
+
+
+def dataclass_from_section(cls: type[T], data: Any, source: str, where: str) -> T:
+    """Instantiate a (frozen) dataclass from a params mapping, checking keys, types and ranges.
+
+    The dataclass holds the defaults and the ranges (:mod:`herdflow.ranges`); a key the
+    mapping leaves out takes its default.
     """
     if data is None:
         data = {}
     if not isinstance(data, dict):
         raise ParamsError(source, where, "expected a mapping")
     hints = get_type_hints(cls)
-    fields = dataclasses.fields(cls)
-    required = [f.name for f in fields if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
-    check_keys(data, (f.name for f in fields), source, where, required=required)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    required = [
+        f.name for f in fields.values() if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    ]
+    check_keys(data, fields, source, where, required=required)
     kwargs = {}
     for key, value in data.items():
-        hint = hints[key]
-        if hint in (float, int):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ParamsError(source, f"{where}.{key}", f"expected a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ParamsError(source, f"{where}.{key}", "must be finite")
-            if hint is int and float(value) != int(value):
-                raise ParamsError(source, f"{where}.{key}", f"expected an integer, got {value!r}")
-            value = hint(value)
-        kwargs[key] = value
-    try:
-        return cls(**kwargs)
-    except InvalidValue as exc:
-        raise ParamsError(source, f"{where}.{exc.key}", exc.message) from None
+        typed = _typed(hints[key], value, source, f"{where}.{key}")
+        declared = fields[key].metadata.get(RANGE)
+        if declared is not None and value is not None:
+            # The value as written, so the message quotes the file (0, not 0.0).
+            problem = range_problem(value, declared, f"{where}.{key}")
+            if problem is not None:
+                raise ParamsError(source, *problem)
+        kwargs[key] = typed
+    return construct(cls, kwargs, source, where)
 
 
 class Params:

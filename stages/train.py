@@ -56,6 +56,7 @@ from stable_baselines3.common.vec_env import VecMonitor
 from herdflow.atomic import atomic_file, atomic_path
 from herdflow.errors import HerdflowError, ParamsError
 from herdflow.params import dataclass_from_section, read_params
+from herdflow.ranges import RangeChecked, at_least, between, non_negative, positive
 from herdflow.rl.config import (
     POLICY_FOR_OBSERVATION,
     SECTION,
@@ -80,7 +81,7 @@ PRETRAIN_CHUNK = 250
 
 
 @dataclass(frozen=True)
-class TrainStageParams:
+class TrainStageParams(RangeChecked):
     """The run's budget and bookkeeping (section ``train``; the learner's keys are in
     :class:`herdflow.rl.config.LearnerParams`).
 
@@ -133,32 +134,32 @@ class TrainStageParams:
         start's distance from the goal's edge
     """
 
-    timesteps: int = 2_000_000
-    seed: int = 0
-    n_envs: int = 16
-    checkpoint_every: int = 20_000
-    eval_every: int = 20_000
-    eval_episodes: int = 8
+    timesteps: int = non_negative(2_000_000, "0: pre-training only")
+    seed: int = non_negative(0)
+    n_envs: int = at_least(1, 16)
+    checkpoint_every: int = at_least(1, 20_000)
+    eval_every: int = at_least(1, 20_000)
+    eval_episodes: int = at_least(1, 8)
     keep: str = "last"
-    max_steps: int | None = None
-    budget_s: float | None = 900.0
-    stop_steps: int | None = None
+    max_steps: int | None = at_least(1, None, "or null: each map's own")
+    budget_s: float | None = positive(900.0, "or null: none")
+    stop_steps: int | None = at_least(1, None, "or null: at timesteps")
     demos: str = "complex-rule"
     expert: str = "complex-rule"
-    expert_roadmap_nodes: int | None = None
-    demo_episodes: int = 240
-    demo_seed: int = 2_000_000
-    pretrain_steps: int = 3_000
+    expert_roadmap_nodes: int | None = at_least(1, None, "or null: shepherds.roadmap.nodes")
+    demo_episodes: int = at_least(1, 240)
+    demo_seed: int = non_negative(2_000_000)
+    pretrain_steps: int = non_negative(3_000, "0: none")
     pretrain_loss: str = "dqfd"
-    torch_threads: int | None = None
-    record_every: int = 5
-    curriculum_advance_m: float = 0.0
-    curriculum_steps: int = 100_000
-    goal_curriculum_m: float = 0.0
-    goal_curriculum_grow_m: float = 10.0
-    goal_curriculum_promote_at: float = 0.5
-    goal_curriculum_window: int = 32
-    goal_curriculum_steps_per_m: float = 100.0
+    torch_threads: int | None = at_least(1, None, "or null: torch's default")
+    record_every: int = at_least(1, 5)
+    curriculum_advance_m: float = non_negative(0.0, "0: off")
+    curriculum_steps: int = at_least(1, 100_000)
+    goal_curriculum_m: float = non_negative(0.0, "0: off")
+    goal_curriculum_grow_m: float = positive(10.0)
+    goal_curriculum_promote_at: float = between(0.0, 1.0, 0.5, low_open=True, note="a success rate")
+    goal_curriculum_window: int = at_least(1, 32)
+    goal_curriculum_steps_per_m: float = positive(100.0)
 
     @property
     def uses_demos(self) -> bool:
@@ -199,50 +200,11 @@ def stage_params_from(params: dict, source: str = "params.yaml") -> TrainStagePa
         raise ParamsError(
             source, f"{SECTION}.expert", f"expected none or a rule ({', '.join(RULE_METHODS)}), got {stage.expert!r}"
         )
-    if stage.expert_roadmap_nodes is not None and stage.expert_roadmap_nodes < 1:
-        raise ParamsError(
-            source,
-            f"{SECTION}.expert_roadmap_nodes",
-            f"must be null or at least 1, got {stage.expert_roadmap_nodes!r}",
-        )
-    if stage.record_every < 1:
-        raise ParamsError(source, f"{SECTION}.record_every", f"must be at least 1, got {stage.record_every}")
-    if not stage.curriculum_advance_m >= 0:
-        raise ParamsError(
-            source, f"{SECTION}.curriculum_advance_m", f"must be >= 0 metres, got {stage.curriculum_advance_m!r}"
-        )
-    if stage.curriculum_steps < 1:
-        raise ParamsError(source, f"{SECTION}.curriculum_steps", f"must be at least 1, got {stage.curriculum_steps}")
-    if not stage.goal_curriculum_m >= 0:
-        raise ParamsError(
-            source, f"{SECTION}.goal_curriculum_m", f"must be >= 0 metres, got {stage.goal_curriculum_m!r}"
-        )
-    for key in ("goal_curriculum_grow_m", "goal_curriculum_steps_per_m"):
-        if not getattr(stage, key) > 0:
-            raise ParamsError(source, f"{SECTION}.{key}", f"must be > 0, got {getattr(stage, key)!r}")
-    if not 0 < stage.goal_curriculum_promote_at <= 1:
-        raise ParamsError(
-            source,
-            f"{SECTION}.goal_curriculum_promote_at",
-            f"must be a success rate in (0, 1], got {stage.goal_curriculum_promote_at!r}",
-        )
-    if stage.goal_curriculum_window < 1:
-        raise ParamsError(
-            source, f"{SECTION}.goal_curriculum_window", f"must be at least 1, got {stage.goal_curriculum_window}"
-        )
     if stage.goal_curriculum_m > 0 and stage.curriculum_advance_m > 0:
         raise ParamsError(
             source,
             f"{SECTION}.goal_curriculum_m",
             "one curriculum at a time: curriculum_advance_m is also > 0 (set one of them to 0)",
-        )
-    if stage.stop_steps is not None and stage.stop_steps < 1:
-        raise ParamsError(
-            source, f"{SECTION}.stop_steps", f"expected null or a positive step count, got {stage.stop_steps!r}"
-        )
-    if stage.budget_s is not None and not stage.budget_s > 0:
-        raise ParamsError(
-            source, f"{SECTION}.budget_s", f"expected a positive number of seconds, got {stage.budget_s!r}"
         )
     return stage
 

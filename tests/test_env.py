@@ -19,7 +19,7 @@ from herdflow.env.herd_env import HerdEnv
 from herdflow.env.observation import ObservationParams, PixelValues
 from herdflow.env.reward import RewardParams, evaluate_reward
 from herdflow.env.vec_env import HerdVecEnv
-from herdflow.errors import HerdflowError, ParamsError
+from herdflow.errors import HerdflowError, InvalidValue, ParamsError
 from herdflow.params import read_params
 
 VALUES = PixelValues()
@@ -198,9 +198,9 @@ def test_params_yaml_matches_the_library_defaults():
 
 
 def test_pixel_values_must_be_distinct_kinds():
-    with pytest.raises(ParamsError, match="own pixel value"):
+    with pytest.raises(InvalidValue, match="own pixel value"):
         ObservationParams(values=PixelValues(goal=255))
-    with pytest.raises(ParamsError, match="blob density level"):
+    with pytest.raises(InvalidValue, match="blob density level"):
         ObservationParams(values=PixelValues(goal=40))
 
 

@@ -8,7 +8,6 @@ reads the whole params mapping and names the key at fault on bad input.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -17,7 +16,8 @@ import numpy as np
 from herdflow.env.observation import ObservationParams, PixelValues
 from herdflow.env.reward import RewardParams
 from herdflow.errors import InvalidValue, ParamsError
-from herdflow.params import check_keys, dataclass_from_section
+from herdflow.params import check_keys, check_range, construct, dataclass_from_section
+from herdflow.ranges import RangeChecked, at_least, between, non_negative, positive
 from herdflow.sim import Coefficients, SimParams
 
 SECTION = "env"
@@ -26,7 +26,7 @@ RANDOMISED_COEFFICIENTS = ("separation", "alignment", "cohesion", "fear")
 
 
 @dataclass(frozen=True)
-class ActionParams:
+class ActionParams(RangeChecked):
     """The shepherd's action (``params.yaml: env.action``).
 
     :param directions: number of discrete directions (paper: 8), direction k at k * 360/n
@@ -45,13 +45,13 @@ class ActionParams:
     :param dead_zone_m: with ``waypoint_m``: no pull this close to the waypoint, metres
     """
 
-    directions: int = 8
-    force: float = 15.0
-    angle_noise_std_deg: float = 11.25
-    angle_noise_max_deg: float = 22.5
+    directions: int = at_least(1, 8)
+    force: float = positive(15.0)
+    angle_noise_std_deg: float = non_negative(11.25, "0: no noise")
+    angle_noise_max_deg: float = between(0.0, 180.0, 22.5, note="0: no noise")
     stop: bool = False
-    waypoint_m: float | None = None
-    dead_zone_m: float = 0.5
+    waypoint_m: float | None = positive(None, "or null: the paper's action")
+    dead_zone_m: float = non_negative(0.5)
 
     @property
     def n_actions(self) -> int:
@@ -71,20 +71,13 @@ class ActionParams:
         return np.where(distance > self.dead_zone_m, self.force * offset / np.maximum(distance, 1e-12), 0.0)
 
     def __post_init__(self) -> None:
-        if self.directions < 1:
-            raise ParamsError("params.yaml", "env.action.directions", "must be >= 1")
-        if self.force <= 0:
-            raise ParamsError("params.yaml", "env.action.force", "must be positive")
-        if self.angle_noise_std_deg < 0 or self.angle_noise_max_deg < 0:
-            raise ParamsError("params.yaml", "env.action", "angle noise must be >= 0")
-        if self.dead_zone_m < 0:
-            raise InvalidValue("dead_zone_m", "must be >= 0")
+        super().__post_init__()
         if self.waypoint_m is not None and not self.waypoint_m > self.dead_zone_m:
             raise InvalidValue("waypoint_m", "must exceed dead_zone_m (or be null: the paper's action)")
 
 
 @dataclass(frozen=True)
-class RandomizationParams:
+class RandomizationParams(RangeChecked):
     """Domain randomisation of the behaviour coefficients (``params.yaml: env.randomization``).
 
     Each coefficient is drawn from a Gaussian with the range's middle as mean and
@@ -97,21 +90,18 @@ class RandomizationParams:
     :param std_fraction: standard deviation as a fraction of the range width
     """
 
-    separation: tuple[float, float] = (0.5, 1.5)
-    alignment: tuple[float, float] = (8.0, 12.0)
-    cohesion: tuple[float, float] = (3.0, 7.0)
-    fear: tuple[float, float] = (8.0, 12.0)
-    std_fraction: float = 0.25
+    separation: tuple[float, float] = non_negative((0.5, 1.5))
+    alignment: tuple[float, float] = non_negative((8.0, 12.0))
+    cohesion: tuple[float, float] = non_negative((3.0, 7.0))
+    fear: tuple[float, float] = non_negative((8.0, 12.0))
+    std_fraction: float = non_negative(0.25, "0: always the range's middle")
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         for name in RANDOMISED_COEFFICIENTS:
             low, high = getattr(self, name)
-            if not (math.isfinite(low) and math.isfinite(high) and 0 <= low <= high):
-                raise ParamsError(
-                    "params.yaml", f"env.randomization.{name}", "expected [low, high] with 0 <= low <= high"
-                )
-        if self.std_fraction < 0:
-            raise ParamsError("params.yaml", "env.randomization.std_fraction", "must be >= 0")
+            if not low <= high:
+                raise InvalidValue(name, f"expected [low, high] with low <= high, got {[low, high]}")
 
     def draw(self, base: Coefficients, rng: np.random.Generator) -> Coefficients:
         """``base`` with the randomised coefficients drawn from ``rng`` (fixed order)."""
@@ -124,7 +114,7 @@ class RandomizationParams:
 
 
 @dataclass(frozen=True)
-class EnvParams:
+class EnvParams(RangeChecked):
     """Everything the learning environment reads from params.yaml.
 
     :param frame_skip: simulation steps per agent step (paper: 5)
@@ -141,30 +131,23 @@ class EnvParams:
     :param coefficients: the behaviour coefficients when not randomised
     """
 
-    frame_skip: int = 5
-    frame_stack: int = 4
-    n_sheep: tuple[int, int] = (5, 6)
+    frame_skip: int = at_least(1, 5)
+    frame_stack: int = at_least(1, 4)
+    n_sheep: tuple[int, int] = at_least(1, (5, 6))
     observation: ObservationParams = ObservationParams()
     action: ActionParams = ActionParams()
     reward: RewardParams = RewardParams()
     randomization: RandomizationParams = RandomizationParams()
-    render_px_per_m: float = 10.0
-    parallel_threshold: int = 64
+    render_px_per_m: float = positive(10.0)
+    parallel_threshold: int = at_least(1, 64)
     sim: SimParams = field(default_factory=SimParams)
     coefficients: Coefficients = field(default_factory=Coefficients)
 
     def __post_init__(self) -> None:
-        if self.frame_skip < 1:
-            raise ParamsError("params.yaml", "env.frame_skip", "must be >= 1")
-        if self.frame_stack < 1:
-            raise ParamsError("params.yaml", "env.frame_stack", "must be >= 1")
+        super().__post_init__()
         low, high = self.n_sheep
-        if not 1 <= low <= high:
-            raise ParamsError("params.yaml", "env.n_sheep", "expected [low, high] with 1 <= low <= high")
-        if self.render_px_per_m <= 0:
-            raise ParamsError("params.yaml", "env.render_px_per_m", "must be positive")
-        if self.parallel_threshold < 1:
-            raise ParamsError("params.yaml", "env.parallel_threshold", "must be >= 1")
+        if not low <= high:
+            raise InvalidValue("n_sheep", f"expected [low, high] with low <= high, got {[low, high]}")
 
 
 # ---------------------------------------------------------------------------------------
@@ -204,7 +187,12 @@ def observation_params_from_dict(
     if "values" in data:
         values = dataclass_from_section(PixelValues, data.pop("values"), source, f"{where}.values")
     base = dataclass_from_section(ObservationParams, data, source, where)
-    return dataclasses.replace(base, px_per_m=float(px_per_m), values=values)
+    try:
+        return dataclasses.replace(base, px_per_m=float(px_per_m), values=values)
+    except InvalidValue as exc:
+        # Only here do the pixel values meet the blob levels, and px_per_m is world's.
+        key = "world.px_per_m" if exc.key == "px_per_m" else f"{where}.{exc.key}"
+        raise ParamsError(source, key, exc.message) from None
 
 
 def randomization_from_dict(
@@ -221,7 +209,7 @@ def randomization_from_dict(
         kwargs["std_fraction"] = dataclass_from_section(
             RandomizationParams, {"std_fraction": data["std_fraction"]}, source, where
         ).std_fraction
-    return RandomizationParams(**kwargs)
+    return construct(RandomizationParams, kwargs, source, where)
 
 
 def env_params_from_params(params: Mapping, source: str = "params.yaml") -> EnvParams:
@@ -236,8 +224,7 @@ def env_params_from_params(params: Mapping, source: str = "params.yaml") -> EnvP
     check_keys(env, nested | flat, source, SECTION)
     world = _mapping(params.get("world"), source, "world")
     px_per_m = world.get("px_per_m", ObservationParams.px_per_m)
-    if isinstance(px_per_m, bool) or not isinstance(px_per_m, (int, float)) or not px_per_m > 0:
-        raise ParamsError(source, "world.px_per_m", f"expected a positive number, got {px_per_m!r}")
+    check_range(ObservationParams, "px_per_m", px_per_m, source, "world.px_per_m")
     kwargs: dict[str, Any] = {}
     scalars = {k: env[k] for k in ("frame_skip", "frame_stack", "render_px_per_m", "parallel_threshold") if k in env}
     if scalars:
@@ -253,14 +240,14 @@ def env_params_from_params(params: Mapping, source: str = "params.yaml") -> EnvP
         kwargs["sim"] = SimParams.from_dict(_mapping(params["sim"], source, "sim"), source)
     if "behaviour" in params:
         kwargs["coefficients"] = dataclass_from_section(Coefficients, params["behaviour"], source, "behaviour")
-    return EnvParams(**kwargs)
+    return construct(EnvParams, kwargs, source, SECTION)
 
 
 @dataclass(frozen=True)
 class _EnvScalars:
-    """The flat keys of ``env`` (typed through :func:`dataclass_from_section`)."""
+    """The flat keys of ``env`` (typed and range-checked through :func:`dataclass_from_section`)."""
 
-    frame_skip: int = 5
-    frame_stack: int = 4
-    render_px_per_m: float = 10.0
-    parallel_threshold: int = 64
+    frame_skip: int = at_least(1, 5)
+    frame_stack: int = at_least(1, 4)
+    render_px_per_m: float = positive(10.0)
+    parallel_threshold: int = at_least(1, 64)

@@ -36,15 +36,19 @@ import cv2
 import numba as nb
 import numpy as np
 
-from herdflow.errors import HerdflowError, ParamsError
+from herdflow.errors import HerdflowError, InvalidValue
+from herdflow.ranges import RangeChecked, at_least, between, non_negative, positive
 from herdflow.scenario.schema import Scenario
+
+# A pixel value is one byte.
+PIXEL_MAX = 255
 
 # The learner's inputs: the paper's stacked frames, or the flock's geometry (herdflow.env.state).
 OBSERVATION_KINDS = ("frames", "state")
 
 
 @dataclass(frozen=True)
-class PixelValues:
+class PixelValues(RangeChecked):
     """The pixel value of every kind of thing in a frame (``params.yaml: env.observation.values``).
 
     :param background: free space
@@ -58,22 +62,22 @@ class PixelValues:
     :param shepherd: the 3 x 3 shepherd block
     """
 
-    background: int = 0
-    field_line: int = 50
-    velocity_line: int = 110
-    bounding_circle: int = 170
-    flock_center: int = 190
-    goal: int = 210
-    obstacle: int = 230
-    wall: int = 240
-    shepherd: int = 255
+    background: int = between(0, PIXEL_MAX, 0)
+    field_line: int = between(0, PIXEL_MAX, 50)
+    velocity_line: int = between(0, PIXEL_MAX, 110)
+    bounding_circle: int = between(0, PIXEL_MAX, 170)
+    flock_center: int = between(0, PIXEL_MAX, 190)
+    goal: int = between(0, PIXEL_MAX, 210)
+    obstacle: int = between(0, PIXEL_MAX, 230)
+    wall: int = between(0, PIXEL_MAX, 240)
+    shepherd: int = between(0, PIXEL_MAX, 255)
 
     def as_dict(self) -> dict[str, int]:
         return dataclasses.asdict(self)
 
 
 @dataclass(frozen=True)
-class ObservationParams:
+class ObservationParams(RangeChecked):
     """How a frame is drawn (``params.yaml: env.observation``; ``px_per_m`` from ``world``).
 
     :param size_px: frame width and height (paper: 84)
@@ -101,57 +105,40 @@ class ObservationParams:
     :param ray_range_m: with ``state``: the longest obstacle distance reported, metres
     """
 
-    size_px: int = 84
-    px_per_m: float = 5.0
-    blob_radius_m: float = 1.0
-    blob_step: int = 20
-    blob_max_count: int = 8
-    field_search_m: float = 5.0
-    velocity_horizon_s: float = 2.0
-    line_factor: float = 2.0
+    # A frame smaller than this has no room for the shepherd, the lines and the border marks.
+    size_px: int = at_least(8, 84)
+    px_per_m: float = positive(5.0)
+    blob_radius_m: float = positive(1.0)
+    blob_step: int = between(1, PIXEL_MAX, 20)
+    blob_max_count: int = between(1, PIXEL_MAX, 8)
+    field_search_m: float = positive(5.0)
+    velocity_horizon_s: float = positive(2.0)
+    line_factor: float = at_least(1.0, 2.0, "1: the lines undoubled")
     lines_from_circle: bool = True
-    shepherd_px: int = 3
+    shepherd_px: int = at_least(1, 3)
     goal_circle: bool = False
     values: PixelValues = PixelValues()
     kind: str = "frames"
-    nearest_sheep: int = 8
-    obstacle_rays: int = 16
-    ray_range_m: float = 10.0
+    nearest_sheep: int = non_negative(8, "0: none listed")
+    obstacle_rays: int = non_negative(16, "0: none")
+    ray_range_m: float = positive(10.0)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.kind not in OBSERVATION_KINDS:
             choices = ", ".join(OBSERVATION_KINDS)
-            raise ParamsError("params.yaml", "env.observation.kind", f"expected one of {choices}, got {self.kind!r}")
-        checks = (
-            (self.nearest_sheep >= 0 and self.obstacle_rays >= 0, "nearest_sheep and obstacle_rays must be >= 0"),
-            (self.ray_range_m > 0, "ray_range_m must be positive"),
-            (self.size_px >= 8, "size_px must be at least 8"),
-            (self.px_per_m > 0, "px_per_m must be positive"),
-            (self.blob_radius_m > 0, "blob_radius_m must be positive"),
-            (self.blob_step >= 1 and self.blob_max_count >= 1, "blob_step and blob_max_count must be >= 1"),
-            (self.blob_step * self.blob_max_count <= 255, "blob_step * blob_max_count must fit in a uint8 (<= 255)"),
-            (self.field_search_m > 0, "field_search_m must be positive"),
-            (self.velocity_horizon_s > 0, "velocity_horizon_s must be positive"),
-            (self.line_factor >= 1.0, "line_factor must be >= 1"),
-            (self.shepherd_px >= 1 and self.shepherd_px % 2 == 1, "shepherd_px must be odd and >= 1"),
-        )
-        for ok, message in checks:
-            if not ok:
-                raise ParamsError("params.yaml", "env.observation", message)
+            raise InvalidValue("kind", f"expected one of {choices}, got {self.kind!r}")
+        if self.blob_step * self.blob_max_count > PIXEL_MAX:
+            raise InvalidValue("blob_max_count", f"blob_step * blob_max_count must fit in a uint8 (<= {PIXEL_MAX})")
+        if self.shepherd_px % 2 != 1:
+            raise InvalidValue("shepherd_px", f"must be odd (the shepherd's pixel is centred), got {self.shepherd_px}")
         values = self.values.as_dict()
-        for name, value in values.items():
-            if not 0 <= value <= 255:
-                raise ParamsError("params.yaml", f"env.observation.values.{name}", "must lie in 0..255")
         if len(set(values.values())) != len(values):
-            raise ParamsError("params.yaml", "env.observation.values", "every kind needs its own pixel value")
+            raise InvalidValue("values", "every kind needs its own pixel value")
         levels = set(self.blob_levels())
         for name, value in values.items():
             if value in levels:
-                raise ParamsError(
-                    "params.yaml",
-                    f"env.observation.values.{name}",
-                    f"{value} is also a blob density level (multiples of blob_step)",
-                )
+                raise InvalidValue(f"values.{name}", f"{value} is also a blob density level (multiples of blob_step)")
 
     def blob_levels(self) -> list[int]:
         """The pixel values a blob pixel can take (1 … blob_max_count sheep)."""

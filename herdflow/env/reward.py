@@ -32,6 +32,7 @@ import numba as nb
 import numpy as np
 
 from herdflow.errors import InvalidValue
+from herdflow.ranges import RangeChecked, non_negative, non_positive, positive
 
 # Why an episode ended (info["termination"]); "running" while it goes on.
 RUNNING = "running"
@@ -46,7 +47,7 @@ REWARD_TERMS = ("projection", "no_push", "radius", "distance", "terminal", "prog
 
 
 @dataclass(frozen=True)
-class RewardParams:
+class RewardParams(RangeChecked):
     """Reward constants (``params.yaml: env.reward``); thresholds in metres.
 
     :param projection_scale: the flock-mean signed projection (in [-1, 1]) is multiplied
@@ -68,27 +69,25 @@ class RewardParams:
         free cells shrank during the agent step (not in the paper; 0: the term is off)
     """
 
-    projection_scale: float = 2.0
-    no_push_penalty: float = -0.1
-    radius_penalty_m: float = 12.0
-    radius_penalty: float = -2.0
-    radius_terminate_m: float = 25.0
-    distance_penalty_m: float = 20.0
-    distance_penalty: float = -1.0
-    distance_terminate_m: float = 35.0
-    success_reward: float = 20.0
-    failure_reward: float = -20.0
-    progress_scale: float = 0.0
+    projection_scale: float = non_negative(2.0, "0: no projection reward")
+    # Penalties only take away (0: none); the terminal rewards keep their sign.
+    no_push_penalty: float = non_positive(-0.1, "0: none")
+    radius_penalty_m: float = positive(12.0)
+    radius_penalty: float = non_positive(-2.0, "0: none")
+    radius_terminate_m: float = positive(25.0)
+    distance_penalty_m: float = positive(20.0)
+    distance_penalty: float = non_positive(-1.0, "0: none")
+    distance_terminate_m: float = positive(35.0)
+    success_reward: float = non_negative(20.0)
+    failure_reward: float = non_positive(-20.0)
+    progress_scale: float = non_negative(0.0, "0: off")
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if not self.radius_penalty_m <= self.radius_terminate_m:
             raise InvalidValue("radius_penalty_m", "must not exceed radius_terminate_m")
         if not self.distance_penalty_m <= self.distance_terminate_m:
             raise InvalidValue("distance_penalty_m", "must not exceed distance_terminate_m")
-        if self.projection_scale < 0:
-            raise InvalidValue("projection_scale", "must be >= 0")
-        if not self.progress_scale >= 0:
-            raise InvalidValue("progress_scale", "must be >= 0")
 
     def pack(self) -> np.ndarray:
         """The constants in the order the compiled combiner reads them."""

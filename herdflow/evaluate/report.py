@@ -375,8 +375,13 @@ class ReportParams:
             raise ParamsError(source, "report.screenshots", f"expected true or false, got {params.screenshots!r}")
         if not isinstance(params.methods, (list, tuple)) or not all(isinstance(m, str) for m in params.methods):
             raise ParamsError(source, "report.methods", "expected a list of method names")
-        if not isinstance(params.window_size, str):
-            raise ParamsError(source, "report.window_size", "expected WIDTHxHEIGHT, e.g. 1200x800")
+        from herdflow.record.viewer import _WINDOW_SIZE
+
+        # Checked here, not when the first picture is taken at the end of the stage.
+        if not isinstance(params.window_size, str) or not _WINDOW_SIZE.match(params.window_size):
+            raise ParamsError(
+                source, "report.window_size", f"expected WIDTHxHEIGHT, e.g. 1200x800, got {params.window_size!r}"
+            )
         return cls(params.screenshots, tuple(params.methods), params.window_size)
 
 

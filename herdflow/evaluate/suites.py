@@ -28,7 +28,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from herdflow.errors import ParamsError
-from herdflow.params import check_keys
+from herdflow.params import check_keys, check_range
+from herdflow.ranges import RANGE, REQUIRED, Range, RangeChecked, at_least, non_negative
 from herdflow.scenario.layouts import (
     LATTICE_GOALS,
     PACHINKO_GOALS,
@@ -160,7 +161,7 @@ class Cell:
 
 
 @dataclass(frozen=True)
-class ExperimentSettings:
+class ExperimentSettings(RangeChecked):
     """One experiment's subsection of ``eval``.
 
     :param values: the swept values (goal numbers, gap counts, coefficient values, or pairs)
@@ -172,12 +173,13 @@ class ExperimentSettings:
     :param map_seed: perturbed maps only: their seed
     """
 
-    values: tuple
-    sheep: tuple[int, ...]
-    ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
-    episodes: int = 1
-    max_steps: int | tuple[int, ...] = 1
-    map_seed: int | None = None
+    # Every swept value is a goal number, a gap count or a coefficient (pairs: two coefficients).
+    values: tuple = non_negative(REQUIRED)
+    sheep: tuple[int, ...] = at_least(1, REQUIRED)
+    ranges: dict[str, tuple[float, float]] = field(default_factory=dict, metadata={RANGE: Range(0)})
+    episodes: int = at_least(1, 1)
+    max_steps: int | tuple[int, ...] = at_least(1, 1)
+    map_seed: int | None = non_negative(None)
 
     def max_steps_for(self, value) -> int:
         """The episode limit of the cells of one swept value."""
@@ -187,7 +189,7 @@ class ExperimentSettings:
 
 
 @dataclass(frozen=True)
-class EvalConfig:
+class EvalConfig(RangeChecked):
     """The ``eval`` section, with the scale applied.
 
     :param scale: ``laptop`` or ``paper``
@@ -201,8 +203,8 @@ class EvalConfig:
     scale: str
     methods: tuple[str, ...]
     experiments: tuple[str, ...]
-    seed: int
-    workers: int
+    seed: int = non_negative(REQUIRED)
+    workers: int = at_least(1, REQUIRED)
     settings: dict[str, ExperimentSettings]
 
 
@@ -221,11 +223,11 @@ def _mapping(data: Any, keys: Sequence[str], source: str, where: str) -> dict:
     return data
 
 
-def _integer(value: Any, source: str, where: str, minimum: int) -> int:
+def _integer(value: Any, source: str, where: str, cls: type, name: str) -> int:
+    """An integer within the range field ``name`` of ``cls`` declares."""
     if isinstance(value, bool) or not isinstance(value, int):
         _fail(source, where, f"expected an integer, got {value!r}")
-    if value < minimum:
-        _fail(source, where, f"must be >= {minimum}, got {value}")
+    check_range(cls, name, value, source, where)
     return int(value)
 
 
@@ -263,7 +265,8 @@ def _ranges(data: Any, source: str, where: str) -> dict[str, tuple[float, float]
         if not isinstance(pair, list) or len(pair) != 2:
             _fail(source, f"{where}.{name}", f"expected [low, high], got {pair!r}")
         low, high = (_number(v, source, f"{where}.{name}") for v in pair)
-        if low > high or low < 0:
+        check_range(ExperimentSettings, "ranges", pair, source, f"{where}.{name}")
+        if low > high:
             _fail(source, f"{where}.{name}", f"needs 0 <= low <= high, got {pair!r}")
         out[name] = (low, high)
     return out
@@ -284,10 +287,8 @@ def _values(experiment: str, value: Any, source: str, where: str) -> tuple:
                 _fail(source, at, f"expected [separation, cohesion], got {item!r}")
             out.append(tuple(_number(v, source, at) for v in item))
         else:
-            number = _number(item, source, at)
-            if number < 0:
-                _fail(source, at, f"must be >= 0, got {item!r}")
-            out.append(number)
+            out.append(_number(item, source, at))
+    check_range(ExperimentSettings, "values", out, source, where)
     if len(set(out)) != len(out):
         _fail(source, where, "lists a value twice")
     return tuple(out)
@@ -300,27 +301,41 @@ def _experiment(experiment: str, data: Any, scale: str, source: str) -> Experime
         keys.append("map_seed")
     data = _mapping(data, keys, source, where)
     paper = _mapping(data["paper"], ["episodes", "max_steps"], source, f"{where}.paper")
-    counts = paper if scale == "paper" else data
-    counts_where = f"{where}.paper" if scale == "paper" else where
     sheep = tuple(
-        _integer(v, source, f"{where}.sheep[{k}]", 1)
+        _integer(v, source, f"{where}.sheep[{k}]", ExperimentSettings, "sheep")
         for k, v in enumerate(_list(data["sheep"], source, f"{where}.sheep"))
     )
     values = _values(experiment, data["values"], source, f"{where}.values")
-    limits = counts["max_steps"]
-    if isinstance(limits, list):
-        if len(limits) != len(values):
-            _fail(source, f"{counts_where}.max_steps", f"needs one limit per value ({len(values)}), got {len(limits)}")
-        max_steps = tuple(_integer(v, source, f"{counts_where}.max_steps[{k}]", 1) for k, v in enumerate(limits))
-    else:
-        max_steps = _integer(limits, source, f"{counts_where}.max_steps", 1)
+
+    def counts(block: dict, at: str, active: bool) -> tuple[int, int | tuple[int, ...]]:
+        """(episodes, max_steps) of one scale's block (one limit per value: the active scale's)."""
+        limits = block["max_steps"]
+        if isinstance(limits, list):
+            if active and len(limits) != len(values):
+                _fail(source, f"{at}.max_steps", f"needs one limit per value ({len(values)}), got {len(limits)}")
+            max_steps = tuple(
+                _integer(v, source, f"{at}.max_steps[{k}]", ExperimentSettings, "max_steps")
+                for k, v in enumerate(limits)
+            )
+        else:
+            max_steps = _integer(limits, source, f"{at}.max_steps", ExperimentSettings, "max_steps")
+        return _integer(block["episodes"], source, f"{at}.episodes", ExperimentSettings, "episodes"), max_steps
+
+    # Both scales' counts are checked, whichever runs: switching eval.scale uncovers no bad count.
+    # Only the active scale needs a limit per value, so narrowing values needs no edit of the other.
+    laptop_counts = counts(data, where, scale != "paper")
+    paper_counts = counts(paper, f"{where}.paper", scale == "paper")
+    episodes, max_steps = paper_counts if scale == "paper" else laptop_counts
+    map_seed = None
+    if experiment == "perturbed":
+        map_seed = _integer(data["map_seed"], source, f"{where}.map_seed", ExperimentSettings, "map_seed")
     return ExperimentSettings(
         values=values,
         sheep=sheep,
         ranges=_ranges(data["ranges"], source, f"{where}.ranges"),
-        episodes=_integer(counts["episodes"], source, f"{counts_where}.episodes", 1),
+        episodes=episodes,
         max_steps=max_steps,
-        map_seed=_integer(data["map_seed"], source, f"{where}.map_seed", 0) if experiment == "perturbed" else None,
+        map_seed=map_seed,
     )
 
 
@@ -342,8 +357,8 @@ def load_eval_config(params: dict, source: str = "params.yaml") -> EvalConfig:
         scale=scale,
         methods=_names(data["methods"], EVAL_METHODS, source, f"{SECTION}.methods"),
         experiments=experiments,
-        seed=_integer(data["seed"], source, f"{SECTION}.seed", 0),
-        workers=_integer(data["workers"], source, f"{SECTION}.workers", 1),
+        seed=_integer(data["seed"], source, f"{SECTION}.seed", EvalConfig, "seed"),
+        workers=_integer(data["workers"], source, f"{SECTION}.workers", EvalConfig, "workers"),
         settings={e: _experiment(e, data[KEY_OF[e]], scale, source) for e in EXPERIMENTS},
     )
 

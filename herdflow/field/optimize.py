@@ -31,9 +31,10 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from herdflow.errors import HerdflowError
+from herdflow.errors import HerdflowError, InvalidValue
 from herdflow.field.flow import FlowResult, run_field_flow
 from herdflow.field.potential import FieldGeometry, FieldParams, PotentialField
+from herdflow.ranges import Range, RangeChecked, at_least, non_negative, per_position, positive
 from herdflow.scenario.schema import Scenario
 from herdflow.sim import Coefficients, FlockSimulator, SimParams
 
@@ -53,8 +54,14 @@ SWEEP_COLUMNS = (
 )
 
 
+# The ranges of a search grid's entries: beta and delta lie in [0, 1], gamma >= 0, a step > 0.
+_UNIT = Range(0.0, 1.0)
+_NON_NEGATIVE = Range(0.0)
+_STEP = Range(0.0, low_open=True)
+
+
 @dataclass(frozen=True)
-class OptimizerParams:
+class OptimizerParams(RangeChecked):
     """Settings of the two-step search (``params.yaml: field.optimize``).
 
     :param runs: episodes per tried value (paper: 100)
@@ -72,47 +79,34 @@ class OptimizerParams:
         batched call); 1 runs in this process
     """
 
-    runs: int = 100
-    n_sheep: int = 7
-    seed: int = 0
-    beta_grid: tuple = (0.0, 1.0, 0.05)
-    gamma_grid: tuple = (1.0, 100.0, 5.0)
-    delta_grid: tuple = (0.0, 1.0, 0.2)
-    weight_time: float = 1.0
-    weight_radius: float = 1.0
-    radius_norm_m: float = 8.0
-    max_steps: int = 0
-    workers: int = 1
+    runs: int = at_least(1, 100)
+    n_sheep: int = at_least(1, 7)
+    seed: int = non_negative(0)
+    # (start, stop) within the parameter's own range, a step > 0.
+    beta_grid: tuple = per_position((0.0, 1.0, 0.05), _UNIT, _UNIT, _STEP)
+    gamma_grid: tuple = per_position((1.0, 100.0, 5.0), _NON_NEGATIVE, _NON_NEGATIVE, _STEP)
+    delta_grid: tuple = per_position((0.0, 1.0, 0.2), _UNIT, _UNIT, _STEP)
+    weight_time: float = non_negative(1.0, "0: time does not count")
+    weight_radius: float = non_negative(1.0, "0: the radius does not count")
+    radius_norm_m: float = positive(8.0)
+    max_steps: int = non_negative(0, "0: each scenario's own limit")
+    workers: int = at_least(1, 1)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         for name in ("beta_grid", "gamma_grid", "delta_grid"):
             grid = getattr(self, name)
-            ok = (
-                isinstance(grid, (list, tuple))
-                and len(grid) == 3
-                and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in grid)
-            )
-            if not ok or grid[2] <= 0 or grid[1] < grid[0]:
-                raise HerdflowError(f"optimiser: {name} must be [start, stop, step] with stop >= start, step > 0")
+            if grid[1] < grid[0]:
+                raise InvalidValue(name, f"expected [start, stop, step] with stop >= start, got {list(grid)}")
             object.__setattr__(self, name, tuple(float(v) for v in grid))
-        if self.runs < 1 or self.n_sheep < 1 or self.workers < 1:
-            raise HerdflowError("optimiser: runs, n_sheep and workers must be >= 1")
-        if self.radius_norm_m <= 0 or self.weight_time < 0 or self.weight_radius < 0:
-            raise HerdflowError("optimiser: radius_norm_m must be positive and weights >= 0")
-        if self.max_steps < 0:
-            raise HerdflowError("optimiser: max_steps must be >= 0")
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "params.yaml", where: str = "field.optimize") -> "OptimizerParams":
-        from herdflow.errors import ParamsError
+        """From a params mapping; unknown keys, wrong types and values out of range raise
+        :class:`ParamsError` naming the key."""
         from herdflow.params import dataclass_from_section
 
-        try:
-            return dataclass_from_section(cls, data, source, where)
-        except HerdflowError as exc:
-            if isinstance(exc, ParamsError):
-                raise
-            raise ParamsError(source, where, str(exc).removeprefix("optimiser: ")) from None
+        return dataclass_from_section(cls, data, source, where)
 
 
 def grid_values(start: float, stop: float, step: float) -> np.ndarray:

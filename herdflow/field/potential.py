@@ -28,7 +28,8 @@ import numba as nb
 import numpy as np
 
 from herdflow.atomic import atomic_path
-from herdflow.errors import HerdflowError
+from herdflow.errors import HerdflowError, InvalidValue
+from herdflow.ranges import RangeChecked, fraction, non_negative, positive
 from herdflow.scenario.grid import (  # noqa: F401  (rasterise: re-exported, the field's occupancy grid)
     DEFAULT_CELL_M,
     cell_centres,
@@ -44,7 +45,7 @@ FIELD_FILE_VERSION = 1
 
 
 @dataclass(frozen=True)
-class FieldParams:
+class FieldParams(RangeChecked):
     """Parameters of one potential field (``params.yaml: field.potential``).
 
     :param alpha: attractive scale α (paper: fixed to 1, it is a linear factor)
@@ -60,42 +61,27 @@ class FieldParams:
         whose maximum is the fear coefficient)
     """
 
-    alpha: float = 1.0
-    beta: float = 0.5
-    gamma: float = 0.0
-    delta: float = 0.0
-    cell: float = DEFAULT_CELL_M
-    grad_radius: float = 1.0
-    force_scale: float = 0.05
-    max_force: float = 10.0
+    alpha: float = positive(1.0)
+    beta: float = fraction(0.5, "0: a flat field")
+    gamma: float = non_negative(0.0, "0: no repulsion")
+    delta: float = fraction(0.0, "0: no repulsion")
+    cell: float = positive(DEFAULT_CELL_M)
+    grad_radius: float = positive(1.0)
+    force_scale: float = positive(0.05)
+    max_force: float = positive(10.0)
 
     def __post_init__(self) -> None:
-        checks = (
-            (self.alpha > 0, "alpha must be positive"),
-            (0.0 <= self.beta <= 1.0, "beta must lie in [0, 1]"),
-            (self.gamma >= 0, "gamma must be >= 0"),
-            (0.0 <= self.delta <= 1.0, "delta must lie in [0, 1]"),
-            (self.cell > 0, "cell must be positive"),
-            (self.grad_radius >= self.cell, "grad_radius must be at least one cell"),
-            (self.force_scale > 0, "force_scale must be positive"),
-            (self.max_force > 0, "max_force must be positive"),
-        )
-        for ok, message in checks:
-            if not ok:
-                raise HerdflowError(f"field parameters: {message}")
+        super().__post_init__()
+        if not self.grad_radius >= self.cell:
+            raise InvalidValue("grad_radius", f"must be at least one cell ({self.cell:g} m), got {self.grad_radius:g}")
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "params.yaml", where: str = "field.potential") -> "FieldParams":
-        """From a params mapping; unknown keys and wrong types raise :class:`ParamsError`."""
-        from herdflow.errors import ParamsError
+        """From a params mapping; unknown keys, wrong types and values out of range raise
+        :class:`ParamsError` naming the key."""
         from herdflow.params import dataclass_from_section
 
-        try:
-            return dataclass_from_section(cls, data, source, where)
-        except HerdflowError as exc:
-            if isinstance(exc, ParamsError):
-                raise
-            raise ParamsError(source, where, str(exc).removeprefix("field parameters: ")) from None
+        return dataclass_from_section(cls, data, source, where)
 
     def with_values(self, **values: float) -> "FieldParams":
         """A copy with some of α, β, γ, δ replaced."""

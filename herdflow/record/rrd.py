@@ -62,6 +62,7 @@ import numpy as np
 
 from herdflow.atomic import atomic_path
 from herdflow.errors import HerdflowError
+from herdflow.ranges import RangeChecked, at_least, fraction, positive
 from herdflow.record.trace import EpisodeTrace
 from herdflow.scenario.schema import Scenario
 
@@ -89,7 +90,7 @@ MAX_LEGEND_EPISODES = 4
 
 
 @dataclass(frozen=True)
-class RecordParams:
+class RecordParams(RangeChecked):
     """How a recording is written (``params.yaml: record``).
 
     :param every: write a sample at most every this many simulation steps (the final step
@@ -107,32 +108,20 @@ class RecordParams:
         (``eval/recordings/eval-<steps>.rrd`` in its run directory; off: none)
     """
 
-    every: int = 5
-    trail_steps: int = 200
-    max_episode_views: int = 8
-    arrow_spacing_m: float = 2.0
-    field_opacity: float = 0.6
-    sheep_radius_m: float = 0.4
-    shepherd_radius_m: float = 0.6
+    every: int = at_least(1, 5)
+    trail_steps: int = at_least(1, 200)
+    max_episode_views: int = at_least(1, 8)
+    arrow_spacing_m: float = positive(2.0)
+    field_opacity: float = fraction(0.6)
+    sheep_radius_m: float = positive(0.4)
+    shepherd_radius_m: float = positive(0.6)
     evaluate: bool = True
     train: bool = True
 
-    def __post_init__(self) -> None:
-        checks = (
-            (self.every >= 1, "every must be at least 1"),
-            (self.trail_steps >= 1, "trail_steps must be at least 1"),
-            (self.max_episode_views >= 1, "max_episode_views must be at least 1"),
-            (self.arrow_spacing_m > 0, "arrow_spacing_m must be positive"),
-            (0.0 <= self.field_opacity <= 1.0, "field_opacity must lie in [0, 1]"),
-            (self.sheep_radius_m > 0 and self.shepherd_radius_m > 0, "radii must be positive"),
-        )
-        for ok, message in checks:
-            if not ok:
-                raise HerdflowError(f"record parameters: {message}")
-
     @classmethod
     def from_dict(cls, data: dict, source: str = "params.yaml", where: str = "record") -> "RecordParams":
-        """From a params mapping; unknown keys and wrong types raise :class:`ParamsError`."""
+        """From a params mapping; unknown keys, wrong types and values out of range raise
+        :class:`ParamsError` naming the key."""
         from herdflow.params import dataclass_from_section
 
         return dataclass_from_section(cls, data, source, where)

@@ -7,6 +7,7 @@ from typing import Any
 
 from herdflow.errors import ParamsError
 from herdflow.params import dataclass_from_section
+from herdflow.ranges import RangeChecked, at_least, fraction, non_negative, positive
 
 SECTION = "train"
 # Keys of the section that belong to the train stage (budget, logging), not to the learner.
@@ -45,7 +46,7 @@ PRESET_KEYS = ("preset", "presets")
 
 
 @dataclass(frozen=True)
-class LearnerParams:
+class LearnerParams(RangeChecked):
     """HerdDQN hyper-parameters (docs/method.md, the learner); the defaults are those of ``params.yaml``.
 
     :param learning_rate: Adam learning rate (paper: 1e-4)
@@ -74,24 +75,24 @@ class LearnerParams:
         Q-values, the loss and Adam in float32)
     """
 
-    learning_rate: float = 1e-4
-    gamma: float = 0.99
-    buffer_size: int = 25_000
-    batch_size: int = 32
-    learning_starts: int = 0
-    train_freq: int = 1
-    gradient_steps: int = 2
-    target_update_interval: int = 1_000
-    max_grad_norm: float = 10.0
-    sigma0: float = 0.5
-    per_alpha: float = 0.6
-    per_beta: tuple[float, float] = (0.4, 1.0)
-    margin_loss_weight: float = 1.0
-    margin: float = 0.8
-    demo_bonus: float = 1.0
+    learning_rate: float = positive(1e-4)
+    gamma: float = fraction(0.99)
+    buffer_size: int = at_least(1, 25_000)
+    batch_size: int = at_least(1, 32)
+    learning_starts: int = non_negative(0, "0: no random warm-up")
+    train_freq: int = at_least(1, 1)
+    gradient_steps: int = at_least(1, 2)
+    target_update_interval: int = at_least(1, 1_000)
+    max_grad_norm: float = positive(10.0)
+    sigma0: float = non_negative(0.5, "0: no parameter noise")
+    per_alpha: float = non_negative(0.6, "0: uniform replay")
+    per_beta: tuple[float, float] = fraction((0.4, 1.0))
+    margin_loss_weight: float = non_negative(1.0, "0: none")
+    margin: float = non_negative(0.8)
+    demo_bonus: float = non_negative(1.0)
     expert_loss: str = "cross_entropy"
-    n_steps: int = 1
-    state_net_arch: tuple[int, ...] = (256, 256)
+    n_steps: int = at_least(1, 1, "1: one-step targets")
+    state_net_arch: tuple[int, ...] = at_least(1, (256, 256))
     precision: str = "float32"
 
     def herd_dqn_kwargs(self, demonstrations: bool = False, observation: str = "frames") -> dict[str, Any]:
@@ -159,8 +160,6 @@ def learner_params_from(params: dict, source: str = "params.yaml") -> LearnerPar
     learner = dataclass_from_section(LearnerParams, data, source, SECTION)
     from herdflow.rl.dqn import EXPERT_LOSSES, PRECISIONS
 
-    if learner.n_steps < 1:
-        raise ParamsError(source, f"{SECTION}.n_steps", f"must be >= 1, got {learner.n_steps}")
     if learner.expert_loss not in EXPERT_LOSSES:
         raise ParamsError(
             source, f"{SECTION}.expert_loss", f"expected one of {', '.join(EXPERT_LOSSES)}, got {learner.expert_loss!r}"

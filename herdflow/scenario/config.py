@@ -1,7 +1,8 @@
 """The ``scenarios`` (and ``world``) sections of params.yaml as a :class:`ScenariosConfig`.
 
 Every key is required (the defaults live in params.yaml, not here); unknown keys, wrong
-types and out-of-range values raise :class:`ParamsError` naming the file and the key.
+types and values outside the ranges the dataclasses declare raise :class:`ParamsError`
+naming the file and the key.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import math
 from typing import Any
 
 from herdflow.errors import ParamsError
-from herdflow.params import check_keys, dataclass_from_section, section
+from herdflow.params import check_keys, construct, dataclass_from_section, section
 from herdflow.scenario.layouts import (
     LATTICE_GOALS,
     PACHINKO_GOALS,
@@ -42,11 +43,10 @@ def _require_all_keys(cls: type, data: Any, source: str, where: str) -> dict:
     return data
 
 
-def _integer(value: Any, source: str, where: str, minimum: int) -> int:
+def _integer(value: Any, source: str, where: str) -> int:
+    """An integer (its range is :class:`ScenariosConfig`'s)."""
     if isinstance(value, bool) or not isinstance(value, int):
         raise ParamsError(source, where, f"expected an integer, got {value!r}")
-    if value < minimum:
-        raise ParamsError(source, where, f"must be >= {minimum}, got {value}")
     return int(value)
 
 
@@ -61,33 +61,6 @@ def _choices(value: Any, allowed, source: str, where: str) -> tuple[int, ...]:
             raise ParamsError(source, f"{where}[{k}]", f"{item} is listed twice")
         out.append(item)
     return tuple(out)
-
-
-def _check_ranges(cfg: ScenariosConfig, source: str) -> None:
-    """Values that parse but make no map."""
-
-    def fail(key: str, message: str) -> None:
-        raise ParamsError(source, f"{SECTION}.{key}", message)
-
-    p = cfg.perturbation
-    for key in ("location_m", "orientation_deg", "location_std_m", "orientation_std_deg"):
-        if getattr(p, key) < 0:
-            fail(f"perturbation.{key}", "must be >= 0")
-    if p.orientation_deg >= 90:
-        fail("perturbation.orientation_deg", "must be below 90 degrees")
-    if not 0.0 <= p.short_fence_flip < 1.0:
-        # 1 would flip every fence, and the test maps could not keep their gap count.
-        fail("perturbation.short_fence_flip", "must be a probability in [0, 1)")
-    for key in ("lattice", "pachinko", "three_layer"):
-        if getattr(cfg.max_steps, key) <= 0:
-            fail(f"max_steps.{key}", "must be positive")
-    g = cfg.geometry
-    for key in ("start_radius_m", "goal_radius_m", "fence_thickness_m"):
-        if getattr(g, key) <= 0:
-            fail(f"geometry.{key}", "must be positive")
-    for key in ("wall_overlap_m", "disc_clearance_m"):
-        if getattr(g, key) < 0:
-            fail(f"geometry.{key}", "must be >= 0")
 
 
 def _check_world(params: dict, source: str) -> None:
@@ -118,14 +91,12 @@ def scenarios_config_from_params(params: dict, source: str = "params.yaml") -> S
     _check_world(params, source)
     data = _require_all_keys(ScenariosConfig, section(params, SECTION, source), source, SECTION)
     kwargs: dict[str, Any] = {
-        "seed": _integer(data["seed"], source, f"{SECTION}.seed", 0),
-        "perturbed_per_variant": _integer(data["perturbed_per_variant"], source, f"{SECTION}.perturbed_per_variant", 0),
+        "seed": _integer(data["seed"], source, f"{SECTION}.seed"),
+        "perturbed_per_variant": _integer(data["perturbed_per_variant"], source, f"{SECTION}.perturbed_per_variant"),
     }
     for key, allowed in _CHOICE_LISTS.items():
         kwargs[key] = _choices(data[key], allowed, source, f"{SECTION}.{key}")
     for key, cls in _NESTED.items():
         where = f"{SECTION}.{key}"
         kwargs[key] = dataclass_from_section(cls, _require_all_keys(cls, data[key], source, where), source, where)
-    cfg = ScenariosConfig(**kwargs)
-    _check_ranges(cfg, source)
-    return cfg
+    return construct(ScenariosConfig, kwargs, source, SECTION)

@@ -40,6 +40,7 @@ import numpy as np
 
 from herdflow.errors import ScenarioError
 from herdflow.geometry import circle_polygon, distance_to_segments, points_in_polygons, polygon_edges, rotated_rectangle
+from herdflow.ranges import REQUIRED, RangeChecked, at_least, between, non_negative, positive
 from herdflow.scenario.schema import Scenario, scenario_from_dict
 
 # The paper's world; the geometry below is measured in it.
@@ -132,7 +133,7 @@ MAX_PLACEMENT_TRIES = 2000
 
 
 @dataclass(frozen=True)
-class LayoutGeometry:
+class LayoutGeometry(RangeChecked):
     """Sizes shared by the layouts (``scenarios.geometry`` in params.yaml).
 
     The defaults are those of params.yaml, so the library can be used without it.
@@ -145,15 +146,15 @@ class LayoutGeometry:
     :param disc_clearance_m: perturbed start/goal discs keep at least this far from fences
     """
 
-    start_radius_m: float = 3.0
-    goal_radius_m: float = 5.0
-    fence_thickness_m: float = 1.5
-    wall_overlap_m: float = 1.0
-    disc_clearance_m: float = 0.5
+    start_radius_m: float = positive(3.0)
+    goal_radius_m: float = positive(5.0)
+    fence_thickness_m: float = positive(1.5)
+    wall_overlap_m: float = non_negative(1.0)
+    disc_clearance_m: float = non_negative(0.5)
 
 
 @dataclass(frozen=True)
-class PerturbationBounds:
+class PerturbationBounds(RangeChecked):
     """The three-layer perturbation (``scenarios.perturbation`` in params.yaml).
 
     Location and orientation noise are Gaussian, clipped to their maxima (the paper gives
@@ -167,15 +168,17 @@ class PerturbationBounds:
     :param orientation_std_deg: standard deviation of the rotation before clipping
     """
 
-    location_m: float = 0.5
-    orientation_deg: float = 8.0
-    short_fence_flip: float = 0.25
-    location_std_m: float = 0.25
-    orientation_std_deg: float = 4.0
+    location_m: float = non_negative(0.5, "0: no displacement")
+    # A fence turned by 90 degrees or more is another fence.
+    orientation_deg: float = between(0.0, 90.0, 8.0, high_open=True, note="0: no rotation")
+    # 1 would flip every fence, and the test maps could not keep their gap count.
+    short_fence_flip: float = between(0.0, 1.0, 0.25, high_open=True, note="0: no flips")
+    location_std_m: float = non_negative(0.25)
+    orientation_std_deg: float = non_negative(4.0)
 
 
 @dataclass(frozen=True)
-class MaxSteps:
+class MaxSteps(RangeChecked):
     """Episode limits per family, in simulation steps (``scenarios.max_steps``).
 
     :param lattice: lattice maps
@@ -183,13 +186,13 @@ class MaxSteps:
     :param three_layer: three-layer maps, perturbed or not
     """
 
-    lattice: int = 6000
-    pachinko: int = 6000
-    three_layer: int = 11000
+    lattice: int = at_least(1, 6000)
+    pachinko: int = at_least(1, 6000)
+    three_layer: int = at_least(1, 11000)
 
 
 @dataclass(frozen=True)
-class ScenariosConfig:
+class ScenariosConfig(RangeChecked):
     """The ``scenarios`` section of params.yaml: which maps the stage writes.
 
     :param seed: seed of every perturbed map
@@ -202,11 +205,11 @@ class ScenariosConfig:
     :param geometry: shared sizes
     """
 
-    seed: int
-    lattice_goals: tuple[int, ...]
-    pachinko_goals: tuple[int, ...]
-    three_layer_gaps: tuple[int, ...]
-    perturbed_per_variant: int
+    seed: int = non_negative(REQUIRED)
+    lattice_goals: tuple[int, ...] = between(min(LATTICE_GOALS), max(LATTICE_GOALS), REQUIRED)
+    pachinko_goals: tuple[int, ...] = between(min(PACHINKO_GOALS), max(PACHINKO_GOALS), REQUIRED)
+    three_layer_gaps: tuple[int, ...] = between(min(SHORT_FENCES_FOR_GAPS), max(SHORT_FENCES_FOR_GAPS), REQUIRED)
+    perturbed_per_variant: int = non_negative(REQUIRED, "0: none")
     perturbation: PerturbationBounds = PerturbationBounds()
     max_steps: MaxSteps = MaxSteps()
     geometry: LayoutGeometry = LayoutGeometry()

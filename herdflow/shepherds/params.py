@@ -9,10 +9,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from herdflow.errors import ParamsError
+from herdflow.ranges import RangeChecked, at_least, between, non_negative, positive
 
 
 @dataclass(frozen=True)
-class PullParams:
+class PullParams(RangeChecked):
     """How a rule shepherd moves toward its target (``shepherds.pull``).
 
     The simulator adds the shepherd's own damping (−1·v), so the command is only the pull.
@@ -21,12 +22,12 @@ class PullParams:
     :param dead_zone: no force when the shepherd is this close to its target, m
     """
 
-    force: float = 15.0
-    dead_zone: float = 0.5
+    force: float = positive(15.0)
+    dead_zone: float = non_negative(0.5, "0: pull until on the target")
 
 
 @dataclass(frozen=True)
-class RoadmapParams:
+class RoadmapParams(RangeChecked):
     """Roadmap construction constants (``shepherds.roadmap``).
 
     :param nodes: sampled nodes (split in thirds: uniform, medial axis, obstacle-based)
@@ -43,20 +44,20 @@ class RoadmapParams:
         authors' simulator samples a new PRM every run); else one roadmap per map
     """
 
-    nodes: int = 80
-    neighbours: int = 5
-    node_clearance: float = 0.43
-    edge_clearance: float = 0.43
-    obstacle_offset: float = 1.5
-    medial_cell: float = 0.5
-    lookup_cell: float = 1.0
-    max_attempts: int = 4
-    seed: int = 0
+    nodes: int = at_least(1, 80)
+    neighbours: int = at_least(1, 5)
+    node_clearance: float = non_negative(0.43)
+    edge_clearance: float = non_negative(0.43)
+    obstacle_offset: float = non_negative(1.5)
+    medial_cell: float = positive(0.5)
+    lookup_cell: float = positive(1.0)
+    max_attempts: int = at_least(1, 4)
+    seed: int = non_negative(0)
     per_episode: bool = True
 
 
 @dataclass(frozen=True)
-class SimpleRuleParams:
+class SimpleRuleParams(RangeChecked):
     """The simple rule (``shepherds.simple_rule``); the complex rule shares these.
 
     :param milestone_distance: M1 is the first path node farther than this from the flock, m
@@ -69,17 +70,17 @@ class SimpleRuleParams:
     :param wall_clearance: steering points are clamped this far inside the walls, m
     """
 
-    milestone_distance: float = 5.0
-    min_steer_radius: float = 2.0
-    steer_offset: float = 0.0
-    link_distance: float = 6.0
-    compact_factor: float = 2.58
-    waypoint_reached: float = 1.0
-    wall_clearance: float = 0.5
+    milestone_distance: float = non_negative(5.0)
+    min_steer_radius: float = non_negative(2.0)
+    steer_offset: float = non_negative(0.0, "0: the paper's rule")
+    link_distance: float = positive(6.0)
+    compact_factor: float = positive(2.58)
+    waypoint_reached: float = positive(1.0)
+    wall_clearance: float = non_negative(0.5)
 
 
 @dataclass(frozen=True)
-class ComplexRuleParams:
+class ComplexRuleParams(RangeChecked):
     """The complex rule's additions (``shepherds.complex_rule``).
 
     :param milestone_distance: M1 is the first path node farther than this from the
@@ -93,18 +94,18 @@ class ComplexRuleParams:
     :param wall_margin: tangent targets nearer than this to a wall count as blocked, m
     """
 
-    milestone_distance: float = 1.0
-    safe_margin: float = 2.5
-    tangent_lookahead: float = 1.0
-    stop_turn_max_radius: float = 6.0
-    stop_turn_angle_deg: float = 45.0
-    stop_turn_force: float = 10.0
-    min_heading_speed: float = 0.5
-    wall_margin: float = 0.5
+    milestone_distance: float = non_negative(1.0)
+    safe_margin: float = non_negative(2.5)
+    tangent_lookahead: float = positive(1.0)
+    stop_turn_max_radius: float = non_negative(6.0, "0: no stop-turn")
+    stop_turn_angle_deg: float = between(0.0, 180.0, 45.0)
+    stop_turn_force: float = non_negative(10.0)
+    min_heading_speed: float = non_negative(0.5)
+    wall_margin: float = non_negative(0.5)
 
 
 @dataclass(frozen=True)
-class StrombomParams:
+class StrombomParams(RangeChecked):
     """Strömbom et al. (2014) driving/collecting (``shepherds.strombom``).
 
     :param agent_distance: r_a, the sheep interaction distance the rule is scaled by, m
@@ -114,15 +115,15 @@ class StrombomParams:
     :param stop_factor: no force within factor · r_a of any sheep (0 disables)
     """
 
-    agent_distance: float = 1.0
-    collect_factor: float = 1.0
-    drive_factor: float = 1.0
-    collect_offset_factor: float = 1.0
-    stop_factor: float = 0.0
+    agent_distance: float = positive(1.0)
+    collect_factor: float = non_negative(1.0)
+    drive_factor: float = non_negative(1.0)
+    collect_offset_factor: float = non_negative(1.0)
+    stop_factor: float = non_negative(0.0, "0: off")
 
 
 @dataclass(frozen=True)
-class ShepherdsParams:
+class ShepherdsParams(RangeChecked):
     """All shepherd constants (``params.yaml: shepherds``), one sub-section per controller.
 
     :param control_interval: simulation steps each command is held (1 = act every step)
@@ -133,7 +134,7 @@ class ShepherdsParams:
     :param strombom: constants of the Strömbom heuristic
     """
 
-    control_interval: int = 1
+    control_interval: int = at_least(1, 1, "1: act every step")
     pull: PullParams = field(default_factory=PullParams)
     roadmap: RoadmapParams = field(default_factory=RoadmapParams)
     simple_rule: SimpleRuleParams = field(default_factory=SimpleRuleParams)
@@ -143,7 +144,7 @@ class ShepherdsParams:
     @classmethod
     def from_dict(cls, data: dict | None, source: str = "params.yaml", where: str = "shepherds") -> "ShepherdsParams":
         """Build from the ``shepherds`` section, rejecting unknown keys and bad types."""
-        from herdflow.params import check_keys, dataclass_from_section
+        from herdflow.params import check_keys, construct, dataclass_from_section
 
         if data is None:
             data = {}
@@ -162,7 +163,7 @@ class ShepherdsParams:
             if key in parts:
                 kwargs[key] = dataclass_from_section(parts[key], value, source, f"{where}.{key}")
             elif key == "control_interval":
-                if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                    raise ParamsError(source, f"{where}.{key}", f"expected an integer >= 1, got {value!r}")
+                if isinstance(value, bool) or not isinstance(value, int):
+                    raise ParamsError(source, f"{where}.{key}", f"expected an integer, got {value!r}")
                 kwargs[key] = value
-        return cls(**kwargs)
+        return construct(cls, kwargs, source, where)

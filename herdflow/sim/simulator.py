@@ -18,8 +18,9 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from herdflow.errors import HerdflowError
+from herdflow.errors import HerdflowError, InvalidValue
 from herdflow.geometry import polygon_edges
+from herdflow.ranges import RangeChecked, at_least, fraction, non_negative, positive
 from herdflow.scenario.schema import Scenario
 from herdflow.sim import kernel as K
 
@@ -28,7 +29,7 @@ STATUS_NAMES = {RUNNING: "running", SUCCESS: "success", TIMEOUT: "timeout"}
 
 
 @dataclass(frozen=True)
-class SimParams:
+class SimParams(RangeChecked):
     """Physical constants shared by every episode of a batch (``params.yaml: sim``).
 
     :param dt: simulation step in seconds
@@ -56,26 +57,32 @@ class SimParams:
     :param default_max_steps: episode limit when neither scenario nor caller gives one
     """
 
-    dt: float = 0.05
-    view_range: float = 6.0
-    body_radius: float = 0.43
-    fear_range: float = 6.0
-    max_force: float = 30.0
-    mass: float = 5.0
-    max_speed: float = 2.5
-    damping: float = 1.0
-    noise_std: float = 0.0
-    restitution: float = 0.1
-    shepherd_mass: float = 0.2
-    shepherd_damping: float = 1.0
+    dt: float = positive(0.05)
+    view_range: float = positive(6.0)
+    body_radius: float = positive(0.43)
+    fear_range: float = positive(6.0)
+    max_force: float = positive(30.0)
+    mass: float = positive(5.0)
+    max_speed: float = positive(2.5)
+    damping: float = non_negative(1.0)
+    noise_std: float = non_negative(0.0, "0: no noise")
+    restitution: float = fraction(0.1)
+    shepherd_mass: float = positive(0.2)
+    shepherd_damping: float = non_negative(1.0)
     # Calibrated against the paper's rule baselines (docs/calibration.md; params.yaml says why).
-    shepherd_max_speed: float = 15.0
-    contact_offset: float = 1e-4
-    min_heading_speed: float = 1e-3
-    contact_separation: float = 5.0
-    alignment_min_speed: float = 0.1
-    spawn_speed: float = 1.0
-    default_max_steps: int = 6000
+    shepherd_max_speed: float = positive(15.0)
+    contact_offset: float = non_negative(1e-4)
+    min_heading_speed: float = non_negative(1e-3)
+    contact_separation: float = non_negative(5.0)
+    alignment_min_speed: float = non_negative(0.1)
+    spawn_speed: float = non_negative(1.0)
+    default_max_steps: int = at_least(1, 6000)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.view_range > self.body_radius:
+            # The obstacle ray is view_range - body_radius long: none at all would blind the sheep.
+            raise InvalidValue("view_range", f"must exceed body_radius ({self.body_radius:g}), got {self.view_range:g}")
 
     def pack(self) -> np.ndarray:
         """The kernel's packed parameter vector."""
@@ -108,7 +115,7 @@ class SimParams:
 
 
 @dataclass(frozen=True)
-class Coefficients:
+class Coefficients(RangeChecked):
     """Behaviour coefficients of one episode (docs/method.md, the sheep); the shepherd never reads them.
 
     :param separation: S
@@ -118,11 +125,11 @@ class Coefficients:
     :param fear: Fe
     """
 
-    separation: float = 1.0
-    alignment: float = 10.0
-    cohesion: float = 5.0
-    obstacle: float = 10.0
-    fear: float = 10.0
+    separation: float = non_negative(1.0, "0: none")
+    alignment: float = non_negative(10.0, "0: none")
+    cohesion: float = non_negative(5.0, "0: none")
+    obstacle: float = non_negative(10.0, "0: none")
+    fear: float = non_negative(10.0, "0: none")
 
     def as_array(self) -> np.ndarray:
         """The kernel's column order."""
