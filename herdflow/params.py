@@ -11,12 +11,16 @@ next to its default, :mod:`herdflow.ranges`), so every bad value reads the same 
 
     error: params.yaml: sim.dt: must be > 0, got -0.05
     error: params.yaml: env.reward.radius_penalty_m: must not exceed radius_terminate_m
+
+A top-level section outside :data:`SECTIONS` is an error too (a misspelt ``simm:`` would
+otherwise leave ``sim`` at its defaults without a word).
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import difflib
 import math
 import os
 import types
@@ -45,6 +49,9 @@ T = TypeVar("T")
 
 # The file a command reads when it is given none (and the defaults when that is absent too).
 DEFAULT_PARAMS_FILE = "params.yaml"
+
+# The top-level sections of a params file (one per stage, docs/method.md); any other is an error.
+SECTIONS = ("world", "sim", "behaviour", "scenarios", "field", "shepherds", "env", "train", "record", "eval", "report")
 
 # Parsed files, keyed by (resolved path, modification time, size): a file is parsed once per
 # process however many stages and sections read it, and again only when it changes.
@@ -83,10 +90,24 @@ def check_keys(
             raise error(source, f"{where}.{key}" if where else str(key), "missing key")
 
 
+def check_sections(data: Mapping, source: str) -> None:
+    """Refuse a top-level section outside :data:`SECTIONS`.
+
+    :param data: the parsed file
+    :param source: the file name, for the message
+    :raises ParamsError: ``FILE: simm: unknown section (did you mean sim? known: world, sim, ...)``
+    """
+    for name in data:
+        if name not in SECTIONS:
+            close = difflib.get_close_matches(str(name), SECTIONS, n=1)
+            hint = f"did you mean {close[0]}? " if close else ""
+            raise ParamsError(source, str(name), f"unknown section ({hint}known: {', '.join(SECTIONS)})")
+
+
 def load_params(path: str | os.PathLike) -> dict:
     """The whole params file as a mapping (a copy: the caller may change it).
 
-    :raises ParamsError: when it is missing, unparsable or not a mapping
+    :raises ParamsError: when it is missing, unparsable, not a mapping or has an unknown section
     """
     path = Path(path)
     try:
@@ -101,6 +122,7 @@ def load_params(path: str | os.PathLike) -> dict:
         raise ParamsError(path.name, "(document)", "not valid YAML") from None
     if not isinstance(data, dict):
         raise ParamsError(path.name, "(document)", "expected a mapping of stage sections")
+    check_sections(data, path.name)
     return copy.deepcopy(data)
 
 
@@ -213,11 +235,13 @@ class Params:
 
     :param raw: the parsed file (top-level section name to mapping)
     :param source: the file name used in error messages
+    :raises ParamsError: for a section outside :data:`SECTIONS`
     """
 
     def __init__(self, raw: Mapping | None = None, source: str = DEFAULT_PARAMS_FILE) -> None:
         self.raw: dict = dict(raw or {})
         self.source = source
+        check_sections(self.raw, source)
 
     def __repr__(self) -> str:
         return f"Params({self.source!r}, sections={sorted(self.raw)})"

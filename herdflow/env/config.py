@@ -21,6 +21,8 @@ from herdflow.ranges import RangeChecked, at_least, between, non_negative, posit
 from herdflow.sim import Coefficients, SimParams
 
 SECTION = "env"
+# The keys of section ``world``: the pixel scale (read here) and the size (the layouts').
+WORLD_KEYS = ("px_per_m", "size")
 # The randomised behaviour coefficients (docs/method.md, the sheep); obstacle repulsion stays fixed.
 RANDOMISED_COEFFICIENTS = ("separation", "alignment", "cohesion", "fear")
 
@@ -223,6 +225,7 @@ def env_params_from_params(params: Mapping, source: str = "params.yaml") -> EnvP
     flat = {"frame_skip", "frame_stack", "n_sheep", "render_px_per_m", "parallel_threshold"}
     check_keys(env, nested | flat, source, SECTION)
     world = _mapping(params.get("world"), source, "world")
+    check_keys(world, WORLD_KEYS, source, "world")
     px_per_m = world.get("px_per_m", ObservationParams.px_per_m)
     check_range(ObservationParams, "px_per_m", px_per_m, source, "world.px_per_m")
     kwargs: dict[str, Any] = {}

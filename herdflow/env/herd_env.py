@@ -46,7 +46,7 @@ from herdflow.env.state import state_size
 from herdflow.env.world_view import WorldView
 from herdflow.errors import HerdflowError
 from herdflow.field.potential import FieldParams
-from herdflow.params import dataclass_from_section, load_params
+from herdflow.params import check_sections, dataclass_from_section, load_params
 from herdflow.scenario.layouts import SHORT_FENCES_FOR_GAPS, LayoutGeometry, MaxSteps, PerturbationBounds
 from herdflow.sim import Coefficients, SimParams
 
@@ -127,6 +127,7 @@ def _params_mapping(params: ParamsSpec) -> tuple[EnvParams, Mapping]:
         raw = load_params(params)
         return env_params_from_params(raw, os.path.basename(os.fspath(params))), raw
     if isinstance(params, Mapping):
+        check_sections(params, "params.yaml")
         return env_params_from_params(params), params
     raise HerdflowError(
         f"params: expected EnvParams, a params mapping or a params.yaml path, got {type(params).__name__}"
