@@ -77,7 +77,7 @@ env_app = typer.Typer(help="Look at the learning environment (herdflow/Herd-v0).
 def show_env(
     scenario: Path = typer.Argument(..., help="Scenario YAML file."),
     out: Path = typer.Option(..., "--out", help="PNG to write."),
-    seed: int = typer.Option(0, "--seed", help="Episode seed (flock, coefficients, noise)."),
+    seed: int = typer.Option(0, "--seed", help="Episode seed, >= 0 (flock, coefficients, noise)."),
     sheep: int = typer.Option(None, "--sheep", help="Number of sheep (default: params env.n_sheep)."),
     steps: int = typer.Option(0, "--steps", help="Agent steps to take first, each a random action from the seed."),
     field: Path = typer.Option(
@@ -91,6 +91,8 @@ def show_env(
     the stacked frames below) of one episode of SCENARIO to a PNG."""
     from herdflow.env.picture import save_env_picture
 
+    if seed < 0:
+        raise HerdflowError(f"--seed must be >= 0, got {seed}")
     save_env_picture(scenario, out, seed=seed, n_sheep=sheep, steps=steps, field=field, params=params)
     typer.echo(f"wrote {out}")
 
@@ -141,7 +143,7 @@ def rollout(
     ),
     sheep: int = typer.Option(7, "--sheep", help="Sheep per episode."),
     episodes: int = typer.Option(10, "--episodes", help="Episodes K, run as one batch."),
-    seed: int = typer.Option(0, "--seed", help="Seed S; episode k uses seed S + k."),
+    seed: int = typer.Option(0, "--seed", help="Seed S >= 0; episode k uses seed S + k."),
     max_steps: int = typer.Option(
         None, "--max-steps", help="Episode limit in simulation steps (default: the scenario's)."
     ),
@@ -174,6 +176,8 @@ def rollout(
         raise HerdflowError(f"--sheep must be at least 1, got {sheep}")
     if episodes < 1:
         raise HerdflowError(f"--episodes must be at least 1, got {episodes}")
+    if seed < 0:
+        raise HerdflowError(f"--seed must be >= 0, got {seed}")
     if max_steps is not None and max_steps < 1:
         raise HerdflowError(f"--max-steps must be at least 1, got {max_steps}")
     if json_out is not None and json_out.exists() and json_out.is_dir():

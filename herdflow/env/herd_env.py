@@ -44,7 +44,7 @@ from herdflow.env.maps import (
 from herdflow.env.reward import RewardParams
 from herdflow.env.state import state_size
 from herdflow.env.world_view import WorldView
-from herdflow.errors import HerdflowError
+from herdflow.errors import HerdflowError, OptionsError
 from herdflow.field.potential import FieldParams
 from herdflow.params import check_sections, dataclass_from_section, load_params
 from herdflow.scenario.layouts import SHORT_FENCES_FOR_GAPS, LayoutGeometry, MaxSteps, PerturbationBounds
@@ -109,6 +109,13 @@ class EnvSettings:
             self.max_steps,
             option_field_params=self.reset_field,
         )
+
+
+def check_seed(seed: int | None, source: str = "reset") -> None:
+    """:raises OptionsError: unless ``seed`` is None or an integer >= 0 (numpy's seeding
+    takes no negative numbers, and would say so in a traceback)"""
+    if seed is not None and not (isinstance(seed, (int, np.integer)) and seed >= 0):
+        raise OptionsError(source, "seed", f"must be an integer >= 0, got {seed!r}")
 
 
 def check_render_mode(render_mode: str | None) -> None:
@@ -555,7 +562,9 @@ class HerdEnv(gymnasium.Env):
         :param seed: seeds ``np_random``, the source of every draw of the episode
         :param options: ``scenario``, ``n_sheep``, ``flock_advance_m`` or ``flock_back_m``,
             and ``max_steps`` for this episode only
+        :raises OptionsError: for a negative seed
         """
+        check_seed(seed)
         super().reset(seed=seed)
         info = self.batch.reset_slot(0, self.np_random, options)
         return self.batch.stacker.observation(0), info

@@ -38,6 +38,7 @@ from herdflow.env.herd_env import (
     EnvSettings,
     action_space,
     check_render_mode,
+    check_seed,
     env_settings,
     observation_space,
     render_world,
@@ -152,6 +153,7 @@ class HerdVecEnv(VecEnv):
     def _rng(self, e: int, seed: int | None) -> np.random.Generator:
         # As gymnasium.Env.reset: a seed re-creates the generator, else the stream goes on.
         if seed is not None or self._rngs[e] is None:
+            check_seed(seed, "seed")
             self._rngs[e] = seeding.np_random(seed)[0]
         return self._rngs[e]
 

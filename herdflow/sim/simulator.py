@@ -383,15 +383,19 @@ class FlockSimulator:
         """A fresh batch: one episode per seed.
 
         :param scenarios: one scenario for all episodes, or one per episode
-        :param seeds: one integer per episode; it fixes the spawn and the noise stream
+        :param seeds: one integer >= 0 per episode; it fixes the spawn and the noise stream
         :param n_sheep: sheep per episode (one number, or one per episode; padded to the max)
         :param coefficients: behaviour coefficients (one set, one per episode, or defaults)
         :param max_steps: episode limits; default the scenario's, else ``params.default_max_steps``
+        :raises HerdflowError: on an empty batch or a negative seed
         """
         seeds = [int(s) for s in seeds]
         E = len(seeds)
         if E == 0:
             raise HerdflowError("a batch needs at least one episode")
+        if min(seeds) < 0:
+            # numpy's SeedSequence takes no negative entropy.
+            raise HerdflowError(f"seeds must be >= 0, got {min(seeds)}")
         if isinstance(scenarios, Scenario):
             scenarios = [scenarios] * E
         scenarios = list(scenarios)
