@@ -44,9 +44,9 @@ from herdflow.env.maps import (
 from herdflow.env.reward import RewardParams
 from herdflow.env.state import state_size
 from herdflow.env.world_view import WorldView
-from herdflow.errors import HerdflowError
+from herdflow.errors import HerdflowError, OptionsError
 from herdflow.field.potential import FieldParams
-from herdflow.params import dataclass_from_section, load_params
+from herdflow.params import check_sections, dataclass_from_section, load_params
 from herdflow.scenario.layouts import SHORT_FENCES_FOR_GAPS, LayoutGeometry, MaxSteps, PerturbationBounds
 from herdflow.sim import Coefficients, SimParams
 
@@ -111,6 +111,13 @@ class EnvSettings:
         )
 
 
+def check_seed(seed: int | None, source: str = "reset") -> None:
+    """:raises OptionsError: unless ``seed`` is None or an integer >= 0 (numpy's seeding
+    takes no negative numbers, and would say so in a traceback)"""
+    if seed is not None and not (isinstance(seed, (int, np.integer)) and seed >= 0):
+        raise OptionsError(source, "seed", f"must be an integer >= 0, got {seed!r}")
+
+
 def check_render_mode(render_mode: str | None) -> None:
     """:raises HerdflowError: unless ``render_mode`` is None or ``"rgb_array"``"""
     if render_mode is not None and render_mode not in RENDER_MODES:
@@ -127,6 +134,7 @@ def _params_mapping(params: ParamsSpec) -> tuple[EnvParams, Mapping]:
         raw = load_params(params)
         return env_params_from_params(raw, os.path.basename(os.fspath(params))), raw
     if isinstance(params, Mapping):
+        check_sections(params, "params.yaml")
         return env_params_from_params(params), params
     raise HerdflowError(
         f"params: expected EnvParams, a params mapping or a params.yaml path, got {type(params).__name__}"
@@ -554,7 +562,9 @@ class HerdEnv(gymnasium.Env):
         :param seed: seeds ``np_random``, the source of every draw of the episode
         :param options: ``scenario``, ``n_sheep``, ``flock_advance_m`` or ``flock_back_m``,
             and ``max_steps`` for this episode only
+        :raises OptionsError: for a negative seed
         """
+        check_seed(seed)
         super().reset(seed=seed)
         info = self.batch.reset_slot(0, self.np_random, options)
         return self.batch.stacker.observation(0), info
