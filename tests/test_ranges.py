@@ -326,7 +326,8 @@ def test_rollout_refuses_a_parameter_out_of_range_in_one_line(
         monkeypatch,
         capsys,
     )  # fmt: skip
-    assert code == 2 and err == f"error: {message}\n" and stdout == ""
+    # The file is named by the path given on the command line.
+    assert code == 2 and err == f"error: {tmp_path / message}\n" and stdout == ""
     assert not out.exists()
 
 
@@ -341,7 +342,7 @@ def test_rollout_refuses_an_unknown_section_in_one_line(tmp_path, scenario_file,
         monkeypatch,
         capsys,
     )
-    assert code == 2 and err.startswith("error: bad.yaml: simm: unknown section (did you mean sim?")
+    assert code == 2 and err.startswith(f"error: {bad}: simm: unknown section (did you mean sim?")
     assert len(err.splitlines()) == 1 and not out.exists()
 
 
