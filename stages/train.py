@@ -106,21 +106,6 @@ _FROM_CALLBACKS = (
 )
 # Gradient steps between wall-clock budget (and stop request) checks during pre-training.
 PRETRAIN_CHUNK = 250
-# The least value of each count of the section (null stays allowed where the key is optional):
-# seeds from 0, and at least one of every step, episode, environment and thread.
-STAGE_MINIMUMS = {
-    "timesteps": 0,
-    "seed": 0,
-    "n_envs": 1,
-    "checkpoint_every": 1,
-    "eval_every": 1,
-    "eval_episodes": 1,
-    "max_steps": 1,
-    "demo_episodes": 1,
-    "demo_seed": 0,
-    "pretrain_steps": 0,
-    "torch_threads": 1,
-}
 
 
 @dataclass(frozen=True)
@@ -229,10 +214,6 @@ def stage_params_from(params: dict, source: str = "params.yaml") -> TrainStagePa
     """The stage part of section ``train``."""
     data = {k: v for k, v in (params.get(SECTION) or {}).items() if k in STAGE_KEYS}
     stage = dataclass_from_section(TrainStageParams, data, source, SECTION)
-    for key, least in STAGE_MINIMUMS.items():
-        value = getattr(stage, key)
-        if value is not None and value < least:
-            raise ParamsError(source, f"{SECTION}.{key}", f"must be at least {least}, got {value!r}")
     if stage.pretrain_loss not in PRETRAIN_LOSSES:
         raise ParamsError(
             source,

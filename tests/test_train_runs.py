@@ -248,7 +248,7 @@ def test_a_bad_train_param_names_its_key_and_leaves_no_folder(tmp_path, key, val
     from stages.train import train
 
     out = tmp_path / "run"
-    with pytest.raises(ParamsError, match=rf"train\.{key}: must be at least"):
+    with pytest.raises(ParamsError, match=rf"train\.{key}: must be >= "):
         train(_tiny_train_params(**{**TINY, key: value}), out, device="cpu", progress=False)
     assert not out.exists()
 
