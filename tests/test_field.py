@@ -644,6 +644,20 @@ def test_compiled_rasteriser_equals_the_scenario_occupancy_grid(fence_scenario):
     assert np.array_equal(rasterise(fence_scenario, 0.7), occupancy_grid(fence_scenario, 0.7))
 
 
+def test_the_checks_numpy_rasteriser_blocks_the_cells_the_compiled_one_blocks(fence_scenario):
+    # Loading and checking a map use blocked_cells (numpy, no numba start-up); the field
+    # uses the compiled rasterise: both must block the same cells, at any clearance.
+    from herdflow.field.potential import rasterise
+    from herdflow.scenario import layouts
+    from herdflow.scenario.grid import blocked_cells
+
+    maps = [fence_scenario, layouts.lattice(3), layouts.pachinko(2), layouts.three_layer(1)]
+    for scenario in maps:
+        for cell, clearance in ((0.5, None), (0.1, 0.43), (0.7, 0.2)):
+            expected = rasterise(scenario, cell, clearance)
+            assert np.array_equal(blocked_cells(scenario, cell, clearance), expected), (scenario.name, cell)
+
+
 def test_bench_field_rows_have_the_figures(monkeypatch):
     from herdflow.bench import field as bench
 

@@ -247,3 +247,23 @@ def test_rollout_and_field_optimize_refuse_a_map_that_cannot_be_herded(tmp_path,
         assert code == 2 and stdout == "", args
         assert one_error_line(err, path, "goal", "no path as wide as a sheep's body")
         assert not out.exists(), args
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.floats(0.2, 0.7),
+    st.integers(3, 30),
+    st.integers(3, 30),
+)
+def test_the_flood_joins_start_and_goal_exactly_when_the_wavefront_reaches(seed, density, rows, cols):
+    # connects() (OpenCV's components) decides reachability for the checks; the field's
+    # compiled wavefront is the reference: a target is reached iff its distance is finite.
+    from herdflow.scenario.grid import connects, wavefront
+
+    rng = np.random.default_rng(seed)
+    blocked = rng.random((rows, cols)) < density
+    sources = rng.random((rows, cols)) < 0.05
+    targets = rng.random((rows, cols)) < 0.05
+    reached = bool(np.isfinite(wavefront(blocked, sources & ~blocked)[targets & ~blocked]).any())
+    assert connects(~blocked, sources, targets) == reached

@@ -52,49 +52,6 @@ def wavefront_cells(passable, init):
 
 
 @nb.njit(cache=True)
-def flood_reaches(passable, sources, targets):
-    """Whether a 4-connected path of ``passable`` cells joins a ``sources`` cell to a
-    ``targets`` cell (every source and target must be passable).
-
-    Breadth-first, stopping at the first target; one byte per cell for the visited mark
-    and four for the queue (so fewer than 2**31 cells), the least a flood of a fine grid
-    can hold.
-    """
-    rows, cols = passable.shape
-    if rows * cols >= 2**31:
-        raise ValueError("flood_reaches: the grid has 2**31 cells or more")
-    seen = np.zeros((rows, cols), dtype=np.bool_)
-    queue = np.empty(rows * cols, dtype=np.int32)
-    tail = 0
-    for r in range(rows):
-        for c in range(cols):
-            if sources[r, c]:
-                if targets[r, c]:
-                    return True
-                seen[r, c] = True
-                queue[tail] = r * cols + c
-                tail += 1
-    head = 0
-    while head < tail:
-        k = queue[head]
-        head += 1
-        r = k // cols
-        c = k % cols
-        for n in range(4):
-            nr = r + NEIGHBOURS[n, 0]
-            nc = c + NEIGHBOURS[n, 1]
-            if nr < 0 or nr >= rows or nc < 0 or nc >= cols:
-                continue
-            if passable[nr, nc] and not seen[nr, nc]:
-                if targets[nr, nc]:
-                    return True
-                seen[nr, nc] = True
-                queue[tail] = nr * cols + nc
-                tail += 1
-    return False
-
-
-@nb.njit(cache=True)
 def rasterise_kernel(segments, first_edge, n_edges, rows, cols, cell, clearance):
     """Blocked cells: centre inside a polygon (even-odd) or nearer than ``clearance`` to an edge.
 
