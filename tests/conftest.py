@@ -64,3 +64,14 @@ def _sb3_logs_in_a_temporary_folder(tmp_path_factory):
         os.environ.pop("SB3_LOGDIR", None)
     else:
         os.environ["SB3_LOGDIR"] = previous
+
+
+def run_main(args: list[str], monkeypatch, capsys) -> tuple[int, str, str]:
+    """``herdflow ARGS`` in this process: its exit code, stdout and stderr."""
+    from stages import cli
+
+    monkeypatch.setattr("sys.argv", ["herdflow", *args])
+    with pytest.raises(SystemExit) as exc:
+        cli.main()
+    captured = capsys.readouterr()
+    return exc.value.code, captured.out, captured.err

@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 import torch as th
-from conftest import make_scenario
+from conftest import make_scenario, run_main
 
 from herdflow.env.config import ActionParams, EnvParams
 from herdflow.env.herd_env import HerdEnv
@@ -166,16 +166,6 @@ def test_make_shepherd_dqn_needs_a_model():
         make_shepherd("dqn")
 
 
-def _run_main(args, monkeypatch, capsys):
-    from stages import cli
-
-    monkeypatch.setattr("sys.argv", ["herdflow", *args])
-    with pytest.raises(SystemExit) as exc:
-        cli.main()
-    captured = capsys.readouterr()
-    return exc.value.code, captured.out, captured.err
-
-
 @pytest.fixture
 def scenario_file(tmp_path):
     path = tmp_path / "fence.yaml"
@@ -188,7 +178,7 @@ def test_rollout_dqn_json_is_reproducible(tmp_path, scenario_file, model_path, m
     outputs = []
     for name, seed in (("a", "2"), ("b", "2"), ("c", "5")):
         out = tmp_path / f"{name}.json"
-        code, stdout, err = _run_main(
+        code, stdout, err = run_main(
             [
                 "rollout",
                 str(scenario_file),
@@ -225,7 +215,7 @@ def test_rollout_dqn_json_is_reproducible(tmp_path, scenario_file, model_path, m
 def test_bad_model_is_one_line_exit_2(tmp_path, scenario_file, monkeypatch, capsys, bad):
     (tmp_path / "corrupt.zip").write_bytes(b"not a zip at all")
     out = tmp_path / "never.json"
-    code, _out, err = _run_main(
+    code, _out, err = run_main(
         [
             "rollout",
             str(scenario_file),
@@ -301,7 +291,7 @@ def test_rollout_dqn_record_logs_the_learners_observation(tmp_path, scenario_fil
 
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "dqn.rrd"
-    code, _stdout, err = _run_main(
+    code, _stdout, err = run_main(
         [
             "rollout",
             str(scenario_file),
@@ -339,7 +329,7 @@ def test_a_state_models_recording_has_the_episodes_but_no_observation_image(
     out = tmp_path / "state.rrd"
     arguments = ["rollout", str(scenario_file), "--method", "dqn", "--model", str(state_model_path)]
     arguments += ["--episodes", "2", "--max-steps", "40", "--sheep", "4", "--record", str(out)]
-    code, _stdout, err = _run_main(arguments, monkeypatch, capsys)
+    code, _stdout, err = run_main(arguments, monkeypatch, capsys)
     assert code in (0, None), err
     entities = {chunk.entity_path for chunk in RrdReader(out).stream()}
     assert any(path.startswith("/episode/001/world") for path in entities), sorted(entities)

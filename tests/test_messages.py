@@ -5,22 +5,12 @@ from __future__ import annotations
 import json
 
 import pytest
-from conftest import make_scenario
+from conftest import make_scenario, run_main
 from hypothesis import given
 from hypothesis import strategies as st
 
 from herdflow.scenario import save_scenario
 from herdflow.words import counted
-
-
-def _run_main(args, monkeypatch, capsys):
-    from stages import cli
-
-    monkeypatch.setattr("sys.argv", ["herdflow", *args])
-    with pytest.raises(SystemExit) as exc:
-        cli.main()
-    captured = capsys.readouterr()
-    return exc.value.code, captured.out, captured.err
 
 
 @given(n=st.integers(0, 10**6), noun=st.sampled_from(["episode", "cell", "scenario", "attempt"]))
@@ -56,7 +46,7 @@ BAD_FILES = [
 def test_a_bad_file_is_named_by_the_path_given(args, start, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     _write_inputs(tmp_path)
-    code, _out, err = _run_main(args, monkeypatch, capsys)
+    code, _out, err = run_main(args, monkeypatch, capsys)
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert err.startswith(start), err
 
@@ -64,7 +54,7 @@ def test_a_bad_file_is_named_by_the_path_given(args, start, tmp_path, monkeypatc
 def test_a_good_file_is_named_by_the_path_given(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     _write_inputs(tmp_path)
-    code, out, _err = _run_main(["scenario", "check", "sub/map.yaml"], monkeypatch, capsys)
+    code, out, _err = run_main(["scenario", "check", "sub/map.yaml"], monkeypatch, capsys)
     assert code in (0, None) and out.startswith("ok: sub/map.yaml: ")
 
 
@@ -73,7 +63,7 @@ def test_the_rollout_summary_counts_episodes_and_seeds_in_their_number(episodes,
     monkeypatch.chdir(tmp_path)  # no params.yaml: the built-in defaults
     save_scenario(make_scenario(), tmp_path / "map.yaml")
     args = ["rollout", "map.yaml", "--method", "complex-rule", "--episodes", str(episodes), "--max-steps", "5"]
-    code, out, err = _run_main([*args, "--sheep", "3", "--seed", "4"], monkeypatch, capsys)
+    code, out, err = run_main([*args, "--sheep", "3", "--seed", "4"], monkeypatch, capsys)
     assert code in (0, None), err
     head = out.splitlines()[0]
     if episodes == 1:

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import make_scenario
+from conftest import make_scenario, run_main
 
 from herdflow.evaluate import EpisodeMetrics, MetricsAccumulator, aggregate, rollout_json, run_rollout, wilson_interval
 from herdflow.scenario import save_scenario
@@ -179,16 +179,6 @@ def test_runner_uses_consecutive_seeds_and_the_documented_json():
 # --- the command line -------------------------------------------------------------------
 
 
-def _run_main(args, monkeypatch, capsys):
-    from stages import cli
-
-    monkeypatch.setattr("sys.argv", ["herdflow", *args])
-    with pytest.raises(SystemExit) as exc:
-        cli.main()
-    captured = capsys.readouterr()
-    return exc.value.code, captured.out, captured.err
-
-
 def _invoke(args):
     from typer.testing import CliRunner
 
@@ -272,7 +262,7 @@ def test_field_flow_rollout_has_no_shepherd(tmp_path, scenario_file):
 )
 def test_unsupported_or_bad_options_are_one_line_exit_2(tmp_path, scenario_file, monkeypatch, capsys, extra, message):
     out = tmp_path / "never.json"
-    code, _out, err = _run_main(["rollout", str(scenario_file), *extra, "--json", str(out)], monkeypatch, capsys)
+    code, _out, err = run_main(["rollout", str(scenario_file), *extra, "--json", str(out)], monkeypatch, capsys)
     assert code == 2
     assert err.startswith("error: ") and len(err.strip().splitlines()) == 1 and message in err
     assert not out.exists()
@@ -282,7 +272,7 @@ def test_invalid_scenario_is_one_line_exit_2_nothing_written(tmp_path, monkeypat
     bad = tmp_path / "bad.yaml"
     bad.write_text("version: 1\nname: x\nworld: [50, 50]\nobstacles: []\nstart: {center: [5, 5], radius: 1}\n")
     out = tmp_path / "never.json"
-    code, _out, err = _run_main(
+    code, _out, err = run_main(
         ["rollout", str(bad), "--method", "complex-rule", "--json", str(out)], monkeypatch, capsys
     )
     assert code == 2 and err.startswith(f"error: {bad}: ") and len(err.strip().splitlines()) == 1
@@ -312,7 +302,7 @@ def test_bench_rollout_list_compares_with_the_authors_figures(tmp_path, monkeypa
     figures = tmp_path / "authors.yaml"
     figures.write_text("maps:\n  lattice-goal5: {env_steps_per_s: 1000}\n  pachinko-goal1: {env_steps_per_s: 100}\n")
     out = tmp_path / "bench.json"
-    code, _out, err = _run_main(
+    code, _out, err = run_main(
         ["bench", "--only", "rollout", "--authors", str(figures), "--json", str(out)], monkeypatch, capsys
     )
     assert code == 0, err
@@ -327,5 +317,5 @@ def test_bench_rollout_list_compares_with_the_authors_figures(tmp_path, monkeypa
 def test_bench_authors_figures_file_errors_name_the_field(tmp_path, monkeypatch, capsys):
     figures = tmp_path / "authors.yaml"
     figures.write_text("maps:\n  lattice-goal5: {env_steps_per_s: -3}\n")
-    code, _out, err = _run_main(["bench", "--only", "rollout", "--authors", str(figures)], monkeypatch, capsys)
+    code, _out, err = run_main(["bench", "--only", "rollout", "--authors", str(figures)], monkeypatch, capsys)
     assert code == 2 and "maps.lattice-goal5.env_steps_per_s" in err and len(err.strip().splitlines()) == 1

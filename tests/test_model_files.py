@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch as th
-from conftest import make_scenario
+from conftest import make_scenario, run_main
 from gymnasium import spaces
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -390,16 +390,6 @@ def read_models(monkeypatch) -> list[str]:
     return seen
 
 
-def _run_main(args, monkeypatch, capsys):
-    from stages import cli
-
-    monkeypatch.setattr("sys.argv", ["herdflow", *args])
-    with pytest.raises(SystemExit) as exc:
-        cli.main()
-    captured = capsys.readouterr()
-    return exc.value.code, captured.out, captured.err
-
-
 def _rollout(scenario: Path, model: Path, json_out: Path, *extra: str) -> list[str]:
     return ["rollout", str(scenario), "--method", "dqn", "--model", str(model), "--episodes", "1", "--max-steps", "10",
             "--sheep", "3", "--json", str(json_out), *extra]  # fmt: skip
@@ -421,7 +411,7 @@ def test_rollout_with_an_evil_model_runs_no_code(evil, read_models, scenario_fil
     monkeypatch.chdir(tmp_path)  # no params.yaml: the built-in defaults
     name, path, marker = evil
     out = tmp_path / "rollout.json"
-    code, _stdout, err = _run_main(_rollout(scenario_file, path, out), monkeypatch, capsys)
+    code, _stdout, err = run_main(_rollout(scenario_file, path, out), monkeypatch, capsys)
     if name in FITTING:
         assert code in (0, None), err
         assert json.loads(out.read_text())["method"] == "dqn"
@@ -438,7 +428,7 @@ def test_evaluate_with_an_evil_model_runs_no_code(evil_for_params, read_models, 
     name, path, marker = evil_for_params
     out = tmp_path / "eval"
     args = [*_evaluate(path, out), "--scenarios", str(tmp_path / "no-scenarios")]
-    code, _stdout, err = _run_main(args, monkeypatch, capsys)
+    code, _stdout, err = run_main(args, monkeypatch, capsys)
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     if name in FITTING:  # loaded: the next input is missing
         assert "no-scenarios" in err and "--model" not in err, err
@@ -456,7 +446,7 @@ def test_rollout_names_a_bad_field_file_as_field_not_model(model_files, scenario
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "rollout.json"
     args = _rollout(scenario_file, model_files / "model.zip", out, "--field", str(tmp_path / "nothere.json"))
-    code, _stdout, err = _run_main(args, monkeypatch, capsys)
+    code, _stdout, err = run_main(args, monkeypatch, capsys)
     assert code == 2 and len(err.strip().splitlines()) == 1
     assert err.startswith("error: --field: ") and "nothere.json" in err and "--model" not in err
     assert not out.exists()
@@ -477,7 +467,7 @@ def test_a_model_of_another_env_is_named_once(other_env_sb3_model, scenario_file
         _rollout(scenario_file, other_env_sb3_model, tmp_path / "r.json"),
         _evaluate(other_env_sb3_model, tmp_path / "e"),
     ):
-        code, _stdout, err = _run_main(args, monkeypatch, capsys)
+        code, _stdout, err = run_main(args, monkeypatch, capsys)
         assert code == 2 and len(err.strip().splitlines()) == 1, err
         assert err.startswith("error: --model: observes (4, 36, 36), but params env gives ("), err
         assert err.count("--model") == 1
@@ -485,7 +475,7 @@ def test_a_model_of_another_env_is_named_once(other_env_sb3_model, scenario_file
 
 def test_rollout_dqn_without_a_model_names_the_option(scenario_file, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    code, _stdout, err = _run_main(["rollout", str(scenario_file), "--method", "dqn"], monkeypatch, capsys)
+    code, _stdout, err = run_main(["rollout", str(scenario_file), "--method", "dqn"], monkeypatch, capsys)
     assert code == 2 and err.startswith("error: --model: ") and "trained model" in err
 
 

@@ -12,7 +12,7 @@ from typing import Any, Union, get_args, get_origin, get_type_hints
 
 import pytest
 import yaml
-from conftest import make_scenario
+from conftest import make_scenario, run_main
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -282,16 +282,6 @@ def test_the_shipped_params_load_under_every_preset(preset):
 # --- the command line -------------------------------------------------------------------
 
 
-def _run_main(args, monkeypatch, capsys):
-    from stages import cli
-
-    monkeypatch.setattr("sys.argv", ["herdflow", *args])
-    with pytest.raises(SystemExit) as exc:
-        cli.main()
-    captured = capsys.readouterr()
-    return exc.value.code, captured.out, captured.err
-
-
 @pytest.fixture
 def scenario_file(tmp_path):
     path = tmp_path / "fence.yaml"
@@ -320,7 +310,7 @@ def test_rollout_refuses_a_parameter_out_of_range_in_one_line(
 ):
     out = tmp_path / "never.json"
     bad = _params_file(tmp_path, keys, value)
-    code, stdout, err = _run_main(
+    code, stdout, err = run_main(
         ["rollout", str(scenario_file), "--method", "complex-rule", "--episodes", "1", "--max-steps", "20",
          "--params", str(bad), "--json", str(out)],
         monkeypatch,
@@ -337,7 +327,7 @@ def test_rollout_refuses_an_unknown_section_in_one_line(tmp_path, scenario_file,
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump(raw))
     out = tmp_path / "never.json"
-    code, _stdout, err = _run_main(
+    code, _stdout, err = run_main(
         ["rollout", str(scenario_file), "--method", "simple-rule", "--params", str(bad), "--json", str(out)],
         monkeypatch,
         capsys,
@@ -357,7 +347,7 @@ def test_rollout_refuses_an_unknown_section_in_one_line(tmp_path, scenario_file,
 def test_a_negative_seed_is_one_line_exit_2(tmp_path, scenario_file, monkeypatch, capsys, command):
     out = tmp_path / "never.out"
     args = [a.format(map=scenario_file, out=out) for a in command] + ["--seed", "-1"]
-    code, _stdout, err = _run_main(args, monkeypatch, capsys)
+    code, _stdout, err = run_main(args, monkeypatch, capsys)
     assert code == 2 and err == "error: --seed must be >= 0, got -1\n"
     assert not out.exists()
 

@@ -6,8 +6,7 @@ command, so the names below (numba kernels) load lazily, on first use.
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import Any
+from herdflow.lazy import lazy_names
 
 _LAZY = {
     "Aggregate": "herdflow.evaluate.metrics",
@@ -22,8 +21,4 @@ _LAZY = {
 
 __all__ = sorted(_LAZY)
 
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'herdflow.evaluate' has no attribute {name!r}")
+__getattr__ = lazy_names(__name__, _LAZY)

@@ -9,8 +9,7 @@ the simulator's state) load lazily, on first use.
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import Any
+from herdflow.lazy import lazy_names
 
 _LAZY = {
     "RecordParams": "herdflow.record.rrd",
@@ -23,8 +22,4 @@ _LAZY = {
 
 __all__ = sorted(_LAZY)
 
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'herdflow.record' has no attribute {name!r}")
+__getattr__ = lazy_names(__name__, _LAZY)

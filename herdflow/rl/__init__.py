@@ -7,8 +7,7 @@ on first use.
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import Any
+from herdflow.lazy import lazy_names
 
 _LAZY = {
     "PrioritizedReplayBuffer": "herdflow.rl.buffers",
@@ -27,8 +26,4 @@ _LAZY = {
 
 __all__ = sorted(_LAZY)
 
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'herdflow.rl' has no attribute {name!r}")
+__getattr__ = lazy_names(__name__, _LAZY)
