@@ -5,12 +5,12 @@ the field, exit 2. Every map the pipeline generates passes."""
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from conftest import run_main
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -22,7 +22,6 @@ from herdflow.scenario.grid import HERDABLE_CELL_M, check_herdable
 from herdflow.scenario.layouts import generate_all, perturbed_three_layer
 from herdflow.scenario.schema import MAX_WORLD_SIDE_M
 from herdflow.sim.simulator import SimParams
-from stages.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 BODY = SimParams.body_radius
@@ -32,16 +31,6 @@ SURELY_TOO_NARROW_M = 2 * BODY - HERDABLE_CELL_M * (math.sqrt(2.0) + 1.0)
 WORLD = 50.0
 SCENARIOS = read_params(REPO / "params.yaml").scenarios
 
-
-def run_cli(*args, monkeypatch, capsys):
-    monkeypatch.setattr(sys, "argv", ["herdflow", *args])
-    code = 0
-    try:
-        main()
-    except SystemExit as exc:
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def one_error_line(err: str, path: Path, field: str, message: str) -> bool:
@@ -109,14 +98,14 @@ def write(path: Path, data: dict) -> Path:
 def test_a_fence_with_gaps_narrower_than_a_sheep_loads_but_check_refuses_it(tmp_path, monkeypatch, capsys):
     path = write(tmp_path / "gaps.yaml", map_data(fence_with_gaps(0.5)))
     load_scenario(path)  # a point fits through: every command still loads it
-    code, out, err = run_cli("scenario", "check", str(path), monkeypatch=monkeypatch, capsys=capsys)
+    code, out, err = run_main(["scenario", "check", str(path)], monkeypatch, capsys)
     assert code == 2 and out == ""
     assert one_error_line(err, path, "goal", "no path as wide as a sheep's body")
 
 
 def test_the_same_fence_with_3_m_gaps_passes_the_check(tmp_path, monkeypatch, capsys):
     path = write(tmp_path / "gaps.yaml", map_data(fence_with_gaps(3.0)))
-    code, out, err = run_cli("scenario", "check", str(path), monkeypatch=monkeypatch, capsys=capsys)
+    code, out, err = run_main(["scenario", "check", str(path)], monkeypatch, capsys)
     assert code == 0 and err == "" and out.startswith("ok: ") and f"{path.name}: hostile: " in out
 
 
@@ -160,7 +149,7 @@ def test_a_solid_wall_across_the_world_between_start_and_goal_is_refused(left, r
 
 def test_a_zero_area_polygon_is_refused(tmp_path, monkeypatch, capsys):
     path = write(tmp_path / "line.yaml", map_data([[(10.0, 30.0), (20.0, 30.0), (30.0, 30.0)]]))
-    code, out, err = run_cli("scenario", "check", str(path), monkeypatch=monkeypatch, capsys=capsys)
+    code, out, err = run_main(["scenario", "check", str(path)], monkeypatch, capsys)
     assert code == 2 and out == ""
     assert one_error_line(err, path, "obstacles[0].polygon", "encloses no area")
 
@@ -185,7 +174,7 @@ def test_a_polygon_made_degenerate_is_always_refused(a, b, along, distinct):
 def test_a_start_overlapping_the_goal_is_refused_but_discs_that_only_touch_pass(tmp_path, monkeypatch, capsys):
     path = write(tmp_path / "near.yaml", map_data([], start=((25.0, 20.0), 3.0), goal=((25.0, 27.0), 5.0)))
     load_scenario(path)  # the simulator's own tests start a flock inside the goal: loading allows it
-    code, out, err = run_cli("scenario", "check", str(path), monkeypatch=monkeypatch, capsys=capsys)
+    code, out, err = run_main(["scenario", "check", str(path)], monkeypatch, capsys)
     assert code == 2 and out == ""
     assert one_error_line(err, path, "goal", "overlaps the start disc")
     assert refusal(map_data([], start=((25.0, 20.0), 3.0), goal=((25.0, 28.0), 5.0))) is None
@@ -196,7 +185,7 @@ def test_a_world_too_large_to_check_is_one_line_naming_the_cap(side, tmp_path, m
     text = yaml.safe_dump(map_data([])).replace("- 50.0\n- 50.0", f"- {side}\n- 50.0")
     path = tmp_path / "huge.yaml"
     path.write_text(text)
-    code, out, err = run_cli("scenario", "check", str(path), monkeypatch=monkeypatch, capsys=capsys)
+    code, out, err = run_main(["scenario", "check", str(path)], monkeypatch, capsys)
     assert code == 2 and out == ""
     assert one_error_line(err, path, "world", f"each side must be at most {MAX_WORLD_SIDE_M:g} m")
 
@@ -243,7 +232,7 @@ def test_rollout_and_field_optimize_refuse_a_map_that_cannot_be_herded(tmp_path,
         ["rollout", str(path), "--method", "strombom", "--json", str(out / "r.json"), "--params", params],
         ["field", "optimize", str(path), "--out", str(out), "--params", params],
     ):
-        code, stdout, err = run_cli(*args, monkeypatch=monkeypatch, capsys=capsys)
+        code, stdout, err = run_main(list(args), monkeypatch, capsys)
         assert code == 2 and stdout == "", args
         assert one_error_line(err, path, "goal", "no path as wide as a sheep's body")
         assert not out.exists(), args

@@ -2,27 +2,14 @@
 
 from __future__ import annotations
 
-import sys
-
 import pytest
 import yaml
-from conftest import make_scenario
+from conftest import make_scenario, run_main
 
 from herdflow.scenario import load_scenario, save_scenario, scenario_to_dict
-from stages.cli import main
 
 VALID = scenario_to_dict(make_scenario())
 
-
-def run_cli(*args, monkeypatch, capsys):
-    monkeypatch.setattr(sys, "argv", ["herdflow", *args])
-    code = 0
-    try:
-        main()
-    except SystemExit as exc:
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def variant(**changes):
@@ -95,7 +82,7 @@ INVALID = [
 def test_every_invalid_scenario_is_one_line_and_exit_2(case, text, field, tmp_path, monkeypatch, capsys):
     path = tmp_path / "bend.yaml"
     path.write_text(text)
-    code, out, err = run_cli("scenario", "check", str(path), monkeypatch=monkeypatch, capsys=capsys)
+    code, out, err = run_main(["scenario", "check", str(path)], monkeypatch, capsys)
     assert code == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1, err
@@ -104,14 +91,14 @@ def test_every_invalid_scenario_is_one_line_and_exit_2(case, text, field, tmp_pa
 
 
 def test_a_missing_file_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys):
-    code, _, err = run_cli("scenario", "check", str(tmp_path / "nope.yaml"), monkeypatch=monkeypatch, capsys=capsys)
+    code, _, err = run_main(["scenario", "check", str(tmp_path / "nope.yaml")], monkeypatch, capsys)
     assert code == 2 and err.strip() == f"error: {tmp_path / 'nope.yaml'}: (file): no such file"
 
 
 def test_a_valid_scenario_prints_a_summary_and_exits_0(tmp_path, monkeypatch, capsys):
     path = tmp_path / "good.yaml"
     path.write_text(yaml.safe_dump(VALID))
-    code, out, err = run_cli("scenario", "check", str(path), monkeypatch=monkeypatch, capsys=capsys)
+    code, out, err = run_main(["scenario", "check", str(path)], monkeypatch, capsys)
     assert code == 0 and err == ""
     assert len(out.strip().splitlines()) == 1 and " 1 obstacle, " in out
 
