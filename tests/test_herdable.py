@@ -32,7 +32,6 @@ WORLD = 50.0
 SCENARIOS = read_params(REPO / "params.yaml").scenarios
 
 
-
 def one_error_line(err: str, path: Path, field: str, message: str) -> bool:
     """Whether ``err`` is one ``error: FILE: FIELD: message...`` line (FILE ending in ``path``'s name)."""
     lines = err.splitlines()

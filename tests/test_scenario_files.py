@@ -11,7 +11,6 @@ from herdflow.scenario import load_scenario, save_scenario, scenario_to_dict
 VALID = scenario_to_dict(make_scenario())
 
 
-
 def variant(**changes):
     data = yaml.safe_load(yaml.safe_dump(VALID))
     for path, value in changes.items():
