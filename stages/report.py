@@ -418,7 +418,7 @@ def _learner_section(training: dict | None, curve: Sequence[dict], ablation: Seq
             "### Ablation at equal wall-clock budget",
             "",
             "Each row trained with the same `train.budget_s`, then was evaluated on held-out perturbed "
-            "three-layer maps with 7 sheep (`docs/ablation/run.sh`; the table is `docs/ablation.csv`, "
+            "three-layer maps with 7 sheep (`experiments/run.sh`; the table is `docs/ablation.csv`, "
             "discussed in `docs/learning.md`). The rows of one batch (the commit they ran at) shared "
             "one 2-core machine: compare rows within a batch.",
             "",

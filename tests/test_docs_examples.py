@@ -1,6 +1,6 @@
 """The files under docs/ that users run or copy: the example maps, and the scripts that
-reproduce docs/benchmarks.md (docs/authors-cpp/) and the ablation of docs/learning.md
-(docs/ablation/). These tests keep them loadable and runnable as the code changes."""
+reproduce docs/benchmarks.md (experiments/authors-cpp/) and the ablation of docs/learning.md
+(experiments/). These tests keep them loadable and runnable as the code changes."""
 
 from __future__ import annotations
 
@@ -14,14 +14,21 @@ import yaml
 
 from herdflow.scenario import load_scenario
 
-DOCS = Path(__file__).resolve().parents[1] / "docs"
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+EXPERIMENTS = ROOT / "experiments"
 MAPS = sorted((DOCS / "maps").glob("*.yaml"))
-SCRIPTS = sorted(DOCS.glob("*/*.sh"))
+SCRIPTS = sorted(EXPERIMENTS.glob("**/*.sh"))
 
 
-def test_the_docs_have_example_maps_and_scripts():
+def test_the_docs_have_example_maps_and_experiments_have_scripts():
     assert MAPS, "docs/maps/ has no example maps"
     assert {p.name for p in SCRIPTS} >= {"run.sh", "side_by_side.sh", "time_runs.sh"}
+
+
+def test_docs_hold_documents_not_scripts():
+    scripts = [p for p in DOCS.rglob("*") if p.suffix in {".py", ".sh"}]
+    assert not scripts, f"scripts belong in experiments/: {scripts}"
 
 
 @pytest.mark.parametrize("path", MAPS, ids=lambda p: p.name)
@@ -32,8 +39,8 @@ def test_every_example_map_passes_the_scenario_check(path):
 
 
 @pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
-@pytest.mark.parametrize("path", SCRIPTS, ids=lambda p: f"{p.parent.name}/{p.name}")
-def test_every_docs_script_parses(path):
+@pytest.mark.parametrize("path", SCRIPTS, ids=lambda p: str(p.relative_to(EXPERIMENTS)))
+def test_every_experiments_script_parses(path):
     result = subprocess.run(["bash", "-n", str(path)], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
 
@@ -43,7 +50,7 @@ def test_to_authors_env_writes_an_environment_of_an_example_map(tmp_path):
     subprocess.run(
         [
             sys.executable,
-            str(DOCS / "authors-cpp" / "to_authors_env.py"),
+            str(EXPERIMENTS / "authors-cpp" / "to_authors_env.py"),
             str(MAPS[0]),
             str(out_sh),
             str(out_obj),
@@ -60,8 +67,8 @@ def test_ablation_params_for_writes_a_row_of_the_repository_params(tmp_path):
     subprocess.run(
         [
             sys.executable,
-            str(DOCS / "ablation" / "params_for.py"),
-            str(DOCS.parent / "params.yaml"),
+            str(EXPERIMENTS / "params_for.py"),
+            str(ROOT / "params.yaml"),
             str(target),
             "480",
             "20",
@@ -97,13 +104,12 @@ def test_ablation_params_for_writes_a_row_of_the_repository_params(tmp_path):
     ],
 )
 def test_the_cloning_experiments_run_end_to_end_on_tiny_settings(script, arguments, tmp_path):
-    root = DOCS.parent
     out = ["--out", str(tmp_path)] if script == "action_scale.py" else []
     result = subprocess.run(
-        [sys.executable, str(DOCS / "ablation" / script), "tiny", *arguments, *out],
+        [sys.executable, str(EXPERIMENTS / script), "tiny", *arguments, *out],
         capture_output=True,
         text=True,
-        cwd=root,
+        cwd=ROOT,
         timeout=600,
     )
     assert result.returncode == 0, result.stderr[-2000:]
@@ -118,17 +124,16 @@ def test_the_head_start_probe_runs_a_model_or_a_rule_from_head_starts(shepherd, 
     from herdflow.rl.dqn import HerdDQN
     from stages.train import env_options
 
-    root = DOCS.parent
-    env = HerdVecEnv.from_options(1, **env_options(load_params(root / "params.yaml"), None))
+    env = HerdVecEnv.from_options(1, **env_options(load_params(ROOT / "params.yaml"), None))
     HerdDQN("NoisyCnnPolicy", env, buffer_size=16, device="cpu").save(tmp_path / "model.zip")
     # The model from head starts, the rule counting back from the goal's edge.
     who = [str(tmp_path / "model.zip")] if shepherd == "model" else ["--rule", shepherd, "--from-goal"]
     result = subprocess.run(
-        [sys.executable, str(DOCS / "ablation" / "head_start_eval.py"), *who]
+        [sys.executable, str(EXPERIMENTS / "head_start_eval.py"), *who]
         + ["--advance", "0", "90", "--episodes", "2", "--decisions", "3"],
         capture_output=True,
         text=True,
-        cwd=root,
+        cwd=ROOT,
         timeout=600,
     )
     assert result.returncode == 0, result.stderr[-2000:]
@@ -139,12 +144,12 @@ def test_the_head_start_probe_runs_a_model_or_a_rule_from_head_starts(shepherd, 
 
 
 def _probe_lines(script: str, arguments: list[str]) -> list[dict]:
-    """The JSON lines a docs/ablation probe prints, after checking that it exits 0."""
+    """The JSON lines an experiments/ probe prints, after checking that it exits 0."""
     result = subprocess.run(
-        [sys.executable, str(DOCS / "ablation" / script), "tiny", *arguments],
+        [sys.executable, str(EXPERIMENTS / script), "tiny", *arguments],
         capture_output=True,
         text=True,
-        cwd=DOCS.parent,
+        cwd=ROOT,
         timeout=600,
     )
     assert result.returncode == 0, result.stderr[-2000:]
@@ -157,7 +162,7 @@ def _probe_lines(script: str, arguments: list[str]) -> list[dict]:
         ["--set", "buffer_size=64", "gradient_steps=1", "--goal-curriculum-m", "10", "--expert", "complex-rule"],
         [
             "--scenario",
-            "docs/ablation/open-sanity.yaml",
+            "experiments/open-sanity.yaml",
             "--n-sheep",
             "3",
             "--progress-scale",
@@ -188,7 +193,7 @@ def test_the_reward_terms_probe_plays_the_rule_random_and_a_model(tmp_path):
     from herdflow.rl.dqn import HerdDQN
     from stages.train import env_options
 
-    env = HerdVecEnv.from_options(1, **env_options(load_params(DOCS.parent / "params.yaml"), None))
+    env = HerdVecEnv.from_options(1, **env_options(load_params(ROOT / "params.yaml"), None))
     HerdDQN("NoisyCnnPolicy", env, buffer_size=16, device="cpu").save(tmp_path / "model.zip")
     lines = _probe_lines("reward_terms.py", ["--decisions", "3", "--model", str(tmp_path / "model.zip")])
     policies = [line["policy"] for line in lines]

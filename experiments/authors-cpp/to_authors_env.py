@@ -6,7 +6,7 @@ of the side-by-side runs in docs/benchmarks.md: the simple shepherd, 7 sheep, th
 paper's coefficients. herdflow's world (0..W, 0..H) becomes the authors' (x, z) plane,
 centred on the origin; every obstacle polygon becomes a 12 m high prism.
 
-    python docs/authors-cpp/to_authors_env.py SCENARIO.yaml OUT.sh OUT.obj OBJ_PATH_IN_SH [--shepherd X Y]
+    python experiments/authors-cpp/to_authors_env.py SCENARIO.yaml OUT.sh OUT.obj OBJ_PATH_IN_SH [--shepherd X Y]
 
 ``OBJ_PATH_IN_SH`` is the mesh path as the simulator, run from its working directory,
 will open it (e.g. ``env/objs/lattice5.obj``).

@@ -2,7 +2,7 @@
 # The rollout benchmark beside the authors' C++ simulator, in one run on one machine.
 #
 #   SHEPHERDING=/path/to/built/shepherding AUTHORS_EXAMPLES=/path/to/shepherding/simulator/examples \
-#       docs/authors-cpp/side_by_side.sh OUT_DIR [SEEDS]
+#       experiments/authors-cpp/side_by_side.sh OUT_DIR [SEEDS]
 #
 # 1. converts herdflow's lattice goal 5 into the authors' format and times the authors'
 #    simple shepherd on it, SEEDS runs (default 10) of 6000 steps, one at a time on core 0;
@@ -26,7 +26,7 @@ lattice=$("$HERE/time_runs.sh" "$OUT/run" env/lattice5.sh "$SEEDS" | tee "$OUT/a
 pachinko=$("$HERE/time_runs.sh" "$AUTHORS_EXAMPLES" env/pachinko-7sheep.sh "$SEEDS" | tee "$OUT/authors-pachinko-goal1.txt" | tail -1 | awk '{print $2}')
 cat > "$OUT/authors-cpp.yaml" <<YAML
 # The authors' C++ simulator (jmlien/shepherding), simple shepherd, 7 sheep, $SEEDS runs of
-# 6000 steps one at a time on one core, measured $(date -u +%Y-%m-%d) by docs/authors-cpp/side_by_side.sh
+# 6000 steps one at a time on one core, measured $(date -u +%Y-%m-%d) by experiments/authors-cpp/side_by_side.sh
 maps:
   lattice-goal5: {env_steps_per_s: $lattice}
   pachinko-goal1: {env_steps_per_s: $pachinko}

@@ -1,4 +1,4 @@
-"""Collect the ablation rows of docs/ablation/run.sh into ablation.csv and ablation.md.
+"""Collect the ablation rows of experiments/run.sh into ablation.csv and ablation.md.
 
 Columns: held-out success over the 0-3 gap variants (7 sheep) with its 95 % Wilson interval,
 per variant, the mean return of the last evaluation on held-out seeds of the training env,

@@ -1,7 +1,7 @@
 """Does the bfloat16 gradient step learn as the float32 one does? The image sanity task of
 docs/learning.md ("Mixed precision").
 
-    python docs/ablation/precision_cue.py [--steps N] [--seeds 0 1] [--every K]
+    python experiments/precision_cue.py [--steps N] [--seeds 0 1] [--every K]
 
 HerdDQN with the paper's network (Nature CNN, noisy 3136 -> 512 -> 8 head) and the paper's
 schedule (batch 32, a gradient step every 4 agent steps) learns the 84 x 84 cue task of

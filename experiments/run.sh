@@ -6,10 +6,10 @@
 # maps (the evaluate stage's perturbed cells with 7 sheep: map and episode seeds the
 # training never used). Rows run one after another on the same machine.
 #
-#   docs/ablation/run.sh OUT [BUDGET_S] [EPISODES] [ROW ...]
+#   experiments/run.sh OUT [BUDGET_S] [EPISODES] [ROW ...]
 #
 # OUT gets one folder per row (params.yaml, the run directory, the evaluation) and
-# ablation.csv / ablation.md (docs/ablation/table.py). ROW picks rows by name (default:
+# ablation.csv / ablation.md (experiments/table.py). ROW picks rows by name (default:
 # all, in order); TORCH_THREADS sets each run's torch threads (e.g. 1 to run two rows at
 # once on two cores).
 set -euo pipefail
@@ -19,7 +19,7 @@ episodes=${3:-20}
 shift $(( $# < 3 ? $# : 3 ))
 wanted=" $* "
 here=$(cd "$(dirname "$0")" && pwd)
-root=$(cd "$here/../.." && pwd)
+root=$(cd "$here/.." && pwd)
 mkdir -p "$out"
 # row name, then overrides (key=value, YAML values; a key of section train, or a dotted path)
 rows=(

@@ -1,7 +1,7 @@
 #!/bin/bash
 # Time the authors' simulator, one episode at a time, on one core.
 #
-#   docs/authors-cpp/time_runs.sh WORKDIR ENV_SH SEEDS
+#   experiments/authors-cpp/time_runs.sh WORKDIR ENV_SH SEEDS
 #
 # WORKDIR is where the simulator is run from (env paths in ENV_SH are relative to it);
 # the built binary is $SHEPHERDING (default: shepherding on the PATH). Prints one line per

@@ -1,7 +1,7 @@
 """The action-scale and view-scale experiment of docs/learning.md: the complex rule's labels
 under each action, then behaviour cloning and DAgger rounds with HerdDQN's own network.
 
-    python docs/ablation/action_scale.py TAG [--waypoint-m M] [--stop] [--px-per-m P] [--from-goal M] ...
+    python experiments/action_scale.py TAG [--waypoint-m M] [--stop] [--px-per-m P] [--from-goal M] ...
 
 Prints one JSON line per stage (the rule's label statistics, the cloned policy, each
 DAgger round, the final held-out evaluation) and saves the model as TAG.zip in --out.

@@ -1,7 +1,7 @@
 """A diagnostic of docs/learning.md: clone the complex rule with an MLP on privileged low-dimensional
 state instead of HerdDQN's images, with DAgger rounds, and count held-out wins.
 
-    python docs/ablation/privileged_clone.py TAG [--waypoint-m M] [--stop] [--labels geometry] ...
+    python experiments/privileged_clone.py TAG [--waypoint-m M] [--stop] [--labels geometry] ...
 
 The MLP sees what a frame only shows in part: the flock centre, radius and mean velocity,
 the field direction at the flock centre, the goal, the shepherd's velocity and the nearest

@@ -1,6 +1,6 @@
 """A diagnostic of docs/learning.md: how far is a rule's label a function of the state?
 
-    python docs/ablation/label_ceiling.py TAG [--rule R] [--roadmap-nodes N] [--waypoint-m M] [--stop] ...
+    python experiments/label_ceiling.py TAG [--rule R] [--roadmap-nodes N] [--waypoint-m M] [--stop] ...
 
 Two copies of the same rule, differing only in the seed of their roadmaps (the rules sample
 a fresh probabilistic roadmap every episode, which no observation shows), label the same

@@ -1,7 +1,7 @@
 """A diagnostic of docs/learning.md: HerdDQN learning without demonstrations (and without rule
 labels unless --expert) on the privileged low-dimensional state of privileged_clone.py instead of images.
 
-    python docs/ablation/privileged_rl.py TAG --budget-s 2400 [--obstacle-rays 16] [--goal-curriculum-m 10]
+    python experiments/privileged_rl.py TAG --budget-s 2400 [--obstacle-rays 16] [--goal-curriculum-m 10]
         [--progress-scale 1] [--expert complex-rule] [--frames] [--set gamma=0 gradient_steps=8 ...]
 
 It separates what the images and the Nature CNN cost from what the task itself asks: the

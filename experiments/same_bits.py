@@ -1,6 +1,6 @@
 """Does a change keep the state learner's training run bit for bit? (docs/learning.md, Cost)
 
-    python docs/ablation/same_bits.py [--steps 6400] [--eval-every 3200]
+    python experiments/same_bits.py [--steps 6400] [--eval-every 3200]
 
 Trains the preset ``state`` for a few thousand agent steps (no wall-clock cap, episodes cut at
 600 simulation steps, 4 evaluation episodes) in a temporary folder and prints the md5 of the
@@ -22,7 +22,7 @@ from herdflow.params import load_params
 from herdflow.rl.config import apply_preset
 from stages.train import train
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:

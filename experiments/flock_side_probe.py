@@ -1,6 +1,6 @@
 """A probe of docs/learning.md: would an action relative to the flock be enough to herd?
 
-    python docs/ablation/flock_side_probe.py TAG --mode {rule,field,exact} [--sides K] ...
+    python experiments/flock_side_probe.py TAG --mode {rule,field,exact} [--sides K] ...
 
 herdflow has no such action; this probe builds one for itself by swapping the env's waypoint
 (``ActionParams.waypoints``, with ``env.action.waypoint_m`` on) for a point relative to the

@@ -1,6 +1,6 @@
 """A probe of docs/learning.md: where do a method's failed held-out episodes leave the flock?
 
-    PYTHONPATH=. python docs/ablation/stuck_flocks.py [--params params.yaml] [--model data/models/dqn/model.zip]
+    PYTHONPATH=. python experiments/stuck_flocks.py [--params params.yaml] [--model data/models/dqn/model.zip]
         [--method dqn] [--cell perturbed-0gap-7sheep-dqn]
 
 Runs one perturbed cell of the evaluation (the evaluate stage's episodes: the same maps,
