@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
+from torch.nn import functional as F
+
 from cloning_setup import (
     DAGGER_SEED,
     DEMO_SEED,
@@ -29,8 +31,6 @@ from cloning_setup import (
     logger,
     parser_with_env_options,
 )
-from torch.nn import functional as F
-
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.rl import demos as demo_io
 from herdflow.rl.curriculum import GoalEdgeCurriculum

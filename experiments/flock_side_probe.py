@@ -21,8 +21,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from cloning_setup import experiment_params, held_out_wins, logger, parser_with_env_options
 
+from cloning_setup import experiment_params, held_out_wins, logger, parser_with_env_options
 from herdflow.env.config import ActionParams
 from stages.train import _rule
 

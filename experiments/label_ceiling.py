@@ -17,8 +17,8 @@ from __future__ import annotations
 import copy
 
 import numpy as np
-from cloning_setup import DEMO_SEED, ENVS, experiment_params, held_out_wins, logger, parser_with_env_options
 
+from cloning_setup import DEMO_SEED, ENVS, experiment_params, held_out_wins, logger, parser_with_env_options
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.rl import demos as demo_io
 from stages.train import _rule, env_options

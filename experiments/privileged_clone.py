@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 import torch as th
-from cloning_setup import DEMO_SEED, ENVS, experiment_params, held_out_wins, logger, parser_with_env_options
 from torch import nn
 from torch.nn import functional as F
 
+from cloning_setup import DEMO_SEED, ENVS, experiment_params, held_out_wins, logger, parser_with_env_options
 from herdflow.env.state import state_observation, state_size
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.rl import demos as demo_io

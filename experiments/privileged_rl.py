@@ -28,20 +28,20 @@ import time
 import numpy as np
 import torch as th
 import yaml
-from cloning_setup import HELD_OUT_SEED, NO_LIMITS, episode_wins, held_out_wins, logger, parser_with_env_options
 from gymnasium import spaces
-from privileged_clone import FEATURES, features
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor
 
+from cloning_setup import HELD_OUT_SEED, NO_LIMITS, episode_wins, held_out_wins, logger, parser_with_env_options
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.field.potential import _nearest_free
 from herdflow.params import load_params
 from herdflow.rl.config import apply_preset, learner_params_from
 from herdflow.rl.dqn import HerdDQN
 from herdflow.scenario import load_scenario
+from privileged_clone import FEATURES, features
 from stages.train import env_options
 
 

@@ -15,13 +15,13 @@ discounted return is no higher than the others', the learner has no reason to he
 from __future__ import annotations
 
 import numpy as np
-from cloning_setup import DEMO_SEED, ENVS, logger, parser_with_env_options
-from privileged_rl import ProgressReward
 
+from cloning_setup import DEMO_SEED, ENVS, logger, parser_with_env_options
 from herdflow.env.reward import REWARD_TERMS
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.params import load_params
 from herdflow.rl import demos as demo_io
+from privileged_rl import ProgressReward
 from stages.train import _rule, env_options
 
 
