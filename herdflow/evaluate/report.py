@@ -392,10 +392,10 @@ class ReportParams:
             raise ParamsError(source, "report.screenshots", f"expected true or false, got {params.screenshots!r}")
         if not isinstance(params.methods, (list, tuple)) or not all(isinstance(m, str) for m in params.methods):
             raise ParamsError(source, "report.methods", "expected a list of method names")
-        from herdflow.record.viewer import _WINDOW_SIZE
+        from herdflow.record.viewer import WINDOW_SIZE_PATTERN
 
         # Checked here, not when the first picture is taken at the end of the stage.
-        if not isinstance(params.window_size, str) or not _WINDOW_SIZE.match(params.window_size):
+        if not isinstance(params.window_size, str) or not WINDOW_SIZE_PATTERN.match(params.window_size):
             raise ParamsError(
                 source, "report.window_size", f"expected WIDTHxHEIGHT, e.g. 1200x800, got {params.window_size!r}"
             )

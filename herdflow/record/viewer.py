@@ -60,7 +60,8 @@ POLL_INTERVAL_S = 0.2
 SETTLE_INTERVAL_S = 1.0
 SETTLE_PIXEL_DELTA = 8  # per-channel difference below which a pixel is unchanged
 SETTLE_CHANGED_FRACTION = 0.002  # at most this share of pixels may differ
-_WINDOW_SIZE = re.compile(r"^[1-9][0-9]{1,4}x[1-9][0-9]{1,4}$")
+# A window size the viewer takes: WIDTHxHEIGHT in pixels (the report section checks it too).
+WINDOW_SIZE_PATTERN = re.compile(r"^[1-9][0-9]{1,4}x[1-9][0-9]{1,4}$")
 
 
 def rerun_executable() -> str:
@@ -235,7 +236,7 @@ def screenshot(
         (or its graphics driver) fails
     """
     check_recording(recording)
-    if not _WINDOW_SIZE.match(window_size):
+    if not WINDOW_SIZE_PATTERN.match(window_size):
         raise HerdflowError(f"window size: expected WIDTHxHEIGHT such as {DEFAULT_WINDOW_SIZE}, got {window_size!r}")
     out = Path(out)
     rerun = rerun_executable()
