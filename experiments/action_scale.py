@@ -36,7 +36,7 @@ from herdflow.rl import demos as demo_io
 from herdflow.rl.curriculum import GoalEdgeCurriculum
 from herdflow.rl.dqn import HerdDQN
 from herdflow.rl.noisy import reset_noise
-from stages.train import _rule, env_options
+from stages.train import env_options, rule_shepherd
 
 
 def main() -> None:
@@ -59,7 +59,7 @@ def main() -> None:
     if args.px_per_m is not None:
         params["world"]["px_per_m"] = args.px_per_m
     options = env_options(params, args.field)
-    rule = _rule(args.rule, params, args.params)
+    rule = rule_shepherd(args.rule, params, args.params)
 
     def near_goal(venv: HerdVecEnv, seed: int) -> HerdVecEnv:
         if args.from_goal is not None:  # a reach that never grows: record() is never called

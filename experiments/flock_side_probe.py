@@ -24,7 +24,7 @@ import numpy as np
 
 from cloning_setup import experiment_params, held_out_wins, logger, parser_with_env_options
 from herdflow.env.config import ActionParams
-from stages.train import _rule
+from stages.train import rule_shepherd
 
 
 def main() -> None:
@@ -39,7 +39,7 @@ def main() -> None:
     params["env"]["action"].update(waypoint_m=3.0, stop=True, directions=args.sides)
     angles = np.arange(args.sides) * (2 * math.pi / args.sides)
     sides = np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    rule = _rule("simple-rule", params, args.params)
+    rule = rule_shepherd("simple-rule", params, args.params)
     current: dict = {}
 
     def flock_waypoints(self: ActionParams, positions: np.ndarray, forces: np.ndarray) -> np.ndarray:

@@ -29,7 +29,7 @@ from herdflow.env.vec_env import HerdVecEnv
 from herdflow.params import load_params
 from herdflow.rl.demos import rule_labels
 from herdflow.rl.dqn import HerdDQN
-from stages.train import HELD_OUT_SEED_OFFSET, _rule, env_options
+from stages.train import HELD_OUT_SEED_OFFSET, env_options, rule_shepherd
 
 # Apart from the train stage's held-out evaluation seeds (HELD_OUT_SEED_OFFSET + k).
 SEED_OFFSET = 777
@@ -53,7 +53,7 @@ def main() -> None:
         parser.error("give a model or --rule")
     params = load_params(args.params)
     model = HerdDQN.load(args.model, device="cpu") if args.model else None
-    rule = _rule(args.rule, params, args.params) if args.rule else None
+    rule = rule_shepherd(args.rule, params, args.params) if args.rule else None
     for advance in args.advance:
         env = HerdVecEnv.from_options(args.episodes, **env_options(params, args.field))
         option = "flock_back_m" if args.from_goal else "flock_advance_m"

@@ -21,7 +21,7 @@ import numpy as np
 from cloning_setup import DEMO_SEED, ENVS, experiment_params, held_out_wins, logger, parser_with_env_options
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.rl import demos as demo_io
-from stages.train import _rule, env_options
+from stages.train import env_options, rule_shepherd
 
 
 def main() -> None:
@@ -38,8 +38,8 @@ def main() -> None:
 
     venv = HerdVecEnv.from_options(ENVS, **env_options(params, args.field))
     venv.seed(DEMO_SEED)
-    playing = demo_io.RuleLabels(venv, _rule(args.rule, params, args.params), momentum)
-    labelling = _rule(args.rule, other, args.params)
+    playing = demo_io.RuleLabels(venv, rule_shepherd(args.rule, params, args.params), momentum)
+    labelling = rule_shepherd(args.rule, other, args.params)
     playing.reset()
     base = playing.base
     labelling.reset(base.state)
@@ -58,7 +58,7 @@ def main() -> None:
     )
 
     if args.rule_episodes:
-        rule = _rule(args.rule, params, args.params)
+        rule = rule_shepherd(args.rule, params, args.params)
         planned_for: list = [None]
 
         def act(held_out: HerdVecEnv, _observations) -> np.ndarray:

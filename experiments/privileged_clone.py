@@ -22,7 +22,7 @@ from cloning_setup import DEMO_SEED, ENVS, experiment_params, held_out_wins, log
 from herdflow.env.state import state_observation, state_size
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.rl import demos as demo_io
-from stages.train import _rule, env_options
+from stages.train import env_options, rule_shepherd
 
 NEAREST_SHEEP = 8
 FEATURES = state_size(NEAREST_SHEEP, 0)
@@ -91,7 +91,7 @@ def main() -> None:
 
     venv = HerdVecEnv.from_options(ENVS, **options)
     venv.seed(DEMO_SEED)
-    labelled = demo_io.RuleLabels(venv, _rule(args.rule, params, args.params), args.labels == "predictive")
+    labelled = demo_io.RuleLabels(venv, rule_shepherd(args.rule, params, args.params), args.labels == "predictive")
     labelled.reset()
 
     def play(decisions: int, beta: float) -> dict:

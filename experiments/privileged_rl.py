@@ -36,7 +36,7 @@ from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor
 
 from cloning_setup import HELD_OUT_SEED, NO_LIMITS, episode_wins, held_out_wins, logger, parser_with_env_options
 from herdflow.env.vec_env import HerdVecEnv
-from herdflow.field.potential import _nearest_free
+from herdflow.field.potential import nearest_free
 from herdflow.params import load_params
 from herdflow.rl.config import apply_preset, learner_params_from
 from herdflow.rl.dqn import HerdDQN
@@ -106,7 +106,7 @@ class ProgressReward(VecEnvWrapper):
         if grid is None:
             distance = field.goal_distance * field.cell
             usable = np.isfinite(distance)
-            owner = _nearest_free(~usable, usable)
+            owner = nearest_free(~usable, usable)
             grid = self._grids[id(field)] = np.where(owner >= 0, distance.ravel()[owner], 0.0).reshape(distance.shape)
         return grid
 
@@ -245,9 +245,9 @@ def main() -> None:
     env = ProgressReward(venv, args.progress_scale) if args.progress_scale else venv
     if args.expert != "none":  # the supervised term on the rule's labels of the learner's own states
         from herdflow.rl.demos import RuleLabels
-        from stages.train import _rule
+        from stages.train import rule_shepherd
 
-        env = RuleLabels(env, _rule(args.expert, params, args.params))
+        env = RuleLabels(env, rule_shepherd(args.expert, params, args.params))
     if not args.frames:
         env = PrivilegedObservation(env, venv, args.obstacle_rays)
     env = VecMonitor(env, info_keywords=("is_success",))

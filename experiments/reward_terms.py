@@ -22,7 +22,7 @@ from herdflow.env.vec_env import HerdVecEnv
 from herdflow.params import load_params
 from herdflow.rl import demos as demo_io
 from privileged_rl import ProgressReward
-from stages.train import _rule, env_options
+from stages.train import env_options, rule_shepherd
 
 
 def play(venv, act, decisions: int, gamma: float) -> dict:
@@ -76,7 +76,7 @@ def main() -> None:
             venv = demo_io.RuleLabels(venv, rule, args.labels == "predictive")
         return ProgressReward(venv, 1.0)
 
-    labelled = fresh(_rule(args.rule, params, args.params))
+    labelled = fresh(rule_shepherd(args.rule, params, args.params))
     log(policy=args.rule, **play(labelled, lambda _: labelled.venv.labels.copy(), args.decisions, gamma))
     rng = np.random.default_rng(0)
     log(policy="random", **play(fresh(), lambda _: rng.integers(0, n_actions, ENVS), args.decisions, gamma))

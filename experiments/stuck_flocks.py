@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from herdflow.evaluate.cells import _Worker
+from herdflow.evaluate.cells import CellWorker
 from herdflow.evaluate.runner import run_rollout
 from herdflow.params import read_params
-from stages.evaluate import _load_inputs, _select
+from stages.evaluate import load_inputs, select_cells
 
 SNAPSHOT_EVERY = 1000  # simulation steps between two snapshots
 
@@ -37,14 +37,14 @@ def main() -> None:
     args = parser.parse_args()
     settings = read_params(args.params)
     cell_id = args.cell or f"perturbed-0gap-7sheep-{args.method}"
-    cells, _ = _select(settings.eval, settings.behaviour, "perturbed", args.method, cell_id)
+    cells, _ = select_cells(settings.eval, settings.behaviour, "perturbed", args.method, cell_id)
     cell = cells[0]
     context = replace(
-        _load_inputs(cells, settings, args.scenarios, args.fields),
+        load_inputs(cells, settings, args.scenarios, args.fields),
         model=args.model,
         env_params=settings.with_preset().env,
     )
-    worker = _Worker(context)
+    worker = CellWorker(context)
     snapshots = []
 
     def snapshot(state) -> None:

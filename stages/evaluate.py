@@ -142,8 +142,16 @@ def _write_recordings(tmp: Path, cells, results, context, record_params, previou
             shutil.copy2(old, folder / old.name)
 
 
-def _load_inputs(cells, settings, scenarios_dir: Path, fields_dir: Path):
-    """The fixed maps and field parameters the cells need (errors before any episode runs)."""
+def load_inputs(cells, settings, scenarios_dir: Path, fields_dir: Path):
+    """The fixed maps and field parameters the cells need (errors before any episode runs).
+
+    :param cells: the cells to run
+    :param settings: the whole params tree (:func:`herdflow.params.read_params`)
+    :param scenarios_dir: the scenarios stage's folder (``<name>.yaml`` per fixed map)
+    :param fields_dir: the field stage's folder (``<environment>/field.json``)
+    :return: the :class:`~herdflow.evaluate.cells.CellContext` of the cells, without a model
+    :raises HerdflowError: a map or a field file the cells need is missing
+    """
     from herdflow.evaluate.cells import CellContext
     from herdflow.scenario import load_scenario
     from herdflow.shepherds import field_params_for
@@ -171,7 +179,18 @@ def _load_inputs(cells, settings, scenarios_dir: Path, fields_dir: Path):
     )
 
 
-def _select(config, behaviour, group: str | None, method: str | None, cell: str | None):
+def select_cells(config, behaviour, group: str | None, method: str | None, cell: str | None):
+    """The cells of ``eval`` that ``--group``, ``--method`` and ``--cell`` choose.
+
+    :param config: the ``eval`` section
+    :param behaviour: the ``behaviour`` section
+    :param group: an experiment or a group number (None: every experiment of ``eval.experiments``)
+    :param method: one method (None: every method of ``eval.methods``)
+    :param cell: one cell id (None: every cell of the chosen experiments and methods)
+    :return: the cells to run, and every cell of the chosen experiments and methods (the
+        cells of their output folders)
+    :raises HerdflowError: an unknown group, method or cell
+    """
     from herdflow.evaluate.suites import EVAL_METHODS, EXPERIMENTS, GROUP_OF, build_cells
 
     experiments = list(config.experiments)
@@ -232,7 +251,7 @@ def evaluate(
 
     settings = read_params(params)
     config = settings.eval
-    cells, folder_cells = _select(config, settings.behaviour, group, method, cell)
+    cells, folder_cells = select_cells(config, settings.behaviour, group, method, cell)
     if workers is not None and workers < 1:
         raise HerdflowError(f"--workers must be at least 1, got {workers}")
     uses_model = any(c.method == "dqn" for c in cells)
@@ -256,7 +275,7 @@ def evaluate(
             raise HerdflowError(f"--model: {exc}") from None
     record_params = settings.record
     context = replace(
-        _load_inputs(cells, settings, scenarios, fields),
+        load_inputs(cells, settings, scenarios, fields),
         model=str(model),
         env_params=env_params,
         record_every=record_params.every if record_params.evaluate else 0,

@@ -200,8 +200,16 @@ class TrainStageParams(RangeChecked):
         return self.expert != "none"
 
 
-def _rule(method: str, params: dict, source: str, roadmap_nodes: int | None = None):
-    """The rule ``method`` with the ``shepherds`` section's constants (``roadmap_nodes``: its roadmap's instead)."""
+def rule_shepherd(method: str, params: dict, source: str, roadmap_nodes: int | None = None):
+    """The rule shepherd ``method`` with the ``shepherds`` section's constants: the demonstrator
+    and the labeller of the train stage, and of the experiments that play or label as it does.
+
+    :param method: a rule method (``simple-rule``, ``complex-rule``, ...)
+    :param params: the whole params mapping (its ``shepherds`` section is read)
+    :param source: the params file's name, for the errors
+    :param roadmap_nodes: the rule's roadmap size instead of ``shepherds.roadmap.nodes``
+    :return: the shepherd, as :func:`herdflow.shepherds.make_shepherd` builds it
+    """
     from herdflow.shepherds import ShepherdsParams, make_shepherd
 
     constants = ShepherdsParams.from_dict(params.get("shepherds"), source)
@@ -272,7 +280,7 @@ def demonstrations_for(
 
         env = HerdVecEnv.from_options(DEMO_ENVS, **options)
         env.seed(stage.demo_seed)
-        return demo_io.collect(env, _rule(stage.demos, params, source), stage.demo_episodes)
+        return demo_io.collect(env, rule_shepherd(stage.demos, params, source), stage.demo_episodes)
     return demo_io.load(Path(stage.demos), observation_shape).take_episodes(stage.demo_episodes)
 
 
@@ -424,7 +432,7 @@ def train(
     if stage.uses_expert:
         from herdflow.rl.demos import RuleLabels
 
-        env = RuleLabels(env, _rule(stage.expert, params, source, stage.expert_roadmap_nodes))
+        env = RuleLabels(env, rule_shepherd(stage.expert, params, source, stage.expert_roadmap_nodes))
     monitor = env = run_callbacks.episode_monitor(env, info_keywords=("is_success",))
     eval_env = HerdVecEnv.from_options(stage.eval_episodes, **options)
     held_out_seed = stage.seed + HELD_OUT_SEED_OFFSET

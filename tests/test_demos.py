@@ -591,14 +591,14 @@ def test_the_labelling_rule_takes_its_own_roadmap_size_and_the_rules_keep_theirs
     from pathlib import Path
 
     from herdflow.params import load_params
-    from stages.train import _rule
+    from stages.train import rule_shepherd
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
     own = params["shepherds"]["roadmap"]["nodes"]
-    labeller = _rule("complex-rule", params, "params.yaml", roadmap_nodes=own * 5)
+    labeller = rule_shepherd("complex-rule", params, "params.yaml", roadmap_nodes=own * 5)
     assert labeller.params.roadmap.nodes == own * 5
     assert params["shepherds"]["roadmap"]["nodes"] == own  # the section (the evaluated rules) is untouched
-    assert _rule("complex-rule", params, "params.yaml").params.roadmap.nodes == own
+    assert rule_shepherd("complex-rule", params, "params.yaml").params.roadmap.nodes == own
 
 
 @pytest.mark.parametrize("nodes", [0, -4])

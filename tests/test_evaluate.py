@@ -19,7 +19,7 @@ from conftest import make_scenario, needs_vulkan, software_vulkan_present
 from typer.testing import CliRunner
 
 from herdflow.errors import ParamsError
-from herdflow.evaluate.cells import CellContext, _Worker, chunks, run_cells
+from herdflow.evaluate.cells import CellContext, CellWorker, chunks, run_cells
 from herdflow.evaluate.metrics import wilson_interval
 from herdflow.evaluate.suites import EXPERIMENTS, build_cells, load_eval_config, perturbed_maps
 from herdflow.params import load_params
@@ -204,7 +204,7 @@ def test_chunked_episodes_equal_one_batch(repo_params):
     cells = _tiny_cells(repo_params)
     context = _context(cells)
     whole = run_cells(cells, context, workers=1)
-    worker = _Worker(context)
+    worker = CellWorker(context)
     for cell in cells:
         halves = worker.run(cell, 0, 3)[0] + worker.run(cell, 3, 5)[0]
         assert halves == whole[cell.id].episodes

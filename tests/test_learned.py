@@ -266,11 +266,11 @@ def _dqn_cell(model_path, episodes: int, max_steps: int):
 def test_dqn_evaluation_cell_chunks_equal_one_batch(model_path):
     """An evaluate cell of dqn runs, and an episode's numbers do not depend on its batch
     (each episode's angle noise comes from its own seeded generator)."""
-    from herdflow.evaluate.cells import _Worker, run_cells
+    from herdflow.evaluate.cells import CellWorker, run_cells
 
     cell, context = _dqn_cell(model_path, episodes=4, max_steps=40)
     whole = run_cells([cell], context, workers=1)[cell.id]
-    worker = _Worker(context)
+    worker = CellWorker(context)
     halves = worker.run(cell, 0, 1)[0] + worker.run(cell, 1, 3)[0]
     assert halves == whole.episodes and whole.method == "dqn"
 

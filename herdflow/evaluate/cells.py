@@ -75,8 +75,13 @@ def chunks(episodes: int, workers: int) -> list[tuple[int, int]]:
     return out
 
 
-class _Worker:
-    """Runs chunks of cells, keeping one controller per method so caches are shared."""
+class CellWorker:
+    """Runs chunks of cells, keeping one controller per method so caches are shared: what each
+    evaluation process runs, and what a probe runs to play one cell's episodes as the evaluate
+    stage does (:meth:`run`).
+
+    :param context: the maps, parameters and model every cell needs
+    """
 
     def __init__(self, context: CellContext) -> None:
         self.context = context
@@ -121,7 +126,12 @@ class _Worker:
 
     def run(self, cell: Cell, first: int, count: int) -> tuple[list[EpisodeMetrics], float, float, list | None]:
         """Episodes ``first .. first + count - 1`` of ``cell``: (records, wall seconds, CPU seconds,
-        traces numbered by their episode in the cell, or None when not recording)."""
+        traces numbered by their episode in the cell, or None when not recording).
+
+        :param cell: the cell
+        :param first: its first episode to run (episode seeds and maps follow the number)
+        :param count: how many episodes
+        """
         started, cpu = time.perf_counter(), time.process_time()
         coefficients = cell.draw_coefficients()[first : first + count]
         result = run_rollout(
@@ -160,7 +170,7 @@ def _run_share(context: CellContext, tasks: list[tuple[Cell, int, int]], workers
     processes share the machine)."""
     if any(cell.method == "dqn" for cell, _, _ in tasks):  # torch is imported only then
         _share_cores(workers)
-    worker = _Worker(context)
+    worker = CellWorker(context)
     return [(cell.id, first, *worker.run(cell, first, count)) for cell, first, count in tasks]
 
 
@@ -205,7 +215,7 @@ def run_cells(
     # starting worker processes would.
     cheap = all(cell.method == "field-flow" for cell in cells)
     if workers <= 1 or cheap or sum(len(p) for p in plans.values()) <= 1:
-        worker = _Worker(context)
+        worker = CellWorker(context)
         for cell in cells:
             for first, count in plans[cell.id]:
                 parts[cell.id].append((first, *worker.run(cell, first, count)))

@@ -93,8 +93,14 @@ class FieldParams(RangeChecked):
 
 
 @nb.njit(cache=True)
-def _nearest_free(blocked, usable):
-    """For every cell, the flat index of a nearest usable cell (4-connected BFS), -1 if none."""
+def nearest_free(blocked, usable):
+    """For every cell, the flat index of a nearest usable cell (4-connected BFS), -1 if none.
+
+    :param blocked: (rows, cols) grid of the map's blocked cells; only its shape is read (the
+        search passes through every cell, blocked or not)
+    :param usable: (rows, cols) bool grid of the cells that may be a cell's nearest
+    :return: (rows * cols,) int64 flat index of each cell's nearest usable cell, row-major
+    """
     rows, cols = blocked.shape
     owner = np.full(rows * cols, -1, dtype=np.int64)
     queue = np.empty(rows * cols, dtype=np.int64)
@@ -486,7 +492,7 @@ def goal_path_distance_m(geometry: FieldGeometry) -> np.ndarray:
     free = np.ascontiguousarray(~geometry.blocked)
     cells = _path_lengths(free, *geometry.goal_cell)
     usable = np.isfinite(cells)
-    owner = _nearest_free(~usable, usable)
+    owner = nearest_free(~usable, usable)
     filled = np.where(owner >= 0, cells.ravel()[np.maximum(owner, 0)], 0.0)
     return filled.reshape(cells.shape) * geometry.cell
 
@@ -562,7 +568,7 @@ class PotentialField:
             return force
         # Strength: the nearest free cell's. Direction: toward the lowest free cell in
         # sight of the blocked cell (the nearest free cell's own direction as fallback).
-        owner = _nearest_free(blocked, usable)
+        owner = nearest_free(blocked, usable)
         has_owner = owner >= 0
         source = np.where(has_owner, owner, np.arange(owner.size))
         copied = force.reshape(-1, 2)[source].reshape(force.shape) * has_owner.reshape(blocked.shape)[..., None]
@@ -622,7 +628,7 @@ class PotentialField:
         if not usable.all():
             owner = getattr(self, "_owner", None)
             if owner is None:
-                owner = self._owner = _nearest_free(self.blocked, usable)
+                owner = self._owner = nearest_free(self.blocked, usable)
             k = owner[flat[:, 0] * self.shape[1] + flat[:, 1]]
             ok = k >= 0
             flat = np.where(ok[:, None], np.stack([k // self.shape[1], k % self.shape[1]], axis=1), flat)
