@@ -1,9 +1,10 @@
-"""The files under docs/ that users run or copy: the example maps, and the scripts that
-reproduce docs/benchmarks.md (experiments/authors-cpp/) and the ablation of docs/learning.md
-(experiments/). These tests keep them loadable and runnable as the code changes."""
+"""The files that users run or copy: the example maps of docs/maps/, and the scripts of
+experiments/ that reproduce docs/benchmarks.md (experiments/authors-cpp/) and the ablation
+of docs/learning.md. These tests keep them loadable and runnable as the code changes."""
 
 from __future__ import annotations
 
+import ast
 import shutil
 import subprocess
 import sys
@@ -29,6 +30,18 @@ def test_the_docs_have_example_maps_and_experiments_have_scripts():
 def test_docs_hold_documents_not_scripts():
     scripts = [p for p in DOCS.rglob("*") if p.suffix in {".py", ".sh"}]
     assert not scripts, f"scripts belong in experiments/: {scripts}"
+
+
+@pytest.mark.parametrize("path", sorted(EXPERIMENTS.glob("**/*.py")), ids=lambda p: str(p.relative_to(EXPERIMENTS)))
+def test_experiments_import_only_public_names_of_the_library(path):
+    private = [
+        f"{node.module}.{alias.name}"
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in ("herdflow", "stages")
+        for alias in node.names
+        if alias.name.startswith("_")
+    ]
+    assert not private, f"{path.name} imports private names: {private}"
 
 
 @pytest.mark.parametrize("path", MAPS, ids=lambda p: p.name)
