@@ -64,7 +64,7 @@ def test_help_imports_no_heavy_module(argv):
 def test_scenario_check_imports_only_the_simulator_kernels():
     probe = _imports_of(["scenario", "check", str(MAP)])
     assert probe["code"] == 0
-    assert set(probe["loaded"]) <= {"cv2", "numba"}  # the reachability checks' connected components
+    assert set(probe["loaded"]) <= {"cv2"}  # the checks flood with OpenCV; no simulator kernels
 
 
 def test_a_rule_rollout_imports_no_learner_plotting_or_viewer():

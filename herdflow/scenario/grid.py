@@ -216,8 +216,8 @@ def check_herdable(
     :raises ScenarioError: naming the field at fault
     """
     if body_radius is None:
-        # Imported here: the simulator imports the scenario package.
-        from herdflow.sim.simulator import SimParams
+        # Imported here: the simulator's package imports the scenario package.
+        from herdflow.sim.params import SimParams
 
         body_radius = SimParams.body_radius
     start, goal = scenario.start, scenario.goal

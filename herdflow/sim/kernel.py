@@ -18,39 +18,42 @@ import os
 import numba as nb
 import numpy as np
 
+from herdflow.sim.layout import (  # noqa: F401  (the layout, re-exported: K.P_DT etc.)
+    C_ALIGNMENT,
+    C_COHESION,
+    C_FEAR,
+    C_OBSTACLE,
+    C_SEPARATION,
+    N_COEFFS,
+    N_PARAMS,
+    P_ALIGNMENT_MIN_SPEED,
+    P_BODY_RADIUS,
+    P_CONTACT_OFFSET,
+    P_CONTACT_SEPARATION,
+    P_DAMPING,
+    P_DT,
+    P_FEAR_RANGE,
+    P_MASS,
+    P_MAX_FORCE,
+    P_MAX_SPEED,
+    P_MIN_HEADING_SPEED,
+    P_NOISE_STD,
+    P_RESTITUTION,
+    P_SHEPHERD_DAMPING,
+    P_SHEPHERD_MASS,
+    P_SHEPHERD_MAX_SPEED,
+    P_VIEW_RANGE,
+    RUNNING,
+    SUCCESS,
+    TIMEOUT,
+)
+
 # numba's own work-queue threading layer, unless the user picked one: OpenMP's default
 # busy-wait makes every short parallel step ~10x slower as soon as another process
 # competes for the two cores (measured: 22k vs 220k env-steps/s at E=256, N=8).
 if "NUMBA_THREADING_LAYER" not in os.environ:
     nb.config.THREADING_LAYER = "workqueue"
 
-# Indices into the packed parameter vector (see SimParams.pack()).
-P_DT = 0
-P_VIEW_RANGE = 1
-P_BODY_RADIUS = 2
-P_FEAR_RANGE = 3
-P_MAX_FORCE = 4
-P_MASS = 5
-P_MAX_SPEED = 6
-P_DAMPING = 7
-P_NOISE_STD = 8
-P_RESTITUTION = 9
-P_SHEPHERD_MASS = 10
-P_SHEPHERD_DAMPING = 11
-P_SHEPHERD_MAX_SPEED = 12
-P_CONTACT_OFFSET = 13
-P_MIN_HEADING_SPEED = 14
-P_CONTACT_SEPARATION = 15
-P_ALIGNMENT_MIN_SPEED = 16
-N_PARAMS = 17
-
-# Columns of the per-episode coefficient array (see Coefficients).
-C_SEPARATION = 0
-C_ALIGNMENT = 1
-C_COHESION = 2
-C_OBSTACLE = 3
-C_FEAR = 4
-N_COEFFS = 5
 
 # Slots of the per-sheep accumulator scratch (neighbour sums and heading).
 A_SX = 0
@@ -68,10 +71,6 @@ A_SPEED2 = 11
 A_CONTACT = 12
 A_SIZE = 13
 
-# Episode status codes.
-RUNNING = 0
-SUCCESS = 1
-TIMEOUT = 2
 
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
