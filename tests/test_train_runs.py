@@ -263,6 +263,14 @@ def test_train_out_an_existing_file_is_one_line_and_the_file_stays(tmp_path):
     assert target.read_text() == "keep me"
 
 
+def test_train_out_where_no_folder_can_be_made_is_one_line(tmp_path):
+    # os.access says yes to root everywhere, /proc included: the check must try.
+    params = write_params(tmp_path / "params.yaml", _tiny_train_params(**TINY))
+    result = run_cli("train", "--params", str(params), "--out", "/proc/herdflow-run", cwd=tmp_path)
+    assert result.returncode == 2
+    assert one_line(result).startswith("error: /proc/herdflow-run: --out: nothing can be created in /proc")
+
+
 def test_an_unknown_device_is_one_line_before_anything_is_written(tmp_path):
     out = tmp_path / "run"
     params = write_params(tmp_path / "params.yaml", _tiny_train_params(**TINY))

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import datetime
 import json
-import os
 import re
 import secrets
 import shutil
@@ -35,7 +34,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from herdflow.atomic import atomic_file
+from herdflow.atomic import atomic_file, check_folder_writable
 from herdflow.errors import FieldError
 
 RUN_RECORD = "run.json"
@@ -197,24 +196,6 @@ class RunPlan:
         return self.start is not None
 
 
-def _check_writable_folder(out: Path) -> None:
-    """Refuse ``out`` when it is not a folder, or when it (or the folder it would be made in) is not writable.
-
-    :raises FieldError: naming ``out`` and ``--out``
-    """
-    if out.exists() and not out.is_dir():
-        raise FieldError(str(out), "--out", "is a file, not a folder: give the run's folder (a new or empty one)")
-    existing = out
-    while not existing.exists():
-        if existing.parent == existing:
-            break
-        existing = existing.parent
-    if not existing.is_dir():
-        raise FieldError(str(out), "--out", f"cannot be created: {existing} is not a folder")
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise FieldError(str(out), "--out", f"cannot be written: {existing} is not writable")
-
-
 def plan_run(out: Path, *, resume: bool = False, overwrite: bool = False) -> RunPlan:
     """Check the run folder ``out`` for a fresh or a resumed run; read only, write nothing.
 
@@ -226,7 +207,7 @@ def plan_run(out: Path, *, resume: bool = False, overwrite: bool = False) -> Run
     out = Path(out)
     if resume and overwrite:
         raise FieldError(str(out), "--overwrite", "starts a fresh run; --resume continues one: give one of them")
-    _check_writable_folder(out)
+    check_folder_writable(out, "--out")  # a folder files can be made in: before reading it
     if resume:
         record = read_run_record(out)
         if record is None:
