@@ -180,6 +180,15 @@ def _fmt_all(mean, digits: int) -> str:
     return f"{mean:.{digits}f}  (all runs)"
 
 
+def write_json(path: Path, data, option: str) -> None:
+    """Write ``data`` as indented JSON to ``path`` (atomically, parents created); an
+    operating-system failure is one line naming ``path`` and ``option``."""
+    with output_errors(path, option):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_file(path, "w", encoding="utf-8") as stream:
+            stream.write(json.dumps(data, indent=2) + "\n")
+
+
 def format_table(result, n_sheep: int, seed: int) -> str:
     """The short terminal summary of a rollout."""
     s = result.summary
@@ -299,10 +308,7 @@ def rollout(
         )
     typer.echo(format_table(result, sheep, seed))
     if json_out is not None:
-        with output_errors(json_out, "--json"):
-            json_out.parent.mkdir(parents=True, exist_ok=True)
-            with atomic_file(json_out, "w", encoding="utf-8") as stream:
-                stream.write(json.dumps(rollout_json(result), indent=2) + "\n")
+        write_json(json_out, rollout_json(result), "--json")
     if record is not None:
         write_recording_file(
             record, scenario, result.traces, recording_field(shepherd, scenario), record_params, "--record"
@@ -364,16 +370,12 @@ def bench(
         results = with_authors_figures(results, reference)
     typer.echo(format_tables(results))
     if json_out is not None:
-        with output_errors(json_out, "--json"):
-            json_out.parent.mkdir(parents=True, exist_ok=True)
-            with atomic_file(json_out, "w", encoding="utf-8") as stream:
-                stream.write(json.dumps(results, indent=2) + "\n")
+        write_json(json_out, results, "--json")
 
 
 def _authors_figures(path: Path) -> dict[str, float]:
     """The ``env_steps_per_s`` of each map in the authors' figures file."""
     import yaml
-
 
     try:
         data = yaml.safe_load(path.read_text())
