@@ -224,6 +224,12 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
   demo_bonus: 1.0          # DQfD: priority bonus epsilon_d of demonstration transitions
   n_steps: 1              # paper: one-step targets; n > 1: n-step returns in the prioritized replay (Rainbow: 3)
   expert_loss: cross_entropy  # ours (DQfD: margin): the supervised term on labelled samples; cross-entropy fitted the rule's labels faster
+  label_filter: none       # ours (Nair et al. 2018's Q-filter: q_filter): the supervised term on every labelled sample (none), or only
+                           # where the learner's Q-values rank the label at least as high as the action it took (q_filter)
+  label_weight_final: 0.0  # ours: margin_loss_weight falls linearly to this over label_decay_steps (the labels, then the TD targets)
+  label_decay_start: 0     # ours: agent steps before that fall starts
+  label_decay_steps: 0     # ours: agent steps of the fall (0: no decay, margin_loss_weight throughout)
+  td_loss_weight: 1.0      # ours: weight of the TD loss (0: the labels alone, DAgger-style cloning on the learner's own states)
   state_net_arch: [256, 256]  # ours: the noisy head's widths on env.observation.kind state (the frames keep the paper's network)
   precision: float32       # ours: the gradient step's arithmetic; bfloat16 = mixed precision (convolutions and hidden
                            # layers in bfloat16, Q-values, loss and Adam in float32): on a CPU with native bfloat16

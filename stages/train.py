@@ -632,7 +632,17 @@ def load_checkpoint(path: Path, env, kwargs: dict[str, Any], device: str) -> Her
         raise HerdflowError(
             f"{path}: --resume: the checkpoint's network settings {saved} differ from this run's {wanted}"
         )
-    for key in ("margin_loss_weight", "margin", "precision"):  # the arithmetic is this run's choice too
+    # The arithmetic and the labels' levers are this run's choice too.
+    for key in (
+        "margin_loss_weight",
+        "margin",
+        "precision",
+        "label_filter",
+        "label_weight_final",
+        "label_decay_start",
+        "label_decay_steps",
+        "td_loss_weight",
+    ):
         setattr(model, key, kwargs[key])
     return model
 

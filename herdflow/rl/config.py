@@ -73,6 +73,14 @@ class LearnerParams(RangeChecked):
     :param precision: arithmetic of the gradient step's network passes: ``float32``, or
         ``bfloat16`` (autocast: the convolutions and the head's hidden layers in bfloat16, the
         Q-values, the loss and Adam in float32)
+    :param label_filter: which labelled samples the supervised term applies to: ``none`` (all) or
+        ``q_filter`` (only where the learner's Q-values rank the label at least as high as the
+        action it took; Nair et al. 2018)
+    :param label_weight_final: the supervised weight at the end of its decay
+    :param label_decay_start: agent steps before the supervised weight starts to fall
+    :param label_decay_steps: agent steps over which it falls linearly from ``margin_loss_weight``
+        to ``label_weight_final`` (0: no decay)
+    :param td_loss_weight: weight of the TD loss (0: the labels alone, DAgger-style cloning)
     """
 
     learning_rate: float = positive(1e-4)
@@ -94,6 +102,11 @@ class LearnerParams(RangeChecked):
     n_steps: int = at_least(1, 1, "1: one-step targets")
     state_net_arch: tuple[int, ...] = at_least(1, (256, 256))
     precision: str = "float32"
+    label_filter: str = "none"
+    label_weight_final: float = non_negative(0.0)
+    label_decay_start: int = non_negative(0)
+    label_decay_steps: int = non_negative(0, "0: no decay")
+    td_loss_weight: float = non_negative(1.0, "0: no TD loss")
 
     def herd_dqn_kwargs(self, demonstrations: bool = False, observation: str = "frames") -> dict[str, Any]:
         """Keyword arguments for :class:`herdflow.rl.dqn.HerdDQN` with the policy
@@ -127,6 +140,11 @@ class LearnerParams(RangeChecked):
             margin=self.margin,
             expert_loss=self.expert_loss,
             precision=self.precision,
+            label_filter=self.label_filter,
+            label_weight_final=self.label_weight_final,
+            label_decay_start=self.label_decay_start,
+            label_decay_steps=self.label_decay_steps,
+            td_loss_weight=self.td_loss_weight,
             policy_kwargs=dict(sigma0=self.sigma0)
             if observation == "frames"
             else dict(sigma0=self.sigma0, net_arch=list(self.state_net_arch)),
@@ -158,7 +176,7 @@ def learner_params_from(params: dict, source: str = "params.yaml") -> LearnerPar
             raise ParamsError(source, f"{SECTION}.state_net_arch", f"expected a list of widths >= 1, got {widths!r}")
         data["state_net_arch"] = tuple(widths)
     learner = dataclass_from_section(LearnerParams, data, source, SECTION)
-    from herdflow.rl.dqn import EXPERT_LOSSES, PRECISIONS
+    from herdflow.rl.dqn import EXPERT_LOSSES, LABEL_FILTERS, PRECISIONS
 
     if learner.expert_loss not in EXPERT_LOSSES:
         raise ParamsError(
@@ -167,6 +185,12 @@ def learner_params_from(params: dict, source: str = "params.yaml") -> LearnerPar
     if learner.precision not in PRECISIONS:
         raise ParamsError(
             source, f"{SECTION}.precision", f"expected one of {', '.join(PRECISIONS)}, got {learner.precision!r}"
+        )
+    if learner.label_filter not in LABEL_FILTERS:
+        raise ParamsError(
+            source,
+            f"{SECTION}.label_filter",
+            f"expected one of {', '.join(LABEL_FILTERS)}, got {learner.label_filter!r}",
         )
     return learner
 

@@ -17,7 +17,14 @@ docs/method.md describes the learner. Only ``train`` (and the constructor defaul
   (demonstrations, and agent transitions an expert labelled),
   λ·(max_a [Q(s, a) + ℓ(a_E, a)] − Q(s, a_E)) with ℓ = ``margin`` for a ≠ a_E, so the
   demonstrator's action stays the greedy one until the TD targets say otherwise; and
-  :meth:`HerdDQN.pretrain` learns from the demonstrations alone before the first env step.
+  :meth:`HerdDQN.pretrain` learns from the demonstrations alone before the first env step;
+- three levers on that supervised term, each off by default: its weight λ can fall linearly
+  to ``label_weight_final`` over ``label_decay_steps`` agent steps from ``label_decay_start``
+  (the labels first, then more and more the TD targets); ``label_filter="q_filter"`` applies it
+  only where the learner's Q-values rank the label at least as high as the action the learner
+  took (Nair et al. 2018's Q-filter, with the replayed action as the learner's own); and
+  ``td_loss_weight=0`` drops the TD loss, leaving the labels alone (DAgger-style cloning on the
+  learner's own states, the ablation's "what does RL add" row).
 
 Model files are read without unpickling (:mod:`herdflow.rl.model_file`): :meth:`HerdDQN.save`
 adds plain JSON of the settings SB3 pickles, and :meth:`HerdDQN.load` rebuilds those from
@@ -52,6 +59,8 @@ from herdflow.rl.policies import NoisyCnnPolicy, NoisyMlpPolicy
 
 SelfHerdDQN = TypeVar("SelfHerdDQN", bound="HerdDQN")
 EXPERT_LOSSES = ("margin", "cross_entropy")
+# Which labelled samples the supervised term applies to: all, or the Q-filter's.
+LABEL_FILTERS = ("none", "q_filter")
 # The gradient step's arithmetic: float32, or bfloat16 autocast (mixed precision).
 PRECISIONS = ("float32", "bfloat16")
 
@@ -82,6 +91,13 @@ class HerdDQN(DQN):
         ``"cross_entropy"`` (softmax of the Q-values against the label)
     :param precision: arithmetic of the gradient step's network passes, ``"float32"`` or
         ``"bfloat16"`` (autocast; the Q-values and everything after them stay float32)
+    :param label_filter: ``"none"`` (the supervised term on every labelled sample) or
+        ``"q_filter"``: only where Q(s, a_E) ≥ Q(s, a) for the replayed action a (always where a = a_E)
+    :param label_weight_final: λ at the end of the decay (with ``label_decay_steps`` > 0)
+    :param label_decay_start: agent steps before λ starts to fall
+    :param label_decay_steps: agent steps over which λ falls linearly from ``margin_loss_weight``
+        to ``label_weight_final`` (0: no decay)
+    :param td_loss_weight: weight of the TD loss (1; 0: the supervised term alone)
     :param kwargs: every other ``DQN`` parameter
     """
 
@@ -110,6 +126,11 @@ class HerdDQN(DQN):
         margin: float = 0.8,
         expert_loss: str = "margin",
         precision: str = "float32",
+        label_filter: str = "none",
+        label_weight_final: float = 0.0,
+        label_decay_start: int = 0,
+        label_decay_steps: int = 0,
+        td_loss_weight: float = 1.0,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
@@ -123,6 +144,13 @@ class HerdDQN(DQN):
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         self.precision = precision
+        if label_filter not in LABEL_FILTERS:
+            raise ValueError(f"label_filter must be one of {LABEL_FILTERS}, got {label_filter!r}")
+        self.label_filter = label_filter
+        self.label_weight_final = label_weight_final
+        self.label_decay_start = label_decay_start
+        self.label_decay_steps = label_decay_steps
+        self.td_loss_weight = td_loss_weight
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -259,6 +287,59 @@ class HerdDQN(DQN):
             return F.cross_entropy(q_values, actions[:, 0], reduction="none")[:, None]
         return self.margin_loss(q_values, actions)
 
+    def label_weight(self) -> float:
+        """λ now: ``margin_loss_weight``, falling linearly to ``label_weight_final`` over
+        ``label_decay_steps`` agent steps from ``label_decay_start`` (no decay when 0)."""
+        if self.label_decay_steps <= 0:
+            return float(self.margin_loss_weight)
+        progress = min(max((self.num_timesteps - self.label_decay_start) / self.label_decay_steps, 0.0), 1.0)
+        return float(self.margin_loss_weight + progress * (self.label_weight_final - self.margin_loss_weight))
+
+    def label_mask(self, q_values: th.Tensor, actions: th.Tensor, labels: th.Tensor) -> th.Tensor:
+        """(batch, 1) 1 where the supervised term applies to a sample, else 0.
+
+        Every labelled sample (label ≥ 0); with ``label_filter="q_filter"`` only those whose
+        label the learner's Q-values rank at least as high as the replayed action, so the
+        label stops pulling where the learner already values its own choice more.
+
+        :param q_values: (batch, n_actions) online Q-values (not differentiated through)
+        :param actions: (batch, 1) the replayed actions
+        :param labels: (batch, 1) the labels, -1 where a sample has none
+        """
+        labelled = labels >= 0
+        if self.label_filter == "q_filter":
+            values = q_values.detach()
+            label_value = th.gather(values, 1, labels.clamp(min=0))
+            own_value = th.gather(values, 1, actions)
+            labelled = labelled & ((labels == actions) | (label_value >= own_value))
+        return labelled.float()
+
+    def sample_losses(
+        self,
+        q_values: th.Tensor,
+        actions: th.Tensor,
+        target_q_values: th.Tensor,
+        labels: th.Tensor | None,
+        label_weight: float,
+    ) -> tuple[th.Tensor, th.Tensor | None, th.Tensor | None]:
+        """Each sample's loss, before the importance weights:
+        ``td_loss_weight``·Huber(Q(s, a) − target) + λ·mask·supervised.
+
+        :param q_values: (batch, n_actions) online Q-values
+        :param actions: (batch, 1) the replayed actions
+        :param target_q_values: (batch, 1) the TD targets
+        :param labels: (batch, 1) labels (-1: none), or None for no supervised term
+        :param label_weight: λ
+        :return: (batch, 1) losses, and the supervised term and its mask (None without labels)
+        """
+        current_q_values = th.gather(q_values, dim=1, index=actions)
+        elementwise = self.td_loss_weight * F.smooth_l1_loss(current_q_values, target_q_values, reduction="none")
+        if labels is None:
+            return elementwise, None, None
+        applied = self.label_mask(q_values, actions, labels)
+        supervised = self.expert_loss_values(q_values, labels.clamp(min=0)) * applied
+        return elementwise + label_weight * supervised, supervised, applied
+
     def pretrain(self, gradient_steps: int, batch_size: int | None = None) -> None:
         """Learn from the replay's demonstrations alone (DQfD's pre-training phase), before any env step.
 
@@ -290,7 +371,8 @@ class HerdDQN(DQN):
         if prioritized:
             self.replay_buffer.beta = self.beta_schedule(self._current_progress_remaining)  # type: ignore[union-attr]
 
-        losses, margin_losses, demo_fractions, labelled_fractions = [], [], [], []
+        losses, margin_losses, demo_fractions, labelled_fractions, kept_fractions = [], [], [], [], []
+        label_weight = self.label_weight()
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             # Fresh, independent noise for both networks at every gradient step.
@@ -306,15 +388,17 @@ class HerdDQN(DQN):
             actions = replay_data.actions.long()
             current_q_values = th.gather(q_values, dim=1, index=actions)
 
-            elementwise = F.smooth_l1_loss(current_q_values, target_q_values, reduction="none")
             experts = getattr(replay_data, "expert_actions", None)
-            if self.margin_loss_weight > 0 and experts is not None:
-                labelled = (experts >= 0).float()
-                supervised = self.expert_loss_values(q_values, experts.clamp(min=0)) * labelled
-                elementwise = elementwise + self.margin_loss_weight * supervised
-                margin_losses.append(float(supervised.sum().item() / max(float(labelled.sum().item()), 1.0)))
+            if label_weight <= 0:
+                experts = None
+            elementwise, supervised, applied = self.sample_losses(
+                q_values, actions, target_q_values, experts, label_weight
+            )
+            if experts is not None:
+                margin_losses.append(float(supervised.sum().item() / max(float(applied.sum().item()), 1.0)))
                 demo_fractions.append(float(replay_data.is_demo.mean().item()))
-                labelled_fractions.append(float(labelled.mean().item()))
+                labelled_fractions.append(float((experts >= 0).float().mean().item()))
+                kept_fractions.append(float(applied.mean().item()))
             weights = getattr(replay_data, "weights", None)
             loss = (elementwise * weights).mean() if weights is not None else elementwise.mean()
             losses.append(loss.item())
@@ -335,5 +419,7 @@ class HerdDQN(DQN):
             self.logger.record("train/margin_loss", float(np.mean(margin_losses)))
             self.logger.record("train/demo_fraction", float(np.mean(demo_fractions)))
             self.logger.record("train/labelled_fraction", float(np.mean(labelled_fractions)))
+            self.logger.record("train/label_applied_fraction", float(np.mean(kept_fractions)))
+            self.logger.record("train/label_weight", label_weight)
         if prioritized:
             self.logger.record("train/per_beta", self.replay_buffer.beta)  # type: ignore[union-attr]
