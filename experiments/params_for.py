@@ -5,6 +5,7 @@ An override key without a dot is a key of section ``train``; a dotted key is a p
 the top (``env.reward.progress_scale=1``), as in the presets. A row's override wins over its
 preset's value of the same key (a preset's keys otherwise win over the section's)."""
 
+import os
 import sys
 
 import yaml
@@ -31,6 +32,8 @@ if preset != "default":  # a preset's own budget would win over the section's
     chosen["budget_s"] = float(budget)
 params["record"]["train"] = params["record"]["evaluate"] = False  # no recordings: only the numbers
 perturbed = params["eval"]["perturbed"]
-perturbed.update(sheep=[7], episodes=int(episodes))
+sheep = [int(n) for n in os.environ.get("EVAL_SHEEP", "7").split(",")]  # run.sh's EVAL_SHEEP
+perturbed.update(sheep=sheep, episodes=int(episodes))
+params["eval"]["workers"] = int(os.environ.get("EVAL_WORKERS", params["eval"]["workers"]))
 with open(target, "w", encoding="utf-8") as stream:
     yaml.safe_dump(params, stream, sort_keys=False)

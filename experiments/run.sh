@@ -11,7 +11,9 @@
 # OUT gets one folder per row (params.yaml, the run directory, the evaluation) and
 # ablation.csv / ablation.md (experiments/table.py). ROW picks rows by name (default:
 # all, in order); TORCH_THREADS sets each run's torch threads (e.g. 1 to run two rows at
-# once on two cores).
+# once on two cores). SEED trains the rows from that training seed into OUT/ROW/seed-SEED
+# (several seeds of one row: run it once per seed, e.g. two at a time with xargs -P 2);
+# EVAL_SHEEP (default 7) lists the evaluated flock sizes, e.g. "7,8".
 set -euo pipefail
 out=${1:?usage: run.sh OUT [BUDGET_S] [EPISODES] [ROW ...]}
 budget=${2:-600}
@@ -53,14 +55,21 @@ rows=(
   "state+batch-32x8|preset=state batch_size=32 gradient_steps=8 stop_steps=840000"
   "state+batch-64x4|preset=state stop_steps=1040000"
   "state+batch-128x2|preset=state batch_size=128 gradient_steps=2 stop_steps=1400000"
+  # The levers on the labels, over seeds (SEED=0,1,2; BUDGET_S 900: the preset stops at its 560 000 steps first).
+  "state|preset=state"
+  "state+q-filter|preset=state label_filter=q_filter"
+  "state+label-decay|preset=state label_decay_start=100000 label_decay_steps=200000 label_weight_final=1"
+  # No TD loss: cloning the labels on the learner's own states (DAgger) for the whole budget (cheaper steps, so no stop_steps).
+  "state+labels-only|preset=state td_loss_weight=0 stop_steps=null"
 )
 threads=${TORCH_THREADS:-null}
 for row in "${rows[@]}"; do
   name=${row%%|*}
   # A row starts from the frames recipe (preset default) unless it names its preset.
   overrides="preset=default ${row#*|} torch_threads=$threads"
+  if [ -n "${SEED:-}" ]; then overrides="$overrides seed=$SEED"; fi
   if [ "$wanted" != "  " ] && [[ "$wanted" != *" $name "* ]]; then continue; fi
-  dir="$out/$name"
+  dir="$out/$name${SEED:+/seed-$SEED}"
   mkdir -p "$dir"
   git -C "$root" rev-parse --short HEAD > "$dir/commit"  # the row's batch (table.py)
   python "$here/params_for.py" "$root/params.yaml" "$dir/params.yaml" "$budget" "$episodes" $overrides
