@@ -302,9 +302,9 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
       env.reward.distance_terminate_m: 16.0 # paper: 80 px
 
 record:                    # Rerun recordings of rollouts (herdflow.record, docs/recordings.md)
-  every: 5                 # ours: write one sample every 5 simulation steps (0.25 s); the final step always.
-                           # This bounds a file's size: ~N_steps / every samples per episode (raise it for
-                           # the paper's 11000-step episodes, e.g. 20)
+  every: 20                # ours: write one sample every 20 simulation steps (1 s); the final step always.
+                           # This bounds a file's size: ~N_steps / every samples per episode (the paper-scale
+                           # evaluation's 11 000-step episodes: about 0.2 MB each; 5 shows a smoother replay)
   trail_steps: 200         # ours: trails show the last 200 simulation steps (10 s)
   max_episode_views: 8     # ours: a world-view tab for the first 8 episodes (all are in the overlay view)
   arrow_spacing_m: 2.0     # ours: one gradient arrow of the field every 2 m
@@ -315,7 +315,9 @@ record:                    # Rerun recordings of rollouts (herdflow.record, docs
   train: true              # ours: the train stage writes data/models/dqn/eval/recordings/eval-<steps>.rrd, one per periodic evaluation (false: none)
 
 eval:                      # the paper's experiments (stages `evaluate` and `report`, docs/method.md)
-  scale: laptop            # ours: "laptop" = the episodes/max_steps below (20 runs per cell); "paper" = each experiment's `paper` counts
+  scale: paper             # paper: each experiment's `paper` episodes and step limits (fear 8000, alignment and
+                           # separation-cohesion 11 000 steps; 50 runs per value, 200 per perturbed variant);
+                           # "laptop" = the shorter episodes/max_steps below (ours), which cut the group-3 sweeps short
   methods: [simple-rule, complex-rule, field-flow]  # paper's rows (field-flow: the surrogate's reference row); dqn gets its own stage (dvc.yaml evaluate-dqn, which depends on the model)
   experiments: [lattice, pachinko, perturbed, fear, alignment, separation-cohesion]  # groups 1-3 (paper Figs. 5-10)
   seed: 0                  # ours: episode k of every cell uses seed + k (the same episodes for every method)

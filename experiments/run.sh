@@ -55,12 +55,12 @@ rows=(
   "state+batch-32x8|preset=state batch_size=32 gradient_steps=8 stop_steps=840000"
   "state+batch-64x4|preset=state stop_steps=1040000"
   "state+batch-128x2|preset=state batch_size=128 gradient_steps=2 stop_steps=1400000"
-  # The levers on the labels, over seeds (SEED=0,1,2; BUDGET_S 900: the preset stops at its 560 000 steps first).
-  "state|preset=state"
-  "state+q-filter|preset=state label_filter=q_filter"
-  "state+label-decay|preset=state label_decay_start=100000 label_decay_steps=200000 label_weight_final=1"
-  # No TD loss: cloning the labels on the learner's own states (DAgger) for the whole budget (cheaper steps, so no stop_steps).
-  "state+labels-only|preset=state td_loss_weight=0 stop_steps=null"
+  # The levers on the labels, over seeds (SEED=0,1,2), to a step budget of 300 000 agent steps (give a BUDGET_S that
+  # never binds, e.g. 100000: the rows' steps cost the same, the TD targets are computed for the priorities either way).
+  "state-300k|preset=state stop_steps=300000"
+  "state-300k+q-filter|preset=state stop_steps=300000 label_filter=q_filter"
+  "state-300k+label-decay|preset=state stop_steps=300000 label_decay_start=60000 label_decay_steps=160000 label_weight_final=1"
+  "state-300k+labels-only|preset=state stop_steps=300000 td_loss_weight=0"
 )
 threads=${TORCH_THREADS:-null}
 for row in "${rows[@]}"; do

@@ -125,6 +125,7 @@ def test_methods_of_one_condition_share_seeds_and_draws(repo_params):
 
 def test_an_experiment_may_give_one_step_limit_per_value(repo_params):
     params = json.loads(json.dumps(repo_params))
+    params["eval"]["scale"] = "laptop"  # the laptop counts are the ones this test edits
     params["eval"]["lattice"]["max_steps"] = [1000, 2000, 3000, 4000, 5000]
     cells = build_cells(load_eval_config(params), experiments=["lattice"], methods=["simple-rule"])
     assert [c.max_steps for c in cells] == [1000, 2000, 3000, 4000, 5000]
