@@ -313,6 +313,7 @@ eval:                      # the paper's experiments (stages `evaluate` and `rep
   methods: [simple-rule, complex-rule, field-flow]  # paper's rows (field-flow: the surrogate's reference row); dqn gets its own stage (dvc.yaml evaluate-dqn, which depends on the model)
   experiments: [lattice, pachinko, perturbed, fear, alignment, separation-cohesion]  # groups 1-3 (paper Figs. 5-10)
   seed: 0                  # ours: episode k of every cell uses seed + k (the same episodes for every method)
+  dqn_models: {lattice: predefined, pachinko: predefined, perturbed: perturbed, fear: perturbed, alignment: perturbed, separation-cohesion: perturbed}  # paper: one model for the predefined maps (group 1), one for the perturbed maps (groups 2, 3); the model (data/models/<model>/seed-*/) of each experiment's evaluate-dqn stage; ours: the names
   workers: 2               # ours: processes a stage spreads its episodes over (results do not depend on it)
   lattice:                 # group 1 (paper Fig. 5)
     values: [1, 2, 3, 4, 5]  # paper: every goal area

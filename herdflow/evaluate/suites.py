@@ -21,6 +21,7 @@ mapping, and :func:`perturbed_maps` generates maps in memory.
 from __future__ import annotations
 
 import math
+import re
 import zlib
 from dataclasses import dataclass, field, replace
 from typing import Any, Sequence
@@ -198,6 +199,8 @@ class EvalConfig(RangeChecked):
     :param seed: first episode seed of every cell
     :param workers: processes a command spreads its episodes over
     :param settings: per experiment
+    :param dqn_models: the learned shepherd's model of each experiment (a training run
+        folder's name; DVC's ``evaluate-dqn`` stages: ``--models data/models/<model>``)
     """
 
     scale: str
@@ -206,6 +209,7 @@ class EvalConfig(RangeChecked):
     seed: int = non_negative(REQUIRED)
     workers: int = at_least(1, REQUIRED)
     settings: dict[str, ExperimentSettings]
+    dqn_models: dict[str, str] = field(default_factory=dict)
 
 
 # --------------------------------------------------------------------------------------
@@ -339,6 +343,25 @@ def _experiment(experiment: str, data: Any, scale: str, source: str) -> Experime
     )
 
 
+# A model's name is a folder name (data/models/<model>): lower-case words joined by - or _.
+MODEL_NAME = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
+
+
+def _dqn_models(data: Any, source: str, where: str) -> dict[str, str]:
+    """``eval.dqn_models``: experiment -> model name (a folder name)."""
+    if not isinstance(data, dict):
+        _fail(source, where, "expected a mapping of experiment: model name")
+    check_keys(data, EXPERIMENTS, source, where)
+    for experiment, name in data.items():
+        if not isinstance(name, str) or not MODEL_NAME.match(name):
+            _fail(
+                source,
+                f"{where}.{experiment}",
+                f"expected a model name (lower-case letters, digits, - and _; a folder name), got {name!r}",
+            )
+    return {e: data[e] for e in EXPERIMENTS if e in data}
+
+
 def load_eval_config(params: dict, source: str = "params.yaml") -> EvalConfig:
     """The ``eval`` section of a parsed params file, validated, with ``scale`` applied.
 
@@ -347,7 +370,7 @@ def load_eval_config(params: dict, source: str = "params.yaml") -> EvalConfig:
     :raises ParamsError: on a missing, unknown or invalid key
     """
     data = params.get(SECTION)
-    top = ["scale", "methods", "experiments", "seed", "workers"] + [KEY_OF[e] for e in EXPERIMENTS]
+    top = ["scale", "methods", "experiments", "seed", "dqn_models", "workers"] + [KEY_OF[e] for e in EXPERIMENTS]
     data = _mapping(data, top, source, SECTION)
     scale = data["scale"]
     if scale not in SCALES:
@@ -360,6 +383,7 @@ def load_eval_config(params: dict, source: str = "params.yaml") -> EvalConfig:
         seed=_integer(data["seed"], source, f"{SECTION}.seed", EvalConfig, "seed"),
         workers=_integer(data["workers"], source, f"{SECTION}.workers", EvalConfig, "workers"),
         settings={e: _experiment(e, data[KEY_OF[e]], scale, source) for e in EXPERIMENTS},
+        dqn_models=_dqn_models(data["dqn_models"], source, f"{SECTION}.dqn_models"),
     )
 
 
