@@ -22,6 +22,13 @@ checked before any episode runs and replaced only when absent, empty or written 
 
 ``--cell`` re-runs one cell and rewrites only its file inside its folder (and the
 folder's metrics and summary).
+
+The learned shepherd (``--method dqn``) plays with one model (``--model PATH``) or with
+every training run of one model (``--models DIR``: ``DIR/seed-<n>/model.zip``, in the
+order of n). Every run plays the same episodes of each cell; the cell's document, metrics
+and summary row carry the runs' mean (:mod:`herdflow.evaluate.seeds`) in the fields a
+single model fills, and each run's result beside it. Only the first run's episodes are
+recorded.
 """
 
 from __future__ import annotations
@@ -29,8 +36,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import shutil
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import typer
@@ -70,16 +78,89 @@ SUMMARY_COLUMNS = (
 )
 
 
+# A training run's folder under --models: seed-<training seed>.
+SEED_FOLDER = re.compile(r"^seed-(\d+)$")
+MODEL_FILE = "model.zip"
+
+
+@dataclass(frozen=True)
+class ModelRun:
+    """One trained model the dqn cells play with.
+
+    :param run: its name in the outputs (``seed-<n>``, or ``model`` for ``--model``)
+    :param seed: its training seed (None for ``--model``)
+    :param path: its model file
+    """
+
+    run: str
+    seed: int | None
+    path: Path
+
+
+def model_runs(models: Path | None, model: Path | None) -> list[ModelRun]:
+    """The models of ``--models DIR`` (every ``DIR/seed-<n>/model.zip``, n in numeric order) or
+    the one of ``--model PATH``.
+
+    :raises HerdflowError: both or neither given, DIR not a folder or without ``seed-*``
+        folders, a ``seed-*`` folder not named ``seed-<number>`` or without ``model.zip``,
+        PATH not a file
+    """
+    if models is not None and model is not None:
+        raise HerdflowError("--models and --model exclude each other: give the run folders or one model file")
+    if model is not None:
+        if not model.is_file():
+            raise HerdflowError(
+                f"--model: method dqn needs a trained model: {model} does not exist or is not a file "
+                "(run `dvc repro train`, or pass --models DIR)"
+            )
+        return [ModelRun("model", None, model)]
+    if models is None:
+        raise HerdflowError(
+            "method dqn needs trained models: pass --models DIR (DIR/seed-<n>/model.zip, e.g. "
+            "data/models/predefined) or --model PATH, or leave dqn out of eval.methods"
+        )
+    if not models.is_dir():
+        what = "is a file, not a folder of seed-<n> run folders" if models.exists() else "does not exist"
+        raise HerdflowError(f"--models: {models} {what} (run `dvc repro train`)")
+    runs = []
+    for folder in sorted(p for p in models.iterdir() if p.name.startswith("seed-")):
+        match = SEED_FOLDER.match(folder.name)
+        if match is None or not folder.is_dir():
+            raise HerdflowError(f"--models: {folder}: expected a run folder named seed-<number>")
+        if not (folder / MODEL_FILE).is_file():
+            raise HerdflowError(f"--models: {folder}: no {MODEL_FILE} (an unfinished or failed training run?)")
+        runs.append(ModelRun(folder.name, int(match.group(1)), folder / MODEL_FILE))
+    if not runs:
+        raise HerdflowError(f"--models: {models}: no seed-<n> run folders (run `dvc repro train`)")
+    return sorted(runs, key=lambda r: r.seed)
+
+
 def folder_name(experiment: str, method: str) -> str:
     """The output folder of one (experiment, method): also the DVC stage's matrix key."""
     return f"{experiment}-{method}"
 
 
+# After SUMMARY_COLUMNS in a folder of several models' cells: then one success_rate_<run> per run.
+SEED_COLUMNS = ("seed_count", "success_rate_min", "success_rate_max")
+
+
+def summary_columns(documents: list[dict]) -> list[str]:
+    """summary.csv's columns: :data:`SUMMARY_COLUMNS`, and where the cells were played by
+    models' runs (dqn) :data:`SEED_COLUMNS` and ``success_rate_<run>`` of every run."""
+    runs: list[str] = []
+    for doc in documents:
+        runs += [run for run in doc.get("seed_success_rates", {}) if run not in runs]
+    if not runs:
+        return list(SUMMARY_COLUMNS)
+    return [*SUMMARY_COLUMNS, *SEED_COLUMNS, *(f"success_rate_{run}" for run in runs)]
+
+
 def summary_row(document: dict) -> dict:
     """One summary.csv row from a cell document."""
     lo, hi = document["success_ci95"]
-    row = {key: document.get(key) for key in SUMMARY_COLUMNS}
+    row = {key: document.get(key) for key in (*SUMMARY_COLUMNS, *SEED_COLUMNS)}
     row.update({"ci95_low": lo, "ci95_high": hi})
+    row.update({f"success_rate_{run}": rate for run, rate in document.get("seed_success_rates", {}).items()})
     return row
 
 
@@ -95,9 +176,18 @@ def _write_folder(tmp: Path, documents: list[dict]) -> None:
             "ci95_high": hi,
             "episodes": doc["episodes"],
         }
+        if "seed_success_rates" in doc:  # several models' runs: the mean above, each run here
+            metrics[doc["condition"]].update(
+                {
+                    "seed_count": doc["seed_count"],
+                    "success_rate_min": doc["success_rate_min"],
+                    "success_rate_max": doc["success_rate_max"],
+                    "per_seed": dict(doc["seed_success_rates"]),
+                }
+            )
     (tmp / METRICS_JSON).write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     with (tmp / SUMMARY_CSV).open("w", newline="", encoding="utf-8") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(SUMMARY_COLUMNS))
+        writer = csv.DictWriter(handle, fieldnames=summary_columns(documents), restval="", extrasaction="ignore")
         writer.writeheader()
         for doc in documents:
             writer.writerow(
@@ -237,16 +327,23 @@ def evaluate(
     cell: str = typer.Option(None, "--cell", help="Only this cell, e.g. lattice-goal3-complex-rule."),
     scenarios: Path = typer.Option(Path("data/scenarios"), "--scenarios", help="The scenarios stage's folder."),
     fields: Path = typer.Option(Path("data/fields"), "--fields", help="The field stage's folder."),
+    models: Path = typer.Option(
+        None,
+        "--models",
+        help="dqn: a folder of training runs of one model (DIR/seed-<n>/model.zip, e.g. data/models/predefined): "
+        "every run plays the same episodes of each cell; the outputs carry the runs' mean, its spread and each "
+        "run's result; only the first run's episodes are recorded. Excludes --model.",
+    ),
     model: Path = typer.Option(
-        Path("data/models/dqn/model.zip"),
+        None,
         "--model",
-        help="dqn: the trained model (the train stage's output: a zip of JSON settings and torch tensors; "
+        help="dqn: one trained model file instead of --models (a zip of JSON settings and torch tensors; "
         "loading reads them, never runs code from the file).",
     ),
     workers: int = typer.Option(None, "--workers", help="Processes (default: eval.workers)."),
 ) -> None:
     """Run the paper's experiments (its Sec. V) and write metrics per cell."""
-    from herdflow.evaluate.cells import cell_json, run_cells
+    from herdflow.evaluate.cells import SeedResult, cell_json, run_cells, seeded_cell_json
     from herdflow.params import read_params
 
     settings = read_params(params)
@@ -255,42 +352,63 @@ def evaluate(
     if workers is not None and workers < 1:
         raise HerdflowError(f"--workers must be at least 1, got {workers}")
     uses_model = any(c.method == "dqn" for c in cells)
+    if not uses_model and (models is not None or model is not None):
+        raise HerdflowError("--models and --model are only used by --method dqn")
+    # Before any episode: a bad --models folder or --model file is one line now.
+    runs = model_runs(models, model) if uses_model else []
     for name in sorted({folder_name(c.experiment, c.method) for c in cells}):
         # Before any episode: a folder the run may not replace fails now, not after the run.
-        check_output_dir(out / name, "--out", WRITER, inputs=[params, scenarios, fields, model if uses_model else None])
+        check_output_dir(out / name, "--out", WRITER, inputs=[params, scenarios, fields, models, model])
     env_params = None
     if uses_model:
-        if not model.is_file():
-            raise HerdflowError(
-                f"method dqn needs a trained model: {model} does not exist (run `dvc repro train`, "
-                "pass --model PATH, or leave dqn out of eval.methods)"
-            )
         from herdflow.shepherds import controller_for
 
         env_params = settings.with_preset().env
-        # Fails here, before any episode, if it cannot load or does not fit params env.
-        try:
-            controller_for("dqn", settings, model, env_params=env_params)
-        except ModelError as exc:  # a params error names its own file
-            raise HerdflowError(f"--model: {exc}") from None
+        # Fails here, before any episode, if a model cannot load or does not fit params env.
+        option = "--model" if model is not None else "--models"
+        for run in runs:
+            try:
+                controller_for("dqn", settings, run.path, env_params=env_params)
+            except ModelError as exc:  # a params error names its own file
+                raise HerdflowError(f"{option}: {exc}") from None
     record_params = settings.record
     context = replace(
         load_inputs(cells, settings, scenarios, fields),
-        model=str(model),
+        model=str(runs[0].path) if runs else None,
         env_params=env_params,
         record_every=record_params.every if record_params.evaluate else 0,
     )
 
-    def progress(done_cell, result) -> None:
-        s = result.summary
-        typer.echo(
-            f"{done_cell.id}: success {s.success_rate:.2f} [{s.success_ci95[0]:.2f}, {s.success_ci95[1]:.2f}] "
-            f"({s.successes}/{s.episodes}, {result.wall_seconds:.1f} s, {result.cpu_seconds:.1f} s CPU)",
-            err=True,
-        )
+    def progress_of(run: ModelRun | None):
+        label = f" [{run.run}]" if run is not None and len(runs) > 1 else ""
 
-    results = run_cells(cells, context, workers or config.workers, progress)
-    documents = {c.id: {**cell_json(c, results[c.id]), "scale": config.scale} for c in cells}
+        def progress(done_cell, result) -> None:
+            s = result.summary
+            typer.echo(
+                f"{done_cell.id}{label}: success {s.success_rate:.2f} "
+                f"[{s.success_ci95[0]:.2f}, {s.success_ci95[1]:.2f}] "
+                f"({s.successes}/{s.episodes}, {result.wall_seconds:.1f} s, {result.cpu_seconds:.1f} s CPU)",
+                err=True,
+            )
+
+        return progress
+
+    n_workers = workers or config.workers
+    rule_cells = [c for c in cells if c.method != "dqn"]
+    dqn_cells = [c for c in cells if c.method == "dqn"]
+    results = run_cells(rule_cells, context, n_workers, progress_of(None)) if rule_cells else {}
+    documents = {c.id: {**cell_json(c, results[c.id]), "scale": config.scale} for c in rule_cells}
+    played: dict[str, list[SeedResult]] = {c.id: [] for c in dqn_cells}
+    for k, run in enumerate(runs if dqn_cells else []):
+        # Every run plays the same episodes (they follow eval.seed, not the model); the
+        # recordings are the first run's, the others are not traced.
+        run_context = replace(context, model=str(run.path), record_every=context.record_every if k == 0 else 0)
+        got = run_cells(dqn_cells, run_context, n_workers, progress_of(run))
+        for c in dqn_cells:
+            played[c.id].append(SeedResult(run.run, run.seed, str(run.path), got[c.id]))
+        if k == 0:
+            results.update(got)
+    documents.update({c.id: {**seeded_cell_json(c, played[c.id]), "scale": config.scale} for c in dqn_cells})
 
     # Everything ran: now write, one folder at a time, each through a temporary folder.
     out.mkdir(parents=True, exist_ok=True)

@@ -445,7 +445,11 @@ def dvc_stage_outs(stage: dict, item: str) -> list[str]:
     for kind in ("outs", "metrics", "plots"):
         for entry in body.get(kind, []):
             paths += list(entry) if isinstance(entry, dict) else [entry]
-    return [p.replace("${item.experiment}-${item.method}", item).replace("${item}", item) for p in paths]
+    # A foreach over a mapping (evaluate-dqn over eval.dqn_models) names its outputs by ${key}.
+    return [
+        p.replace("${item.experiment}-${item.method}", item).replace("${item}", item).replace("${key}", item)
+        for p in paths
+    ]
 
 
 @pytest.mark.parametrize(

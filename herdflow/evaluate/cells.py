@@ -19,6 +19,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Any, Callable, Sequence
 
+from herdflow.errors import HerdflowError
 from herdflow.evaluate.metrics import EpisodeMetrics, aggregate
 from herdflow.evaluate.runner import RolloutResult, rollout_json, run_rollout
 from herdflow.evaluate.suites import Cell, perturbed_maps
@@ -261,3 +262,78 @@ def cell_json(cell: Cell, result: CellResult) -> dict:
         }
     )
     return document
+
+
+@dataclass(frozen=True)
+class SeedResult:
+    """One trained model's result on a cell (a run of the learned shepherd's training).
+
+    :param run: the run's name, e.g. ``seed-0`` (``model`` for a single ``--model`` file)
+    :param seed: its training seed (None where unknown; ``train_seed`` in the document, whose
+        ``seed`` is the cell's first episode seed)
+    :param model: the model file it played with
+    :param result: its result on the cell
+    """
+
+    run: str
+    seed: int | None
+    model: str
+    result: CellResult
+
+
+def seeded_cell_json(cell: Cell, seeds: Sequence[SeedResult]) -> dict:
+    """A cell's document when several models played it (docs/method.md, evaluation).
+
+    The fields of :func:`cell_json` hold what the runs give together: ``success_rate`` is
+    the mean of the runs' rates (:func:`herdflow.evaluate.seeds.seed_spread`),
+    ``success_ci95`` the widest of their Wilson intervals, ``successes`` the sum over every
+    run's episodes (``episodes`` stays the count each run played), the quality
+    means and standard deviations are over the successful episodes of every run, and the
+    times are summed. Beside them: ``seed_count``, ``success_rate_min``/``_max``,
+    ``seed_success_rates`` (run name -> rate) and ``seeds``, one block per run with its own
+    result and its episodes (``runs``).
+
+    :param cell: the cell
+    :param seeds: every model's result, in run order (at least one)
+    """
+    from herdflow.evaluate.seeds import seed_spread, widest_interval
+
+    counts = {s.result.summary.episodes for s in seeds}
+    if len(counts) != 1:  # the mean of rates over different episodes would compare nothing
+        raise HerdflowError(f"{cell.id}: the runs played different episode counts {sorted(counts)}")
+    spread = seed_spread([s.result.summary.success_rate for s in seeds])
+    records = [ep for s in seeds for ep in s.result.episodes]
+    first = seeds[0].result
+    pooled = CellResult(
+        first.scenario,
+        first.method,
+        records,
+        aggregate(records),
+        sum(s.result.wall_seconds for s in seeds),
+        cpu_seconds=sum(s.result.cpu_seconds for s in seeds),
+    )
+    document = cell_json(cell, pooled)
+    document.pop("runs")  # every run's episodes are in its own block
+    document.update(
+        {
+            "episodes": counts.pop(),
+            "success_rate": spread.mean,
+            "success_ci95": list(widest_interval([s.result.summary.success_ci95 for s in seeds])),
+            "seed_count": spread.count,
+            "success_rate_min": spread.low,
+            "success_rate_max": spread.high,
+            "seed_success_rates": {s.run: s.result.summary.success_rate for s in seeds},
+            "seeds": [
+                {"run": s.run, "train_seed": s.seed, "model": s.model, **_without_cell(cell, cell_json(cell, s.result))}
+                for s in seeds
+            ],
+        }
+    )
+    return document
+
+
+def _without_cell(cell: Cell, document: dict) -> dict:
+    """A cell document less the cell's description (a run's block repeats none of it but the
+    scenario: the maps it played)."""
+    info = set(cell.info()) - {"scenario"}
+    return {k: v for k, v in document.items() if k not in info}
