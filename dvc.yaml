@@ -183,17 +183,20 @@ stages:
           y: success_rate
           title: "${item.experiment}, ${item.method}: success rate (95 % Wilson bounds in ci95_low/ci95_high)"
 
-  # The learned shepherd: its own stage, so it depends on the train stage's model
-  # (keep dqn out of eval.methods). Its observation's field line uses the field stage's
-  # field.json of each map family, as field-flow does (the model trained on three-layer-3gap's).
+  # The learned shepherd: its own stage, so it depends on the train stage's models
+  # (keep dqn out of eval.methods). One stage per experiment of eval.dqn_models, played by
+  # every training run of the model it names (data/models/<model>/seed-<n>/model.zip, the
+  # same episodes for each; the outputs carry their mean and each run's result). Its
+  # observation's field line uses the field stage's field.json of each map family, as
+  # field-flow does.
   evaluate-dqn:
-    foreach: ${eval.experiments}
+    foreach: ${eval.dqn_models}
     do:
-      cmd: herdflow evaluate --params params.yaml --out data/eval --group ${item} --method dqn --model data/models/dqn/model.zip
+      cmd: herdflow evaluate --params params.yaml --out data/eval --group ${key} --method dqn --models data/models/${item}
       deps:
         - data/scenarios
         - data/fields
-        - data/models/dqn/model.zip
+        - data/models/${item}
         - herdflow/evaluate
         - herdflow/shepherds
         - herdflow/rl
@@ -208,7 +211,7 @@ stages:
       params:
         - eval.scale
         - eval.seed
-        - eval.${item}
+        - eval.${key}
         - sim
         - behaviour
         - shepherds
@@ -228,26 +231,26 @@ stages:
         - record.sheep_radius_m
         - record.shepherd_radius_m
       outs:
-        - data/eval/${item}-dqn/cells
-        - data/eval/${item}-dqn/recordings
+        - data/eval/${key}-dqn/cells
+        - data/eval/${key}-dqn/recordings
       metrics:
-        - data/eval/${item}-dqn/metrics.json:
+        - data/eval/${key}-dqn/metrics.json:
             cache: false
       plots:
-        - data/eval/${item}-dqn/summary.csv:
+        - data/eval/${key}-dqn/summary.csv:
             cache: false
             x: x_value
             y: success_rate
-            title: "${item}, dqn: success rate (95 % Wilson bounds in ci95_low/ci95_high)"
+            title: "${key}, dqn: success rate (95 % Wilson bounds in ci95_low/ci95_high)"
 
   # Figures mirroring the paper's Figs. 5-10 and report.md (our numbers beside the
   # paper's, the parameters used, how to re-run a cell), from every evaluate cell.
   report:
-    cmd: herdflow report --eval data/eval --out data/report --params params.yaml --model-dir data/models/dqn --ablation docs/ablation.csv
+    cmd: herdflow report --eval data/eval --out data/report --params params.yaml --model-dir data/models --ablation docs/ablation.csv
     deps:
       - data/eval
-      - data/models/dqn/train.json
-      - data/models/dqn/learning_curve.csv
+      - data/models/train.json
+      - data/models/learning_curves.csv
       - docs/ablation.csv
       - herdflow/evaluate/report.py
       - herdflow/record/viewer.py
