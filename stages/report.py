@@ -113,7 +113,12 @@ def report(
         help="Parameters file (its `report` section; defaults when the file is absent).",
     ),
     model_dir: Path = typer.Option(
-        None, "--model-dir", help="The train stage's run directory (train.json, learning_curve.csv)."
+        None,
+        "--model-dir",
+        help="The train stage's folder (data/models): train.json (a list of runs, each with model and seed) and "
+        "learning_curves.csv (every run's rows, model and seed columns); where they are missing, each "
+        "<model>/seed-<n>/ run folder's train.json and learning_curve.csv. A single run's folder "
+        "(train.json of one run, learning_curve.csv) works too.",
     ),
     ablation: Path = typer.Option(None, "--ablation", help="The learner's ablation table (a CSV)."),
 ) -> None:
@@ -163,21 +168,63 @@ def _csv_rows(path: Path, option: str) -> list[dict]:
         return list(csv.DictReader(stream))
 
 
-def _training(model_dir: Path | None) -> tuple[dict | None, list[dict]]:
-    """The run's ``train.json`` and learning-curve rows (None and [] where missing)."""
-    import json
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise HerdflowError(f"{path}: not valid JSON ({exc})") from None
 
+
+def _run_folders(model_dir: Path) -> list[tuple[str, int, Path]]:
+    """``(model, seed, folder)`` of every ``<model>/seed-<n>/`` run folder, by model then seed."""
+    from stages.evaluate import SEED_FOLDER
+
+    found = []
+    for folder in model_dir.glob("*/seed-*"):
+        match = SEED_FOLDER.match(folder.name)
+        if match is not None and folder.is_dir():
+            found.append((folder.parent.name, int(match.group(1)), folder))
+    return sorted(found, key=lambda f: (f[0], f[1]))
+
+
+def _training(model_dir: Path | None) -> tuple[list[dict], list[dict]]:
+    """The training runs' summaries and their learning-curve rows ([] and [] where missing).
+
+    ``model_dir/train.json`` is a list of runs (each with ``model`` and ``seed``), or one
+    run's summary (a single run's folder); ``model_dir/learning_curves.csv`` holds every
+    run's rows (``model`` and ``seed`` columns), or ``learning_curve.csv`` one run's. Where
+    the folder has neither, each ``<model>/seed-<n>/`` run folder's own files are read.
+    """
     if model_dir is None:
-        return None, []
+        return [], []
     summary = model_dir / "train.json"
-    curve = model_dir / "learning_curve.csv"
-    training = None
+    runs: list[dict] = []
     if summary.is_file():
-        try:
-            training = json.loads(summary.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as exc:
-            raise HerdflowError(f"{summary}: not valid JSON ({exc.msg})") from exc
-    return training, (_csv_rows(curve, "--model-dir") if curve.is_file() else [])
+        data = _read_json(summary)
+        if isinstance(data, dict):
+            data = [data]
+        if not isinstance(data, list) or not all(isinstance(run, dict) for run in data):
+            raise HerdflowError(f"{summary}: expected a list of training runs (JSON objects)")
+        runs = data
+    folders = _run_folders(model_dir)
+    if not runs:
+        for model, seed, folder in folders:
+            if (folder / "train.json").is_file():
+                run = _read_json(folder / "train.json")
+                if not isinstance(run, dict):
+                    raise HerdflowError(f"{folder / 'train.json'}: expected a JSON object (one run's summary)")
+                runs.append({"model": model, "seed": seed, **run})
+    curve: list[dict] = []
+    if (model_dir / "learning_curves.csv").is_file():
+        curve = _csv_rows(model_dir / "learning_curves.csv", "--model-dir")
+    elif (model_dir / "learning_curve.csv").is_file():
+        curve = _csv_rows(model_dir / "learning_curve.csv", "--model-dir")
+    else:
+        for model, seed, folder in folders:
+            if (folder / "learning_curve.csv").is_file():
+                rows = _csv_rows(folder / "learning_curve.csv", "--model-dir")
+                curve += [{**row, "model": model, "seed": str(seed)} for row in rows]
+    return runs, curve
 
 
 # ----------------------------------------------------------------------------------------
@@ -185,10 +232,46 @@ def _training(model_dir: Path | None) -> tuple[dict | None, list[dict]]:
 
 
 def _rate(d: dict | None) -> str:
+    """A cell's success: ``rate [Wilson interval]``; several models' runs: their mean with the
+    lowest and highest run, ``0.74 (0.70-0.78, 3 seeds)`` (each run: :func:`_seed_table`)."""
     if d is None:
         return "–"
+    if d.get("seed_count", 1) > 1:
+        return (
+            f"{d['success_rate']:.2f} ({d['success_rate_min']:.2f}-{d['success_rate_max']:.2f}, "
+            f"{d['seed_count']} seeds)"
+        )
     lo, hi = d["success_ci95"]
     return f"{d['success_rate']:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _seed_table(docs: Sequence[dict]) -> list[str]:
+    """Each training run's success per cell (rate [Wilson interval]), for the cells several
+    runs played ([] when none did)."""
+    seeded = [d for d in docs if d.get("seed_count", 1) > 1]
+    if not seeded:
+        return []
+    runs: list[str] = []
+    for d in seeded:
+        runs += [b["run"] for b in d["seeds"] if b["run"] not in runs]
+    rows = []
+    for d in seeded:
+        blocks = {b["run"]: b for b in d["seeds"]}
+        rows.append(
+            [d["condition"], PAPER_NAMES.get(d["method"], d["method"]), _model_of(d)]
+            + [_rate(blocks.get(run)) for run in runs]
+        )
+    return (
+        ["Each training run's success on the same episodes (rate [95 % Wilson interval]):", ""]
+        + _table(["condition", "method", "model", *runs], rows)
+        + [""]
+    )
+
+
+def _model_of(document: dict) -> str:
+    """The model (``data/models/<model>/seed-<n>/model.zip``) whose runs played a cell."""
+    path = Path(document["seeds"][0].get("model") or "")
+    return path.parent.parent.name if path.parent.name.startswith("seed-") else str(path)
 
 
 def _mean(d: dict | None, key: str, digits: int = 0) -> str:
@@ -380,34 +463,130 @@ WHAT_DIFFERS = [
 """The report's list of the ways this reproduction departs from the paper's setup."""
 
 
-def _learner_section(training: dict | None, curve: Sequence[dict], ablation: Sequence[dict]) -> list[str]:
-    """How the model of the DRL+PF rows was trained, and the ablation at equal wall-clock budget."""
-    lines = ["## The learned shepherd (DRL+PF)", ""]
-    if training:
-        demos = training.get("demonstrations") or {}
-        stage = training.get("stage") or {}
-        nodes = stage.get("expert_roadmap_nodes")  # None: the labelling rule plans on the rules' own roadmap
-        roadmap = f" on a {nodes}-node roadmap" if nodes else ""
-        kept = training.get("model") or {}  # absent in a summary written before train.keep
-        chosen = (
-            f" The rows' model is the {kept.get('keep')} one (`train.keep`): {kept.get('timesteps')} agent steps, "
-            f"success {kept.get('eval_success_rate')} and mean return {kept.get('eval_mean_reward')} on those episodes."
-            if kept
-            else ""
+def _kept(run: dict) -> dict:
+    """The kept model's entry of a run's summary (``train.keep``): ``model`` in a summary that
+    names no model, else ``kept`` ({} when absent: a summary written before train.keep)."""
+    for key in ("model", "kept"):
+        if isinstance(run.get(key), dict):
+            return run[key]
+    return {}
+
+
+def _model_name(run: dict) -> str:
+    """A run's model name (``model`` as a string; ``dqn`` for a summary without one)."""
+    return run["model"] if isinstance(run.get("model"), str) else "dqn"
+
+
+def _run_paragraph(training: dict, intro: str = "The model of the DRL+PF rows") -> str:
+    """One training run's summary in a sentence or three."""
+    demos = training.get("demonstrations") or {}
+    stage = training.get("stage") or {}
+    nodes = stage.get("expert_roadmap_nodes")  # None: the labelling rule plans on the rules' own roadmap
+    roadmap = f" on a {nodes}-node roadmap" if nodes else ""
+    kept = _kept(training)
+    chosen = (
+        f" The rows' model is the {kept.get('keep')} one (`train.keep`): {kept.get('timesteps')} agent steps, "
+        f"success {kept.get('eval_success_rate')} and mean return {kept.get('eval_mean_reward')} on those episodes."
+        if kept
+        else ""
+    )
+    return (
+        f"{intro}: preset `{training.get('preset', 'default')}`, "
+        f"{training.get('timesteps')} agent steps in {training.get('wall_s')} s "
+        f"({training.get('agent_steps_per_s')} agent steps/s while learning, on {training.get('device')}), "
+        f"{training.get('pretrain_steps', 0)} pre-training steps on "
+        f"{demos.get('transitions', 0)} demonstration transitions "
+        f"({counted(demos.get('episodes', 0), 'episode')} of `{demos.get('source', 'none')}`), "
+        f"rule labels on its own transitions: `{stage.get('expert', 'none')}`{roadmap}. "
+        f"Last evaluation on held-out seeds of the training env: success "
+        f"{training.get('final_eval_success_rate')}, mean return {training.get('final_eval_mean_reward')}."
+        f"{chosen}"
+    )
+
+
+def _runs_table(runs: Sequence[dict]) -> list[str]:
+    """One row per training run: what ended it, how far it got, its last and kept evaluation."""
+    rows = []
+    for run in runs:
+        kept = _kept(run)
+        stage = run.get("stage") or {}
+        rows.append(
+            [
+                f"`{_model_name(run)}`",
+                str(run.get("seed", "–")),
+                f"`{run.get('preset', 'default')}`",
+                str(run.get("timesteps")),
+                str(run.get("wall_s")),
+                str(run.get("stopped_by", "–")),
+                f"`{stage.get('expert', 'none')}`",
+                str(run.get("final_eval_success_rate")),
+                f"{kept.get('keep')}: {kept.get('timesteps')} steps, {kept.get('eval_success_rate')}" if kept else "–",
+            ]
         )
+    header = ["model", "seed", "preset", "agent steps", "wall (s)", "stopped by", "labels", "last eval", "kept"]
+    return _table(header, rows)
+
+
+def models_note(runs: Sequence[dict], documents: Sequence[dict]) -> list[str]:
+    """The report's header lines on the learned shepherd's models: how many training runs
+    (seeds) each has, which experiments it played, and what ended each run; a run its
+    wall-clock cap stopped is said to be a different model. [] when there is no model."""
+    served: dict[str, list[str]] = {}
+    seeds_of: dict[str, int] = {}
+    for d in documents:
+        if d["method"] == "dqn" and d.get("seeds"):
+            model = _model_of(d)
+            if d["experiment"] not in served.setdefault(model, []):
+                served[model].append(d["experiment"])
+            seeds_of[model] = max(seeds_of.get(model, 0), d.get("seed_count", 1))
+    by_model: dict[str, list[dict]] = {}
+    for run in runs:
+        by_model.setdefault(_model_name(run), []).append(run)
+    if not by_model and not served:
+        return []
+    parts = []
+    for model in list(by_model) + [m for m in served if m not in by_model]:
+        own = by_model.get(model, [])
+        count = len(own) or seeds_of.get(model, 0)
+        stops = ", ".join(f"seed {r.get('seed', '?')}: {r.get('stopped_by', '?')}" for r in own)
+        where = f", evaluated on {', '.join(served[model])}" if model in served else ""
+        parts.append(f"`{model}` {counted(count, 'seed')}{where}" + (f" (stopped by: {stops})" if stops else ""))
+    lines = [
+        "DRL+PF models (training runs of one model differ only by their seed; a DRL+PF cell gives their "
+        "mean and spread, each run's value in the table below its group): " + "; ".join(parts) + "."
+    ]
+    capped = [r for r in runs if r.get("stopped_by") == "budget_s"]
+    if capped:
+        names = ", ".join(f"`{_model_name(r)}` seed {r.get('seed', '?')}" for r in capped)
         lines += [
-            f"The model of the DRL+PF rows: preset `{training.get('preset', 'default')}`, "
-            f"{training.get('timesteps')} agent steps in {training.get('wall_s')} s "
-            f"({training.get('agent_steps_per_s')} agent steps/s while learning, on {training.get('device')}), "
-            f"{training.get('pretrain_steps', 0)} pre-training steps on "
-            f"{demos.get('transitions', 0)} demonstration transitions "
-            f"({counted(demos.get('episodes', 0), 'episode')} of `{demos.get('source', 'none')}`), "
-            f"rule labels on its own transitions: `{stage.get('expert', 'none')}`{roadmap}. "
-            f"Last evaluation on held-out seeds of the training env: success "
-            f"{training.get('final_eval_success_rate')}, mean return {training.get('final_eval_mean_reward')}."
-            f"{chosen}",
+            "",
+            f"**{names} stopped at the wall-clock cap (`train.budget_s`)**, not at `train.timesteps`: "
+            "how far such a run got depends on the machine's speed, so it is a different model from a run "
+            "that reached its step count: compare its rows with the other seeds' with care.",
+        ]
+    return lines + [""]
+
+
+def _learner_section(
+    training: dict | Sequence[dict] | None, curve: Sequence[dict], ablation: Sequence[dict]
+) -> list[str]:
+    """How the models of the DRL+PF rows were trained, and the ablation at equal wall-clock budget.
+
+    :param training: the runs' summaries (one ``train.json`` each), or one run's summary
+    """
+    runs = [training] if isinstance(training, dict) else list(training or [])
+    lines = ["## The learned shepherd (DRL+PF)", ""]
+    if len(runs) == 1:
+        lines += [_run_paragraph(runs[0]), ""]
+    elif runs:
+        lines += [
+            f"{counted(len(runs), 'training run')} (`herdflow train`; each row one run folder "
+            "`data/models/<model>/seed-<n>/`):",
             "",
         ]
+        lines += _runs_table(runs) + [""]
+        first = runs[0]
+        lines += [_run_paragraph(first, f"The first run (`{_model_name(first)}` seed {first.get('seed', '?')})"), ""]
     else:
         lines += ["(no training summary found)", ""]
     if curve:
@@ -431,7 +610,7 @@ def report_markdown(
     documents: Sequence[dict],
     figure_files: Sequence[str],
     pictures: Sequence[ViewerPicture] = (),
-    training: dict | None = None,
+    training: dict | Sequence[dict] | None = None,
     curve: Sequence[dict] = (),
     ablation: Sequence[dict] = (),
 ) -> str:
@@ -440,7 +619,8 @@ def report_markdown(
     :param documents: every cell document
     :param figure_files: the figure file names, in order (relative to the report)
     :param pictures: the viewer pictures (none: no such section)
-    :param training: the train stage's ``train.json`` (None: not shown)
+    :param training: the training runs' summaries (``train.json`` of each), or one run's
+        (None or []: not shown)
     :param curve: its learning-curve rows (``learning_curve.png`` is then linked)
     :param ablation: rows of the learner's ablation table
     """
@@ -457,7 +637,8 @@ def report_markdown(
         f"{counted(len(documents), 'cell')}, {counted(sum(d['episodes'] for d in documents), 'episode')}, "
         f"{seconds / 60:.1f} worker-minutes of rollouts ({cpu / 60:.1f} CPU-minutes).",
         "",
-        "Success rates are shown as rate [95 % Wilson interval]; means are over successful runs only. "
+        "Success rates are shown as rate [95 % Wilson interval]; a DRL+PF cell that several training runs "
+        "played as their mean (lowest-highest run, how many seeds); means are over successful runs only. "
         "The paper's numbers are from Zhi & Lien (IROS 2022); the paper's "
         "DRL+PF is our `dqn` method"
         + ("" if "dqn" in methods else " (no dqn cells in this evaluation)")
@@ -465,6 +646,8 @@ def report_markdown(
         "the surrogate's reference row, so it does not react to the fear sweep.",
         "",
     ]
+    runs = [training] if isinstance(training, dict) else list(training or [])
+    lines += models_note(runs, documents)
     lines += ["## What differs from the paper", ""] + WHAT_DIFFERS + [""]
     lines += ["## Parameters", ""] + _parameters(documents) + [""]
 
@@ -477,6 +660,7 @@ def report_markdown(
         lines += (
             ["### Pachinko", ""] + _success_table(pachinko, methods, paper_note="(the paper gives no number)") + [""]
         )
+    lines += _seed_table(goal_docs + pachinko)
     perturbed = documents_of(documents, "perturbed")
     lines += ["## Group 2 — perturbed three-layer maps (paper Fig. 6)", ""]
     for sheep in sorted({d["sheep"] for d in perturbed}):
@@ -486,6 +670,7 @@ def report_markdown(
             + _success_table(part, methods, paper_note=PAPER_PERTURBED.get(sheep, "–"))
             + [""]
         )
+    lines += _seed_table(perturbed)
     lines += ["## Group 3 — robustness on the six-fence three-layer map (paper Figs. 7–10)", ""]
     for experiment, _stem in SWEEPS:
         docs = documents_of(documents, experiment)
@@ -493,7 +678,8 @@ def report_markdown(
             note = PAPER_FEAR if experiment == "fear" else "(the paper gives no number)"
             lines += [f"### {experiment} ({docs[0]['sheep']} sheep)", ""]
             lines += _success_table(docs, methods, paper_note=note) + [""]
-    if training or curve or ablation:
+    lines += _seed_table([d for experiment, _stem in SWEEPS for d in documents_of(documents, experiment)])
+    if runs or curve or ablation:
         lines += _learner_section(training, curve, ablation)
     lines += ["## Control quality (means over successful runs)", ""]
     lines += _quality_table(documents, methods) + [""]
@@ -506,6 +692,9 @@ def report_markdown(
         "- One (experiment, method) stage: `dvc repro evaluate@<experiment>-<method>`, "
         "e.g. `dvc repro evaluate@lattice-complex-rule`; the learned shepherd: "
         "`dvc repro evaluate-dqn@<experiment>`; then `dvc repro report`.",
+        "- The learned shepherd outside DVC: `herdflow evaluate --group <experiment> --method dqn --models "
+        "data/models/<model>` (every `seed-<n>/model.zip` of the model `eval.dqn_models` names), or "
+        "`--model FILE` for one model.",
         "- One cell alone (outside DVC, same numbers): `herdflow evaluate --cell <cell>`, "
         "e.g. `herdflow evaluate --cell "
         + (documents[0]["cell"] if documents else "lattice-goal1-complex-rule")

@@ -402,18 +402,65 @@ class ReportParams:
         return cls(params.screenshots, tuple(params.methods), params.window_size)
 
 
+# Line colours of the learned shepherd's models in the learning-curve figure (others: the cycle).
+MODEL_COLOURS = {"predefined": "tab:red", "perturbed": "tab:blue"}
+
+
+def curve_runs(curve: Sequence[dict]) -> dict[tuple[str, str], list[dict]]:
+    """Learning-curve rows by training run, ``(model, seed)`` (``""`` where a row has no such
+    column: a single run's ``learning_curve.csv``), in the rows' order of first appearance."""
+    runs: dict[tuple[str, str], list[dict]] = {}
+    for row in curve:
+        runs.setdefault((str(row.get("model") or ""), str(row.get("seed") or "")), []).append(row)
+    return runs
+
+
+def run_label(model: str, seed: str) -> str:
+    """A training run's name in figures and tables, e.g. ``predefined seed 0``."""
+    return " ".join(part for part in (model, f"seed {seed}" if seed != "" else "") if part) or "the run"
+
+
 def figure_learning_curve(curve: Sequence[dict]):
-    """Success and mean return on held-out seeds against agent steps and against wall time."""
+    """Success and mean return on held-out seeds against agent steps and against wall time,
+    one line per training run (rows with ``model`` and ``seed`` columns: one run each pair).
+
+    :param curve: the learning-curve rows (``timesteps``, ``wall_s``, ``success_rate``,
+        ``mean_reward``, and ``model``/``seed`` where there are several runs)
+    """
+    from itertools import cycle
+
     fig, axes = _subplots(2, 2, figsize=(10, 6), constrained_layout=True)
+    runs = curve_runs(curve)
+    spare = cycle(("tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:olive", "tab:cyan"))
+    colours = {}
+    for model, _seed in runs:
+        if model not in colours:
+            colours[model] = MODEL_COLOURS.get(model) or (METHOD_COLOURS["dqn"] if len(runs) == 1 else next(spare))
+    styles = ("-", "--", ":", "-.")
     for column, (x_key, x_label) in enumerate((("timesteps", "agent steps"), ("wall_s", "wall time (s)"))):
-        x = [float(row[x_key]) for row in curve]
         for row_index, (y_key, y_label) in enumerate(
             (("success_rate", "success (held-out seeds)"), ("mean_reward", "mean return"))
         ):
             ax = axes[row_index][column]
-            ax.plot(x, [float(row[y_key]) for row in curve], marker="o", color=METHOD_COLOURS["dqn"])
+            seen: dict[str, int] = {}
+            for (model, seed), rows in runs.items():
+                k = seen[model] = seen.get(model, -1) + 1  # the model's k-th run: its line style
+                ax.plot(
+                    [float(row[x_key]) for row in rows],
+                    [float(row[y_key]) for row in rows],
+                    marker="o",
+                    markersize=3,
+                    linestyle=styles[k % len(styles)],
+                    color=colours[model],
+                    label=run_label(model, seed),
+                )
             ax.set_xlabel(x_label)
             ax.set_ylabel(y_label)
             ax.grid(alpha=0.3)
-    fig.suptitle("train: learning curve (step 0 = after pre-training on the demonstrations)")
+    if len(runs) > 1:
+        axes[0][0].legend(fontsize=7)
+    fig.suptitle(
+        f"train: learning curve{'s of ' + str(len(runs)) + ' runs' if len(runs) > 1 else ''} "
+        "(step 0 = after pre-training on the demonstrations)"
+    )
     return fig
