@@ -483,6 +483,8 @@ def _minute_params(params: dict) -> dict:
             preset.pop(key, None)
     e = params["eval"]
     e["experiments"] = ["lattice", "perturbed"]  # groups 1 and 2 (group 3's cells: the suite tests)
+    # The evaluate-dqn stages: one per experiment eval.dqn_models names (both models).
+    e["dqn_models"] = {name: e["dqn_models"][name] for name in e["experiments"]}
     e["methods"] = [m for m in e["methods"] if m in ("complex-rule", "field-flow")]
     e["workers"] = 1
     e["lattice"]["values"] = [1]
@@ -528,8 +530,10 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
     assert (copy / "data/scenarios/lattice-goal1.yaml").is_file()
     assert (copy / "data/fields/three-layer-3gap/field.json").is_file()
     if "train" in stages:
-        assert (copy / "data/models/dqn/model.zip").is_file()
-        assert list((copy / "data/models/dqn/eval/recordings").glob("eval-*.rrd"))  # the periodic evaluation
+        # One run folder per model and seed (data/models/<model>/seed-<n>/), each with its periodic evaluation.
+        runs = sorted(copy.glob("data/models/*/seed-*/model.zip"))
+        assert {p.parent.parent.name for p in runs} == set(params["eval"]["dqn_models"].values())
+        assert all(list((p.parent / "eval/recordings").glob("eval-*.rrd")) for p in runs)
     # Every recording the pipeline wrote (evaluate cells, train evaluations) passes the viewer's check.
     recordings = sorted(copy.glob("data/**/*.rrd"))
     assert any("data/eval" in str(r) for r in recordings)
@@ -546,6 +550,10 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
             metrics = json.loads((folder / "metrics.json").read_text())
             assert metrics and all(0.0 <= m["success_rate"] <= 1.0 for m in metrics.values())
             assert (folder / "summary.csv").is_file() and any((folder / "cells").iterdir())
+    if "train" in stages:  # the learned shepherd: every seed of its model, their mean and each seed
+        for experiment in params["eval"]["dqn_models"]:
+            metrics = json.loads((copy / "data/eval" / f"{experiment}-dqn/metrics.json").read_text())
+            assert metrics and all(m["seed_count"] == len(m["per_seed"]) >= 1 for m in metrics.values())
     report = copy / "data/report"
     assert (report / "report.md").is_file() and len(list(report.glob("fig*.png"))) == 6
     text = (report / "report.md").read_text()

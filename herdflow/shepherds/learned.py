@@ -63,7 +63,7 @@ def load_model(path: str | os.PathLike, device: str = "cpu"):
     The file is a zip of JSON settings and torch tensors; loading reads those and never runs
     code from the file (:mod:`herdflow.rl.model_file`).
 
-    :param path: the model file (e.g. the train stage's ``data/models/dqn/model.zip``)
+    :param path: the model file (e.g. a train stage run's ``data/models/perturbed/seed-0/model.zip``)
     :param device: torch device to run it on (rollout batches are small: CPU by default)
     :raises ModelError: one line, when the file is missing or is not a loadable model
     """
