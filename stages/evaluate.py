@@ -122,8 +122,12 @@ def model_runs(models: Path | None, model: Path | None) -> list[ModelRun]:
     if not models.is_dir():
         what = "is a file, not a folder of seed-<n> run folders" if models.exists() else "does not exist"
         raise HerdflowError(f"--models: {models} {what} (run `dvc repro train`)")
+    try:
+        entries = sorted(models.iterdir())
+    except OSError as exc:
+        raise HerdflowError(f"--models: {models}: cannot be read ({exc.strerror})") from None
     runs = []
-    for folder in sorted(p for p in models.iterdir() if p.name.startswith("seed-")):
+    for folder in (p for p in entries if p.name.startswith("seed-")):
         match = SEED_FOLDER.match(folder.name)
         if match is None or not folder.is_dir():
             raise HerdflowError(f"--models: {folder}: expected a run folder named seed-<number>")
@@ -131,7 +135,9 @@ def model_runs(models: Path | None, model: Path | None) -> list[ModelRun]:
             raise HerdflowError(f"--models: {folder}: no {MODEL_FILE} (an unfinished or failed training run?)")
         runs.append(ModelRun(folder.name, int(match.group(1)), folder / MODEL_FILE))
     if not runs:
-        raise HerdflowError(f"--models: {models}: no seed-<n> run folders (run `dvc repro train`)")
+        inner = sorted(p.name for p in entries if p.is_dir() and any(p.glob("seed-*")))
+        hint = f"; give one model's folder, e.g. {models / inner[0]}" if inner else " (run `dvc repro train`)"
+        raise HerdflowError(f"--models: {models}: no seed-<n> run folders{hint}")
     return sorted(runs, key=lambda r: r.seed)
 
 

@@ -188,6 +188,7 @@ def _must_not_run(*args, **kwargs):
         ("a-file", "is a file"),
         ("missing", "does not exist"),
         ("both", "exclude each other"),
+        ("all-models", "give one model's folder, e.g."),
     ],
 )
 def test_a_bad_models_folder_is_one_line_exit_2_before_any_rollout(
@@ -204,6 +205,8 @@ def test_a_bad_models_folder_is_one_line_exit_2_before_any_rollout(
         (target / "seed-0").mkdir()
     if layout == "badly-named":
         (target / "seed-x").mkdir()
+    if layout == "all-models":  # data/models itself, not one model's folder
+        target = models_dir
     if layout == "both":
         extra = ["--model", str(models_dir / "predefined" / "seed-0" / "model.zip")]
         target = models_dir / "predefined"
@@ -363,3 +366,22 @@ def test_the_report_reads_each_run_folder_without_the_combined_files(models_dir)
     assert [(r["model"], r["seed"]) for r in runs] == [("predefined", 0), ("predefined", 2), ("predefined", 10)]
     assert [(row["model"], row["seed"]) for row in curve][::3] == [("predefined", "0"), ("predefined", "2"),
                                                                   ("predefined", "10")]  # fmt: skip
+
+
+def test_the_report_reads_data_models_combined_files_first(tmp_path):
+    from stages.report import _training
+
+    runs = [{"model": m, "seed": s, "stopped_by": "timesteps"} for m in ("predefined", "perturbed") for s in (0, 1)]
+    (tmp_path / "train.json").write_text(json.dumps(runs))
+    with (tmp_path / "learning_curves.csv").open("w", newline="") as handle:
+        writer = csv.DictWriter(
+            handle, fieldnames=["model", "seed", "timesteps", "success_rate", "mean_reward", "wall_s"]
+        )
+        writer.writeheader()
+        for run in runs:
+            writer.writerows({"model": run["model"], "seed": run["seed"], **row} for row in _curve_rows(run["seed"]))
+    read_runs, curve = _training(tmp_path)
+    assert read_runs == runs and len(curve) == 3 * len(runs)
+    (tmp_path / "train.json").write_text('{"model": "predefined"')
+    with pytest.raises(HerdflowError, match="train.json: not valid JSON"):
+        _training(tmp_path)
