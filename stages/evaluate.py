@@ -25,7 +25,7 @@ folder's metrics and summary).
 
 The learned shepherd (``--method dqn``) plays with one model (``--model PATH``) or with
 every training run of one model (``--models DIR``: ``DIR/seed-<n>/model.zip``, in the
-order of n). Every run plays the same episodes of each cell; the cell's document, metrics
+order of n; default: each experiment's ``data/models/<model>`` of ``eval.dqn_models``). Every run plays the same episodes of each cell; the cell's document, metrics
 and summary row carry the runs' mean (:mod:`herdflow.evaluate.seeds`) in the fields a
 single model fills, and each run's result beside it. Only the first run's episodes are
 recorded.
@@ -97,9 +97,11 @@ class ModelRun:
     path: Path
 
 
-def model_runs(models: Path | None, model: Path | None) -> list[ModelRun]:
+def model_runs(models: Path | None, model: Path | None, option: str = "--models") -> list[ModelRun]:
     """The models of ``--models DIR`` (every ``DIR/seed-<n>/model.zip``, n in numeric order) or
     the one of ``--model PATH``.
+
+    :param option: how errors about DIR name where it came from
 
     :raises HerdflowError: both or neither given, DIR not a folder or without ``seed-*``
         folders, a ``seed-*`` folder not named ``seed-<number>`` or without ``model.zip``,
@@ -121,24 +123,52 @@ def model_runs(models: Path | None, model: Path | None) -> list[ModelRun]:
         )
     if not models.is_dir():
         what = "is a file, not a folder of seed-<n> run folders" if models.exists() else "does not exist"
-        raise HerdflowError(f"--models: {models} {what} (run `dvc repro train`)")
+        raise HerdflowError(f"{option}: {models} {what} (run `dvc repro train`)")
     try:
         entries = sorted(models.iterdir())
     except OSError as exc:
-        raise HerdflowError(f"--models: {models}: cannot be read ({exc.strerror})") from None
+        raise HerdflowError(f"{option}: {models}: cannot be read ({exc.strerror})") from None
     runs = []
     for folder in (p for p in entries if p.name.startswith("seed-")):
         match = SEED_FOLDER.match(folder.name)
         if match is None or not folder.is_dir():
-            raise HerdflowError(f"--models: {folder}: expected a run folder named seed-<number>")
+            raise HerdflowError(f"{option}: {folder}: expected a run folder named seed-<number>")
         if not (folder / MODEL_FILE).is_file():
-            raise HerdflowError(f"--models: {folder}: no {MODEL_FILE} (an unfinished or failed training run?)")
+            raise HerdflowError(f"{option}: {folder}: no {MODEL_FILE} (an unfinished or failed training run?)")
         runs.append(ModelRun(folder.name, int(match.group(1)), folder / MODEL_FILE))
     if not runs:
         inner = sorted(p.name for p in entries if p.is_dir() and any(p.glob("seed-*")))
         hint = f"; give one model's folder, e.g. {models / inner[0]}" if inner else " (run `dvc repro train`)"
-        raise HerdflowError(f"--models: {models}: no seed-<n> run folders{hint}")
+        raise HerdflowError(f"{option}: {models}: no seed-<n> run folders{hint}")
     return sorted(runs, key=lambda r: r.seed)
+
+
+# Where the train stage writes each model's runs (data/models/<model>/seed-<n>/): the
+# default of --models, with the model eval.dqn_models names for the experiment.
+MODELS_DIR = Path("data/models")
+
+
+def runs_of_experiments(
+    experiments: list[str], dqn_models: dict[str, str], models: Path | None, model: Path | None
+) -> dict[str, list[ModelRun]]:
+    """The models each experiment's dqn cells play: those of ``--models``/``--model`` for
+    all, else each experiment's ``data/models/<eval.dqn_models[experiment]>/seed-<n>``.
+
+    :raises HerdflowError: a bad folder or file (:func:`model_runs`), or an experiment that
+        ``eval.dqn_models`` names no model for while neither option is given
+    """
+    if models is not None or model is not None:
+        runs = model_runs(models, model)
+        return {e: runs for e in experiments}
+    plays = {}
+    for experiment in experiments:
+        name = dqn_models.get(experiment)
+        if name is None:
+            raise HerdflowError(
+                f"method dqn on {experiment}: eval.dqn_models names no model for it; pass --models DIR or --model PATH"
+            )
+        plays[experiment] = model_runs(MODELS_DIR / name, None, f"eval.dqn_models.{experiment}")
+    return plays
 
 
 def folder_name(experiment: str, method: str) -> str:
@@ -338,7 +368,8 @@ def evaluate(
         "--models",
         help="dqn: a folder of training runs of one model (DIR/seed-<n>/model.zip, e.g. data/models/predefined): "
         "every run plays the same episodes of each cell; the outputs carry the runs' mean, its spread and each "
-        "run's result; only the first run's episodes are recorded. Excludes --model.",
+        "run's result; only the first run's episodes are recorded. Excludes --model. Default: each "
+        "experiment's data/models/<model> of eval.dqn_models.",
     ),
     model: Path = typer.Option(
         None,
@@ -361,17 +392,19 @@ def evaluate(
     if not uses_model and (models is not None or model is not None):
         raise HerdflowError("--models and --model are only used by --method dqn")
     # Before any episode: a bad --models folder or --model file is one line now.
-    runs = model_runs(models, model) if uses_model else []
+    dqn_experiments = list(dict.fromkeys(c.experiment for c in cells if c.method == "dqn"))
+    plays = runs_of_experiments(dqn_experiments, config.dqn_models, models, model) if uses_model else {}
+    runs = list({run.path: run for played in plays.values() for run in played}.values())  # every model, once
     for name in sorted({folder_name(c.experiment, c.method) for c in cells}):
         # Before any episode: a folder the run may not replace fails now, not after the run.
-        check_output_dir(out / name, "--out", WRITER, inputs=[params, scenarios, fields, models, model])
+        check_output_dir(out / name, "--out", WRITER, inputs=[params, scenarios, fields, *(run.path for run in runs)])
     env_params = None
     if uses_model:
         from herdflow.shepherds import controller_for
 
         env_params = settings.with_preset().env
         # Fails here, before any episode, if a model cannot load or does not fit params env.
-        option = "--model" if model is not None else "--models"
+        option = "--model" if model is not None else "--models" if models is not None else "eval.dqn_models"
         for run in runs:
             try:
                 controller_for("dqn", settings, run.path, env_params=env_params)
@@ -385,8 +418,8 @@ def evaluate(
         record_every=record_params.every if record_params.evaluate else 0,
     )
 
-    def progress_of(run: ModelRun | None):
-        label = f" [{run.run}]" if run is not None and len(runs) > 1 else ""
+    def progress_of(run: ModelRun | None, several: bool = False):
+        label = f" [{run.run}]" if run is not None and several else ""
 
         def progress(done_cell, result) -> None:
             s = result.summary
@@ -405,15 +438,19 @@ def evaluate(
     results = run_cells(rule_cells, context, n_workers, progress_of(None)) if rule_cells else {}
     documents = {c.id: {**cell_json(c, results[c.id]), "scale": config.scale} for c in rule_cells}
     played: dict[str, list[SeedResult]] = {c.id: [] for c in dqn_cells}
-    for k, run in enumerate(runs if dqn_cells else []):
-        # Every run plays the same episodes (they follow eval.seed, not the model); the
-        # recordings are the first run's, the others are not traced.
-        run_context = replace(context, model=str(run.path), record_every=context.record_every if k == 0 else 0)
-        got = run_cells(dqn_cells, run_context, n_workers, progress_of(run))
-        for c in dqn_cells:
-            played[c.id].append(SeedResult(run.run, run.seed, str(run.path), got[c.id]))
-        if k == 0:
-            results.update(got)
+    by_models: dict[tuple, list] = {}  # the cells of the experiments one model's runs play
+    for c in dqn_cells:
+        by_models.setdefault(tuple(plays[c.experiment]), []).append(c)
+    for model_set, model_cells in by_models.items():
+        for k, run in enumerate(model_set):
+            # Every run plays the same episodes (they follow eval.seed, not the model); the
+            # recordings are the first run's, the others are not traced.
+            run_context = replace(context, model=str(run.path), record_every=context.record_every if k == 0 else 0)
+            got = run_cells(model_cells, run_context, n_workers, progress_of(run, len(model_set) > 1))
+            for c in model_cells:
+                played[c.id].append(SeedResult(run.run, run.seed, str(run.path), got[c.id]))
+            if k == 0:
+                results.update(got)
     documents.update({c.id: {**seeded_cell_json(c, played[c.id]), "scale": config.scale} for c in dqn_cells})
 
     # Everything ran: now write, one folder at a time, each through a temporary folder.

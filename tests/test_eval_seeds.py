@@ -175,6 +175,27 @@ def test_one_model_file_is_one_seed(models_dir, inputs, tmp_path, monkeypatch, c
     assert doc["success_rate"] == block["success_rate"] and doc["success_ci95"] == block["success_ci95"]
 
 
+def test_without_models_each_experiment_plays_the_model_eval_dqn_models_names(
+    models_dir, inputs, tmp_path, monkeypatch, capsys
+):
+    import shutil
+
+    shutil.copytree(models_dir / "predefined" / "seed-2", tmp_path / "data/models/predefined/seed-2")
+    monkeypatch.chdir(tmp_path)  # the default: data/models/<model> of the current folder
+    code, _out, err = run_main(_evaluate(inputs, tmp_path / "eval"), monkeypatch, capsys)
+    assert code in (0, None), err
+    doc = json.loads((tmp_path / "eval/lattice-dqn/cells/lattice-goal1-dqn.json").read_text())
+    assert [(b["run"], b["model"]) for b in doc["seeds"]] == [("seed-2", "data/models/predefined/seed-2/model.zip")]
+    params = yaml.safe_load(inputs[0].read_text())
+    del params["eval"]["dqn_models"]["lattice"]
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    args = _evaluate(inputs, tmp_path / "other")
+    args[args.index("--params") + 1] = str(tmp_path / "params.yaml")
+    code, _out, err = run_main(args, monkeypatch, capsys)
+    assert code == 2 and "eval.dqn_models names no model for it" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "other").exists()
+
+
 def _must_not_run(*args, **kwargs):
     raise AssertionError("a rollout ran")
 
