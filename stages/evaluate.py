@@ -25,10 +25,10 @@ folder's metrics and summary).
 
 The learned shepherd (``--method dqn``) plays with one model (``--model PATH``) or with
 every training run of one model (``--models DIR``: ``DIR/seed-<n>/model.zip``, in the
-order of n; default: each experiment's ``data/models/<model>`` of ``eval.dqn_models``). Every run plays the same episodes of each cell; the cell's document, metrics
-and summary row carry the runs' mean (:mod:`herdflow.evaluate.seeds`) in the fields a
-single model fills, and each run's result beside it. Only the first run's episodes are
-recorded.
+order of n; default: each experiment's ``data/models/<model>`` of ``eval.dqn_models``).
+Every run plays the same episodes of each cell; the cell's document, metrics and summary
+row carry the runs' mean (:mod:`herdflow.evaluate.seeds`) in the fields a single model
+fills, and each run's result beside it. Only the first run's episodes are recorded.
 """
 
 from __future__ import annotations
