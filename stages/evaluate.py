@@ -22,6 +22,13 @@ checked before any episode runs and replaced only when absent, empty or written 
 
 ``--cell`` re-runs one cell and rewrites only its file inside its folder (and the
 folder's metrics and summary).
+
+The learned shepherd (``--method dqn``) plays with one model (``--model PATH``) or with
+every training run of one model (``--models DIR``: ``DIR/seed-<n>/model.zip``, in the
+order of n; default: each experiment's ``data/models/<model>`` of ``eval.dqn_models``).
+Every run plays the same episodes of each cell; the cell's document, metrics and summary
+row carry the runs' mean (:mod:`herdflow.evaluate.seeds`) in the fields a single model
+fills, and each run's result beside it. Only the first run's episodes are recorded.
 """
 
 from __future__ import annotations
@@ -29,8 +36,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import shutil
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import typer
@@ -70,16 +78,125 @@ SUMMARY_COLUMNS = (
 )
 
 
+# A training run's folder under --models: seed-<training seed>.
+SEED_FOLDER = re.compile(r"^seed-(\d+)$")
+MODEL_FILE = "model.zip"
+
+
+@dataclass(frozen=True)
+class ModelRun:
+    """One trained model the dqn cells play with.
+
+    :param run: its name in the outputs (``seed-<n>``, or ``model`` for ``--model``)
+    :param seed: its training seed (None for ``--model``)
+    :param path: its model file
+    """
+
+    run: str
+    seed: int | None
+    path: Path
+
+
+def model_runs(models: Path | None, model: Path | None, option: str = "--models") -> list[ModelRun]:
+    """The models of ``--models DIR`` (every ``DIR/seed-<n>/model.zip``, n in numeric order) or
+    the one of ``--model PATH``.
+
+    :param option: how errors about DIR name where it came from
+
+    :raises HerdflowError: both or neither given, DIR not a folder or without ``seed-*``
+        folders, a ``seed-*`` folder not named ``seed-<number>`` or without ``model.zip``,
+        PATH not a file
+    """
+    if models is not None and model is not None:
+        raise HerdflowError("--models and --model exclude each other: give the run folders or one model file")
+    if model is not None:
+        if not model.is_file():
+            raise HerdflowError(
+                f"--model: method dqn needs a trained model: {model} does not exist or is not a file "
+                "(run `dvc repro train`, or pass --models DIR)"
+            )
+        return [ModelRun("model", None, model)]
+    if models is None:
+        raise HerdflowError(
+            "method dqn needs trained models: pass --models DIR (DIR/seed-<n>/model.zip, e.g. "
+            "data/models/predefined) or --model PATH, or leave dqn out of eval.methods"
+        )
+    if not models.is_dir():
+        what = "is a file, not a folder of seed-<n> run folders" if models.exists() else "does not exist"
+        raise HerdflowError(f"{option}: {models} {what} (run `dvc repro train`)")
+    try:
+        entries = sorted(models.iterdir())
+    except OSError as exc:
+        raise HerdflowError(f"{option}: {models}: cannot be read ({exc.strerror})") from None
+    runs = []
+    for folder in (p for p in entries if p.name.startswith("seed-")):
+        match = SEED_FOLDER.match(folder.name)
+        if match is None or not folder.is_dir():
+            raise HerdflowError(f"{option}: {folder}: expected a run folder named seed-<number>")
+        if not (folder / MODEL_FILE).is_file():
+            raise HerdflowError(f"{option}: {folder}: no {MODEL_FILE} (an unfinished or failed training run?)")
+        runs.append(ModelRun(folder.name, int(match.group(1)), folder / MODEL_FILE))
+    if not runs:
+        inner = sorted(p.name for p in entries if p.is_dir() and any(p.glob("seed-*")))
+        hint = f"; give one model's folder, e.g. {models / inner[0]}" if inner else " (run `dvc repro train`)"
+        raise HerdflowError(f"{option}: {models}: no seed-<n> run folders{hint}")
+    return sorted(runs, key=lambda r: r.seed)
+
+
+# Where the train stage writes each model's runs (data/models/<model>/seed-<n>/): the
+# default of --models, with the model eval.dqn_models names for the experiment.
+MODELS_DIR = Path("data/models")
+
+
+def runs_of_experiments(
+    experiments: list[str], dqn_models: dict[str, str], models: Path | None, model: Path | None
+) -> dict[str, list[ModelRun]]:
+    """The models each experiment's dqn cells play: those of ``--models``/``--model`` for
+    all, else each experiment's ``data/models/<eval.dqn_models[experiment]>/seed-<n>``.
+
+    :raises HerdflowError: a bad folder or file (:func:`model_runs`), or an experiment that
+        ``eval.dqn_models`` names no model for while neither option is given
+    """
+    if models is not None or model is not None:
+        runs = model_runs(models, model)
+        return {e: runs for e in experiments}
+    plays = {}
+    for experiment in experiments:
+        name = dqn_models.get(experiment)
+        if name is None:
+            raise HerdflowError(
+                f"method dqn on {experiment}: eval.dqn_models names no model for it; pass --models DIR or --model PATH"
+            )
+        plays[experiment] = model_runs(MODELS_DIR / name, None, f"eval.dqn_models.{experiment}")
+    return plays
+
+
 def folder_name(experiment: str, method: str) -> str:
     """The output folder of one (experiment, method): also the DVC stage's matrix key."""
     return f"{experiment}-{method}"
 
 
+# After SUMMARY_COLUMNS in a folder of several models' cells: then one success_rate_<run> per run.
+SEED_COLUMNS = ("seed_count", "success_rate_min", "success_rate_max")
+
+
+def summary_columns(documents: list[dict]) -> list[str]:
+    """summary.csv's columns: :data:`SUMMARY_COLUMNS`, and where the cells were played by
+    models' runs (dqn) :data:`SEED_COLUMNS` and ``success_rate_<run>`` of every run."""
+    runs: list[str] = []
+    for doc in documents:
+        runs += [run for run in doc.get("seed_success_rates", {}) if run not in runs]
+    if not runs:
+        return list(SUMMARY_COLUMNS)
+    return [*SUMMARY_COLUMNS, *SEED_COLUMNS, *(f"success_rate_{run}" for run in runs)]
+
+
 def summary_row(document: dict) -> dict:
     """One summary.csv row from a cell document."""
     lo, hi = document["success_ci95"]
-    row = {key: document.get(key) for key in SUMMARY_COLUMNS}
+    row = {key: document.get(key) for key in (*SUMMARY_COLUMNS, *SEED_COLUMNS)}
     row.update({"ci95_low": lo, "ci95_high": hi})
+    row.update({f"success_rate_{run}": rate for run, rate in document.get("seed_success_rates", {}).items()})
     return row
 
 
@@ -95,9 +212,18 @@ def _write_folder(tmp: Path, documents: list[dict]) -> None:
             "ci95_high": hi,
             "episodes": doc["episodes"],
         }
+        if "seed_success_rates" in doc:  # several models' runs: the mean above, each run here
+            metrics[doc["condition"]].update(
+                {
+                    "seed_count": doc["seed_count"],
+                    "success_rate_min": doc["success_rate_min"],
+                    "success_rate_max": doc["success_rate_max"],
+                    "per_seed": dict(doc["seed_success_rates"]),
+                }
+            )
     (tmp / METRICS_JSON).write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     with (tmp / SUMMARY_CSV).open("w", newline="", encoding="utf-8") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(SUMMARY_COLUMNS))
+        writer = csv.DictWriter(handle, fieldnames=summary_columns(documents), restval="", extrasaction="ignore")
         writer.writeheader()
         for doc in documents:
             writer.writerow(
@@ -237,16 +363,24 @@ def evaluate(
     cell: str = typer.Option(None, "--cell", help="Only this cell, e.g. lattice-goal3-complex-rule."),
     scenarios: Path = typer.Option(Path("data/scenarios"), "--scenarios", help="The scenarios stage's folder."),
     fields: Path = typer.Option(Path("data/fields"), "--fields", help="The field stage's folder."),
+    models: Path = typer.Option(
+        None,
+        "--models",
+        help="dqn: a folder of training runs of one model (DIR/seed-<n>/model.zip, e.g. data/models/predefined): "
+        "every run plays the same episodes of each cell; the outputs carry the runs' mean, its spread and each "
+        "run's result; only the first run's episodes are recorded. Excludes --model. Default: each "
+        "experiment's data/models/<model> of eval.dqn_models.",
+    ),
     model: Path = typer.Option(
-        Path("data/models/dqn/model.zip"),
+        None,
         "--model",
-        help="dqn: the trained model (the train stage's output: a zip of JSON settings and torch tensors; "
+        help="dqn: one trained model file instead of --models (a zip of JSON settings and torch tensors; "
         "loading reads them, never runs code from the file).",
     ),
     workers: int = typer.Option(None, "--workers", help="Processes (default: eval.workers)."),
 ) -> None:
     """Run the paper's experiments (its Sec. V) and write metrics per cell."""
-    from herdflow.evaluate.cells import cell_json, run_cells
+    from herdflow.evaluate.cells import SeedResult, cell_json, run_cells, seeded_cell_json
     from herdflow.params import read_params
 
     settings = read_params(params)
@@ -255,42 +389,69 @@ def evaluate(
     if workers is not None and workers < 1:
         raise HerdflowError(f"--workers must be at least 1, got {workers}")
     uses_model = any(c.method == "dqn" for c in cells)
+    if not uses_model and (models is not None or model is not None):
+        raise HerdflowError("--models and --model are only used by --method dqn")
+    # Before any episode: a bad --models folder or --model file is one line now.
+    dqn_experiments = list(dict.fromkeys(c.experiment for c in cells if c.method == "dqn"))
+    plays = runs_of_experiments(dqn_experiments, config.dqn_models, models, model) if uses_model else {}
+    runs = list({run.path: run for played in plays.values() for run in played}.values())  # every model, once
     for name in sorted({folder_name(c.experiment, c.method) for c in cells}):
         # Before any episode: a folder the run may not replace fails now, not after the run.
-        check_output_dir(out / name, "--out", WRITER, inputs=[params, scenarios, fields, model if uses_model else None])
+        check_output_dir(out / name, "--out", WRITER, inputs=[params, scenarios, fields, *(run.path for run in runs)])
     env_params = None
     if uses_model:
-        if not model.is_file():
-            raise HerdflowError(
-                f"method dqn needs a trained model: {model} does not exist (run `dvc repro train`, "
-                "pass --model PATH, or leave dqn out of eval.methods)"
-            )
         from herdflow.shepherds import controller_for
 
         env_params = settings.with_preset().env
-        # Fails here, before any episode, if it cannot load or does not fit params env.
-        try:
-            controller_for("dqn", settings, model, env_params=env_params)
-        except ModelError as exc:  # a params error names its own file
-            raise HerdflowError(f"--model: {exc}") from None
+        # Fails here, before any episode, if a model cannot load or does not fit params env.
+        option = "--model" if model is not None else "--models" if models is not None else "eval.dqn_models"
+        for run in runs:
+            try:
+                controller_for("dqn", settings, run.path, env_params=env_params)
+            except ModelError as exc:  # a params error names its own file
+                raise HerdflowError(f"{option}: {exc}") from None
     record_params = settings.record
     context = replace(
         load_inputs(cells, settings, scenarios, fields),
-        model=str(model),
+        model=str(runs[0].path) if runs else None,
         env_params=env_params,
         record_every=record_params.every if record_params.evaluate else 0,
     )
 
-    def progress(done_cell, result) -> None:
-        s = result.summary
-        typer.echo(
-            f"{done_cell.id}: success {s.success_rate:.2f} [{s.success_ci95[0]:.2f}, {s.success_ci95[1]:.2f}] "
-            f"({s.successes}/{s.episodes}, {result.wall_seconds:.1f} s, {result.cpu_seconds:.1f} s CPU)",
-            err=True,
-        )
+    def progress_of(run: ModelRun | None, several: bool = False):
+        label = f" [{run.run}]" if run is not None and several else ""
 
-    results = run_cells(cells, context, workers or config.workers, progress)
-    documents = {c.id: {**cell_json(c, results[c.id]), "scale": config.scale} for c in cells}
+        def progress(done_cell, result) -> None:
+            s = result.summary
+            typer.echo(
+                f"{done_cell.id}{label}: success {s.success_rate:.2f} "
+                f"[{s.success_ci95[0]:.2f}, {s.success_ci95[1]:.2f}] "
+                f"({s.successes}/{s.episodes}, {result.wall_seconds:.1f} s, {result.cpu_seconds:.1f} s CPU)",
+                err=True,
+            )
+
+        return progress
+
+    n_workers = workers or config.workers
+    rule_cells = [c for c in cells if c.method != "dqn"]
+    dqn_cells = [c for c in cells if c.method == "dqn"]
+    results = run_cells(rule_cells, context, n_workers, progress_of(None)) if rule_cells else {}
+    documents = {c.id: {**cell_json(c, results[c.id]), "scale": config.scale} for c in rule_cells}
+    played: dict[str, list[SeedResult]] = {c.id: [] for c in dqn_cells}
+    by_models: dict[tuple, list] = {}  # the cells of the experiments one model's runs play
+    for c in dqn_cells:
+        by_models.setdefault(tuple(plays[c.experiment]), []).append(c)
+    for model_set, model_cells in by_models.items():
+        for k, run in enumerate(model_set):
+            # Every run plays the same episodes (they follow eval.seed, not the model); the
+            # recordings are the first run's, the others are not traced.
+            run_context = replace(context, model=str(run.path), record_every=context.record_every if k == 0 else 0)
+            got = run_cells(model_cells, run_context, n_workers, progress_of(run, len(model_set) > 1))
+            for c in model_cells:
+                played[c.id].append(SeedResult(run.run, run.seed, str(run.path), got[c.id]))
+            if k == 0:
+                results.update(got)
+    documents.update({c.id: {**seeded_cell_json(c, played[c.id]), "scale": config.scale} for c in dqn_cells})
 
     # Everything ran: now write, one folder at a time, each through a temporary folder.
     out.mkdir(parents=True, exist_ok=True)
