@@ -200,7 +200,18 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
   per_alpha: 0.6           # ours (Schaul et al. 2016): priority exponent
   per_beta: [0.4, 1.0]     # ours (Schaul et al. 2016): importance exponent, annealed over training
   timesteps: 2000000       # ours: an upper bound; the default run stops at budget_s
-  seed: 0                  # ours
+  seeds: [0]               # ours: one run per seed and model, each run's seed (networks, replay, episodes); make repro
+                           # trains one (the budget); the learner's result is over [0, 1, 2]: dvc exp run -S 'train.seeds=[0,1,2]'
+  workers: 2               # ours: runs trained side by side, one process each (each keeps torch_threads)
+  models:                  # the models herdflow train trains, by name: data/models/<name>/seed-<seed>/
+    predefined:            # paper: "We train one model for these two scenarios" (the lattice and pachinko goals)
+      maps: [lattice-goal1, lattice-goal2, lattice-goal3, lattice-goal4, lattice-goal5, pachinko-goal1, pachinko-goal2, pachinko-goal3]
+                           # paper: scenarios stage files, one drawn per episode, each with its own field (data/fields/<map>/field.json)
+      ranges: {alignment: [8.0, 12.0]}  # paper: alignment 8-12, drawn uniformly per episode as eval.lattice's (ours); the rest `behaviour`
+    perturbed:             # paper: the perturbed three-layer maps (docs/env.md)
+      maps: perturbed      # paper: a new perturbed three-layer map per episode (scenarios.perturbation)
+      field: three-layer-3gap  # paper: the unperturbed six-fence map's field serves every perturbed map
+      ranges: randomization    # paper: every coefficient drawn per episode from env.randomization
   n_envs: 16               # ours: training episodes stepped together (one batched simulator)
   checkpoint_every: 20000  # ours: agent steps between checkpoints (--resume continues from the last)
   eval_every: 20000        # ours: agent steps between evaluations on held-out seeds (learning curve)
@@ -306,7 +317,7 @@ record:                    # Rerun recordings of rollouts (herdflow.record, docs
   sheep_radius_m: 0.4      # ours: drawn sheep radius
   shepherd_radius_m: 0.6   # ours: drawn shepherd radius
   evaluate: true           # ours: the evaluate stage writes data/eval/<experiment>-<method>/recordings/<cell>.rrd (false: none)
-  train: true              # ours: the train stage writes data/models/dqn/eval/recordings/eval-<steps>.rrd, one per periodic evaluation (false: none)
+  train: true              # ours: the train stage writes data/models/<model>/seed-<seed>/eval/recordings/eval-<steps>.rrd, one per periodic evaluation (false: none)
 
 eval:                      # the paper's experiments (stages `evaluate` and `report`, docs/method.md)
   scale: laptop            # ours: "laptop" = the episodes/max_steps below (20 runs per cell); "paper" = each experiment's `paper` counts

@@ -84,6 +84,7 @@ from herdflow.rl.runs import (  # noqa: F401
 
 if TYPE_CHECKING:
     from herdflow.rl.dqn import HerdDQN
+    from stages.train_fanout import TrainingMaps
 
 # Evaluation episodes use seeds this far from the training seed: never seen in training.
 HELD_OUT_SEED_OFFSET = 1_000_000
@@ -114,7 +115,9 @@ class TrainStageParams(RangeChecked):
     :class:`herdflow.rl.config.LearnerParams`).
 
     :param timesteps: agent steps of training, all environments together
-    :param seed: seed of the networks, the replay sampling and the training episodes
+    :param seed: the run's seed: the networks, the replay sampling and the training episodes.
+        ``herdflow train`` fills it in from ``train.seeds`` (one run per seed,
+        :mod:`stages.train_fanout`), so params.yaml does not set it
     :param n_envs: training episodes stepped together (one batched simulator)
     :param checkpoint_every: agent steps between checkpoints
     :param eval_every: agent steps between evaluations on held-out seeds
@@ -324,6 +327,7 @@ def train(
     *,
     timesteps: int | None = None,
     field: str | Path | None = None,
+    maps: TrainingMaps | None = None,
     resume: bool = False,
     overwrite: bool = False,
     device: str = "auto",
@@ -345,6 +349,8 @@ def train(
     :param out: run directory
     :param timesteps: total agent steps (default: ``train.timesteps``)
     :param field: ``field.json`` of the three-layer map (default: params ``field.potential``)
+    :param maps: a model's training maps instead (:class:`stages.train_fanout.TrainingMaps`;
+        None: the perturbed three-layer family with ``field``); its name goes into ``train.json``
     :param resume: continue from the last checkpoint of the folder's own run (``out/run.json``)
     :param overwrite: a fresh run first removes the files of the run ``out`` holds
     :param device: torch device; ``"auto"`` uses CUDA when present
@@ -394,7 +400,7 @@ def train(
     deadline = started + stage.budget_s if stage.budget_s is not None else None
     out = plan.out
     checkpoints = out / CHECKPOINTS
-    options = env_options(params, field, stage.max_steps)
+    options = env_options(params, field, stage.max_steps) if maps is None else maps.options(params, stage.max_steps)
     env = HerdVecEnv.from_options(stage.n_envs, **options)
     env.seed(stage.seed)
     observation_shape = env.observation_space.shape
@@ -566,25 +572,12 @@ def train(
             "resumed_from": plan.start.name if plan.start is not None else None,
             "last_checkpoint": last.name if last is not None else None,
             "preset": (params.get(SECTION) or {}).get("preset", "default"),
-            "demonstrations": None
-            if demos is None
-            else {
-                "source": stage.demos,
-                "episodes": demos.n_episodes,
-                "transitions": len(demos),
-                "mean_return": round(float(demos.returns().mean()), 2) if demos.n_episodes else None,
-            },
+            "demonstrations": demonstrations_summary(demos, stage),
             "pretrain_steps": pretrained,
             "final_eval_success_rate": float(rows[-1]["success_rate"]) if rows else None,
             "final_eval_mean_reward": float(rows[-1]["mean_reward"]) if rows else None,
-            "model": {
-                "keep": stage.keep,
-                # The run ends with an evaluated model unless it was interrupted before one.
-                "timesteps": int(kept["timesteps"]) if kept is not None else int(model.num_timesteps),
-                "evaluated": kept is not None,
-                "eval_success_rate": float(kept["success_rate"]) if kept is not None else None,
-                "eval_mean_reward": float(kept["mean_reward"]) if kept is not None else None,
-            },
+            "seed": stage.seed,
+            "model": kept_summary(kept, stage.keep, int(model.num_timesteps), maps.name if maps is not None else None),
             "learner": asdict(learner),
             "stage": asdict(stage),
         }
@@ -593,6 +586,37 @@ def train(
     env.close()
     eval_env.close()
     return model
+
+
+def demonstrations_summary(demos, stage: TrainStageParams) -> dict[str, Any] | None:
+    """``train.json``'s ``demonstrations``: where they came from and how many (None: none)."""
+    if demos is None:
+        return None
+    return {
+        "source": stage.demos,
+        "episodes": demos.n_episodes,
+        "transitions": len(demos),
+        "mean_return": round(float(demos.returns().mean()), 2) if demos.n_episodes else None,
+    }
+
+
+def kept_summary(kept: dict | None, keep: str, timesteps: int, name: str | None) -> dict[str, Any]:
+    """``train.json``'s ``model``: the model ``model.zip`` holds and its evaluation.
+
+    :param kept: its learning-curve row (None: not evaluated, an interrupted run's last model)
+    :param keep: ``train.keep``
+    :param timesteps: the run's agent steps (the unevaluated model's)
+    :param name: the model's name in ``train.models`` (None: a run outside the fan-out)
+    """
+    return {
+        "name": name,
+        "keep": keep,
+        # The run ends with an evaluated model unless it was interrupted before one.
+        "timesteps": int(kept["timesteps"]) if kept is not None else timesteps,
+        "evaluated": kept is not None,
+        "eval_success_rate": float(kept["success_rate"]) if kept is not None else None,
+        "eval_mean_reward": float(kept["mean_reward"]) if kept is not None else None,
+    }
 
 
 def stopped_by(steps: int, timesteps: int, stop_steps: int | None) -> str:
@@ -639,28 +663,51 @@ def load_checkpoint(path: Path, env, kwargs: dict[str, Any], device: str) -> Her
 
 def train_command(
     params: Path = typer.Option(Path("params.yaml"), "--params", help="The params file (section train, env, ...)."),
-    timesteps: int = typer.Option(None, "--timesteps", help="Agent steps of training (default: train.timesteps)."),
-    out: Path = typer.Option(
-        Path("data/models/dqn"), "--out", help="Run folder: new or empty (or --overwrite); it holds one run."
+    timesteps: int = typer.Option(None, "--timesteps", help="Agent steps of every run (default: train.timesteps)."),
+    scenarios: Path = typer.Option(
+        Path("data/scenarios"), "--scenarios", help="The scenarios stage's folder (<map>.yaml of the fixed maps)."
     ),
-    field: Path = typer.Option(None, "--field", help="field.json of the three-layer map (stage field)."),
+    fields: Path = typer.Option(
+        Path("data/fields"), "--fields", help="The field stage's folder (<map>/field.json, one per map)."
+    ),
+    out: Path = typer.Option(
+        Path("data/models"),
+        "--out",
+        help="Models folder: each run in OUT/<model>/seed-<seed>/ (new or empty, or --overwrite), "
+        "every run's summary in OUT/train.json, their learning curves in OUT/learning_curves.csv.",
+    ),
+    model_names: list[str] = typer.Option(
+        None, "--model", help="Train this model of train.models (repeat for several; default: every model)."
+    ),
+    seeds: list[int] = typer.Option(
+        None, "--seed", help="Train this seed (repeat for several; default: train.seeds), one run per model."
+    ),
     resume: bool = typer.Option(
-        False, "--resume", help="Continue OUT's own run (OUT/run.json) from its last checkpoint; logs are appended. "
-        "A checkpoint is a zip of JSON settings and torch tensors: loading it never runs code from the file."
+        False,
+        "--resume",
+        help="Continue each run folder's own run (its run.json) from its last checkpoint; logs are appended. A "
+        "checkpoint is a zip of JSON settings and torch tensors: loading it never runs code from the file.",
     ),
     overwrite: bool = typer.Option(
         False,
         "--overwrite",
-        help="Start afresh in an OUT that holds another run: first remove that run's files (only those).",
+        help="Start afresh in run folders that hold another run: first remove that run's files (only those).",
     ),
     device: str = typer.Option("auto", "--device", help="Torch device; auto uses CUDA when present."),
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar (runs one at a time)."),
 ) -> None:
-    """Train the DQN shepherd and write OUT/model.zip, checkpoints, logs and the learning curve.
+    """Train the DQN shepherd: every model of train.models, once per seed, into OUT/<model>/seed-<seed>/.
 
-    OUT holds one run: a fresh run needs a new or empty OUT (or --overwrite); --resume continues OUT's own run.
-    Ctrl-C (SIGINT) or SIGTERM stops the run with a checkpoint, model.zip and train.json.
+    The models: predefined (the lattice and pachinko goal maps, each with its own field,
+    alignment drawn in its ranges) and perturbed (a new perturbed three-layer map per episode,
+    coefficients from env.randomization). Each run writes model.zip, checkpoints, logs and its
+    learning curve; train.workers runs go side by side, one process each, each the run it
+    would be alone. A fresh run needs a new or empty folder (or --overwrite); --resume
+    continues each folder's own run. Ctrl-C (SIGINT) or SIGTERM stops every run with a
+    checkpoint, model.zip and train.json (exit 130 / 143).
     """
+    from stages.train_fanout import describe_stop, train_runs
+
     settings = read_params(params)
     shadowed = preset_shadows(settings.raw)
     if shadowed:  # a user editing one of these in its section should see why it has no effect
@@ -672,18 +719,21 @@ def train_command(
         )
     stop = StopSignals()
     try:
-        model = train(
+        finished = train_runs(
             settings.raw,
             out,
+            scenarios=scenarios,
+            fields=fields,
+            models=model_names or None,
+            seeds=seeds or None,
             timesteps=timesteps,
-            field=field,
             resume=resume,
             overwrite=overwrite,
             device=device,
             progress=progress,
             source=settings.source,
-            record=settings.record if settings.record.train else None,
             stop=stop,
+            report=typer.echo,
         )
     except KeyboardInterrupt:
         # Before training began (nothing of the run written yet), or a second Ctrl-C during
@@ -691,12 +741,5 @@ def train_command(
         typer.echo(f"interrupted: stopped without saving; what {out} holds is whole", err=True)
         raise typer.Exit(128 + 2) from None
     if stop.requested:
-        checkpoint = last_checkpoint(out / CHECKPOINTS, read_run_record(out).run_id)
-        where = (
-            f"checkpoint {checkpoint}; continue with --resume"
-            if checkpoint is not None
-            else "no checkpoint (before the first agent step); start again with --overwrite"
-        )
-        typer.echo(f"interrupted by {stop.name} at {model.num_timesteps} agent steps: {where}", err=True)
+        typer.echo(describe_stop(stop, finished, out), err=True)
         raise typer.Exit(stop.exit_code)
-    typer.echo(f"trained {model.num_timesteps} agent steps on {model.device}: {out / 'model.zip'}")

@@ -112,7 +112,8 @@ class HerdBatch:
     :param source: where each episode's map comes from
     :param params: environment parameters
     :param n_sheep: (low, high) sheep per episode, drawn uniformly
-    :param randomize: draw the behaviour coefficients per episode (``params.randomization``)
+    :param randomize: draw the behaviour coefficients per episode (``params.randomization``), or
+        a :class:`~herdflow.evaluate.suites.CoefficientDistribution` to draw them from
     :param max_steps: episode limit in simulation steps for every episode (None: the map's)
     :param option_field_params: field parameters of a map given through ``reset(options=)``
     """
@@ -123,7 +124,7 @@ class HerdBatch:
         source: ScenarioSource,
         params: EnvParams,
         n_sheep: tuple[int, int],
-        randomize: bool,
+        randomize: Any,
         max_steps: int | None,
         option_field_params: FieldParams | None = None,
     ) -> None:
@@ -235,8 +236,11 @@ class HerdBatch:
             if n < 1:
                 raise HerdflowError(f"reset options: n_sheep must be >= 1, got {n}")
         coefficients = self.params.coefficients
-        if self.randomize:
-            coefficients = self.params.randomization.draw(coefficients, rng)
+        if isinstance(self.randomize, bool):
+            if self.randomize:
+                coefficients = self.params.randomization.draw(coefficients, rng)
+        else:  # a CoefficientDistribution: some coefficients uniform in their ranges, as the evaluation's
+            coefficients = self.randomize.draw(1, rng)[0]
         seed = int(rng.integers(SIM_SEED_BOUND))
         data = self.map_data(key, scenario, field_params)
         advance, back = options.get("flock_advance_m"), options.get("flock_back_m")

@@ -59,7 +59,8 @@ RENDER_MODES = ("rgb_array",)
 # The forms the keyword options take (resolved by env_settings).
 ParamsSpec = EnvParams | Mapping[str, Any] | str | os.PathLike | None
 SheepSpec = int | Sequence[int] | None
-RandomizeSpec = bool | Mapping[str, Sequence[float]]
+# True, ranges replacing env.randomization's, or a herdflow.evaluate.suites.CoefficientDistribution.
+RandomizeSpec = bool | Mapping[str, Sequence[float]] | Any
 CoefficientsSpec = Coefficients | Mapping[str, float] | None
 RewardSpec = RewardParams | Mapping[str, float] | None
 
@@ -73,7 +74,9 @@ class EnvSettings:
     :param params: environment parameters
     :param n_sheep: (low, high) sheep per episode, drawn uniformly; None: ``params.n_sheep``
     :param randomize_coefficients: draw the behaviour coefficients per episode from
-        ``params.randomization`` (else ``params.coefficients`` every episode)
+        ``params.randomization`` (else ``params.coefficients`` every episode), or from a
+        :class:`~herdflow.evaluate.suites.CoefficientDistribution` (some uniformly in their
+        ranges, as the evaluation's cells draw them)
     :param max_steps: episode limit in simulation steps for every episode (None: each map's own)
     :param reset_field: field parameters of a map given through ``reset(options={"scenario": ...})``
     :raises HerdflowError: on a bad sheep range
@@ -82,7 +85,7 @@ class EnvSettings:
     source: ScenarioSource
     params: EnvParams = EnvParams()
     n_sheep: tuple[int, int] | None = None
-    randomize_coefficients: bool = False
+    randomize_coefficients: Any = False
     max_steps: int | None = None
     reset_field: FieldParams = FieldParams()
 
@@ -198,6 +201,9 @@ def env_settings(
     :param randomize_coefficients: True draws the behaviour coefficients per episode from
         the clipped Gaussians of ``params.randomization``; a mapping such as
         ``{"alignment": [13, 17]}`` also replaces those ranges
+        ; a :class:`~herdflow.evaluate.suites.CoefficientDistribution` draws its ranges
+        uniformly over its base (the evaluation's draw, which then also gives the fixed
+        coefficients)
     :param coefficients: the fixed behaviour coefficients (default: params ``behaviour``)
     :param field: field parameters: a :class:`FieldParams`, a mapping of some of its keys,
         or the path of a ``field`` stage ``field.json``; a list gives one per map of a
@@ -222,12 +228,21 @@ def env_settings(
         if not isinstance(coefficients, Coefficients):
             raise HerdflowError("coefficients: expected Coefficients or a mapping of them")
         env_params = dataclasses.replace(env_params, coefficients=coefficients)
-    randomize = bool(randomize_coefficients)
+    randomize: Any = bool(randomize_coefficients)
     if isinstance(randomize_coefficients, Mapping):
         ranges = dataclasses.asdict(env_params.randomization)
         ranges.update({k: list(v) if isinstance(v, (list, tuple)) else v for k, v in randomize_coefficients.items()})
         randomization = randomization_from_dict(ranges, "randomize_coefficients", "randomize_coefficients")
         env_params = dataclasses.replace(env_params, randomization=randomization)
+    elif randomize_coefficients is not None and not isinstance(randomize_coefficients, bool):
+        from herdflow.evaluate.suites import CoefficientDistribution  # the evaluation's draw, not a second one
+
+        if not isinstance(randomize_coefficients, CoefficientDistribution):
+            raise HerdflowError(
+                "randomize_coefficients: expected true/false, a mapping of ranges or a CoefficientDistribution"
+            )
+        env_params = dataclasses.replace(env_params, coefficients=randomize_coefficients.base)
+        randomize = randomize_coefficients
     if reward is not None:
         if isinstance(reward, Mapping):
             merged = {**dataclasses.asdict(env_params.reward), **reward}
@@ -440,7 +455,7 @@ class HerdEnv(gymnasium.Env):
         params: EnvParams = EnvParams(),
         *,
         n_sheep: tuple[int, int] | None = None,
-        randomize_coefficients: bool = False,
+        randomize_coefficients: Any = False,
         max_steps: int | None = None,
         reset_field: FieldParams = FieldParams(),
         render_mode: str | None = None,

@@ -75,7 +75,7 @@ class HerdVecEnv(VecEnv):
         params: EnvParams = EnvParams(),
         *,
         n_sheep: tuple[int, int] | None = None,
-        randomize_coefficients: bool = False,
+        randomize_coefficients: Any = False,
         max_steps: int | None = None,
         reset_field: FieldParams = FieldParams(),
         render_mode: str | None = None,

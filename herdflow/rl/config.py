@@ -43,6 +43,8 @@ STAGE_KEYS = (
 POLICY_FOR_OBSERVATION = {"frames": "NoisyCnnPolicy", "state": "NoisyMlpPolicy"}
 # Keys that choose and define presets (resolved by :func:`apply_preset` before anything reads the section).
 PRESET_KEYS = ("preset", "presets")
+# Keys that say which runs the train stage makes (stages/train_fanout.py), not how one run trains.
+RUNS_KEYS = ("seeds", "workers", "models")
 
 
 @dataclass(frozen=True)
@@ -141,7 +143,7 @@ def learner_params_from(params: dict, source: str = "params.yaml") -> LearnerPar
     :raises ParamsError: on unknown keys or bad values
     """
     data = dict(params.get(SECTION) or {})
-    for key in STAGE_KEYS + PRESET_KEYS:
+    for key in STAGE_KEYS + PRESET_KEYS + RUNS_KEYS:
         data.pop(key, None)
     beta = data.get("per_beta")
     if beta is not None:
