@@ -75,14 +75,17 @@ stages:
             template: scatter
             title: "${item}: step 2, objective over gamma (all delta) at beta*"
 
-  # Train the DQN shepherd (HerdDQN: noisy nets, prioritized replay, double Q) on the
-  # perturbed three-layer family with the domain randomisation of docs/env.md, using the
-  # six-fence three-layer map's optimised field. ~15 min on 2 cores at the default budget.
+  # Train the DQN shepherd (HerdDQN: noisy nets, prioritized replay, double Q): every model
+  # of train.models (predefined: the lattice and pachinko goal maps, each with its own
+  # field; perturbed: the perturbed three-layer family with the domain randomisation of
+  # docs/env.md and three-layer-3gap's field), once per seed of train.seeds, train.workers
+  # runs side by side (the default: two runs, one per core, each within train.budget_s).
   # Its evaluations' recordings are sampled by train.record_every, not record.every.
   train:
-    cmd: herdflow train --params params.yaml --field data/fields/three-layer-3gap/field.json --out data/models/dqn
+    cmd: herdflow train --params params.yaml --scenarios data/scenarios --fields data/fields --out data/models
     deps:
-      - data/fields/three-layer-3gap/field.json
+      - data/scenarios
+      - data/fields
       - herdflow/rl
       - herdflow/env
       - herdflow/sim
@@ -90,9 +93,11 @@ stages:
       - herdflow/scenario
       - herdflow/record
       - herdflow/shepherds
+      - herdflow/evaluate/suites.py
       - herdflow/params.py
       - herdflow/atomic.py
       - stages/train.py
+      - stages/train_fanout.py
     params:
       - train
       - env
@@ -100,6 +105,9 @@ stages:
       - behaviour
       - shepherds
       - world
+      - scenarios.lattice_goals
+      - scenarios.pachinko_goals
+      - scenarios.three_layer_gaps
       - scenarios.perturbation
       - scenarios.geometry
       - scenarios.max_steps
@@ -112,21 +120,18 @@ stages:
       - record.sheep_radius_m
       - record.shepherd_radius_m
     outs:
-      - data/models/dqn/model.zip
-      - data/models/dqn/best_model.zip
-      - data/models/dqn/checkpoints
-      - data/models/dqn/logs
-      - data/models/dqn/eval
-      - data/models/dqn/monitor.csv
+      - data/models/predefined
+      - data/models/perturbed
     metrics:
-      - data/models/dqn/train.json:
+      - data/models/train.json:
           cache: false
     plots:
-      - data/models/dqn/learning_curve.csv:
+      - data/models/learning_curves.csv:
           cache: false
           x: timesteps
           y: success_rate
-          title: "train: success rate on held-out seeds (perturbed three-layer maps)"
+          template: scatter
+          title: "train: success rate on held-out seeds, every model and seed (columns model, seed)"
 
   # The paper's experiments (its Sec. V), one stage per (experiment, method), so
   # `dvc repro evaluate@lattice-complex-rule` re-runs one alone (one cell alone, outside
@@ -258,21 +263,24 @@ stages:
     outs:
       - data/report
 
-# The learning curve of the train stage from the other sides: return against agent steps,
-# and success and return against wall time (`dvc plots show`).
+# The learning curves of the train stage from the other sides: return against agent steps,
+# and success and return against wall time (`dvc plots show`), every model and seed.
 plots:
   - train-return-vs-steps:
       x: timesteps
       y:
-        data/models/dqn/learning_curve.csv: mean_reward
+        data/models/learning_curves.csv: mean_reward
+      template: scatter
       title: "train: mean return on held-out seeds, against agent steps"
   - train-success-vs-wall:
       x: wall_s
       y:
-        data/models/dqn/learning_curve.csv: success_rate
+        data/models/learning_curves.csv: success_rate
+      template: scatter
       title: "train: success rate on held-out seeds, against wall time (s)"
   - train-return-vs-wall:
       x: wall_s
       y:
-        data/models/dqn/learning_curve.csv: mean_reward
+        data/models/learning_curves.csv: mean_reward
+      template: scatter
       title: "train: mean return on held-out seeds, against wall time (s)"

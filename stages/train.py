@@ -1,9 +1,11 @@
-"""Stage ``train`` (``herdflow train``): HerdDQN on the perturbed three-layer family (docs/method.md).
+"""Stage ``train`` (``herdflow train``): HerdDQN, one run per model and seed (docs/method.md).
 
-:func:`train` is the whole run: the environment with the domain
-randomisation of docs/env.md (a new perturbed three-layer map every episode, ``env.n_sheep``
-sheep, behaviour coefficients drawn per episode), HerdDQN with the ``train`` section's
-hyper-parameters, and the outputs of one run directory::
+``herdflow train`` trains every model of ``train.models`` once per seed of ``train.seeds``
+(:mod:`stages.train_fanout`: each run in ``OUT/<model>/seed-<seed>/``, ``train.workers``
+side by side). :func:`train` is one whole run: the environment of its model (by default the
+domain randomisation of docs/env.md: a new perturbed three-layer map every episode,
+``env.n_sheep`` sheep, behaviour coefficients drawn per episode), HerdDQN with the ``train``
+section's hyper-parameters, and the outputs of one run directory::
 
     DIR/run.json                  the run's id (:mod:`herdflow.rl.runs`), written before training: one run a folder
     DIR/model.zip                 the run's model: the last (``keep: last``) or the best evaluated (``keep: best``)
@@ -265,6 +267,24 @@ def check_demos_source(stage: TrainStageParams, source: str = "params.yaml") -> 
         )
 
 
+def check_demos(stage: TrainStageParams, params: dict, source: str = "params.yaml") -> str:
+    """Refuse demonstrations the run cannot use (:func:`check_demos_source`, or an observation
+    without frames); the run's observation kind.
+
+    :raises HerdflowError: naming the params file and the field
+    """
+    from herdflow.env.config import env_params_from_params
+
+    check_demos_source(stage, source)
+    observation = env_params_from_params(params, source).observation.kind
+    if observation != "frames" and stage.uses_demos:
+        raise HerdflowError(
+            f"{source}: {SECTION}.demos: demonstrations keep frames, but env.observation.kind is not "
+            f"frames: set demos: none (the rule labels of {SECTION}.expert still apply)"
+        )
+    return observation
+
+
 def demonstrations_for(
     stage: TrainStageParams, params: dict, options: dict[str, Any], observation_shape, source: str = "params.yaml"
 ):
@@ -371,15 +391,7 @@ def train(
     total = stage.timesteps if timesteps is None else int(timesteps)
     if total < 0 or (total == 0 and stage.pretrain_steps <= 0):
         raise HerdflowError(f"timesteps: expected a positive count (0 only with pretrain_steps), got {total}")
-    check_demos_source(stage, source)
-    from herdflow.env.config import env_params_from_params
-
-    observation = env_params_from_params(params, source).observation.kind
-    if observation != "frames" and stage.uses_demos:
-        raise HerdflowError(
-            f"{source}: {SECTION}.demos: demonstrations keep frames, but env.observation.kind is not "
-            f"frames: set demos: none (the rule labels of {SECTION}.expert still apply)"
-        )
+    observation = check_demos(stage, params, source)
     check_device(device)
     plan = plan_run(Path(out), resume=resume, overwrite=overwrite)
     stop = StopSignals() if stop is None else stop

@@ -298,7 +298,7 @@ def plan_runs(
     :param source: the params file's name
     :raises HerdflowError: one line naming the option, key or file
     """
-    from stages.train import check_demos_source, check_device, learner_params_from, stage_params_from
+    from stages.train import check_demos, check_device, learner_params_from, stage_params_from
 
     resolved = apply_preset(params, source)
     runs_params = runs_params_from(resolved, source)
@@ -312,7 +312,7 @@ def plan_runs(
             raise HerdflowError(f"--seed: expected an integer seed >= 0, got {seed!r}")
     chosen = runs_params.seeds if not seeds else tuple(dict.fromkeys(int(s) for s in seeds))
     learner_params_from(resolved, source)
-    check_demos_source(stage_params_from(resolved, source), source)
+    check_demos(stage_params_from(resolved, source), resolved, source)
     check_device(device)
     check_folder_writable(out, "--out")
     runs = []
