@@ -221,7 +221,11 @@ def test_a_missing_field_file_is_one_line_and_nothing_is_written(tmp_path):
         ("seeds", [], "train.seeds: expected a list of seeds"),
         ("seed", 3, "train.seed: superseded by train.seeds"),
         ("workers", 0, "train.workers: must be >= 1"),
-        ("models", {"x": {"maps": ["lattice-goal9"], "ranges": {}}}, "train.models.x.maps[0]: 'lattice-goal9' is no map"),
+        (
+            "models",
+            {"x": {"maps": ["lattice-goal9"], "ranges": {}}},
+            "train.models.x.maps[0]: 'lattice-goal9' is no map",
+        ),
         ("models", {"x": {"maps": "perturbed", "ranges": {}}}, "train.models.x.field: perturbed maps need"),
         ("models", {"x": {"maps": ["lattice-goal1"], "ranges": {"alignment": [12, 8]}}}, "train.models.x.ranges"),
         ("models", {"../x": {"maps": ["lattice-goal1"], "ranges": {}}}, "a model's name is a folder name"),
@@ -257,7 +261,9 @@ def test_a_signal_stops_every_run_side_by_side_with_its_checkpoint(tmp_path, inp
     command += ["--scenarios", str(scenarios), "--fields", str(fields), "--model", "perturbed"]
     command += ["--seed", "0", "--seed", "1", "--no-progress"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    process = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        command, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     folders = [out / "perturbed" / f"seed-{seed}" for seed in (0, 1)]
     wait_for(lambda: all(any((f / "checkpoints").glob("*.zip")) for f in folders), process)
     process.send_signal(signum)  # to the command alone (as DVC's SIGTERM): it passes it on to each run
