@@ -68,7 +68,7 @@ class LazyCommand(click.Command):
 LAZY_COMMANDS = {
     "train": (
         "stages.train:train_command",
-        "Train the DQN shepherd and write OUT/model.zip, checkpoints, logs and the learning curve.",
+        "Train the DQN shepherd: every model of train.models, once per seed, into OUT/<model>/seed-<seed>/.",
     ),
 }
 

@@ -413,7 +413,10 @@ def run_train(tmp_path, overrides: dict, *extra: str):
         node[leaf] = value
     path = tmp_path / "bad-params.yaml"
     path.write_text(yaml.safe_dump(params))
-    out = tmp_path / "run"
+    out = tmp_path / "models"
+    fields = tmp_path / "fields"
+    (fields / "three-layer-3gap").mkdir(parents=True)
+    (fields / "three-layer-3gap" / "field.json").write_text('{"alpha": 1, "beta": 0.5, "gamma": 0, "delta": 0}')
     result = subprocess.run(
         [
             sys.executable,
@@ -424,6 +427,10 @@ def run_train(tmp_path, overrides: dict, *extra: str):
             str(path),
             "--out",
             str(out),
+            "--fields",
+            str(fields),
+            "--model",
+            "perturbed",
             "--no-progress",
             *extra,
         ],
@@ -478,7 +485,7 @@ def checkpoint_with(tmp_path, **env_overrides) -> Path:
             if k not in ("buffer_size", "learning_starts")
         },
     )
-    run = tmp_path / "run"
+    run = tmp_path / "models" / "perturbed" / "seed-0"  # run_train's run folder
     folder = run / "checkpoints"
     folder.mkdir(parents=True)
     record = RunRecord.new()

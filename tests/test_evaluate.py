@@ -528,8 +528,10 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
     assert (copy / "data/scenarios/lattice-goal1.yaml").is_file()
     assert (copy / "data/fields/three-layer-3gap/field.json").is_file()
     if "train" in stages:
-        assert (copy / "data/models/dqn/model.zip").is_file()
-        assert list((copy / "data/models/dqn/eval/recordings").glob("eval-*.rrd"))  # the periodic evaluation
+        assert (copy / "data/models/perturbed/seed-0/model.zip").is_file()
+        assert (copy / "data/models/predefined/seed-0/model.zip").is_file()
+        # The periodic evaluation's recordings.
+        assert list((copy / "data/models/perturbed/seed-0/eval/recordings").glob("eval-*.rrd"))
     # Every recording the pipeline wrote (evaluate cells, train evaluations) passes the viewer's check.
     recordings = sorted(copy.glob("data/**/*.rrd"))
     assert any("data/eval" in str(r) for r in recordings)

@@ -50,6 +50,18 @@ def _stage(raw: dict) -> Any:
     return stage_params_from(raw, SOURCE)
 
 
+def _runs(raw: dict) -> Any:
+    from stages.train_fanout import runs_params_from
+
+    return runs_params_from(raw, SOURCE)
+
+
+def _runs_class() -> type:
+    from stages.train_fanout import RunsParams
+
+    return RunsParams
+
+
 def _train_stage_class() -> type:
     from stages.train import TrainStageParams
 
@@ -80,6 +92,7 @@ LOCATIONS: list[tuple[tuple[str, ...], Any, Any]] = [
     (("env", "randomization"), RandomizationParams, _attribute("env")),
     (("train",), LearnerParams, lambda raw: learner_params_from(raw, SOURCE)),
     (("train",), _train_stage_class, _stage),
+    (("train",), _runs_class, _runs),
     (("record",), RecordParams, _attribute("record")),
     (("eval",), EvalConfig, _attribute("eval")),
     (("eval", "perturbed"), ExperimentSettings, _attribute("eval")),

@@ -26,6 +26,7 @@ from herdflow.rl.buffers import PrioritizedReplayBuffer, SumTree
 from herdflow.rl.dqn import HerdDQN
 from herdflow.rl.noisy import NoisyLinear, noise_disabled
 from herdflow.rl.policies import NoisyCnnPolicy, NoisyQNetwork
+from herdflow.rl.runs import RUN_RESULTS
 
 # The two shared cores: one torch thread per test process.
 th.set_num_threads(1)
@@ -760,8 +761,10 @@ def test_a_budget_spent_before_the_first_env_step_still_writes_every_output(tmp_
     model = train(params, tmp_path, device="cpu", progress=False)
     assert model.num_timesteps == 0
     stage = yaml.safe_load((Path(__file__).parents[1] / "dvc.yaml").read_text())["stages"]["train"]
-    for out in stage["outs"] + list(stage["metrics"][0]) + list(stage["plots"][0]):
-        assert (tmp_path / Path(out).relative_to("data/models/dqn")).exists(), out
+    # The stage's outs are the models' folders, each run's folder in them whole.
+    assert stage["outs"] == ["data/models/predefined", "data/models/perturbed"]
+    for name in RUN_RESULTS:
+        assert (tmp_path / name).exists(), name
 
 
 def test_a_run_stopped_at_stop_steps_is_the_start_of_the_full_run(tmp_path):

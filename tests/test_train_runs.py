@@ -64,6 +64,24 @@ def run_cli(*args: str, cwd: Path, **kwargs) -> subprocess.CompletedProcess:
     )
 
 
+# The run folder of `herdflow train --model perturbed --seed 0` under its --out.
+RUN = Path("perturbed") / "seed-0"
+
+
+def fields_folder(tmp_path: Path) -> Path:
+    """A field stage folder with the perturbed model's field (three-layer-3gap's field.json)."""
+    folder = tmp_path / "fields" / "three-layer-3gap"
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "field.json").write_text(json.dumps({"alpha": 1.0, "beta": 0.5, "gamma": 0.0, "delta": 0.0}))
+    return folder.parent
+
+
+def train_cli(tmp_path: Path, params: Path, models: Path, *extra: str) -> subprocess.CompletedProcess:
+    """``herdflow train`` of one run, the perturbed model's seed 0, into ``models / RUN``."""
+    options = ["--fields", str(fields_folder(tmp_path)), "--model", "perturbed", "--seed", "0"]
+    return run_cli("train", "--params", str(params), "--out", str(models), *options, *extra, cwd=tmp_path)
+
+
 def write_params(path: Path, params: dict) -> Path:
     path.write_text(yaml.safe_dump(params))
     return path
@@ -91,10 +109,10 @@ def test_a_fresh_run_refuses_a_folder_holding_another_run_and_leaves_it_as_it_wa
 
 
 def test_train_into_another_runs_folder_says_what_to_do_in_one_line(tmp_path):
-    out = tmp_path / "run"
+    out = tmp_path / "models" / RUN
     another_runs_folder(out)
     params = write_params(tmp_path / "params.yaml", _tiny_train_params(**TINY))
-    result = run_cli("train", "--params", str(params), "--timesteps", "1000", "--out", str(out), cwd=tmp_path)
+    result = train_cli(tmp_path, params, tmp_path / "models", "--timesteps", "1000")
     assert result.returncode == 2
     line = one_line(result)
     assert line.startswith(f"error: {out}: --out: holds another training run") and "--resume" in line
@@ -166,7 +184,7 @@ def model_zip(path: Path, data: dict) -> Path:
 def test_resume_refuses_a_checkpoint_named_for_its_run_that_another_run_wrote(tmp_path, inside, message):
     """The run id inside the checkpoint is checked, not only its name: a stale or copied file is refused
     before anything of it is loaded, in one line, and the folder stays as it was."""
-    out = tmp_path / "run"
+    out = tmp_path / "models" / RUN
     (out / "checkpoints").mkdir(parents=True)
     record = RunRecord.new()
     write_run_record(out, record)
@@ -177,7 +195,7 @@ def test_resume_refuses_a_checkpoint_named_for_its_run_that_another_run_wrote(tm
         model_zip(checkpoint, inside)
     before = snapshot(out)
     params = write_params(tmp_path / "params.yaml", _tiny_train_params(**TINY))
-    result = run_cli("train", "--params", str(params), "--out", str(out), "--resume", cwd=tmp_path)
+    result = train_cli(tmp_path, params, tmp_path / "models", "--resume")
     assert result.returncode == 2
     line = one_line(result)
     assert line.startswith(f"error: {checkpoint}: --resume: ") and message in line, line
@@ -257,7 +275,7 @@ def test_train_out_an_existing_file_is_one_line_and_the_file_stays(tmp_path):
     target = tmp_path / "model.txt"
     target.write_text("keep me")
     params = write_params(tmp_path / "params.yaml", _tiny_train_params(**TINY))
-    result = run_cli("train", "--params", str(params), "--out", str(target), cwd=tmp_path)
+    result = train_cli(tmp_path, params, target)
     assert result.returncode == 2
     assert one_line(result).startswith(f"error: {target}: --out: is a file")
     assert target.read_text() == "keep me"
@@ -266,15 +284,15 @@ def test_train_out_an_existing_file_is_one_line_and_the_file_stays(tmp_path):
 def test_train_out_where_no_folder_can_be_made_is_one_line(tmp_path):
     # os.access says yes to root everywhere, /proc included: the check must try.
     params = write_params(tmp_path / "params.yaml", _tiny_train_params(**TINY))
-    result = run_cli("train", "--params", str(params), "--out", "/proc/herdflow-run", cwd=tmp_path)
+    result = train_cli(tmp_path, params, Path("/proc/herdflow-run"))
     assert result.returncode == 2
     assert one_line(result).startswith("error: /proc/herdflow-run: --out: nothing can be created in /proc")
 
 
 def test_an_unknown_device_is_one_line_before_anything_is_written(tmp_path):
-    out = tmp_path / "run"
+    out = tmp_path / "models"
     params = write_params(tmp_path / "params.yaml", _tiny_train_params(**TINY))
-    result = run_cli("train", "--params", str(params), "--out", str(out), "--device", "gpu9", cwd=tmp_path)
+    result = train_cli(tmp_path, params, out, "--device", "gpu9")
     assert result.returncode == 2 and "--device: 'gpu9' is not a torch device" in one_line(result)
     assert not out.exists()
 
@@ -302,10 +320,12 @@ def data_rows(path: Path, comment: str | None = None) -> list[dict[str, str]]:
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_saves_a_checkpoint_and_resume_keeps_the_logs(tmp_path, signum):
-    out = tmp_path / "run"
+    models = tmp_path / "models"
+    out = models / RUN
     params = _tiny_train_params(**TINY, checkpoint_every=32, eval_every=100_000, timesteps=1_000_000)
     path = write_params(tmp_path / "params.yaml", params)
-    command = [sys.executable, "-m", "stages.cli", "train", "--params", str(path), "--out", str(out), "--no-progress"]
+    command = [sys.executable, "-m", "stages.cli", "train", "--params", str(path), "--out", str(models)]
+    command += ["--fields", str(fields_folder(tmp_path)), "--model", "perturbed", "--seed", "0", "--no-progress"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     process = subprocess.Popen(
         command, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
@@ -328,25 +348,14 @@ def test_a_signal_saves_a_checkpoint_and_resume_keeps_the_logs(tmp_path, signum)
     assert summary["model"]["evaluated"] is False  # the last model, not evaluated: the user asked to stop
     lines = stderr.strip().splitlines()
     assert lines == [
-        f"interrupted by {signal.Signals(signum).name} at {steps} agent steps: checkpoint {checkpoint}; "
+        f"interrupted by {signal.Signals(signum).name}: {RUN} at {steps} agent steps (checkpoint {checkpoint}); "
         "continue with --resume"
     ]
     if signum != signal.SIGINT:
         return
     episodes, logged = data_rows(out / "monitor.csv", comment="#"), data_rows(progress)
     assert episodes and logged
-    result = run_cli(
-        "train",
-        "--params",
-        str(path),
-        "--out",
-        str(out),
-        "--resume",
-        "--timesteps",
-        str(steps + 32),
-        "--no-progress",
-        cwd=tmp_path,
-    )
+    result = train_cli(tmp_path, path, models, "--resume", "--timesteps", str(steps + 32), "--no-progress")
     assert result.returncode == 0, result.stderr
     assert json.loads((out / "train.json").read_text())["resumed_from"] == checkpoint.name
     after_episodes, after_logged = data_rows(out / "monitor.csv", comment="#"), data_rows(progress)
