@@ -1,6 +1,6 @@
 """A diagnostic of docs/learning.md: does the surrogate reward prefer the rule's herding?
 
-    python experiments/reward_terms.py TAG [--model data/models/dqn/model.zip] [--decisions 2200]
+    python experiments/reward_terms.py TAG [--model data/models/perturbed/seed-0/model.zip] [--decisions 2200]
 
 Plays 16 training-distribution episodes (the train stage's maps, sheep counts, coefficient
 draws and reward limits) with each policy and prints, per policy, the mean of every reward

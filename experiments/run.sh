@@ -8,7 +8,7 @@
 #
 #   experiments/run.sh OUT [BUDGET_S] [EPISODES] [ROW ...]
 #
-# OUT gets one folder per row (params.yaml, the run directory, the evaluation) and
+# OUT gets one folder per row (params.yaml, models/perturbed/seed-0 the run, the evaluation) and
 # ablation.csv / ablation.md (experiments/table.py). ROW picks rows by name (default:
 # all, in order); TORCH_THREADS sets each run's torch threads (e.g. 1 to run two rows at
 # once on two cores).
@@ -64,9 +64,9 @@ for row in "${rows[@]}"; do
   mkdir -p "$dir"
   git -C "$root" rev-parse --short HEAD > "$dir/commit"  # the row's batch (table.py)
   python "$here/params_for.py" "$root/params.yaml" "$dir/params.yaml" "$budget" "$episodes" $overrides
-  herdflow train --params "$dir/params.yaml" --field "$root/data/fields/three-layer-3gap/field.json" \
-    --out "$dir/run" --overwrite --no-progress  # a re-run row starts afresh
+  herdflow train --params "$dir/params.yaml" --fields "$root/data/fields" --out "$dir/models" \
+    --model perturbed --seed 0 --overwrite --no-progress  # a re-run row starts afresh
   herdflow evaluate --params "$dir/params.yaml" --out "$dir/eval" --group perturbed --method dqn \
-    --model "$dir/run/model.zip" --scenarios "$root/data/scenarios" --fields "$root/data/fields"
+    --model "$dir/models/perturbed/seed-0/model.zip" --scenarios "$root/data/scenarios" --fields "$root/data/fields"
 done
 python "$here/table.py" "$out" || true  # the table of the rows finished so far

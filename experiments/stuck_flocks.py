@@ -1,7 +1,7 @@
 """A probe of docs/learning.md: where do a method's failed held-out episodes leave the flock?
 
-    PYTHONPATH=. python experiments/stuck_flocks.py [--params params.yaml] [--model data/models/dqn/model.zip]
-        [--method dqn] [--cell perturbed-0gap-7sheep-dqn]
+    PYTHONPATH=. python experiments/stuck_flocks.py [--params params.yaml]
+        [--model data/models/perturbed/seed-0/model.zip] [--method dqn] [--cell perturbed-0gap-7sheep-dqn]
 
 Runs one perturbed cell of the evaluation (the evaluate stage's episodes: the same maps,
 seeds and coefficients) and prints, every 1 000 simulation steps, the distance from the
@@ -29,7 +29,7 @@ SNAPSHOT_EVERY = 1000  # simulation steps between two snapshots
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--params", type=Path, default=Path("params.yaml"))
-    parser.add_argument("--model", default="data/models/dqn/model.zip")
+    parser.add_argument("--model", default="data/models/perturbed/seed-0/model.zip")
     parser.add_argument("--method", default="dqn")
     parser.add_argument("--cell", default=None, help="default: perturbed-0gap-7sheep-METHOD")
     parser.add_argument("--scenarios", type=Path, default=Path("data/scenarios"))

@@ -27,9 +27,12 @@ out = Path(sys.argv[1])
 commit = subprocess.run(
     ["git", "-C", str(Path(__file__).parent), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
 ).stdout.strip()
+# A row's run folder: run.sh's (the perturbed model's seed 0), or "run" in rows made before the models.
+RUN_FOLDERS = ("models/perturbed/seed-0", "run")
 rows = []
-for folder in sorted(p for p in out.iterdir() if (p / "run" / "train.json").exists()):
-    summary = json.loads((folder / "run" / "train.json").read_text())
+for folder in sorted(p for p in out.iterdir() if any((p / r / "train.json").exists() for r in RUN_FOLDERS)):
+    run = next(folder / r for r in RUN_FOLDERS if (folder / r / "train.json").exists())
+    summary = json.loads((run / "train.json").read_text())
     cells = [json.loads(p.read_text()) for p in (folder / "eval" / "perturbed-dqn" / "cells").glob("*.json")]
     cells = sorted((c for c in cells if c.get("sheep") == 7), key=lambda c: c["gaps"])
     wins = sum(c["successes"] for c in cells)
