@@ -119,7 +119,7 @@ stages:
       - record.field_opacity
       - record.sheep_radius_m
       - record.shepherd_radius_m
-    outs:
+    outs:  # one folder per model of train.models (each run's folder in it whole)
       - data/models/predefined
       - data/models/perturbed
     metrics:

@@ -689,10 +689,16 @@ def train_command(
         "every run's summary in OUT/train.json, their learning curves in OUT/learning_curves.csv.",
     ),
     model_names: list[str] = typer.Option(
-        None, "--model", help="Train this model of train.models (repeat for several; default: every model)."
+        None,
+        "--model",
+        metavar="NAME",
+        help="Train this model of train.models (repeat for several; default: every model).",
     ),
     seeds: list[int] = typer.Option(
-        None, "--seed", help="Train this seed (repeat for several; default: train.seeds), one run per model."
+        None,
+        "--seed",
+        metavar="SEED",
+        help="Train this seed (repeat for several; default: train.seeds), one run per model.",
     ),
     resume: bool = typer.Option(
         False,
@@ -706,7 +712,9 @@ def train_command(
         help="Start afresh in run folders that hold another run: first remove that run's files (only those).",
     ),
     device: str = typer.Option("auto", "--device", help="Torch device; auto uses CUDA when present."),
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar (runs one at a time)."),
+    progress: bool = typer.Option(
+        True, "--progress/--no-progress", help="Show a progress bar (when the runs go one at a time)."
+    ),
 ) -> None:
     """Train the DQN shepherd: every model of train.models, once per seed, into OUT/<model>/seed-<seed>/.
 

@@ -178,6 +178,19 @@ def test_the_predefined_model_draws_alignment_uniformly_as_the_evaluation_does(i
     assert 8.0 <= min(values) < 8.2 and 11.8 < max(values) <= 12.0  # uniform: the ends are reached
 
 
+def test_the_train_stage_outputs_one_folder_per_model_and_the_summaries():
+    import yaml
+
+    from stages.train_fanout import models_from
+
+    stage = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["train"]
+    models = models_from(_tiny_train_params())
+    assert stage["outs"] == [f"data/models/{name}" for name in models]
+    assert list(stage["metrics"][0]) == ["data/models/train.json"]
+    assert list(stage["plots"][0]) == ["data/models/learning_curves.csv"]
+    assert "--out data/models" in stage["cmd"] and {"data/scenarios", "data/fields"} <= set(stage["deps"])
+
+
 # --------------------------------------------------------------------------- bad input
 
 
