@@ -215,15 +215,19 @@ def test_a_bad_model_name_or_seed_is_one_line_and_nothing_is_written(tmp_path, i
     assert not out.exists()
 
 
-def test_a_missing_field_file_is_one_line_and_nothing_is_written(tmp_path):
+@pytest.mark.parametrize(
+    "missing, advice",
+    [
+        ("fields/pachinko-goal3/field.json", "(run `dvc repro field@pachinko-goal3`, or pass --fields)"),
+        ("scenarios/lattice-goal2.yaml", "(run `dvc repro scenarios`, or pass --scenarios)"),
+    ],
+)
+def test_a_missing_field_or_scenario_file_is_one_line_and_nothing_is_written(tmp_path, missing, advice):
     scenarios, fields = stage_inputs(tmp_path / "stages")
-    (fields / "pachinko-goal3" / "field.json").unlink()
+    (tmp_path / "stages" / missing).unlink()
     result, out = cli_train(tmp_path, (scenarios, fields), tiny_params(), "--seed", "0", "--seed", "1")
     assert result.returncode == 2
-    assert one_line(result) == (
-        f"error: {fields / 'pachinko-goal3' / 'field.json'}: no such file "
-        "(run `dvc repro field@pachinko-goal3`, or pass --fields)"
-    )
+    assert one_line(result) == f"error: {tmp_path / 'stages' / missing}: no such file {advice}"
     assert not out.exists()
 
 
