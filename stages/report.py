@@ -19,6 +19,7 @@ import json
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 from pathlib import Path
 
 import typer
@@ -187,6 +188,18 @@ def _run_folders(model_dir: Path) -> list[tuple[str, int, Path]]:
     return sorted(found, key=lambda f: (f[0], f[1]))
 
 
+def _run_summary(model_dir: Path, entry: Any) -> dict:
+    """One run of the train stage's ``train.json``: its folder's own summary where it is there
+    (preset, labels, kept model), under the entry's model name and seed."""
+    if not isinstance(entry, dict) or not isinstance(entry.get("folder"), str):
+        raise HerdflowError(f"{model_dir / 'train.json'}: runs: expected entries with a folder")
+    own = model_dir / entry["folder"] / "train.json"
+    details = _read_json(own) if own.is_file() else {}
+    if not isinstance(details, dict):
+        raise HerdflowError(f"{own}: expected a JSON object (one run's summary)")
+    return {**details, **entry, "kept": _kept(details)}
+
+
 def _training(model_dir: Path | None) -> tuple[list[dict], list[dict]]:
     """The training runs' summaries and their learning-curve rows ([] and [] where missing).
 
@@ -201,7 +214,10 @@ def _training(model_dir: Path | None) -> tuple[list[dict], list[dict]]:
     runs: list[dict] = []
     if summary.is_file():
         data = _read_json(summary)
-        if isinstance(data, dict):
+        if isinstance(data, dict) and isinstance(data.get("runs"), dict):
+            # The train stage's summary: one entry per run, whose folder's train.json has the details.
+            data = [_run_summary(model_dir, entry) for entry in data["runs"].values()]
+        elif isinstance(data, dict):
             data = [data]
         if not isinstance(data, list) or not all(isinstance(run, dict) for run in data):
             raise HerdflowError(f"{summary}: expected a list of training runs (JSON objects)")
@@ -466,15 +482,18 @@ WHAT_DIFFERS = [
 def _kept(run: dict) -> dict:
     """The kept model's entry of a run's summary (``train.keep``): ``model`` in a summary that
     names no model, else ``kept`` ({} when absent: a summary written before train.keep)."""
-    for key in ("model", "kept"):
+    for key in ("kept", "model"):
         if isinstance(run.get(key), dict):
             return run[key]
     return {}
 
 
 def _model_name(run: dict) -> str:
-    """A run's model name (``model`` as a string; ``dqn`` for a summary without one)."""
-    return run["model"] if isinstance(run.get("model"), str) else "dqn"
+    """A run's model name (``model`` as a string, or the kept model's ``name``; ``dqn`` for a
+    summary without one)."""
+    if isinstance(run.get("model"), str):
+        return run["model"]
+    return str(_kept(run).get("name", "dqn"))
 
 
 def _run_paragraph(training: dict, intro: str = "The model of the DRL+PF rows") -> str:
