@@ -92,7 +92,8 @@ for name in dict.fromkeys(r["row"] for r in rows):
         return f"{sum(values) / len(values):.3f} ({min(values):.2f}-{max(values):.2f})"
 
     per_seed = ", ".join(f"{r['seed']}: {r['success']:.3f} [{r['ci95_low']:.2f}, {r['ci95_high']:.2f}]" for r in mine)
-    line = f"| {name} | {len(mine)} | {spread('success_7')} | {spread('success_8')} | {spread('success')} | {per_seed} |"
+    line = f"| {name} | {len(mine)} | {spread('success_7')} | {spread('success_8')} | {spread('success')} "
+    line += f"| {per_seed} |"
     if rule:
         gaps = [r["success"] - rule["all"] for r in mine]
         line += f" {sum(gaps) / len(gaps):+.3f} (worst seed {min(gaps):+.3f}) |"
