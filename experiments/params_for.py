@@ -31,6 +31,7 @@ train["budget_s"] = float(budget)
 if preset != "default":  # a preset's own budget would win over the section's
     chosen["budget_s"] = float(budget)
 params["record"]["train"] = params["record"]["evaluate"] = False  # no recordings: only the numbers
+params["eval"]["scale"] = "laptop"  # EPISODES below are the laptop counts
 perturbed = params["eval"]["perturbed"]
 sheep = [int(n) for n in os.environ.get("EVAL_SHEEP", "7").split(",")]  # run.sh's EVAL_SHEEP
 perturbed.update(sheep=sheep, episodes=int(episodes))

@@ -67,15 +67,14 @@ for row in "${rows[@]}"; do
   name=${row%%|*}
   # A row starts from the frames recipe (preset default) unless it names its preset.
   overrides="preset=default ${row#*|} torch_threads=$threads"
-  if [ -n "${SEED:-}" ]; then overrides="$overrides seed=$SEED"; fi
   if [ "$wanted" != "  " ] && [[ "$wanted" != *" $name "* ]]; then continue; fi
   dir="$out/$name${SEED:+/seed-$SEED}"
   mkdir -p "$dir"
   git -C "$root" rev-parse --short HEAD > "$dir/commit"  # the row's batch (table.py)
   python "$here/params_for.py" "$root/params.yaml" "$dir/params.yaml" "$budget" "$episodes" $overrides
-  herdflow train --params "$dir/params.yaml" --fields "$root/data/fields" --out "$dir/models" \
-    --model perturbed --seed 0 --overwrite --no-progress  # a re-run row starts afresh
+  herdflow train --params "$dir/params.yaml" --scenarios "$root/data/scenarios" --fields "$root/data/fields" \
+    --out "$dir/models" --model perturbed --seed "${SEED:-0}" --overwrite --no-progress  # a re-run row starts afresh
   herdflow evaluate --params "$dir/params.yaml" --out "$dir/eval" --group perturbed --method dqn \
-    --model "$dir/models/perturbed/seed-0/model.zip" --scenarios "$root/data/scenarios" --fields "$root/data/fields"
+    --models "$dir/models/perturbed" --scenarios "$root/data/scenarios" --fields "$root/data/fields"
 done
 python "$here/table.py" "$out" || true  # the table of the rows finished so far

@@ -45,7 +45,10 @@ rows = []
 for row in sorted(p for p in out.iterdir() if p.is_dir() and any(p.glob("seed-*"))):
     for seed_dir in sorted(row.glob("seed-*"), key=lambda p: int(p.name.split("-")[1])):
         metrics_file = seed_dir / "eval" / "perturbed-dqn" / "metrics.json"
-        train_file = seed_dir / "run" / "train.json"
+        # run.sh's run folder: ROW/seed-K/models/perturbed/seed-K (older rows: ROW/seed-K/run)
+        run_dir = seed_dir / "models" / "perturbed" / seed_dir.name
+        run_dir = run_dir if run_dir.is_dir() else seed_dir / "run"
+        train_file = run_dir / "train.json"
         if not metrics_file.exists() or not train_file.exists():
             continue
         metrics = json.loads(metrics_file.read_text())
@@ -58,6 +61,7 @@ for row in sorted(p for p in out.iterdir() if p.is_dir() and any(p.glob("seed-*"
             dict(
                 row=row.name,
                 seed=int(seed_dir.name.split("-")[1]),
+                run_dir=str(run_dir),
                 success_7=round(means.get("7", float("nan")), 4),
                 success_8=round(means.get("8", float("nan")), 4),
                 success=round(means["all"], 4),
@@ -122,7 +126,7 @@ names = list(dict.fromkeys(r["row"] for r in rows))
 figure, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.2), sharey=True, squeeze=False)
 for axis, name in zip(axes[0], names):
     for r in (r for r in rows if r["row"] == name):
-        curve = list(csv.DictReader((out / name / f"seed-{r['seed']}" / "run" / "learning_curve.csv").open()))
+        curve = list(csv.DictReader((Path(r["run_dir"]) / "learning_curve.csv").open()))
         axis.plot(
             [int(c["timesteps"]) for c in curve], [float(c["success_rate"]) for c in curve], label=f"seed {r['seed']}"
         )

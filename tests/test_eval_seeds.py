@@ -94,6 +94,7 @@ def inputs(tmp_path_factory) -> tuple[Path, Path, Path]:
             (root / "fields" / name / "field.json").write_text(json.dumps(field))
     params = yaml.safe_load((REPO / "params.yaml").read_text())
     e = params["eval"]
+    e["scale"] = "laptop"  # the tiny counts below are the laptop ones
     e["workers"] = 1
     e["lattice"]["values"] = [1, 2]
     for name in EXPERIMENTS:

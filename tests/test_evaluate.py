@@ -487,6 +487,7 @@ def _minute_params(params: dict) -> dict:
     # The evaluate-dqn stages: one per experiment eval.dqn_models names (both models).
     e["dqn_models"] = {name: e["dqn_models"][name] for name in e["experiments"]}
     e["methods"] = [m for m in e["methods"] if m in ("complex-rule", "field-flow")]
+    e["scale"] = "laptop"  # the tiny counts below are the laptop ones
     e["workers"] = 1
     e["lattice"]["values"] = [1]
     e["perturbed"]["values"], e["perturbed"]["sheep"] = [1], [7]

@@ -65,6 +65,7 @@ def params_file(tmp_path: Path, **record) -> Path:
     params = yaml.safe_load((REPO / "params.yaml").read_text())
     params["record"].update(record)
     e = params["eval"]
+    e["scale"] = "laptop"  # the tiny counts below are the laptop ones
     e["workers"] = 1
     e["lattice"]["values"] = [1]
     e["perturbed"]["values"], e["perturbed"]["sheep"] = [1], [7]
