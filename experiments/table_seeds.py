@@ -13,18 +13,10 @@ adds the rule's values and each row's difference to them."""
 
 import csv
 import json
-import math
 import sys
 from pathlib import Path
 
-
-def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    if n == 0:
-        return (0.0, 1.0)
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return (max(0.0, centre - half), min(1.0, centre + half))
+from herdflow.evaluate.metrics import wilson_interval
 
 
 def cell_means(metrics: dict) -> dict[str, float]:
@@ -55,7 +47,7 @@ for row in sorted(p for p in out.iterdir() if p.is_dir() and any(p.glob("seed-*"
         train = json.loads(train_file.read_text())
         successes = sum(round(v["success_rate"] * v["episodes"]) for v in metrics.values())
         episodes = sum(v["episodes"] for v in metrics.values())
-        low, high = wilson(successes, episodes)
+        low, high = wilson_interval(successes, episodes)
         means = cell_means(metrics)
         rows.append(
             dict(
