@@ -318,7 +318,8 @@ def data_rows(path: Path, comment: str | None = None) -> list[dict[str, str]]:
     return list(csv.DictReader(lines))
 
 
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+# SIGTERM takes the same handler as SIGINT (StopSignals): its case runs with -m slow, to keep the default suite short.
+@pytest.mark.parametrize("signum", [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)])
 def test_a_signal_saves_a_checkpoint_and_resume_keeps_the_logs(tmp_path, signum):
     models = tmp_path / "models"
     out = models / RUN

@@ -268,7 +268,8 @@ def test_one_run_folder_holding_another_run_refuses_every_run_before_any_begins(
 # --------------------------------------------------------------------------- signals
 
 
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+# SIGTERM takes the same handler as SIGINT (StopSignals): its case runs with -m slow, to keep the default suite short.
+@pytest.mark.parametrize("signum", [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)])
 def test_a_signal_stops_every_run_side_by_side_with_its_checkpoint(tmp_path, inputs, signum):
     scenarios, fields = inputs
     params = tiny_params(checkpoint_every=32, eval_every=100_000, timesteps=1_000_000, workers=2)
