@@ -95,13 +95,15 @@ def test_without_a_decay_the_label_weight_stays_put():
 def test_a_zero_td_weight_leaves_the_supervised_term_alone_and_the_default_the_sum():
     q = th.tensor([[1.0, 2.0, 0.5], [0.0, 3.0, 1.0]])
     actions, labels, targets = th.tensor([[0], [1]]), th.tensor([[1], [-1]]), th.tensor([[4.0], [-2.0]])
-    td = th.nn.functional.smooth_l1_loss(th.gather(q, 1, actions), targets, reduction="none")
+    current = th.gather(q, 1, actions)
+    td = th.nn.functional.smooth_l1_loss(current, targets, reduction="none")
     ce = th.nn.functional.cross_entropy(q, th.tensor([1, 0]), reduction="none")[:, None] * th.tensor([[1.0], [0.0]])
     cloning = small_model(expert_loss="cross_entropy", td_loss_weight=0.0)
     both = small_model(expert_loss="cross_entropy")
-    assert th.allclose(cloning.sample_losses(q, actions, targets, labels, 5.0)[0], 5.0 * ce)
-    assert th.equal(both.sample_losses(q, actions, targets, labels, 5.0)[0], td + 5.0 * ce)
-    assert th.equal(both.sample_losses(q, actions, targets, None, 5.0)[0], td)  # no labels: the TD loss as it was
+    assert th.allclose(cloning.sample_losses(q, actions, current, targets, labels, 5.0)[0], 5.0 * ce)
+    assert th.equal(both.sample_losses(q, actions, current, targets, labels, 5.0)[0], td + 5.0 * ce)
+    # No labels: the TD loss as it was.
+    assert th.equal(both.sample_losses(q, actions, current, targets, None, 5.0)[0], td)
 
 
 def test_the_levers_survive_save_and_load(tmp_path):

@@ -318,6 +318,7 @@ class HerdDQN(DQN):
         self,
         q_values: th.Tensor,
         actions: th.Tensor,
+        current_q_values: th.Tensor,
         target_q_values: th.Tensor,
         labels: th.Tensor | None,
         label_weight: float,
@@ -327,12 +328,12 @@ class HerdDQN(DQN):
 
         :param q_values: (batch, n_actions) online Q-values
         :param actions: (batch, 1) the replayed actions
+        :param current_q_values: (batch, 1) Q(s, a) of the replayed actions (gathered once by :meth:`train`)
         :param target_q_values: (batch, 1) the TD targets
         :param labels: (batch, 1) labels (-1: none), or None for no supervised term
         :param label_weight: λ
         :return: (batch, 1) losses, and the supervised term and its mask (None without labels)
         """
-        current_q_values = th.gather(q_values, dim=1, index=actions)
         elementwise = self.td_loss_weight * F.smooth_l1_loss(current_q_values, target_q_values, reduction="none")
         if labels is None:
             return elementwise, None, None
@@ -392,7 +393,7 @@ class HerdDQN(DQN):
             if label_weight <= 0:
                 experts = None
             elementwise, supervised, applied = self.sample_losses(
-                q_values, actions, target_q_values, experts, label_weight
+                q_values, actions, current_q_values, target_q_values, experts, label_weight
             )
             if experts is not None:
                 margin_losses.append(float(supervised.sum().item() / max(float(applied.sum().item()), 1.0)))
