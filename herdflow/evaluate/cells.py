@@ -13,7 +13,6 @@ Pure computation: the caller loads the fixed maps and field parameters and passe
 from __future__ import annotations
 
 import multiprocessing
-import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
@@ -153,24 +152,25 @@ class CellWorker:
         return result.episodes, time.perf_counter() - started, time.process_time() - cpu, traces
 
 
-def _share_cores(workers: int) -> None:
-    """Give this worker process its share of the cores for torch's threads (dqn cells).
+def _one_torch_thread() -> None:
+    """One torch thread per worker process (dqn cells): the same bits on every machine.
 
-    Each process would otherwise start one torch thread per core, W workers W × cores
-    threads, and torch's spinning OpenMP threads then slow a dqn cell 6-fold (measured: 26 s
-    against 4.4 s for 4 × 1000 steps with 2 workers on 2 cores). numba keeps its threads:
-    its workqueue layer does not spin, and the rule cells ran ~15 % slower with one each.
+    MKL's matrix products give the same bits only at a fixed thread count, so a worker's
+    thread count may not follow the machine's cores; ``eval.workers`` spreads a stage over
+    them instead. One thread per process also keeps torch's spinning OpenMP threads from
+    slowing a dqn cell 6-fold (measured: 26 s against 4.4 s for 4 × 1000 steps with 2
+    workers on 2 cores). numba keeps its threads: its workqueue layer does not spin, and an
+    episode's numbers do not depend on the thread that steps it.
     """
     import torch
 
-    torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
+    torch.set_num_threads(1)
 
 
-def _run_share(context: CellContext, tasks: list[tuple[Cell, int, int]], workers: int = 1) -> list[tuple]:
-    """One worker process's share: its chunk of every cell, in order (``workers``: how many
-    processes share the machine)."""
+def _run_share(context: CellContext, tasks: list[tuple[Cell, int, int]]) -> list[tuple]:
+    """One worker process's share: its chunk of every cell, in order."""
     if any(cell.method == "dqn" for cell, _, _ in tasks):  # torch is imported only then
-        _share_cores(workers)
+        _one_torch_thread()
     worker = CellWorker(context)
     return [(cell.id, first, *worker.run(cell, first, count)) for cell, first, count in tasks]
 
@@ -206,7 +206,8 @@ def run_cells(
 ) -> dict[str, CellResult]:
     """Run every cell; returns its :class:`CellResult` by cell id (in ``cells`` order).
 
-    :param workers: processes (1: everything in this process, in order)
+    :param workers: processes (1: everything in this process, in order; with a dqn cell,
+        this process's torch then keeps one thread, as every worker's)
     :param progress: called once per finished cell (in this process)
     """
     plans = {cell.id: chunks(cell.episodes, workers) for cell in cells}
@@ -216,6 +217,8 @@ def run_cells(
     # starting worker processes would.
     cheap = all(cell.method == "field-flow" for cell in cells)
     if workers <= 1 or cheap or sum(len(p) for p in plans.values()) <= 1:
+        if any(cell.method == "dqn" for cell in cells):
+            _one_torch_thread()  # this process's torch then keeps one thread
         worker = CellWorker(context)
         for cell in cells:
             for first, count in plans[cell.id]:
@@ -235,7 +238,7 @@ def run_cells(
             shares[target].append((cell, first, count))
     # "spawn": numba's thread pool does not survive a fork of a process that already used it.
     with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [pool.submit(_run_share, context, share, workers) for share in shares if share]
+        futures = [pool.submit(_run_share, context, share) for share in shares if share]
         for future in futures:
             for cell_id, first, *part in future.result():
                 parts[cell_id].append((first, *part))
