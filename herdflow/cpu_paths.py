@@ -7,11 +7,11 @@ other bits than its x86-64-v2 baseline, OpenBLAS's ``dot``/``matmul`` other bits
 core type, and torch's kernels another trained model (docs/reproducibility.md). An AVX-512
 machine adds numpy's SVML float64 ``sin``/``cos``/``arctan2``/``exp``/``log``.
 
-:data:`PINS` names each library's x86-64-v3 path (AVX2 and FMA), and :func:`pin_cpu_paths` sets them in
-the environment, where each library reads its choice once, when it loads. herdflow's
-package ``__init__`` calls it before anything else, so every entry point (the
-``herdflow`` command, the stages, the tests, a user's ``import herdflow``) runs the same
-kernels; worker processes inherit the environment. Setting ``HERDFLOW_HOST_KERNELS=1``
+:data:`PINS` names each library's x86-64-v3 path (AVX2 and FMA), and
+:func:`pin_cpu_paths` sets them in the environment, where each library reads its choice
+once, when it loads. herdflow's package ``__init__`` calls it before anything else, so
+every entry point (the ``herdflow`` command, the stages, the tests, a user's ``import
+herdflow``) runs the same kernels; worker processes inherit the environment. Setting ``HERDFLOW_HOST_KERNELS=1``
 leaves the host's kernels in place: faster on some machines, not the same numbers.
 
 numba's compiled kernels need no pin: they use no fast-math, so LLVM may not reorder or
