@@ -15,6 +15,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from herdflow.bench.cue_env import CueEnv
 from herdflow.errors import HerdflowError, ParamsError
+from herdflow.loader import dataclass_from_section
 from herdflow.rl import demos as demo_io
 from herdflow.rl.bc import action_agreement, clone_behaviour
 from herdflow.rl.buffers import DemoPrioritizedReplayBuffer
@@ -193,7 +194,9 @@ def test_the_complex_rule_plays_successful_demonstrations_of_the_training_env():
     params = load_params(ROOT / "params.yaml")
     env = HerdVecEnv.from_options(4, **env_options(params, None))
     env.seed(7)
-    rule = make_shepherd("complex-rule", ShepherdsParams.from_dict(params["shepherds"]))
+    rule = make_shepherd(
+        "complex-rule", dataclass_from_section(ShepherdsParams, params["shepherds"], "params.yaml", "shepherds")
+    )
     seen = []  # every observation the env hands out, in order, per slot
     step = env.step_wait
 
@@ -549,8 +552,15 @@ def test_rule_labels_tag_each_transition_with_the_rules_action_for_its_state():
     params = load_params(ROOT / "params.yaml")
     env = HerdVecEnv.from_options(3, **env_options(params, None))
     env.seed(11)
-    labelled = demo_io.RuleLabels(env, make_shepherd("complex-rule", ShepherdsParams.from_dict(params["shepherds"])))
-    twin = make_shepherd("complex-rule", ShepherdsParams.from_dict(params["shepherds"]))
+    labelled = demo_io.RuleLabels(
+        env,
+        make_shepherd(
+            "complex-rule", dataclass_from_section(ShepherdsParams, params["shepherds"], "params.yaml", "shepherds")
+        ),
+    )
+    twin = make_shepherd(
+        "complex-rule", dataclass_from_section(ShepherdsParams, params["shepherds"], "params.yaml", "shepherds")
+    )
     labelled.reset()
     twin.reset(env.state)
     rng = np.random.default_rng(0)

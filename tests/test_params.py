@@ -10,7 +10,7 @@ import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
-import herdflow.params as params_module
+import herdflow.loader as params_module
 from herdflow.errors import ParamsError, ScenarioError
 from herdflow.params import Params, check_keys, read_params
 

@@ -10,7 +10,7 @@ from conftest import make_scenario
 
 from herdflow.evaluate import run_rollout
 from herdflow.geometry import points_in_polygons, polygon_edges, segments_intersect
-from herdflow.params import load_params
+from herdflow.loader import dataclass_from_section, load_params
 from herdflow.scenario.layouts import lattice, pachinko, perturbed_three_layer, three_layer
 from herdflow.shepherds import ComplexRule, Roadmap, ShepherdsParams, SimpleRule, Strombom, make_shepherd
 from herdflow.shepherds.base import Shepherd, pull_towards
@@ -19,7 +19,7 @@ from herdflow.sim import Coefficients, FlockSimulator, SimParams
 
 PARAMS_FILE = Path(__file__).resolve().parents[1] / "params.yaml"
 # The shipped (calibrated) physics: the rules are tested as `herdflow rollout` runs them.
-SIM = SimParams.from_dict(load_params(PARAMS_FILE)["sim"])
+SIM = dataclass_from_section(SimParams, load_params(PARAMS_FILE)["sim"], "params.yaml", "sim")
 
 
 def _open_field():
@@ -265,14 +265,14 @@ def test_planning_only_for_running_episodes_changes_no_number(method):
 
 def test_params_section_matches_the_defaults():
     params = load_params(PARAMS_FILE)
-    assert ShepherdsParams.from_dict(params["shepherds"]) == ShepherdsParams()
+    assert dataclass_from_section(ShepherdsParams, params["shepherds"], "params.yaml", "shepherds") == ShepherdsParams()
 
 
 def test_params_section_rejects_unknown_keys():
     from herdflow.errors import ParamsError
 
     with pytest.raises(ParamsError, match="shepherds.complex_rule.bogus"):
-        ShepherdsParams.from_dict({"complex_rule": {"bogus": 1.0}})
+        dataclass_from_section(ShepherdsParams, {"complex_rule": {"bogus": 1.0}}, "params.yaml", "shepherds")
 
 
 @pytest.mark.parametrize("name", ["pachinko-goal1", "lattice-goal3"])

@@ -16,7 +16,7 @@ import numpy as np
 from herdflow.env.observation import ObservationParams, PixelValues
 from herdflow.env.reward import RewardParams
 from herdflow.errors import InvalidValue, ParamsError
-from herdflow.params import check_keys, check_range, construct, dataclass_from_section
+from herdflow.loader import check_keys, check_range, construct, dataclass_from_section
 from herdflow.ranges import RangeChecked, at_least, between, non_negative, positive
 from herdflow.sim import Coefficients, SimParams
 
@@ -240,7 +240,7 @@ def env_params_from_params(params: Mapping, source: str = "params.yaml") -> EnvP
     kwargs["reward"] = dataclass_from_section(RewardParams, env.get("reward"), source, f"{SECTION}.reward")
     kwargs["randomization"] = randomization_from_dict(env.get("randomization"), source)
     if "sim" in params:
-        kwargs["sim"] = SimParams.from_dict(_mapping(params["sim"], source, "sim"), source)
+        kwargs["sim"] = dataclass_from_section(SimParams, params["sim"], source, "sim")
     if "behaviour" in params:
         kwargs["coefficients"] = dataclass_from_section(Coefficients, params["behaviour"], source, "behaviour")
     return construct(EnvParams, kwargs, source, SECTION)

@@ -29,7 +29,7 @@ from herdflow.env.stack import FrameStacker
 from herdflow.env.state import LatestState, state_observation, state_size
 from herdflow.errors import HerdflowError, OptionsError
 from herdflow.field.potential import FieldParams
-from herdflow.params import check_keys
+from herdflow.loader import check_keys
 from herdflow.scenario.schema import Scenario
 from herdflow.sim import RUNNING, SUCCESS, TIMEOUT, FlockSimulator, FlockState
 from herdflow.sim.kernel import flock_center_radius

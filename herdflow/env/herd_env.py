@@ -46,7 +46,7 @@ from herdflow.env.state import state_size
 from herdflow.env.world_view import WorldView
 from herdflow.errors import HerdflowError, OptionsError
 from herdflow.field.potential import FieldParams
-from herdflow.params import check_sections, dataclass_from_section, load_params
+from herdflow.loader import check_sections, dataclass_from_section, load_params
 from herdflow.scenario.layouts import SHORT_FENCES_FOR_GAPS, LayoutGeometry, MaxSteps, PerturbationBounds
 from herdflow.sim import Coefficients, SimParams
 
@@ -221,7 +221,7 @@ def env_settings(
     base_field = FieldParams()
     field_section = raw.get("field") if isinstance(raw.get("field"), Mapping) else None
     if field_section and isinstance(field_section.get("potential"), Mapping):
-        base_field = FieldParams.from_dict(dict(field_section["potential"]))
+        base_field = dataclass_from_section(FieldParams, dict(field_section["potential"]), "params", "field.potential")
     if coefficients is not None:
         if isinstance(coefficients, Mapping):
             coefficients = dataclass_from_section(Coefficients, dict(coefficients), "coefficients", "coefficients")

@@ -21,7 +21,7 @@ import numpy as np
 from herdflow.env.observation import MapLayer, ObservationParams, build_map_layer
 from herdflow.errors import HerdflowError
 from herdflow.field.potential import FieldParams, PotentialField, goal_path_distance_m
-from herdflow.params import check_keys
+from herdflow.loader import check_keys, dataclass_from_section
 from herdflow.scenario.grid import cell_centres
 from herdflow.scenario.layouts import (
     LATTICE_GOALS,
@@ -185,7 +185,7 @@ def field_params_from(spec: FieldSpec, base: FieldParams, source: str = "field")
         check_keys(spec, (f.name for f in fields(FieldParams)), source, "")
         merged = {f.name: getattr(base, f.name) for f in fields(FieldParams)}
         merged.update(spec)
-        return FieldParams.from_dict(merged, source=source, where="field")
+        return dataclass_from_section(FieldParams, merged, source, "field")
     raise HerdflowError(
         f"field parameters: expected FieldParams, a mapping or a field.json path, got {type(spec).__name__}"
     )

@@ -24,6 +24,9 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from herdflow.errors import InvalidValue
+from herdflow.record.viewer import WINDOW_SIZE_PATTERN
+
 # The paper's headline numbers, Sec. VI and Figs. 5-7 (Zhi & Lien, IROS 2022).
 PAPER_LATTICE = {
     "dqn": (0.84, 0.86, 0.74, 0.78, 0.74),  # DRL+PF, goals 1-5
@@ -378,28 +381,13 @@ class ReportParams:
     """
 
     screenshots: bool = True
-    methods: tuple = ("complex-rule", "simple-rule", "dqn", "field-flow", "strombom")
+    methods: tuple[str, ...] = ("complex-rule", "simple-rule", "dqn", "field-flow", "strombom")
     window_size: str = "1200x800"
 
-    @classmethod
-    def from_dict(cls, data: dict | None, source: str = "params.yaml") -> "ReportParams":
-        """From the ``report`` mapping; unknown keys and wrong types raise :class:`ParamsError`."""
-        from herdflow.errors import ParamsError
-        from herdflow.params import dataclass_from_section
-
-        params = dataclass_from_section(cls, data, source, "report")
-        if not isinstance(params.screenshots, bool):
-            raise ParamsError(source, "report.screenshots", f"expected true or false, got {params.screenshots!r}")
-        if not isinstance(params.methods, (list, tuple)) or not all(isinstance(m, str) for m in params.methods):
-            raise ParamsError(source, "report.methods", "expected a list of method names")
-        from herdflow.record.viewer import WINDOW_SIZE_PATTERN
-
-        # Checked here, not when the first picture is taken at the end of the stage.
-        if not isinstance(params.window_size, str) or not WINDOW_SIZE_PATTERN.match(params.window_size):
-            raise ParamsError(
-                source, "report.window_size", f"expected WIDTHxHEIGHT, e.g. 1200x800, got {params.window_size!r}"
-            )
-        return cls(params.screenshots, tuple(params.methods), params.window_size)
+    def __post_init__(self) -> None:
+        # Checked when the params are read, not when the first picture is taken at the end of the stage.
+        if not WINDOW_SIZE_PATTERN.match(self.window_size):
+            raise InvalidValue("window_size", f"expected WIDTHxHEIGHT, e.g. 1200x800, got {self.window_size!r}")
 
 
 # Line colours of the learned shepherd's models in the learning-curve figure (others: the cycle).

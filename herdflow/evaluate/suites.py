@@ -29,7 +29,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from herdflow.errors import ParamsError
-from herdflow.params import check_keys, check_range
+from herdflow.loader import check_keys, check_range
 from herdflow.ranges import RANGE, REQUIRED, Range, RangeChecked, at_least, non_negative
 from herdflow.scenario.layouts import (
     LATTICE_GOALS,

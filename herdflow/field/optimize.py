@@ -100,14 +100,6 @@ class OptimizerParams(RangeChecked):
                 raise InvalidValue(name, f"expected [start, stop, step] with stop >= start, got {list(grid)}")
             object.__setattr__(self, name, tuple(float(v) for v in grid))
 
-    @classmethod
-    def from_dict(cls, data: dict, source: str = "params.yaml", where: str = "field.optimize") -> "OptimizerParams":
-        """From a params mapping; unknown keys, wrong types and values out of range raise
-        :class:`ParamsError` naming the key."""
-        from herdflow.params import dataclass_from_section
-
-        return dataclass_from_section(cls, data, source, where)
-
 
 def grid_values(start: float, stop: float, step: float) -> np.ndarray:
     """start, start+step, … up to stop (inclusive within round-off), rounded to 1e-9."""

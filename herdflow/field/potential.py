@@ -75,14 +75,6 @@ class FieldParams(RangeChecked):
         if not self.grad_radius >= self.cell:
             raise InvalidValue("grad_radius", f"must be at least one cell ({self.cell:g} m), got {self.grad_radius:g}")
 
-    @classmethod
-    def from_dict(cls, data: dict, source: str = "params.yaml", where: str = "field.potential") -> "FieldParams":
-        """From a params mapping; unknown keys, wrong types and values out of range raise
-        :class:`ParamsError` naming the key."""
-        from herdflow.params import dataclass_from_section
-
-        return dataclass_from_section(cls, data, source, where)
-
     def with_values(self, **values: float) -> "FieldParams":
         """A copy with some of α, β, γ, δ replaced."""
         return replace(self, **values)

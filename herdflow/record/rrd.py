@@ -118,14 +118,6 @@ class RecordParams(RangeChecked):
     evaluate: bool = True
     train: bool = True
 
-    @classmethod
-    def from_dict(cls, data: dict, source: str = "params.yaml", where: str = "record") -> "RecordParams":
-        """From a params mapping; unknown keys, wrong types and values out of range raise
-        :class:`ParamsError` naming the key."""
-        from herdflow.params import dataclass_from_section
-
-        return dataclass_from_section(cls, data, source, where)
-
 
 def episode_path(episode: int) -> str:
     """The entity subtree of one episode, e.g. ``episode/003``."""

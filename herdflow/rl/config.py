@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from herdflow.errors import ParamsError
-from herdflow.params import dataclass_from_section
+from herdflow.loader import dataclass_from_section
 from herdflow.ranges import RangeChecked, at_least, fraction, non_negative, positive
 
 SECTION = "train"

@@ -12,7 +12,7 @@ import math
 from typing import Any
 
 from herdflow.errors import ParamsError
-from herdflow.params import check_keys, construct, dataclass_from_section, section
+from herdflow.loader import check_keys, construct, dataclass_from_section, section
 from herdflow.scenario.layouts import (
     LATTICE_GOALS,
     PACHINKO_GOALS,

@@ -21,7 +21,7 @@ import yaml
 from herdflow.atomic import atomic_file
 from herdflow.errors import ScenarioError
 from herdflow.geometry import points_in_polygons, polygon_area, polygon_self_intersects
-from herdflow.params import check_keys
+from herdflow.loader import check_keys
 from herdflow.words import counted
 
 SUPPORTED_VERSIONS = (1,)

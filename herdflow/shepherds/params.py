@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from herdflow.errors import ParamsError
 from herdflow.ranges import RangeChecked, at_least, between, non_negative, positive
 
 
@@ -140,30 +139,3 @@ class ShepherdsParams(RangeChecked):
     simple_rule: SimpleRuleParams = field(default_factory=SimpleRuleParams)
     complex_rule: ComplexRuleParams = field(default_factory=ComplexRuleParams)
     strombom: StrombomParams = field(default_factory=StrombomParams)
-
-    @classmethod
-    def from_dict(cls, data: dict | None, source: str = "params.yaml", where: str = "shepherds") -> "ShepherdsParams":
-        """Build from the ``shepherds`` section, rejecting unknown keys and bad types."""
-        from herdflow.params import check_keys, construct, dataclass_from_section
-
-        if data is None:
-            data = {}
-        if not isinstance(data, dict):
-            raise ParamsError(source, where, "expected a mapping")
-        parts = {
-            "pull": PullParams,
-            "roadmap": RoadmapParams,
-            "simple_rule": SimpleRuleParams,
-            "complex_rule": ComplexRuleParams,
-            "strombom": StrombomParams,
-        }
-        check_keys(data, ["control_interval", *parts], source, where)
-        kwargs: dict = {}
-        for key, value in data.items():
-            if key in parts:
-                kwargs[key] = dataclass_from_section(parts[key], value, source, f"{where}.{key}")
-            elif key == "control_interval":
-                if isinstance(value, bool) or not isinstance(value, int):
-                    raise ParamsError(source, f"{where}.{key}", f"expected an integer, got {value!r}")
-                kwargs[key] = value
-        return construct(cls, kwargs, source, where)

@@ -94,13 +94,6 @@ class SimParams(RangeChecked):
         out[K.P_ALIGNMENT_MIN_SPEED] = self.alignment_min_speed
         return out
 
-    @classmethod
-    def from_dict(cls, data: dict, source: str = "params.yaml", section: str = "sim") -> "SimParams":
-        """Build from a params section, rejecting unknown keys."""
-        from herdflow.params import dataclass_from_section
-
-        return dataclass_from_section(cls, data, source, section)
-
 
 @dataclass(frozen=True)
 class Coefficients(RangeChecked):
