@@ -22,13 +22,11 @@ import os
 from collections.abc import Mapping
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from herdflow.env.config import EnvParams, env_params_from_params
 from herdflow.errors import ParamsError
 from herdflow.evaluate.report import ReportParams
 from herdflow.evaluate.suites import EvalConfig, load_eval_config
-from herdflow.field.optimize import OptimizerParams
-from herdflow.field.potential import FieldParams
 
 # The generic checks, importable from here as before the loader had a module of its own.
 from herdflow.loader import (  # noqa: F401
@@ -42,14 +40,22 @@ from herdflow.loader import (  # noqa: F401
     load_params,
     section,
 )
-from herdflow.record.rrd import RecordParams
 from herdflow.scenario.config import ScenariosConfig, scenarios_config_from_params
-from herdflow.shepherds.params import ShepherdsParams
 from herdflow.sim.params import Coefficients, SimParams
+
+if TYPE_CHECKING:
+    from herdflow.env.config import EnvParams
+    from herdflow.field.optimize import OptimizerParams
+    from herdflow.field.potential import FieldParams
+    from herdflow.record.rrd import RecordParams
+    from herdflow.shepherds.params import ShepherdsParams
 
 
 class Params:
     """``params.yaml`` as typed sections, each validated the first time it is read.
+
+    The sections whose modules import numba import them on first use (so that a command
+    that reads a few sections starts without it).
 
     Build it with :func:`read_params` (a file) or directly from a mapping (tests, notebooks).
     A section the mapping leaves out takes its dataclass's defaults, except ``scenarios``
@@ -87,18 +93,17 @@ class Params:
     @cached_property
     def sim(self) -> "SimParams":
         """Section ``sim``: the flock's physics."""
-
         return dataclass_from_section(SimParams, self.section("sim"), self.source, "sim")
 
     @cached_property
     def behaviour(self) -> "Coefficients":
         """Section ``behaviour``: the sheep's behaviour coefficients."""
-
         return dataclass_from_section(Coefficients, self.section("behaviour"), self.source, "behaviour")
 
     @cached_property
     def shepherds(self) -> "ShepherdsParams":
         """Section ``shepherds``: the rule-based shepherds."""
+        from herdflow.shepherds.params import ShepherdsParams  # numba: on first use
 
         return dataclass_from_section(ShepherdsParams, self.section("shepherds"), self.source, "shepherds")
 
@@ -111,43 +116,44 @@ class Params:
     @cached_property
     def field_potential(self) -> "FieldParams":
         """Section ``field.potential``: the potential field's parameters (before optimisation)."""
+        from herdflow.field.potential import FieldParams  # numba: on first use
 
         return dataclass_from_section(FieldParams, self._field.get("potential"), self.source, "field.potential")
 
     @cached_property
     def field_optimize(self) -> "OptimizerParams":
         """Section ``field.optimize``: the field optimiser's settings."""
+        from herdflow.field.optimize import OptimizerParams  # numba: on first use
 
         return dataclass_from_section(OptimizerParams, self._field.get("optimize"), self.source, "field.optimize")
 
     @cached_property
     def scenarios(self) -> "ScenariosConfig":
         """Section ``scenarios`` (with ``world``): the generated maps."""
-
         return scenarios_config_from_params(self.raw, self.source)
 
     @cached_property
     def env(self) -> "EnvParams":
         """Section ``env``: the learning environment (``train.preset`` not applied)."""
+        from herdflow.env.config import env_params_from_params  # numba: on first use
 
         return env_params_from_params(self.raw, self.source)
 
     @cached_property
     def record(self) -> "RecordParams":
         """Section ``record``: the Rerun recordings."""
+        from herdflow.record.rrd import RecordParams  # numba: on first use
 
         return dataclass_from_section(RecordParams, self.section("record"), self.source, "record")
 
     @cached_property
     def eval(self) -> "EvalConfig":
         """Section ``eval``: the paper's experiments, with ``eval.scale`` applied."""
-
         return load_eval_config(self.raw, self.source)
 
     @cached_property
     def report(self) -> "ReportParams":
         """Section ``report``: the report stage."""
-
         return dataclass_from_section(ReportParams, self.section("report"), self.source, "report")
 
 

@@ -236,11 +236,12 @@ def rollout(
     params: Path = typer.Option(None, "--params", help="Parameters file (default: ./params.yaml if present)."),
 ) -> None:
     """Run K episodes of METHOD on SCENARIO and report success rate and control quality."""
+    from herdflow.evaluate.controllers import controller_for
     from herdflow.evaluate.runner import rollout_json, run_rollout
     from herdflow.params import read_params
     from herdflow.record.output import check_recording_path, recording_field, write_recording_file
     from herdflow.scenario import load_scenario
-    from herdflow.shepherds import METHODS, controller_for, field_params_for
+    from herdflow.shepherds import METHODS, field_params_for
 
     # Every check before any work, so a bad option costs nothing and writes nothing.
     if method not in METHODS:

@@ -400,7 +400,7 @@ def evaluate(
         check_output_dir(out / name, "--out", WRITER, inputs=[params, scenarios, fields, *(run.path for run in runs)])
     env_params = None
     if uses_model:
-        from herdflow.shepherds import controller_for
+        from herdflow.evaluate.controllers import controller_for
 
         env_params = settings.with_preset().env
         # Fails here, before any episode, if a model cannot load or does not fit params env.

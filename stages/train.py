@@ -457,7 +457,7 @@ def train(
     eval_env.seed(held_out_seed)
     recorder = None
     if record is not None:
-        from herdflow.env.recording import RecordingVecEnv
+        from herdflow.record.vec_env import RecordingVecEnv
 
         record = replace(record, every=stage.record_every)  # the stage's own sampling, not record.every
         eval_env = recorder = RecordingVecEnv(eval_env, every=record.every)

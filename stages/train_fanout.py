@@ -6,7 +6,7 @@ A **model** is a training distribution (docs/method.md, the learner's two models
   episode, each with its own field (the field stage's ``<map>/field.json``), the behaviour
   coefficients of ``behaviour`` but those in ``ranges`` (alignment 8-12), drawn uniformly per
   episode as the evaluation's lattice cells draw them
-  (:class:`herdflow.evaluate.suites.CoefficientDistribution`);
+  (:class:`herdflow.sim.params.CoefficientDistribution`);
 * ``perturbed``: a new perturbed three-layer map per episode with one map's field
   (``three-layer-3gap``), every coefficient drawn from ``env.randomization``.
 

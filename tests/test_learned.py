@@ -17,10 +17,10 @@ from conftest import make_scenario, run_main
 from herdflow.env.config import ActionParams, EnvParams
 from herdflow.env.herd_env import HerdEnv
 from herdflow.errors import HerdflowError
+from herdflow.evaluate.controllers import make_controller
 from herdflow.rl.dqn import HerdDQN
+from herdflow.rl.shepherd import LearnedShepherd
 from herdflow.scenario import save_scenario
-from herdflow.shepherds import make_shepherd
-from herdflow.shepherds.learned import LearnedShepherd
 from herdflow.sim import FlockSimulator
 
 th.set_num_threads(1)
@@ -159,11 +159,11 @@ def test_waypoint_actions_need_a_control_interval_of_one(model_path):
         shepherd.act(state)
 
 
-def test_make_shepherd_dqn_needs_a_model():
+def test_make_controller_dqn_needs_a_model():
     from herdflow.errors import HerdflowError
 
     with pytest.raises(HerdflowError, match="trained model"):
-        make_shepherd("dqn")
+        make_controller("dqn")
 
 
 @pytest.fixture

@@ -33,8 +33,8 @@ from herdflow.errors import FieldError, HerdflowError
 from herdflow.rl import model_file
 from herdflow.rl.buffers import PrioritizedReplayBuffer
 from herdflow.rl.dqn import HerdDQN
+from herdflow.rl.shepherd import ModelError, load_model
 from herdflow.scenario import save_scenario
-from herdflow.shepherds.learned import ModelError, load_model
 
 th.set_num_threads(1)
 

@@ -257,8 +257,8 @@ def test_recording_vec_env_traces_each_slots_first_episode_to_its_end(tmp_path, 
     agent steps are each recorded from reset to their own last step, with the learner's view."""
     from stable_baselines3.common.evaluation import evaluate_policy
 
-    from herdflow.env.recording import RecordingVecEnv
     from herdflow.env.vec_env import HerdVecEnv
+    from herdflow.record.vec_env import RecordingVecEnv
 
     slots = 3
     # 400 steps: a random shepherd strays too far (the env's "distance" failure at the paper's

@@ -22,6 +22,7 @@ from herdflow.bench.rollout import bench_rollout, with_authors_figures
 from herdflow.bench.sim import bench_sim
 from herdflow.bench.startup import bench_startup
 from herdflow.bench.train import bench_train
+from herdflow.errors import HerdflowError
 
 __all__ = ["BENCHES", "MISSING", "format_tables", "run_benchmarks", "with_authors_figures"]
 
@@ -45,8 +46,6 @@ def run_benchmarks(only: list[str] | None = None, seconds: float = 1.0) -> dict[
     :return: list name -> its rows
     :raises HerdflowError: on a name that is not a list
     """
-    from herdflow.errors import HerdflowError
-
     names = only or list(BENCHES)
     unknown = [n for n in names if n not in BENCHES]
     if unknown:

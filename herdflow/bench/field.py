@@ -15,6 +15,7 @@ from dataclasses import replace
 from herdflow.bench.timing import median_ms
 from herdflow.field.optimize import OptimizerParams, optimize_field
 from herdflow.field.potential import FieldGeometry, FieldParams, PotentialField
+from herdflow.scenario import layouts
 
 # Maps measured (layout function, argument): the paper's three-layer map and a lattice goal.
 BENCH_MAPS = (("three_layer", 3), ("lattice", 3))
@@ -32,8 +33,6 @@ def bench_field(seconds: float = 1.0) -> list[dict]:
         of the optimisation's runs per value (:data:`RUNS_PER_SECOND`)
     :return: one build row per map of :data:`BENCH_MAPS`, then the optimisation row
     """
-    from herdflow.scenario import layouts
-
     params = FieldParams(beta=0.4, gamma=21.0, delta=0.4)
     rows = []
     for name, arg in BENCH_MAPS:

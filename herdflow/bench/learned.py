@@ -6,6 +6,9 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
+from herdflow.evaluate.suites import perturbed_maps
+from herdflow.rl.config import POLICY_FOR_OBSERVATION
+
 # Seed of the untrained model (the cost of a decision does not depend on its weights).
 SEED = 0
 
@@ -31,10 +34,8 @@ def bench_learned(seconds: float = 1.0) -> list[dict]:
     from herdflow.env.config import EnvParams
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.evaluate.runner import run_rollout
-    from herdflow.evaluate.suites import perturbed_maps
-    from herdflow.rl.config import POLICY_FOR_OBSERVATION
     from herdflow.rl.dqn import HerdDQN
-    from herdflow.shepherds.learned import LearnedShepherd
+    from herdflow.rl.shepherd import LearnedShepherd
 
     rows = []
     for kind, policy in POLICY_FOR_OBSERVATION.items():

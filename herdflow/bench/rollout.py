@@ -10,6 +10,8 @@ from __future__ import annotations
 import time
 
 from herdflow.evaluate.runner import run_rollout
+from herdflow.scenario import scenario_from_dict
+from herdflow.scenario.layouts import lattice, pachinko
 from herdflow.scenario.schema import Scenario
 from herdflow.sim import Coefficients, SimParams
 
@@ -63,8 +65,6 @@ def with_authors_figures(results: dict[str, list[dict]], authors: dict[str, floa
 
 def _bench_map(name: str) -> Scenario:
     """``lattice-goalN`` or ``pachinko-goalN`` as its layout."""
-    from herdflow.scenario.layouts import lattice, pachinko
-
     family, goal = name.rsplit("-goal", 1)
     return (lattice if family == "lattice" else pachinko)(int(goal))
 
@@ -150,8 +150,6 @@ def time_rollout(
 
 def _bench_scenario() -> Scenario:
     """A two-fence map (an S-shaped corridor), so roadmap routing and obstacle checks take part."""
-    from herdflow.scenario import scenario_from_dict
-
     return scenario_from_dict(
         {
             "version": 1,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from herdflow.bench.timing import steps_per_second
+from herdflow.scenario.layouts import three_layer
 from herdflow.sim import FlockSimulator, SimParams
 
 # (episodes, sheep) rows of the simulator benchmark.
@@ -23,7 +24,6 @@ def bench_sim(seconds: float = 1.0, rows=SIM_ROWS) -> list[dict]:
     :param rows: the (episodes, sheep) batches to measure
     :return: one row per batch
     """
-    from herdflow.scenario.layouts import three_layer
     from herdflow.sim.reference import reference_step
 
     scenario = three_layer(0)

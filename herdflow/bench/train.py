@@ -27,6 +27,12 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 
+from herdflow.bench.cue_env import CueEnv
+
+# Importing herdflow registered the id.
+from herdflow.env.registration import ENV_ID
+from herdflow.rl.config import LearnerParams
+
 # The paper's replay capacity and batch.
 REPLAY_SIZE = 25_000
 BATCH_SIZE = 32
@@ -48,10 +54,7 @@ STAGE_N_ENVS = 16
 
 def _make_env() -> tuple[Callable[[], gym.Env], str]:
     """A factory for the herd env if it builds here, else for the 84×84 cue task."""
-    import herdflow  # noqa: F401  (registers herdflow/Herd-v0 once the env package exists)
-    from herdflow.bench.cue_env import CueEnv
-
-    herd_id = "herdflow/Herd-v0"
+    herd_id = ENV_ID
     if herd_id in gym.registry:
         try:
             gym.make(herd_id).close()
@@ -212,7 +215,6 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
     from stable_baselines3.common.env_util import make_vec_env
 
     from herdflow.rl.buffers import PrioritizedReplayBuffer
-    from herdflow.rl.config import LearnerParams
     from herdflow.rl.dqn import HerdDQN
 
     factory, env_name = _make_env()

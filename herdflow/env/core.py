@@ -113,7 +113,7 @@ class HerdBatch:
     :param params: environment parameters
     :param n_sheep: (low, high) sheep per episode, drawn uniformly
     :param randomize: draw the behaviour coefficients per episode (``params.randomization``), or
-        a :class:`~herdflow.evaluate.suites.CoefficientDistribution` to draw them from
+        a :class:`~herdflow.sim.params.CoefficientDistribution` to draw them from
     :param max_steps: episode limit in simulation steps for every episode (None: the map's)
     :param option_field_params: field parameters of a map given through ``reset(options=)``
     """
@@ -428,7 +428,7 @@ class HerdBatch:
 
     def attach(self, state: FlockState, maps: list[MapData]) -> None:
         """Observe a batch that another loop steps (the learned shepherd's rollout,
-        :mod:`herdflow.shepherds.learned`): adopt ``state`` (kept by reference, so every
+        :mod:`herdflow.rl.shepherd`): adopt ``state`` (kept by reference, so every
         later :meth:`observe` sees its current values) and each slot's map, and fill every
         stack with the current frame, as :meth:`reset_slot` does after a reset.
 

@@ -47,8 +47,12 @@ from herdflow.env.world_view import WorldView
 from herdflow.errors import HerdflowError, OptionsError
 from herdflow.field.potential import FieldParams
 from herdflow.loader import check_sections, dataclass_from_section, load_params
+from herdflow.scenario.config import scenarios_config_from_params
 from herdflow.scenario.layouts import SHORT_FENCES_FOR_GAPS, LayoutGeometry, MaxSteps, PerturbationBounds
 from herdflow.sim import Coefficients, SimParams
+
+# The evaluation's draw of coefficients, not a second one.
+from herdflow.sim.params import CoefficientDistribution
 
 # Without a scenario or family: the fixed six-fence three-layer map (3 gaps) of the
 # paper's robustness experiments (ours: any map would do; this one needs every skill).
@@ -59,7 +63,7 @@ RENDER_MODES = ("rgb_array",)
 # The forms the keyword options take (resolved by env_settings).
 ParamsSpec = EnvParams | Mapping[str, Any] | str | os.PathLike | None
 SheepSpec = int | Sequence[int] | None
-# True, ranges replacing env.randomization's, or a herdflow.evaluate.suites.CoefficientDistribution.
+# True, ranges replacing env.randomization's, or a herdflow.sim.params.CoefficientDistribution.
 RandomizeSpec = bool | Mapping[str, Sequence[float]] | Any
 CoefficientsSpec = Coefficients | Mapping[str, float] | None
 RewardSpec = RewardParams | Mapping[str, float] | None
@@ -75,7 +79,7 @@ class EnvSettings:
     :param n_sheep: (low, high) sheep per episode, drawn uniformly; None: ``params.n_sheep``
     :param randomize_coefficients: draw the behaviour coefficients per episode from
         ``params.randomization`` (else ``params.coefficients`` every episode), or from a
-        :class:`~herdflow.evaluate.suites.CoefficientDistribution` (some uniformly in their
+        :class:`~herdflow.sim.params.CoefficientDistribution` (some uniformly in their
         ranges, as the evaluation's cells draw them)
     :param max_steps: episode limit in simulation steps for every episode (None: each map's own)
     :param reset_field: field parameters of a map given through ``reset(options={"scenario": ...})``
@@ -148,7 +152,6 @@ def _layout_settings(raw: Mapping) -> tuple[PerturbationBounds, LayoutGeometry, 
     """Perturbation bounds, layout sizes and family limits from the ``scenarios`` section."""
     if "scenarios" not in raw:
         return PerturbationBounds(), LayoutGeometry(), MaxSteps()
-    from herdflow.scenario.config import scenarios_config_from_params
 
     cfg = scenarios_config_from_params(dict(raw))
     return cfg.perturbation, cfg.geometry, cfg.max_steps
@@ -201,7 +204,7 @@ def env_settings(
     :param randomize_coefficients: True draws the behaviour coefficients per episode from
         the clipped Gaussians of ``params.randomization``; a mapping such as
         ``{"alignment": [13, 17]}`` also replaces those ranges
-        ; a :class:`~herdflow.evaluate.suites.CoefficientDistribution` draws its ranges
+        ; a :class:`~herdflow.sim.params.CoefficientDistribution` draws its ranges
         uniformly over its base (the evaluation's draw, which then also gives the fixed
         coefficients)
     :param coefficients: the fixed behaviour coefficients (default: params ``behaviour``)
@@ -235,8 +238,6 @@ def env_settings(
         randomization = randomization_from_dict(ranges, "randomize_coefficients", "randomize_coefficients")
         env_params = dataclasses.replace(env_params, randomization=randomization)
     elif randomize_coefficients is not None and not isinstance(randomize_coefficients, bool):
-        from herdflow.evaluate.suites import CoefficientDistribution  # the evaluation's draw, not a second one
-
         if not isinstance(randomize_coefficients, CoefficientDistribution):
             raise HerdflowError(
                 "randomize_coefficients: expected true/false, a mapping of ranges or a CoefficientDistribution"

@@ -35,7 +35,7 @@ from herdflow.scenario.layouts import (
     perturbed_three_layer,
     three_layer,
 )
-from herdflow.scenario.schema import Scenario, load_scenario
+from herdflow.scenario.schema import Disc, Scenario, load_scenario
 
 FAMILIES = ("lattice", "pachinko", "three-layer")
 
@@ -105,7 +105,6 @@ def advance_start(
     """
     from dataclasses import replace
 
-    from herdflow.scenario.schema import Disc
     from herdflow.sim.simulator import default_shepherd_start
 
     if not metres >= 0:

@@ -15,7 +15,7 @@ around E :class:`herdflow.env.herd_env.HerdEnv`:
   own (a curriculum's start per episode);
 - ``on_step``, when set, sees every step before finished slots are reset (the batch,
   the reward outcome and the observations), so a recorder can keep an episode's last
-  state (:class:`herdflow.env.recording.RecordingVecEnv`).
+  state (:class:`herdflow.record.vec_env.RecordingVecEnv`).
 
 Typical use::
 

@@ -19,10 +19,13 @@ from dataclasses import dataclass, replace
 from typing import Any, Callable, Sequence
 
 from herdflow.errors import HerdflowError
+from herdflow.evaluate.controllers import make_controller
 from herdflow.evaluate.metrics import EpisodeMetrics, aggregate
 from herdflow.evaluate.runner import RolloutResult, rollout_json, run_rollout
+from herdflow.evaluate.seeds import seed_spread, widest_interval
 from herdflow.evaluate.suites import Cell, perturbed_maps
 from herdflow.field.potential import FieldParams
+from herdflow.rl.shepherd import load_model
 from herdflow.scenario.layouts import LayoutGeometry, PerturbationBounds
 from herdflow.scenario.schema import Scenario
 from herdflow.shepherds.params import ShepherdsParams
@@ -90,8 +93,6 @@ class CellWorker:
         self._model = None
 
     def _controller(self, cell: Cell):
-        from herdflow.shepherds import make_shepherd
-
         # field-flow and dqn (its observation's field line) use the field of the cell's map family.
         key = (cell.method, cell.field_environment if cell.method in ("field-flow", "dqn") else None)
         if key not in self._controllers:
@@ -100,15 +101,13 @@ class CellWorker:
                 options["field_params"] = self.context.field_params[cell.field_environment]
             elif cell.method == "dqn":
                 if self._model is None:  # loaded once per worker, shared by its dqn controllers
-                    from herdflow.shepherds.learned import load_model
-
                     self._model = load_model(self.context.model)
                 options.update(
                     model=self._model,
                     field_params=self.context.field_params[cell.field_environment],
                     env_params=self.context.env_params,
                 )
-            self._controllers[key] = make_shepherd(cell.method, self.context.shepherd_params, **options)
+            self._controllers[key] = make_controller(cell.method, self.context.shepherd_params, **options)
         return self._controllers[key]
 
     def _scenarios(self, cell: Cell, first: int, count: int) -> Scenario | list[Scenario]:
@@ -299,8 +298,6 @@ def seeded_cell_json(cell: Cell, seeds: Sequence[SeedResult]) -> dict:
     :param cell: the cell
     :param seeds: every model's result, in run order (at least one)
     """
-    from herdflow.evaluate.seeds import seed_spread, widest_interval
-
     counts = {s.result.summary.episodes for s in seeds}
     if len(counts) != 1:  # the mean of rates over different episodes would compare nothing
         raise HerdflowError(f"{cell.id}: the runs played different episode counts {sorted(counts)}")

@@ -26,6 +26,7 @@ import numpy as np
 from herdflow.env.stack import newest_frames
 from herdflow.errors import HerdflowError
 from herdflow.evaluate.metrics import Aggregate, EpisodeMetrics, MetricsAccumulator, aggregate
+from herdflow.record import TraceCollector
 from herdflow.scenario.schema import Scenario
 from herdflow.shepherds.base import Shepherd, ShepherdCommand
 from herdflow.sim import Coefficients, FlockSimulator, FlockState, SimParams
@@ -120,8 +121,6 @@ def run_rollout(
     metrics = MetricsAccumulator(state, sim_params.dt)
     collector = None
     if record_every:
-        from herdflow.record import TraceCollector
-
         collector = TraceCollector(episodes, seeds=seeds, every=record_every)
         if hasattr(type(shepherd), "observations"):
             # A learned shepherd: record the newest frame of what it sees (agent/observation).

@@ -40,7 +40,7 @@ from herdflow.scenario.layouts import (
     perturbed_three_layer,
 )
 from herdflow.scenario.schema import Scenario
-from herdflow.sim import Coefficients
+from herdflow.sim.params import COEFFICIENT_NAMES, CoefficientDistribution, Coefficients
 
 SECTION = "eval"
 SCALES = ("laptop", "paper")
@@ -54,42 +54,6 @@ EVAL_METHODS = ("strombom", "simple-rule", "complex-rule", "field-flow", "dqn")
 # three-layer map (the paper optimises the field once for the family).
 ROBUSTNESS_MAP = "three-layer-3gap"
 THREE_LAYER_FIELD = "three-layer-3gap"
-COEFFICIENT_NAMES = ("separation", "alignment", "cohesion", "obstacle", "fear")
-
-
-@dataclass(frozen=True)
-class CoefficientDistribution:
-    """Per-episode behaviour coefficients: a base set, some drawn uniformly from a range.
-
-    The paper gives only ranges (e.g. alignment 8–12); drawing uniformly is our choice.
-
-    :param base: the fixed coefficients
-    :param uniform: ``(name, low, high)`` for each coefficient drawn per episode
-    """
-
-    base: Coefficients
-    uniform: tuple[tuple[str, float, float], ...] = ()
-
-    def draw(self, episodes: int, rng: np.random.Generator) -> list[Coefficients]:
-        """One coefficient set per episode (the base when nothing is drawn)."""
-        if not self.uniform:
-            return [self.base] * episodes
-        draws = {name: rng.uniform(low, high, size=episodes) for name, low, high in self.uniform}
-        return [
-            replace(self.base, **{name: float(values[k]) for name, values in draws.items()}) for k in range(episodes)
-        ]
-
-    def describe(self) -> str:
-        """E.g. ``S 1, A 8-12, C 5, O 10, Fe 10``."""
-        short = {"separation": "S", "alignment": "A", "cohesion": "C", "obstacle": "O", "fear": "Fe"}
-        ranges = {name: (low, high) for name, low, high in self.uniform}
-        parts = []
-        for name in COEFFICIENT_NAMES:
-            if name in ranges:
-                parts.append(f"{short[name]} {ranges[name][0]:g}-{ranges[name][1]:g}")
-            else:
-                parts.append(f"{short[name]} {getattr(self.base, name):g}")
-        return ", ".join(parts)
 
 
 @dataclass(frozen=True)

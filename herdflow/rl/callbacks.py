@@ -291,7 +291,7 @@ class BestModelCallback(BaseCallback):
 
 class RecordEvaluationCallback(BaseCallback):
     """After each evaluation of its parent ``EvalCallback``, writes the evaluation's episodes
-    (traced by a :class:`~herdflow.env.recording.RecordingVecEnv`) as ``eval-<steps>.rrd``.
+    (traced by a :class:`~herdflow.record.vec_env.RecordingVecEnv`) as ``eval-<steps>.rrd``.
 
     :param recorder: the evaluation environment's recorder
     :param folder: where the recordings go

@@ -10,13 +10,21 @@ give the same cells.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from herdflow.errors import ScenarioError
 from herdflow.geometry import distance_to_segments, points_in_polygon, points_in_polygons, polygon_edges
-from herdflow.scenario.schema import Scenario
+
+if TYPE_CHECKING:
+    # Only the type: the schema checks maps with this module's grids.
+    from herdflow.scenario.schema import Scenario
 
 DEFAULT_CELL_M = 0.5
+# The authors' sheep are discs of 0.43 m: the default of sim.body_radius (herdflow.sim.SimParams)
+# and of the herdability check, which the simulator's package (above this one) cannot lend.
+SHEEP_BODY_RADIUS_M = 0.43
 
 
 def grid_shape(world: tuple[float, float], cell: float) -> tuple[int, int]:
@@ -216,10 +224,7 @@ def check_herdable(
     :raises ScenarioError: naming the field at fault
     """
     if body_radius is None:
-        # Imported here: the simulator's package imports the scenario package.
-        from herdflow.sim.params import SimParams
-
-        body_radius = SimParams.body_radius
+        body_radius = SHEEP_BODY_RADIUS_M
     start, goal = scenario.start, scenario.goal
     apart = float(np.hypot(goal.center[0] - start.center[0], goal.center[1] - start.center[1]))
     if apart < start.radius + goal.radius:

@@ -22,6 +22,7 @@ from herdflow.atomic import atomic_file
 from herdflow.errors import ScenarioError
 from herdflow.geometry import points_in_polygons, polygon_area, polygon_self_intersects
 from herdflow.loader import check_keys
+from herdflow.scenario.grid import check_herdable, goal_reachable
 from herdflow.words import counted
 
 SUPPORTED_VERSIONS = (1,)
@@ -266,8 +267,6 @@ def validate_geometry(scenario: Scenario, source: str = "<scenario>") -> None:
 
     :raises ScenarioError: naming the field at fault
     """
-    from herdflow.scenario.grid import goal_reachable  # local: grid imports this module
-
     world = scenario.world
     polygons = scenario.polygons
     for name, disc in (("start", scenario.start), ("goal", scenario.goal)):
@@ -312,8 +311,6 @@ def load_scenario(path: str | os.PathLike, herdable: bool = False, body_radius: 
         raise ScenarioError(source, "(document)", f"not valid YAML{where}") from None
     scenario = scenario_from_dict(data, source)
     if herdable:
-        from herdflow.scenario.grid import check_herdable  # local: grid imports this module
-
         check_herdable(scenario, source, body_radius)
     return scenario
 

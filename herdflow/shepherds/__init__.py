@@ -1,13 +1,19 @@
-"""Shepherd controllers behind one protocol (docs/method.md, the shepherds): rules, field-flow, learned.
+"""Shepherd controllers behind one protocol (docs/method.md, the shepherds): the rules and field-flow.
 
-:func:`make_shepherd` builds a controller from its command-line method name.
+:func:`make_shepherd` builds a rule or field-flow controller from its command-line method name;
+the learned shepherd is the learner's (:mod:`herdflow.rl.shepherd`), and
+:mod:`herdflow.evaluate.controllers` builds every method by name.
 """
 
 from __future__ import annotations
 
+import os
+
 from herdflow.errors import HerdflowError
+from herdflow.field.potential import FieldParams, load_field_params
 from herdflow.shepherds.base import Shepherd, ShepherdCommand, pull_towards
 from herdflow.shepherds.complex_rule import ComplexRule
+from herdflow.shepherds.field_flow import FieldFlow
 from herdflow.shepherds.params import ShepherdsParams
 from herdflow.shepherds.roadmap import Roadmap, RoadmapBatch
 from herdflow.shepherds.simple_rule import SimpleRule
@@ -18,57 +24,34 @@ METHODS = ("strombom", "simple-rule", "complex-rule", "field-flow", "dqn")
 
 
 def make_shepherd(method: str, params: ShepherdsParams | None = None, **options) -> Shepherd:
-    """The controller for ``method`` (one of :data:`METHODS`).
+    """The rule or field-flow controller for ``method`` (one of :data:`METHODS` but ``dqn``).
 
-    :param options: method-specific settings: ``field_params`` for field-flow; ``model``
-        (a path or loaded model), ``env_params`` and ``field_params`` for dqn
-        (:class:`~herdflow.shepherds.learned.LearnedShepherd`)
-    :raises HerdflowError: for an unknown method or one whose support is not built yet
+    The learned shepherd (``dqn``) sits in the learner's package, above this one:
+    :func:`herdflow.evaluate.controllers.make_controller` builds every method, ``dqn`` included.
+
+    :param params: the rules' constants (``shepherds`` section; None: the defaults)
+    :param options: method-specific settings: ``field_params`` for field-flow
+    :raises HerdflowError: for an unknown method, or ``dqn``
     """
     params = params or ShepherdsParams()
     if method in RULE_METHODS:
         return RULE_METHODS[method](params)
     if method == "field-flow":
-        from herdflow.shepherds.field_flow import FieldFlow
-
         return FieldFlow(**options)
     if method == "dqn":
-        if options.get("model") is None:
-            raise HerdflowError("method dqn needs a trained model (the train stage's model.zip)")
-        from herdflow.shepherds.learned import LearnedShepherd
-
-        return LearnedShepherd(**options)
+        raise HerdflowError(
+            "method dqn: the learned shepherd is built by herdflow.evaluate.controllers.make_controller"
+        )
     raise HerdflowError(f"unknown method {method!r} (choose from: {', '.join(METHODS)})")
 
 
-def field_params_for(base, field_json=None):
+def field_params_for(base: FieldParams, field_json: str | os.PathLike | None = None) -> FieldParams:
     """The field parameters of a ``field.json`` written by the field optimiser, over ``base``.
 
-    :param base: the params file's ``field.potential`` (:class:`~herdflow.field.potential.FieldParams`)
+    :param base: the params file's ``field.potential``
     :param field_json: the optimiser's ``field.json`` (None: ``base`` itself)
     """
-    from herdflow.field.potential import load_field_params
-
     return load_field_params(field_json, base) if field_json is not None else base
-
-
-def controller_for(method: str, params, model=None, field=None, env_params=None) -> Shepherd:
-    """The controller of ``method`` as a rollout or an evaluation cell builds it.
-
-    :param params: the parameters (:class:`~herdflow.params.Params`): sections ``shepherds``
-        and ``field.potential``
-    :param model: dqn: the trained model; field-flow: the optimiser's ``field.json`` (None:
-        ``field.potential``)
-    :param field: dqn: the ``field.json`` of its observation's field line (None:
-        ``field.potential``, as the env without ``field=``)
-    :param env_params: dqn: the ``env`` parameters it was trained with (None: defaults)
-    """
-    options = {}
-    if method == "field-flow":
-        options["field_params"] = field_params_for(params.field_potential, model)
-    elif method == "dqn" and model is not None:
-        options.update(model=model, field_params=field_params_for(params.field_potential, field), env_params=env_params)
-    return make_shepherd(method, params.shepherds, **options)
 
 
 __all__ = [
@@ -81,7 +64,6 @@ __all__ = [
     "ShepherdsParams",
     "SimpleRule",
     "Strombom",
-    "controller_for",
     "field_params_for",
     "make_shepherd",
     "pull_towards",

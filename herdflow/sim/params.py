@@ -6,13 +6,14 @@ scenario check reads the sheep's body radius).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
 
 from herdflow.errors import HerdflowError, InvalidValue
 from herdflow.ranges import RangeChecked, at_least, fraction, non_negative, positive
+from herdflow.scenario.grid import SHEEP_BODY_RADIUS_M
 from herdflow.sim import layout as K
 
 
@@ -47,7 +48,7 @@ class SimParams(RangeChecked):
 
     dt: float = positive(0.05)
     view_range: float = positive(6.0)
-    body_radius: float = positive(0.43)
+    body_radius: float = positive(SHEEP_BODY_RADIUS_M)
     fear_range: float = positive(6.0)
     max_force: float = positive(30.0)
     mass: float = positive(5.0)
@@ -131,3 +132,42 @@ class Coefficients(RangeChecked):
         if len(rows) != n_episodes:
             raise HerdflowError(f"got {len(rows)} coefficient sets for {n_episodes} episodes")
         return np.stack(rows)
+
+
+# The behaviour coefficients by name, in the params file's and the kernel's order.
+COEFFICIENT_NAMES = ("separation", "alignment", "cohesion", "obstacle", "fear")
+
+
+@dataclass(frozen=True)
+class CoefficientDistribution:
+    """Per-episode behaviour coefficients: a base set, some drawn uniformly from a range.
+
+    The paper gives only ranges (e.g. alignment 8–12); drawing uniformly is our choice.
+
+    :param base: the fixed coefficients
+    :param uniform: ``(name, low, high)`` for each coefficient drawn per episode
+    """
+
+    base: Coefficients
+    uniform: tuple[tuple[str, float, float], ...] = ()
+
+    def draw(self, episodes: int, rng: np.random.Generator) -> list[Coefficients]:
+        """One coefficient set per episode (the base when nothing is drawn)."""
+        if not self.uniform:
+            return [self.base] * episodes
+        draws = {name: rng.uniform(low, high, size=episodes) for name, low, high in self.uniform}
+        return [
+            replace(self.base, **{name: float(values[k]) for name, values in draws.items()}) for k in range(episodes)
+        ]
+
+    def describe(self) -> str:
+        """E.g. ``S 1, A 8-12, C 5, O 10, Fe 10``."""
+        short = {"separation": "S", "alignment": "A", "cohesion": "C", "obstacle": "O", "fear": "Fe"}
+        ranges = {name: (low, high) for name, low, high in self.uniform}
+        parts = []
+        for name in COEFFICIENT_NAMES:
+            if name in ranges:
+                parts.append(f"{short[name]} {ranges[name][0]:g}-{ranges[name][1]:g}")
+            else:
+                parts.append(f"{short[name]} {getattr(self.base, name):g}")
+        return ", ".join(parts)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from herdflow.geometry import points_in_polygons
 from herdflow.sim.simulator import FlockState, SimParams
 
 
@@ -178,8 +179,6 @@ def reference_forces(state: FlockState, params: SimParams) -> np.ndarray:
 def reference_step(state: FlockState, params: SimParams, shepherd_force: np.ndarray, rng: np.random.Generator) -> None:
     """One numpy step in place: forces, noise, explicit Euler, walls; a move into an
     obstacle is simply refused (the timing baseline, not an exact twin of the kernel)."""
-    from herdflow.geometry import points_in_polygons
-
     force = reference_forces(state, params)
     if params.noise_std > 0:
         force = force + params.noise_std * rng.standard_normal(state.positions.shape)

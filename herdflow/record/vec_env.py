@@ -25,6 +25,7 @@ from herdflow.env.reward import RewardOutcome
 from herdflow.env.stack import newest_frames
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.errors import HerdflowError
+from herdflow.record import TraceCollector, write_recording
 from herdflow.sim import FlockState
 
 
@@ -50,8 +51,6 @@ class RecordingVecEnv(VecEnvWrapper):
         venv.on_step = self._on_step
 
     def reset(self) -> VecEnvObs:
-        from herdflow.record import TraceCollector
-
         observations = self.venv.reset()
         state = self.venv.state
         self._collector = TraceCollector(self.num_envs, seeds=[int(s) for s in state.noise_seed], every=self.every)
@@ -95,8 +94,6 @@ class RecordingVecEnv(VecEnvWrapper):
         :param path: the file (replaced)
         :param params: a :class:`~herdflow.record.RecordParams` (default: its defaults)
         """
-        from herdflow.record import write_recording
-
         first = self._scenarios[0]
         # One shared map when every episode ran on the same one; else a map per episode subtree.
         own_maps = None if all(s == first for s in self._scenarios) else self._scenarios
