@@ -222,8 +222,6 @@ stages:
         - shepherds
         - env
         - world
-        - train.preset
-        - train.presets
         - field.potential
         - scenarios.perturbation
         - scenarios.geometry

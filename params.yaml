@@ -124,7 +124,10 @@ shepherds:                 # the rule-based baselines of herdflow rollout (docs/
 env:                       # the learning environment herdflow/Herd-v0 (docs/env.md)
   frame_skip: 5            # paper: an action is held for k = 5 simulation steps
   frame_stack: 4           # paper: four stacked frames form the state
-  n_sheep: [5, 6]          # paper: 5-6 sheep on the perturbed training maps ([n, n]: a fixed count)
+  n_sheep: [5, 8]          # ours (paper: 5-6 on the perturbed training maps; [n, n]: a fixed count): the held-out
+                           # flock of 7 is larger than any in training (and fills a slot of the state observation
+                           # 5-6 sheep never fill); 0.76 [0.70, 0.81] held out over 0-3 gaps against 0.47 (one run
+                           # each, docs/learning.md). The evaluated flocks stay the paper's
   render_px_per_m: 10.0    # ours: scale of the rgb_array world picture
   parallel_threshold: 64   # ours: batches this big step on threads (waking threads costs more than 16 episodes)
   action:
@@ -148,8 +151,8 @@ env:                       # the learning environment herdflow/Herd-v0 (docs/env
                            # which hides both lines whenever the authors' wider flock is more than 10 m across)
     shepherd_px: 3         # paper: the shepherd is 3 x 3 pixels
     goal_circle: false     # ours: also draw the goal disc's edge (the paper draws the goal as one pixel)
-    kind: frames           # paper: the stacked frames; state (ours): the flock's geometry as numbers (herdflow.env.state,
-                           # docs/env.md), the learner's input in train.preset state
+    kind: state            # ours (paper: frames, the stacked frames; experiments/params/frames.yaml): the flock's
+                           # geometry as numbers (herdflow.env.state, docs/env.md), the learner that herds on a CPU
     nearest_sheep: 8       # ours: with kind state, the nearest sheep listed by their offsets from the shepherd
     obstacle_rays: 16      # ours: with kind state, obstacle distances along 16 directions from the shepherd
     ray_range_m: 10.0      # ours: with kind state, the longest obstacle distance reported
@@ -187,19 +190,24 @@ env:                       # the learning environment herdflow/Herd-v0 (docs/env
     std_fraction: 0.25     # ours: std = a quarter of the range width, mean its middle
 
 train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
-  learning_rate: 1.0e-4    # paper: Adam, lr 1e-4
+  learning_rate: 2.5e-4    # ours (paper: Adam, lr 1e-4; Mnih et al. 2015's rate): 6, 5, 4 of 16 held-out maps against
+                           # 3, 1, 3 at 1e-4 (one seed each, 200 000 / 400 000 / 436 000 agent steps, docs/learning.md)
   gamma: 0.99              # paper
-  buffer_size: 25000       # paper: replay memory of 25 000 transitions
-  batch_size: 32           # paper
-  learning_starts: 0       # ours: no random warm-up (the replay starts with the demonstrations; the paper preset: 1000)
+  buffer_size: 200000      # ours (paper: 25 000 transitions): 44 floats a transition (70 MB), so a long memory is cheap
+  batch_size: 64           # ours (paper: 32): four gradient steps of 64 per vector step of 16 agent steps, not eight
+                           # of 32: the same samples per agent step at 0.65x the cost (1.55x the agent steps in 120 s;
+                           # a step is per-op overhead); held out 0.78 / 0.75 over 0-3 gaps at 560 000 steps, where
+                           # eight of 32 needed 840 000 for 0.80 / 0.81 (one run each, docs/learning.md)
+  learning_starts: 0       # ours: no random warm-up (the paper's setup, experiments/params/paper.yaml: 1000)
   train_freq: 1            # ours: gradient steps after every vector step of n_envs agent steps (Nature DQN: 4 agent steps)
-  gradient_steps: 2        # ours: two per vector step, one gradient step of 32 per 8 agent steps (the replay ratio)
+  gradient_steps: 4        # ours: four per vector step of 16 agent steps (the replay ratio: see batch_size)
   target_update_interval: 1000  # ours: hard target update every 1000 agent steps (short budgets)
   max_grad_norm: 10.0      # ours (SB3 default): gradient-norm clip
-  sigma0: 0.5              # ours (Fortunato et al. 2018): noisy-layer sigma0; 0.1 is better on some tasks
+  sigma0: 0.1              # ours (Fortunato et al. 2018's other value; their default 0.5): less noise on the layers
+                           # the labels are fitted through
   per_alpha: 0.6           # ours (Schaul et al. 2016): priority exponent
   per_beta: [0.4, 1.0]     # ours (Schaul et al. 2016): importance exponent, annealed over training
-  timesteps: 2000000       # ours: an upper bound; the default run stops at budget_s
+  timesteps: 2000000       # ours: the schedules' length (per_beta); the default run stops at stop_steps
   seeds: [0]               # ours: one run per seed and model, each run's seed (networks, replay, episodes); make repro
                            # trains one (the budget); the learner's result is over [0, 1, 2]: dvc exp run -S 'train.seeds=[0,1,2]'
   workers: 2               # ours: runs trained side by side, one process each (each keeps torch_threads)
@@ -214,23 +222,38 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
       ranges: randomization    # paper: every coefficient drawn per episode from env.randomization
   n_envs: 16               # ours: training episodes stepped together (one batched simulator)
   checkpoint_every: 20000  # ours: agent steps between checkpoints (--resume continues from the last)
-  eval_every: 20000        # ours: agent steps between evaluations on held-out seeds (learning curve)
-  eval_episodes: 8         # ours: episodes per evaluation (the same held-out episodes at every evaluation)
-  keep: last               # ours: model.zip is the run's last model (last) or its best evaluation's (best, by
-                           # success rate, then mean return); best_model.zip holds the best either way
-  budget_s: 900            # ours: wall-clock cap of the whole run, seconds (demonstrations, pre-training, env steps); null: none
-  stop_steps: null         # ours: agent steps after which the run stops (null: at timesteps); the schedules (beta) still
-                           # run over timesteps, so the run is the full run's first stop_steps steps, on any machine
-  demos: complex-rule      # ours: demonstrations kept in the replay (DQfD): none, a rule (complex-rule, simple-rule, strombom) or a .npz file
+  eval_every: 40000        # ours: agent steps between evaluations on held-out seeds (learning curve); each plays
+                           # eval_episodes episodes of up to 2 200 decisions; they never change the training run
+                           # (the same weights at every step), only which models keep: best can choose from
+  eval_episodes: 16        # ours: episodes per evaluation (the same held-out episodes at every evaluation): a steadier
+                           # judge of the evaluations keep: best chooses among
+  keep: best               # ours: model.zip is the run's last model (last) or its best evaluation's (best, by
+                           # success rate, then mean return; best_model.zip holds the best either way): the held-out
+                           # rate swings between nearby checkpoints (docs/learning.md)
+  budget_s: 1740           # ours: wall-clock cap of the whole run, seconds (demonstrations, pre-training, env steps;
+                           # null: none): the train stage within 30 minutes of wall time (a minute left for its last
+                           # evaluation and save); a machine 1.2 times slower than that stops here, earlier, with another model
+  stop_steps: 560000       # ours: agent steps after which the run stops (null: at timesteps); the schedules (beta) still
+                           # run over timesteps, so the run is the full run's first stop_steps steps, on any machine:
+                           # the best evaluation of a 1 040 000-step run of this recipe (15 of 16; docs/learning.md);
+                           # 868 s on one core of this 2-core machine (1 455 s in a slow hour)
+  demos: none              # ours: demonstrations kept in the replay (DQfD): none, a rule (complex-rule, simple-rule,
+                           # strombom) or a .npz file; they keep frames (experiments/params/frames.yaml): on the state
+                           # observation the labels (expert) carry the rule's play instead
   expert: complex-rule     # ours: a rule (complex-rule, ...) that labels every transition the learner makes with its own action (DAgger-style), or none
-  expert_roadmap_nodes: null  # ours: roadmap nodes of that labelling rule (null: shepherds.roadmap.nodes, the rules' 80); the evaluated rules keep theirs
+  expert_roadmap_nodes: 400  # ours: roadmap nodes of that labelling rule (null: shepherds.roadmap.nodes, the rules' 80;
+                             # the evaluated rules keep theirs): steadier labels (two rule copies agree on 0.8 of the
+                             # states, not 0.63); 0.40 against 0.33 held out over 0-3 gaps (one run each, docs/learning.md)
   demo_episodes: 240       # ours: successful rule episodes kept as demonstrations (~200 000 transitions, 1.4 GB of frames)
   demo_seed: 2000000       # ours: seed of the demonstration episodes (apart from training and held-out seeds)
-  pretrain_steps: 3000     # ours: gradient steps on the demonstrations alone before the first env step
+  pretrain_steps: 0        # ours: gradient steps on the demonstrations alone before the first env step (frames: 3000)
   pretrain_loss: dqfd      # ours: dqfd (TD + large margin, Hester et al. 2018) or bc (cross-entropy only)
-  torch_threads: null      # ours: torch intra-op threads (null: torch's default, the machine's cores)
+  torch_threads: 1         # ours: torch intra-op threads (null: torch's default, the machine's cores): the state
+                           # network's gradient step is too small for a second thread to pay
   record_every: 5          # ours: simulation steps between two samples of the training evaluations' recordings (record.every is the evaluation stage's)
-  margin_loss_weight: 1.0  # DQfD: lambda of the supervised loss on labelled samples (0: none)
+  margin_loss_weight: 20.0 # ours (DQfD: lambda 1): weight of the supervised loss on labelled samples (0: none); the
+                           # labels weigh more against the TD loss: 0.56 [0.49, 0.62] with sigma0 0.1, against 0.40 at
+                           # weight 1 (one run each, 29 min; the rate swings between checkpoints, docs/learning.md)
   margin: 0.8              # DQfD (Hester et al. 2018): the demonstrator's action must lead by 0.8
   demo_bonus: 1.0          # DQfD: priority bonus epsilon_d of demonstration transitions
   n_steps: 1              # paper: one-step targets; n > 1: n-step returns in the prioritized replay (Rainbow: 3)
@@ -256,61 +279,6 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
   goal_curriculum_steps_per_m: 100.0  # ours: step limit of a curriculum episode per metre from the goal's edge, plus
                                       # one grow_m: about 3x the complex rule's pace (310 steps from the edge, 870
                                       # from 20 m, 2 537 from 50 m, 3 550 for a whole three-layer path; 16 runs each)
-  preset: state            # ours: a named set of overrides below (default: none, the frames recipe above; e.g.
-                           # dvc exp run -S train.preset=paper). A preset's keys win over the section's: change
-                           # them in the preset (train.json records the values a run used)
-  presets:                 # ours: a key without a dot is a key of this section, a dotted key a path from the top
-    state:                 # ours: the learner that herds within the CPU budget (docs/learning.md): the state
-                           # observation, the rule's labels on the learner's own states, no demonstrations
-      env.observation.kind: state
-      env.n_sheep: [5, 8]  # ours (paper: 5-6): the held-out flock of 7 is larger than any in training (and fills a slot
-                           # of the observation 5-6 sheep never fill); 0.76 [0.70, 0.81] held out over 0-3 gaps against
-                           # 0.47 (one run each, docs/learning.md). The evaluated flocks stay the paper's
-      demos: none          # demonstrations keep frames; the labels (expert) carry the rule's play instead
-      pretrain_steps: 0
-      buffer_size: 200000  # ours: 44 floats a transition (70 MB), so a long memory is cheap
-      batch_size: 64       # ours: four gradient steps of 64 per vector step of 16 agent steps, not eight of 32: the same
-      gradient_steps: 4    # samples per agent step at 0.65x the cost (1.55x the agent steps in 120 s; a step is per-op overhead); held
-                           # out 0.78 / 0.75 over 0-3 gaps at 560 000 steps, where eight of 32 needed 840 000 for
-                           # 0.80 / 0.81 (one run each, docs/learning.md)
-      learning_rate: 2.5e-4  # ours (Mnih et al. 2015's rate): 6, 5, 4 of 16 held-out maps against 3, 1, 3 at 1e-4
-                             # (one seed each, 200 000 / 400 000 / 436 000 agent steps, docs/learning.md)
-      torch_threads: 1     # ours: the MLP's gradient step is too small for a second thread to pay
-      expert_roadmap_nodes: 400  # ours: steadier labels (two rule copies agree on 0.8 of the states, not 0.63);
-                                 # 0.40 against 0.33 held out over 0-3 gaps (one run each, docs/learning.md)
-      margin_loss_weight: 20.0   # ours: the labels weigh more against the TD loss: 0.56 [0.49, 0.62] with sigma0 0.1,
-                                 # against 0.40 at weight 1 (one run each, 29 min; the rate swings between checkpoints,
-                                 # docs/learning.md)
-      sigma0: 0.1          # ours (Fortunato et al. 2018's other value): less noise on the layers the labels are fitted through
-      eval_episodes: 16    # ours: a steadier judge of the evaluations that keep: best chooses among
-      eval_every: 40000    # ours: half the section's evaluations (each plays 16 episodes of up to 2 200 decisions);
-                           # they never change the training run (the same weights at every step), only which
-                           # models keep: best can choose from
-      keep: best           # ours: the held-out rate swings between nearby checkpoints (docs/learning.md)
-      stop_steps: 560000   # ours: the same model on any machine: the best evaluation of a 1 040 000-step run of this
-                           # recipe (15 of 16; docs/learning.md); 868 s on one core of this 2-core machine (1 455 s in a slow hour)
-      budget_s: 1740       # ours: a cap: the train stage within 30 minutes of wall time (a minute left for its last
-                           # evaluation and save); a machine 1.2 times slower than that stops here, earlier, with another model
-    paper:                 # the paper's setup as it is: pure HerdDQN, no demonstrations, the paper's env, a long run
-      demos: none
-      expert: none
-      pretrain_steps: 0
-      margin_loss_weight: 0.0
-      n_envs: 1            # paper: one episode at a time
-      train_freq: 4        # Nature DQN: a gradient step every 4 agent steps
-      gradient_steps: 1
-      learning_starts: 1000
-      eval_episodes: 4
-      timesteps: 5000000   # ours: "millions of agent steps"; --resume continues it
-      budget_s: null
-      checkpoint_every: 10000
-      eval_every: 10000     # ours: a point of the learning curve every 10 000 agent steps
-      env.action.stop: false
-      env.observation.lines_from_circle: false  # paper: the lines' inner part is cut
-      env.reward.radius_penalty_m: 6.0      # paper: 30 px
-      env.reward.radius_terminate_m: 8.0    # paper: 40 px
-      env.reward.distance_penalty_m: 12.0   # paper: 60 px
-      env.reward.distance_terminate_m: 16.0 # paper: 80 px
 
 record:                    # Rerun recordings of rollouts (herdflow.record, docs/recordings.md)
   every: 20                # ours: write one sample every 20 simulation steps (1 s); the final step always.

@@ -1,19 +1,19 @@
-"""Write one ablation row's params file: params.yaml with the row's train overrides, its
-wall-clock budget, and a held-out evaluation of 7-sheep perturbed cells only.
+"""Write one ablation row's params file: its setup (params.yaml or one of experiments/params/,
+resolved) with the row's overrides, its wall-clock budget, and a held-out evaluation of
+7-sheep perturbed cells only.
 
 An override key without a dot is a key of section ``train``; a dotted key is a path from
-the top (``env.reward.progress_scale=1``), as in the presets. A row's override wins over its
-preset's value of the same key (a preset's keys otherwise win over the section's)."""
+the top (``env.reward.progress_scale=1``)."""
 
 import os
 import sys
 
 import yaml
 
+from herdflow.params import load_params
+
 source, target, budget, episodes, *overrides = sys.argv[1:]
-with open(source, encoding="utf-8") as stream:
-    params = yaml.safe_load(stream)
-train = params["train"]
+params = load_params(source)  # a setup that extends params.yaml is written out whole
 for item in overrides:
     key, value = item.split("=", 1)
     *path, last = key.split(".") if "." in key else ["train", key]
@@ -21,15 +21,7 @@ for item in overrides:
     for name in path:
         section = section[name]
     section[last] = yaml.safe_load(value)
-preset = train.get("preset", "default")
-chosen = train["presets"][preset] if preset != "default" else {}
-for item in overrides:  # the row's value, not the preset's
-    key, value = item.split("=", 1)
-    if key in chosen and not key.startswith("train."):
-        chosen[key] = yaml.safe_load(value)
-train["budget_s"] = float(budget)
-if preset != "default":  # a preset's own budget would win over the section's
-    chosen["budget_s"] = float(budget)
+params["train"]["budget_s"] = float(budget)
 params["record"]["train"] = params["record"]["evaluate"] = False  # no recordings: only the numbers
 params["eval"]["scale"] = "laptop"  # EPISODES below are the laptop counts
 perturbed = params["eval"]["perturbed"]

@@ -38,7 +38,7 @@ from cloning_setup import HELD_OUT_SEED, NO_LIMITS, episode_wins, held_out_wins,
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.field.potential import nearest_free
 from herdflow.params import load_params
-from herdflow.rl.config import apply_preset, learner_params_from
+from herdflow.rl.config import learner_params_from
 from herdflow.rl.dqn import HerdDQN
 from herdflow.scenario import load_scenario
 from privileged_clone import FEATURES, features
@@ -205,13 +205,10 @@ def main() -> None:
         "--judge-every", type=int, default=0, help="agent steps between held-out judgements (0: the end only)"
     )
     parser.add_argument("--save", default=None, help="write the trained model here (.zip)")
-    parser.add_argument("--preset", default="default", help="the train preset to start from (default: none)")
     args = parser.parse_args()
     log = logger(args.tag)
     th.manual_seed(args.seed)
     params = load_params(args.params)
-    params["train"]["preset"] = args.preset  # the file's frames recipe unless asked: the figures were made so
-    params = apply_preset(params, args.params)
     params["env"]["action"].update(waypoint_m=args.waypoint_m, stop=args.stop)
     for item in args.set:
         key, value = item.split("=", 1)

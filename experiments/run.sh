@@ -23,55 +23,59 @@ wanted=" $* "
 here=$(cd "$(dirname "$0")" && pwd)
 root=$(cd "$here/.." && pwd)
 mkdir -p "$out"
-# row name, then overrides (key=value, YAML values; a key of section train, or a dotted path)
+# row name, then its setup (state: params.yaml, the pipeline's learner; frames or paper:
+# experiments/params/<setup>.yaml), then overrides (key=value, YAML values; a key of section train, or a dotted path)
 rows=(
-  "paper|preset=paper"
-  "dqfd|expert=none"
-  "dqfd+rule-labels|"
-  "dqfd+rule-labels+n-step|n_steps=3"
-  "dqfd+rule-labels+curriculum|curriculum_advance_m=80 curriculum_steps=20000"
-  "dqfd+rule-labels+curriculum-100k|curriculum_advance_m=80 curriculum_steps=100000"
-  "dqfd+rule-labels+goal-curriculum|goal_curriculum_m=10"
-  "goal-curriculum-no-demos|demos=none expert=none pretrain_steps=0 learning_starts=1000 goal_curriculum_m=10"
-  "dqfd+rule-labels+progress|env.reward.progress_scale=1"
-  "progress-no-demos|demos=none expert=none pretrain_steps=0 learning_starts=1000 env.reward.progress_scale=1"
-  "dqfd+rule-labels+replay-100k|buffer_size=100000"
-  "behaviour-cloning|pretrain_loss=bc expert=none timesteps=0 pretrain_steps=1000000"
-  "state+rule-labels|preset=state"
-  "state-no-labels|preset=state expert=none"
-  "state+rule-labels+n-step|preset=state n_steps=3"
-  "state+rule-labels+batch-256|preset=state batch_size=256 train.presets.state.gradient_steps=1"
-  "state+rule-labels+sheep-5-8|preset=state env.n_sheep=[5,8]"
-  "state+rule-labels+roadmap-400|preset=state shepherds.roadmap.nodes=400"
-  "state+rule-labels+roadmap-400+weight-5|preset=state shepherds.roadmap.nodes=400 margin_loss_weight=5"
-  "state+rule-labels+roadmap-400+sigma-0.1|preset=state shepherds.roadmap.nodes=400 sigma0=0.1"
-  "state+rule-labels+roadmap-400+weight-5+sigma-0.1|preset=state shepherds.roadmap.nodes=400 margin_loss_weight=5 sigma0=0.1"
-  "state+rule-labels+roadmap-400+weight-20+sigma-0.1|preset=state shepherds.roadmap.nodes=400 margin_loss_weight=20 sigma0=0.1"
-  "state+faster-noisy-step|preset=state keep=last eval_episodes=8"
-  "state+faster-noisy-step+keep-best|preset=state"
-  "state+keep-best+sheep-5-8|preset=state env.n_sheep=[5,8]"
-  "state+keep-best+nearest-5|preset=state env.observation.nearest_sheep=5"
+  "paper|paper|"
+  "dqfd|frames|expert=none"
+  "dqfd+rule-labels|frames|"
+  "dqfd+rule-labels+n-step|frames|n_steps=3"
+  "dqfd+rule-labels+curriculum|frames|curriculum_advance_m=80 curriculum_steps=20000"
+  "dqfd+rule-labels+curriculum-100k|frames|curriculum_advance_m=80 curriculum_steps=100000"
+  "dqfd+rule-labels+goal-curriculum|frames|goal_curriculum_m=10"
+  "goal-curriculum-no-demos|frames|demos=none expert=none pretrain_steps=0 learning_starts=1000 goal_curriculum_m=10"
+  "dqfd+rule-labels+progress|frames|env.reward.progress_scale=1"
+  "progress-no-demos|frames|demos=none expert=none pretrain_steps=0 learning_starts=1000 env.reward.progress_scale=1"
+  "dqfd+rule-labels+replay-100k|frames|buffer_size=100000"
+  "behaviour-cloning|frames|pretrain_loss=bc expert=none timesteps=0 pretrain_steps=1000000"
+  "state+rule-labels|state|"
+  "state-no-labels|state|expert=none"
+  "state+rule-labels+n-step|state|n_steps=3"
+  "state+rule-labels+batch-256|state|batch_size=256 gradient_steps=1"
+  "state+rule-labels+sheep-5-8|state|env.n_sheep=[5,8]"
+  "state+rule-labels+roadmap-400|state|shepherds.roadmap.nodes=400"
+  "state+rule-labels+roadmap-400+weight-5|state|shepherds.roadmap.nodes=400 margin_loss_weight=5"
+  "state+rule-labels+roadmap-400+sigma-0.1|state|shepherds.roadmap.nodes=400 sigma0=0.1"
+  "state+rule-labels+roadmap-400+weight-5+sigma-0.1|state|shepherds.roadmap.nodes=400 margin_loss_weight=5 sigma0=0.1"
+  "state+rule-labels+roadmap-400+weight-20+sigma-0.1|state|shepherds.roadmap.nodes=400 margin_loss_weight=20 sigma0=0.1"
+  "state+faster-noisy-step|state|keep=last eval_episodes=8"
+  "state+faster-noisy-step+keep-best|state|"
+  "state+keep-best+sheep-5-8|state|env.n_sheep=[5,8]"
+  "state+keep-best+nearest-5|state|env.observation.nearest_sheep=5"
   # The sixteenth batch ran to step budgets, not to a time: give these a BUDGET_S that never binds (e.g. 100000).
-  "state+batch-32x8|preset=state batch_size=32 gradient_steps=8 stop_steps=840000"
-  "state+batch-64x4|preset=state stop_steps=1040000"
-  "state+batch-128x2|preset=state batch_size=128 gradient_steps=2 stop_steps=1400000"
+  "state+batch-32x8|state|batch_size=32 gradient_steps=8 stop_steps=840000"
+  "state+batch-64x4|state|stop_steps=1040000"
+  "state+batch-128x2|state|batch_size=128 gradient_steps=2 stop_steps=1400000"
   # The levers on the labels, over seeds (SEED=0,1,2), to a step budget of 300 000 agent steps (give a BUDGET_S that
   # never binds, e.g. 100000: the rows' steps cost the same, the TD targets are computed for the priorities either way).
-  "state-300k|preset=state stop_steps=300000"
-  "state-300k+q-filter|preset=state stop_steps=300000 label_filter=q_filter"
-  "state-300k+label-decay|preset=state stop_steps=300000 label_decay_start=60000 label_decay_steps=160000 label_weight_final=1"
-  "state-300k+labels-only|preset=state stop_steps=300000 td_loss_weight=0"
+  "state-300k|state|stop_steps=300000"
+  "state-300k+q-filter|state|stop_steps=300000 label_filter=q_filter"
+  "state-300k+label-decay|state|stop_steps=300000 label_decay_start=60000 label_decay_steps=160000 label_weight_final=1"
+  "state-300k+labels-only|state|stop_steps=300000 td_loss_weight=0"
 )
 threads=${TORCH_THREADS:-null}
 for row in "${rows[@]}"; do
   name=${row%%|*}
-  # A row starts from the frames recipe (preset default) unless it names its preset.
-  overrides="preset=default ${row#*|} torch_threads=$threads"
+  rest=${row#*|}
+  setup=${rest%%|*}
+  overrides="${rest#*|} torch_threads=$threads"
+  base="$root/params.yaml"
+  if [ "$setup" != state ]; then base="$root/experiments/params/$setup.yaml"; fi
   if [ "$wanted" != "  " ] && [[ "$wanted" != *" $name "* ]]; then continue; fi
   dir="$out/$name${SEED:+/seed-$SEED}"
   mkdir -p "$dir"
   git -C "$root" rev-parse --short HEAD > "$dir/commit"  # the row's batch (table.py)
-  python "$here/params_for.py" "$root/params.yaml" "$dir/params.yaml" "$budget" "$episodes" $overrides
+  python "$here/params_for.py" "$base" "$dir/params.yaml" "$budget" "$episodes" $overrides
   herdflow train --params "$dir/params.yaml" --scenarios "$root/data/scenarios" --fields "$root/data/fields" \
     --out "$dir/models" --model perturbed --seed "${SEED:-0}" --overwrite --no-progress  # a re-run row starts afresh
   herdflow evaluate --params "$dir/params.yaml" --out "$dir/eval" --group perturbed --method dqn \

@@ -2,7 +2,7 @@
 
     python experiments/same_bits.py [--steps 6400] [--eval-every 3200]
 
-Trains the preset ``state`` for a few thousand agent steps (no wall-clock cap, episodes cut at
+Trains params.yaml's state learner for a few thousand agent steps (no wall-clock cap, episodes cut at
 600 simulation steps, 4 evaluation episodes) in a temporary folder and prints the md5 of the
 final weights and of the learning curve (its wall-clock column left out). A change that is
 meant to change speed only must print the same two digests before and after; a change that
@@ -19,7 +19,6 @@ import tempfile
 from pathlib import Path
 
 from herdflow.params import load_params
-from herdflow.rl.config import apply_preset
 from stages.train import train
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,8 +29,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=6400, help="agent steps of the run")
     parser.add_argument("--eval-every", type=int, default=3200, help="agent steps between evaluations")
     args = parser.parse_args()
-    params = apply_preset(load_params(ROOT / "params.yaml"))
-    params["train"]["preset"] = "default"  # resolved above: the overrides below win
+    params = load_params(ROOT / "params.yaml")
     params["train"].update(
         timesteps=args.steps,
         stop_steps=None,

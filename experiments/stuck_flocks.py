@@ -43,7 +43,7 @@ def main() -> None:
     context = replace(
         load_inputs(cells, settings, args.scenarios, args.fields),
         model=args.model,
-        env_params=settings.with_preset().env,
+        env_params=settings.env,
     )
     worker = CellWorker(context)
     snapshots = []

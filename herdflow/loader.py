@@ -87,13 +87,28 @@ def check_sections(data: Mapping, source: str) -> None:
             raise ParamsError(source, str(name), f"unknown section ({hint}known: {', '.join(SECTIONS)})")
 
 
+# The top-level key of a params file that names the file it changes (a path from its folder).
+EXTENDS = "extends"
+
+
 def load_params(path: str | os.PathLike) -> dict:
     """The whole params file as a mapping (a copy: the caller may change it).
 
+    A file with a top-level ``extends: OTHER.yaml`` (a path from its own folder) is that
+    file with this one's keys written over it, mapping by mapping (a list or a value replaces
+    the other file's whole): another setup in a few lines, every value it changes in one place::
+
+        extends: ../../params.yaml
+        train:
+          n_envs: 1
+
     :raises ParamsError: when it is missing, a folder, unreadable, unparsable, not a mapping or has an
-        unknown section
+        unknown section (naming the file at fault, this one or the one it extends)
     """
-    path = Path(path)
+    return _load(Path(path), ())
+
+
+def _load(path: Path, chain: tuple[str, ...]) -> dict:
     try:
         stat = path.stat()
         key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size)
@@ -112,8 +127,31 @@ def load_params(path: str | os.PathLike) -> dict:
         raise ParamsError(str(path), "(document)", "not valid YAML") from None
     if not isinstance(data, dict):
         raise ParamsError(str(path), "(document)", "expected a mapping of stage sections")
+    data = copy.deepcopy(data)
+    base = data.pop(EXTENDS, None)
     check_sections(data, str(path))
-    return copy.deepcopy(data)
+    if base is None:
+        return data
+    if not isinstance(base, str) or not base:
+        raise ParamsError(str(path), EXTENDS, f"expected the path of another params file, got {base!r}")
+    if str(path.resolve()) in chain:
+        raise ParamsError(str(path), EXTENDS, "the files extend each other in a loop")
+    return merged(_load(path.parent / base, (*chain, str(path.resolve()))), data)
+
+
+def merged(base: Mapping, changes: Mapping) -> dict:
+    """``base`` with ``changes`` written over it: mappings merge key by key, anything else replaces.
+
+    :param base: the mapping changed (not modified)
+    :param changes: the keys to write over it
+    """
+    out = copy.deepcopy(dict(base))
+    for key, value in changes.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = merged(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
 
 
 def section(params: Mapping, name: str, source: str = "params.yaml") -> dict:

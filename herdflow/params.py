@@ -83,13 +83,6 @@ class Params:
             raise ParamsError(self.source, name, "expected a mapping")
         return value
 
-    def with_preset(self) -> "Params":
-        """These parameters with ``train.preset`` applied (see :func:`herdflow.rl.config.apply_preset`)."""
-        from herdflow.rl.config import apply_preset
-
-        applied = apply_preset(self.raw, self.source)
-        return self if applied is self.raw else Params(applied, self.source)
-
     @cached_property
     def sim(self) -> "SimParams":
         """Section ``sim``: the flock's physics."""
@@ -134,7 +127,7 @@ class Params:
 
     @cached_property
     def env(self) -> "EnvParams":
-        """Section ``env``: the learning environment (``train.preset`` not applied)."""
+        """Section ``env``: the learning environment."""
         from herdflow.env.config import env_params_from_params  # numba: on first use
 
         return env_params_from_params(self.raw, self.source)

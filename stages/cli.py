@@ -268,7 +268,7 @@ def rollout(
     sim_params, coefficients, shepherd_params = settings.sim, settings.behaviour, settings.shepherds
     record_params = settings.record if record is not None else None
     scenario = load_scenario(scenario_file, herdable=True, body_radius=sim_params.body_radius)
-    env_params = settings.with_preset().env if method == "dqn" else None
+    env_params = settings.env if method == "dqn" else None
     if field is not None:  # read here first, so that a bad file is named --field (controller_for reads it again)
         try:
             field_params_for(settings.field_potential, field)

@@ -402,7 +402,7 @@ def evaluate(
     if uses_model:
         from herdflow.evaluate.controllers import controller_for
 
-        env_params = settings.with_preset().env
+        env_params = settings.env
         # Fails here, before any episode, if a model cannot load or does not fit params env.
         option = "--model" if model is not None else "--models" if models is not None else "eval.dqn_models"
         for run in runs:

@@ -36,7 +36,7 @@ gradient steps learn from them alone: with ``pretrain_loss: dqfd`` the TD loss p
 large-margin loss, with ``pretrain_loss: bc`` cross-entropy only (behaviour cloning, the
 baseline; ``timesteps: 0`` then stops there). ``budget_s`` caps the run's wall time
 (demonstrations, pre-training and env steps together), so runs can be compared at equal
-wall-clock budget. ``train.preset`` picks a named set of overrides (``train.presets``).
+wall-clock budget.
 ``curriculum_advance_m`` > 0 starts the training episodes with the flock part of the way
 to the goal, less and less over ``curriculum_steps`` agent steps (:mod:`herdflow.rl.curriculum`);
 ``goal_curriculum_m`` > 0 instead starts them near the goal's edge and farther back as the
@@ -67,9 +67,7 @@ from herdflow.rl.config import (
     POLICY_FOR_OBSERVATION,
     SECTION,
     STAGE_KEYS,
-    apply_preset,
     learner_params_from,
-    preset_shadows,
 )
 
 # CHECKPOINT_PREFIX stays importable from here, as before the run folder had a module of its own.
@@ -217,7 +215,7 @@ def rule_shepherd(method: str, params: dict, source: str, roadmap_nodes: int | N
     """
     from herdflow.shepherds import ShepherdsParams, make_shepherd
 
-    constants = ShepherdsParams.from_dict(params.get("shepherds"), source)
+    constants = dataclass_from_section(ShepherdsParams, params.get("shepherds"), source, "shepherds")
     if roadmap_nodes is not None:
         constants = replace(constants, roadmap=replace(constants.roadmap, nodes=int(roadmap_nodes)))
     return make_shepherd(method, constants)
@@ -385,7 +383,6 @@ def train(
     :raises HerdflowError: for bad input, before anything is written
     """
     started = time.perf_counter()
-    params = apply_preset(params, source)
     learner = learner_params_from(params, source)
     stage = stage_params_from(params, source)
     total = stage.timesteps if timesteps is None else int(timesteps)
@@ -583,7 +580,7 @@ def train(
             "device": str(model.device),
             "resumed_from": plan.start.name if plan.start is not None else None,
             "last_checkpoint": last.name if last is not None else None,
-            "preset": (params.get(SECTION) or {}).get("preset", "default"),
+            "observation": observation,
             "demonstrations": demonstrations_summary(demos, stage),
             "pretrain_steps": pretrained,
             "final_eval_success_rate": float(rows[-1]["success_rate"]) if rows else None,
@@ -739,14 +736,6 @@ def train_command(
     from stages.train_fanout import describe_stop, train_runs
 
     settings = read_params(params)
-    shadowed = preset_shadows(settings.raw)
-    if shadowed:  # a user editing one of these in its section should see why it has no effect
-        preset = settings.raw[SECTION]["preset"]
-        # On stdout, with the progress: stderr keeps bad input to its one line.
-        typer.echo(
-            f"{settings.source}: {SECTION}.preset {preset} sets {', '.join(shadowed)} "
-            f"(edit them in {SECTION}.presets.{preset}: the section's values are not used)"
-        )
     stop = StopSignals()
     try:
         finished = train_runs(

@@ -46,7 +46,7 @@ from herdflow.atomic import atomic_file, check_folder_writable
 from herdflow.errors import HerdflowError, ParamsError
 from herdflow.params import Params, check_keys, dataclass_from_section
 from herdflow.ranges import RangeChecked, at_least, non_negative
-from herdflow.rl.config import SECTION, apply_preset
+from herdflow.rl.config import SECTION
 from herdflow.rl.runs import CHECKPOINTS, StopSignals, plan_run
 
 MODEL_KEYS = ("maps", "field", "ranges")
@@ -80,7 +80,7 @@ class RunsParams(RangeChecked):
 
 
 def runs_params_from(params: dict, source: str = "params.yaml") -> RunsParams:
-    """``train.seeds`` and ``train.workers`` (``train.preset`` applied).
+    """``train.seeds`` and ``train.workers``.
 
     :raises ParamsError: for a bad value, or a ``train.seed`` the seeds supersede
     """
@@ -149,7 +149,7 @@ def known_maps(params: dict, source: str) -> tuple[str, ...]:
 
 
 def models_from(params: dict, source: str = "params.yaml") -> dict[str, ModelSpec]:
-    """``train.models`` (``train.preset`` applied), by name.
+    """``train.models``, by name.
 
     :raises ParamsError: naming the key of a bad entry
     """
@@ -215,7 +215,7 @@ class TrainingMaps:
     def options(self, params: dict, max_steps: int | None) -> dict[str, Any]:
         """The ``HerdVecEnv.from_options`` keywords of the training episodes.
 
-        :param params: the run's params (preset applied)
+        :param params: the run's params
         :param max_steps: ``train.max_steps``
         """
         from stages.train import env_options
@@ -300,9 +300,8 @@ def plan_runs(
     """
     from stages.train import check_demos, check_device, learner_params_from, stage_params_from
 
-    resolved = apply_preset(params, source)
-    runs_params = runs_params_from(resolved, source)
-    specs = models_from(resolved, source)
+    runs_params = runs_params_from(params, source)
+    specs = models_from(params, source)
     names = list(dict.fromkeys(models)) if models else list(specs)
     for name in names:
         if name not in specs:
@@ -311,8 +310,8 @@ def plan_runs(
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise HerdflowError(f"--seed: expected an integer seed >= 0, got {seed!r}")
     chosen = runs_params.seeds if not seeds else tuple(dict.fromkeys(int(s) for s in seeds))
-    learner_params_from(resolved, source)
-    check_demos(stage_params_from(resolved, source), resolved, source)
+    learner_params_from(params, source)
+    check_demos(stage_params_from(params, source), params, source)
     check_device(device)
     check_folder_writable(out, "--out")
     runs = []

@@ -1,4 +1,4 @@
-"""Learning from demonstrations: the rule's demonstrations, DQfD replay and margin loss, presets, budgets."""
+"""Learning from demonstrations: the rule's demonstrations, DQfD replay and margin loss, other setups, budgets."""
 
 from __future__ import annotations
 
@@ -19,11 +19,13 @@ from herdflow.loader import dataclass_from_section
 from herdflow.rl import demos as demo_io
 from herdflow.rl.bc import action_agreement, clone_behaviour
 from herdflow.rl.buffers import DemoPrioritizedReplayBuffer
-from herdflow.rl.config import apply_preset, learner_params_from
+from herdflow.rl.config import learner_params_from
 from herdflow.rl.dqn import HerdDQN
 
 th.set_num_threads(1)
 ROOT = Path(__file__).parents[1]
+# The frames recipe: demonstrations and the Nature CNN (params.yaml is the state learner).
+FRAMES = ROOT / "experiments" / "params" / "frames.yaml"
 
 
 def fake_demos(
@@ -191,7 +193,7 @@ def test_the_complex_rule_plays_successful_demonstrations_of_the_training_env():
     from herdflow.shepherds import ShepherdsParams, make_shepherd
     from stages.train import env_options
 
-    params = load_params(ROOT / "params.yaml")
+    params = load_params(FRAMES)
     env = HerdVecEnv.from_options(4, **env_options(params, None))
     env.seed(7)
     rule = make_shepherd(
@@ -362,44 +364,50 @@ def test_behaviour_cloning_runs_and_agreement_is_a_fraction():
     assert 0.0 <= action_agreement(model, demos) <= 1.0
 
 
-# --------------------------------------------------------------------------- presets
+# --------------------------------------------------------------------------- other setups
 
 
-def test_presets_override_train_keys_and_dotted_paths():
-    params = {
-        "train": {
-            "preset": "fast",
-            "timesteps": 10,
-            "presets": {"fast": {"timesteps": 5, "env.reward.radius_terminate_m": 8.0}},
-        },
-        "env": {"reward": {"radius_terminate_m": 25.0}},
-    }
-    resolved = apply_preset(params)
-    assert resolved["train"]["timesteps"] == 5 and resolved["env"]["reward"]["radius_terminate_m"] == 8.0
-    assert params["train"]["timesteps"] == 10 and params["env"]["reward"]["radius_terminate_m"] == 25.0
-    assert apply_preset({"train": {"preset": "default", "timesteps": 3}})["train"]["timesteps"] == 3
+def test_a_params_file_that_extends_another_changes_only_its_own_keys(tmp_path):
+    from herdflow.params import load_params
+
+    (tmp_path / "base.yaml").write_text(
+        "train: {timesteps: 10, gamma: 0.9}\nenv: {reward: {radius_terminate_m: 25.0}}\n"
+    )
+    (tmp_path / "setups").mkdir()
+    (tmp_path / "setups" / "fast.yaml").write_text(
+        "extends: ../base.yaml\ntrain: {timesteps: 5}\nenv: {reward: {radius_terminate_m: 8.0}}\n"
+    )
+    resolved = load_params(tmp_path / "setups" / "fast.yaml")
+    assert resolved == {"train": {"timesteps": 5, "gamma": 0.9}, "env": {"reward": {"radius_terminate_m": 8.0}}}
 
 
-def test_an_unknown_preset_names_the_field():
-    with pytest.raises(ParamsError, match=r"train\.preset: unknown preset 'nope'"):
-        apply_preset({"train": {"preset": "nope", "presets": {"paper": {}}}})
+def test_a_loop_of_extends_and_a_missing_base_name_the_file(tmp_path):
+    from herdflow.params import load_params
+
+    (tmp_path / "a.yaml").write_text("extends: b.yaml\n")
+    (tmp_path / "b.yaml").write_text("extends: a.yaml\n")
+    with pytest.raises(ParamsError, match=r"a\.yaml: extends: the files extend each other in a loop"):
+        load_params(tmp_path / "a.yaml")
+    (tmp_path / "c.yaml").write_text("extends: nowhere.yaml\n")
+    with pytest.raises(ParamsError, match=r"nowhere\.yaml: \(file\): no such file"):
+        load_params(tmp_path / "c.yaml")
 
 
-def test_every_preset_of_params_yaml_resolves_to_valid_settings():
+@pytest.mark.parametrize("setup", sorted((ROOT / "experiments" / "params").glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_shipped_setup_resolves_to_valid_settings(setup):
     from herdflow.params import load_params
     from stages.train import stage_params_from
 
-    params = load_params(ROOT / "params.yaml")
-    for name in ["default", *(params["train"].get("presets") or {})]:
-        resolved = apply_preset({**params, "train": {**params["train"], "preset": name}})
-        learner_params_from(resolved)
-        stage_params_from(resolved)
+    resolved = load_params(setup)
+    learner_params_from(resolved, str(setup))
+    stage_params_from(resolved, str(setup))
+    assert resolved != load_params(ROOT / "params.yaml")
 
 
 # --------------------------------------------------------------------------- bad input at the CLI
 
 
-def run_train(tmp_path, overrides: dict, *extra: str):
+def run_train(tmp_path, overrides: dict, *extra: str, base: Path = ROOT / "params.yaml"):
     import subprocess
     import sys
 
@@ -407,7 +415,7 @@ def run_train(tmp_path, overrides: dict, *extra: str):
 
     from herdflow.params import load_params
 
-    params = load_params(ROOT / "params.yaml")
+    params = load_params(base)
     for key, value in overrides.items():
         node = params
         *parents, leaf = key.split(".")
@@ -447,19 +455,19 @@ def run_train(tmp_path, overrides: dict, *extra: str):
 @pytest.mark.parametrize(
     "overrides, message",
     [
-        ({"train.preset": "no-such-preset"}, "bad-params.yaml: train.preset: unknown preset 'no-such-preset'"),
+        ({"train.keep": "first"}, "bad-params.yaml: train.keep: expected one of last, best, got 'first'"),
         (
-            {"train.preset": "default", "train.demos": "missing-demos.npz"},
+            {"train.demos": "missing-demos.npz"},
             "bad-params.yaml: train.demos: 'missing-demos.npz' is neither a rule",
         ),
         (
-            {"train.preset": "default", "env.observation.kind": "state"},
+            {"train.demos": "complex-rule", "env.observation.kind": "state"},
             "bad-params.yaml: train.demos: demonstrations keep frames, but env.observation.kind is not frames",
         ),
     ],
 )
-def test_train_refuses_bad_presets_and_demonstration_sources_in_one_line(tmp_path, overrides, message):
-    result, out = run_train(tmp_path, overrides)
+def test_train_refuses_bad_settings_and_demonstration_sources_in_one_line(tmp_path, overrides, message):
+    result, out = run_train(tmp_path, overrides, base=FRAMES)
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in result.stderr
@@ -473,7 +481,7 @@ def checkpoint_with(tmp_path, **env_overrides) -> Path:
     from herdflow.rl.runs import RUN_ID_ATTRIBUTE, RunRecord, checkpoint_name, write_run_record
     from stages.train import env_options
 
-    params = load_params(ROOT / "params.yaml")
+    params = load_params(FRAMES)
     params["env"]["observation"].update(env_overrides)
     env = HerdVecEnv.from_options(1, **env_options(params, None))
     model = HerdDQN(
@@ -500,8 +508,8 @@ def checkpoint_with(tmp_path, **env_overrides) -> Path:
 
 def test_resume_refuses_a_checkpoint_with_other_observations(tmp_path):
     checkpoint_with(tmp_path, size_px=64)
-    frames = {"train.preset": "default", "train.n_envs": 1, "train.buffer_size": 16}
-    result, _ = run_train(tmp_path, frames, "--resume")
+    frames = {"train.n_envs": 1, "train.buffer_size": 16}
+    result, _ = run_train(tmp_path, frames, "--resume", base=FRAMES)
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "--resume: the checkpoint does not fit" in lines[0], lines
@@ -509,18 +517,16 @@ def test_resume_refuses_a_checkpoint_with_other_observations(tmp_path):
 
 def test_resume_refuses_a_frames_checkpoint_under_the_state_observation(tmp_path):
     checkpoint_with(tmp_path)
-    result, _ = run_train(tmp_path, {"train.preset": "state", "train.n_envs": 1}, "--resume")
+    result, _ = run_train(tmp_path, {"train.n_envs": 1}, "--resume")
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "Observation spaces do not match" in lines[0], lines
-    # The preset's keys that shadow the section's are named, on stdout (stderr keeps its one line).
-    assert "train.preset state sets" in result.stdout and "env.observation.kind" in result.stdout
 
 
 def test_resume_refuses_a_checkpoint_with_other_network_settings(tmp_path):
     checkpoint_with(tmp_path)
-    frames = {"train.preset": "default", "train.n_envs": 1, "train.buffer_size": 16}
-    result, _ = run_train(tmp_path, {**frames, "train.sigma0": 0.1}, "--resume")
+    frames = {"train.n_envs": 1, "train.buffer_size": 16}
+    result, _ = run_train(tmp_path, {**frames, "train.sigma0": 0.1}, "--resume", base=FRAMES)
     assert result.returncode == 2, result.stderr
     assert "network settings" in result.stderr and len(result.stderr.strip().splitlines()) == 1
 
@@ -531,7 +537,7 @@ def test_resume_builds_the_replay_with_this_runs_replay_settings_and_precision(t
     from stages.train import env_options, load_checkpoint
 
     folder = checkpoint_with(tmp_path)
-    params = load_params(ROOT / "params.yaml")
+    params = load_params(FRAMES)
     params["train"].update(n_steps=3, per_alpha=0.5, precision="bfloat16")
     kwargs = learner_params_from(params).herd_dqn_kwargs()
     env = HerdVecEnv.from_options(1, **env_options(params, None))
@@ -549,7 +555,7 @@ def test_rule_labels_tag_each_transition_with_the_rules_action_for_its_state():
     from herdflow.shepherds import ShepherdsParams, make_shepherd
     from stages.train import env_options
 
-    params = load_params(ROOT / "params.yaml")
+    params = load_params(FRAMES)
     env = HerdVecEnv.from_options(3, **env_options(params, None))
     env.seed(11)
     labelled = demo_io.RuleLabels(

@@ -20,7 +20,6 @@ from herdflow.env.observation import ObservationParams, PixelValues
 from herdflow.env.reward import RewardParams, evaluate_reward
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.errors import HerdflowError, InvalidValue, ParamsError
-from herdflow.params import read_params
 
 VALUES = PixelValues()
 OBS = ObservationParams()
@@ -191,10 +190,6 @@ def test_importing_herdflow_registers_without_torch():
         "assert 'torch' not in sys.modules and 'cv2' not in sys.modules"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
-
-
-def test_params_yaml_matches_the_library_defaults():
-    assert read_params("params.yaml").env == EnvParams()
 
 
 def test_pixel_values_must_be_distinct_kinds():

@@ -44,7 +44,7 @@ def _tiny_model(seed: int, path: Path) -> None:
     from herdflow.params import read_params
     from herdflow.rl.dqn import HerdDQN
 
-    env_params = read_params(REPO / "params.yaml").with_preset().env  # what evaluate plays with
+    env_params = read_params(REPO / "params.yaml").env  # what evaluate plays with
     env = HerdEnv.from_scenario(make_scenario(), n_sheep=5, params=env_params)
     policy = "NoisyMlpPolicy" if env_params.observation.kind == "state" else "NoisyCnnPolicy"
     HerdDQN(policy, env, seed=seed, **TINY).save(path)

@@ -478,10 +478,6 @@ def _minute_params(params: dict) -> dict:
                 "pretrain_steps": 0,
             }
         )
-        # The default preset's own values of these keys would win over the section's.
-        preset = params["train"]["presets"].get(params["train"].get("preset"), {})
-        for key in ("timesteps", "buffer_size", "budget_s", "gradient_steps", "demos", "pretrain_steps"):
-            preset.pop(key, None)
     e = params["eval"]
     e["experiments"] = ["lattice", "perturbed"]  # groups 1 and 2 (group 3's cells: the suite tests)
     # The evaluate-dqn stages: one per experiment eval.dqn_models names (both models).
@@ -572,7 +568,11 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
 def test_the_reports_learner_section_names_the_labelling_rule_and_its_roadmap():
     from stages.report import _learner_section
 
-    training = {"preset": "state", "timesteps": 10, "stage": {"expert": "complex-rule", "expert_roadmap_nodes": 400}}
+    training = {
+        "observation": "state",
+        "timesteps": 10,
+        "stage": {"expert": "complex-rule", "expert_roadmap_nodes": 400},
+    }
     text = "\n".join(_learner_section(training, [], []))
     assert "`complex-rule` on a 400-node roadmap." in text
     training["stage"]["expert_roadmap_nodes"] = None  # the rules' own roadmap: nothing to add
@@ -583,7 +583,7 @@ def test_the_reports_learner_section_names_the_labelling_rule_and_its_roadmap():
 def test_the_reports_learner_section_says_which_model_the_rows_come_from():
     from stages.report import _learner_section
 
-    training = {"preset": "state", "timesteps": 10, "stage": {"expert": "complex-rule"}}
+    training = {"observation": "state", "timesteps": 10, "stage": {"expert": "complex-rule"}}
     assert "The rows' model" not in "\n".join(_learner_section(training, [], []))  # an older summary
     training["model"] = {"keep": "best", "timesteps": 8, "eval_success_rate": 0.75, "eval_mean_reward": 3.5}
     text = "\n".join(_learner_section(training, [], []))

@@ -310,7 +310,7 @@ def model_files(tmp_path_factory):
     folder = tmp_path_factory.mktemp("models")
     herd_model().save(folder / "model.zip")
     sb3_save(herd_model(), folder / "sb3.zip")
-    repo_env = read_params(REPO / "params.yaml").with_preset().env
+    repo_env = read_params(REPO / "params.yaml").env
     herd_model(repo_env).save(folder / "repo-model.zip")
     sb3_save(herd_model(repo_env), folder / "repo-sb3.zip")
     env = make_vec_env(lambda: CueEnv(), n_envs=1, seed=0)
@@ -498,7 +498,7 @@ def test_resume_loads_a_checkpoint_without_running_its_pickles(tmp_path, name):
     from herdflow.rl.config import learner_params_from
     from stages.train import env_options, load_checkpoint
 
-    params = load_params(REPO / "params.yaml")
+    params = load_params(REPO / "experiments" / "params" / "frames.yaml")  # the CNN's checkpoints
     kwargs = learner_params_from(params).herd_dqn_kwargs()
     env = HerdVecEnv.from_options(1, **env_options(params, None))
     small = {"buffer_size": 16, "learning_starts": NO_TRAINING}

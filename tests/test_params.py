@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 
@@ -110,3 +111,52 @@ def test_train_re_runs_only_for_the_parameters_it_reads():
     assert {"train", "env", "shepherds", "record.train"} <= train
     field = set(stages["field"]["do"]["params"])
     assert "field.optimize.workers" not in field and "field" not in field
+
+
+# Where params.yaml departs from the defaults its dataclasses write (once each): the library's
+# env and learner are the paper's (the frames, 5-6 sheep, the paper's hyper-parameters, as
+# experiments/params/frames.yaml and paper.yaml keep them); params.yaml is the pipeline's
+# state learner and its laptop-sized field search and recordings. Any other difference is a
+# default written twice with two values.
+PIPELINE_DEPARTURES = {
+    "field_optimize": ["runs", "workers"],
+    "env": ["n_sheep", "observation.kind"],
+    "record": ["every"],
+    "train.learner": ["learning_rate", "buffer_size", "batch_size", "gradient_steps", "sigma0", "margin_loss_weight"],
+    "train.stage": [
+        "eval_every",
+        "eval_episodes",
+        "keep",
+        "budget_s",
+        "stop_steps",
+        "demos",
+        "expert_roadmap_nodes",
+        "pretrain_steps",
+        "torch_threads",
+    ],
+}
+
+
+def _differences(values, defaults, prefix: str = "") -> list[str]:
+    """The dotted fields where two dataclasses differ (nested dataclasses field by field)."""
+    out = []
+    for item in dataclasses.fields(values):
+        mine, theirs = getattr(values, item.name), getattr(defaults, item.name)
+        if dataclasses.is_dataclass(mine) and dataclasses.is_dataclass(theirs):
+            out += _differences(mine, theirs, f"{prefix}{item.name}.")
+        elif mine != theirs:
+            out.append(prefix + item.name)
+    return out
+
+
+def test_params_yaml_departs_from_the_library_defaults_only_where_it_says():
+    from herdflow.rl.config import LearnerParams, learner_params_from
+    from stages.train import TrainStageParams, stage_params_from
+
+    shipped, defaults = read_params(REPO / "params.yaml"), Params({})
+    found = {}
+    for name in ("sim", "behaviour", "shepherds", "field_potential", "field_optimize", "env", "record", "report"):
+        found[name] = _differences(getattr(shipped, name), getattr(defaults, name))
+    found["train.learner"] = _differences(learner_params_from(shipped.raw), LearnerParams())
+    found["train.stage"] = _differences(stage_params_from(shipped.raw), TrainStageParams())
+    assert {k: v for k, v in found.items() if v} == PIPELINE_DEPARTURES

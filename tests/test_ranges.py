@@ -23,7 +23,7 @@ from herdflow.errors import InvalidValue, ParamsError
 from herdflow.evaluate.suites import EvalConfig, ExperimentSettings
 from herdflow.field.optimize import OptimizerParams
 from herdflow.field.potential import FieldParams
-from herdflow.params import SECTIONS, Params
+from herdflow.params import SECTIONS, Params, load_params
 from herdflow.ranges import RANGE, Range
 from herdflow.record import RecordParams
 from herdflow.rl.config import LearnerParams, learner_params_from
@@ -280,10 +280,12 @@ def test_every_section_of_the_shipped_file_is_known():
     assert set(DEFAULTS) <= set(SECTIONS)
 
 
-@pytest.mark.parametrize("preset", ["default", *DEFAULTS["train"]["presets"]])
-def test_the_shipped_params_load_under_every_preset(preset):
-    raw = _with(DEFAULTS, ("train", "preset"), preset)
-    params = Params(raw, SOURCE).with_preset()
+SETUPS = sorted((Path(__file__).resolve().parents[1] / "experiments" / "params").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", [None, *SETUPS], ids=lambda p: "params.yaml" if p is None else p.stem)
+def test_the_shipped_params_and_every_other_setup_load(path):
+    params = Params(DEFAULTS if path is None else load_params(path), SOURCE)
     for name in ("sim", "behaviour", "shepherds", "field_potential", "field_optimize", "scenarios", "env"):
         getattr(params, name)
     for name in ("record", "eval", "report"):

@@ -651,11 +651,11 @@ def test_train_section_of_params_yaml_builds_a_herd_dqn():
     from herdflow.params import load_params
     from herdflow.rl.config import LearnerParams, learner_params_from
 
-    params = load_params(Path(__file__).parents[1] / "params.yaml")
+    params = load_params(Path(__file__).parents[1] / "experiments" / "params" / "frames.yaml")
     learner = learner_params_from(params)
     # The paper's values (Sec. V).
     assert (learner.learning_rate, learner.gamma, learner.buffer_size, learner.batch_size) == (1e-4, 0.99, 25_000, 32)
-    assert learner == LearnerParams()  # the code defaults are the file's
+    assert learner == LearnerParams()  # the code defaults are the frames recipe's
     kwargs = learner.herd_dqn_kwargs()
     kwargs.update(buffer_size=100, learning_starts=0)
     env = make_vec_env(lambda: CueEnv(), n_envs=1, seed=0)
@@ -706,8 +706,8 @@ def test_train_stage_params_and_last_checkpoint(tmp_path):
     from herdflow.params import load_params
     from stages.train import TrainStageParams, last_checkpoint, stage_params_from
 
-    params = load_params(Path(__file__).parents[1] / "params.yaml")
-    assert stage_params_from(params) == TrainStageParams()  # the code defaults are the file's
+    params = load_params(Path(__file__).parents[1] / "experiments" / "params" / "frames.yaml")
+    assert stage_params_from(params) == TrainStageParams()  # the code defaults are the frames recipe's
     assert last_checkpoint(tmp_path) is None
     for steps in (500, 10_000, 2_000):
         (tmp_path / f"herd_dqn_{steps}_steps.zip").write_bytes(b"")
@@ -716,15 +716,13 @@ def test_train_stage_params_and_last_checkpoint(tmp_path):
 
 
 def _tiny_train_params(**overrides) -> dict:
-    """params.yaml, its default preset applied, with a train section small enough for a test
-    run, without demonstrations."""
+    """The frames recipe (experiments/params/frames.yaml) with a train section small enough for
+    a test run, without demonstrations."""
     from pathlib import Path
 
     from herdflow.params import load_params
-    from herdflow.rl.config import apply_preset
 
-    params = apply_preset(load_params(Path(__file__).parents[1] / "params.yaml"))
-    params["train"]["preset"] = "default"  # resolved: the overrides below win
+    params = load_params(Path(__file__).parents[1] / "experiments" / "params" / "frames.yaml")
     params["train"].update(
         timesteps=32, n_envs=2, buffer_size=200, batch_size=8, eval_episodes=2, demos="none", pretrain_steps=0
     )
@@ -819,23 +817,6 @@ def test_stop_steps_must_be_positive(value):
 
     with pytest.raises(ParamsError, match=r"train\.stop_steps"):
         stage_params_from({"train": {"stop_steps": value}})
-
-
-def test_the_keys_a_preset_overrides_are_named_unless_the_file_agrees():
-    from herdflow.rl.config import preset_shadows
-
-    params = {
-        "env": {"observation": {"kind": "frames"}},
-        "train": {
-            "preset": "mine",
-            "buffer_size": 25_000,
-            "batch_size": 32,
-            "presets": {"mine": {"buffer_size": 200_000, "batch_size": 32, "env.observation.kind": "state"}},
-        },
-    }
-    assert preset_shadows(params) == ["train.buffer_size", "env.observation.kind"]  # batch_size agrees
-    params["train"]["preset"] = "default"
-    assert preset_shadows(params) == []
 
 
 class _ResetLog(VecEnvWrapper):

@@ -18,7 +18,7 @@ from herdflow.errors import HerdflowError
 ROOT = Path(__file__).resolve().parents[1]
 MAP = ROOT / "docs" / "maps" / "own-room.yaml"
 # Seconds of import each, or more, at every start: only the commands that use them load them.
-HEAVY = ("torch", "stable_baselines3", "sb3_contrib", "matplotlib", "rerun", "cv2", "numba", "rich")
+HEAVY = ("torch", "stable_baselines3", "matplotlib", "rerun", "cv2", "numba", "rich")
 # Runs ARGV as `herdflow ARGV` in this process, then prints the heavy modules it imported.
 PROBE = """
 import json, sys

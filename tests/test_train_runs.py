@@ -422,7 +422,7 @@ def heavy_modules_after(statement: str) -> str:
     """The learner and plotting libraries a fresh interpreter holds after ``statement``, comma-separated."""
     code = (
         f"import sys; {statement}; "
-        "print(','.join(m for m in ('torch', 'stable_baselines3', 'sb3_contrib', 'matplotlib', 'rerun') "
+        "print(','.join(m for m in ('torch', 'stable_baselines3', 'matplotlib', 'rerun') "
         "if m in sys.modules))"
     )
     result = subprocess.run(

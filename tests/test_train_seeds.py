@@ -33,7 +33,7 @@ FIELD = {"alpha": 1.0, "beta": 0.5, "gamma": 0.0, "delta": 0.0}
 
 
 def tiny_params(**overrides) -> dict:
-    """params.yaml's, the default preset applied, tiny runs (``train.seed`` left to the seeds)."""
+    """The frames recipe's params, tiny runs (``train.seed`` left to the seeds)."""
     params = _tiny_train_params(**{**TINY, **overrides})
     params["train"].pop("seed", None)
     return params

@@ -41,8 +41,6 @@ STAGE_KEYS = (
 )
 # The policy for each observation kind (env.observation.kind).
 POLICY_FOR_OBSERVATION = {"frames": "NoisyCnnPolicy", "state": "NoisyMlpPolicy"}
-# Keys that choose and define presets (resolved by :func:`apply_preset` before anything reads the section).
-PRESET_KEYS = ("preset", "presets")
 # Keys that say which runs the train stage makes (stages/train_fanout.py), not how one run trains.
 RUNS_KEYS = ("seeds", "workers", "models")
 
@@ -161,7 +159,7 @@ def learner_params_from(params: dict, source: str = "params.yaml") -> LearnerPar
     :raises ParamsError: on unknown keys or bad values
     """
     data = dict(params.get(SECTION) or {})
-    for key in STAGE_KEYS + PRESET_KEYS + RUNS_KEYS:
+    for key in STAGE_KEYS + RUNS_KEYS:
         data.pop(key, None)
     beta = data.get("per_beta")
     if beta is not None:
@@ -195,66 +193,3 @@ def learner_params_from(params: dict, source: str = "params.yaml") -> LearnerPar
             f"expected one of {', '.join(LABEL_FILTERS)}, got {learner.label_filter!r}",
         )
     return learner
-
-
-def _override_path(key) -> list[str]:
-    """A preset key's path from the top of the params file: a key without a dot is one of ``train``."""
-    return str(key).split(".") if "." in str(key) else [SECTION, str(key)]
-
-
-def apply_preset(params: dict, source: str = "params.yaml") -> dict:
-    """``params`` with the preset ``train.preset`` applied (a new mapping; ``params`` is untouched).
-
-    ``train.presets`` maps a preset name to overrides. A key without a dot is a key of the
-    ``train`` section; a dotted key is a path from the top of the params file (for example
-    ``env.reward.radius_terminate_m``). ``preset: default`` (or none) applies nothing.
-
-    :raises ParamsError: for an unknown preset name or an override of a missing section
-    """
-    import copy
-
-    train = params.get(SECTION) or {}
-    name = train.get("preset", "default")
-    presets = train.get("presets") or {}
-    if not isinstance(presets, dict):
-        raise ParamsError(source, f"{SECTION}.presets", "expected a mapping of preset names to overrides")
-    if name in (None, "default"):
-        return params
-    if name not in presets:
-        choices = ", ".join(["default", *sorted(presets)])
-        raise ParamsError(source, f"{SECTION}.preset", f"unknown preset {name!r} (choose from: {choices})")
-    overrides = presets[name] or {}
-    if not isinstance(overrides, dict):
-        raise ParamsError(source, f"{SECTION}.presets.{name}", "expected a mapping of keys to values")
-    result = copy.deepcopy(params)
-    for key, value in overrides.items():
-        path = _override_path(key)
-        node = result
-        for part in path[:-1]:
-            if not isinstance(node.get(part), dict):
-                raise ParamsError(source, f"{SECTION}.presets.{name}.{key}", f"no section {part!r} to override")
-            node = node[part]
-        node[path[-1]] = copy.deepcopy(value)
-    return result
-
-
-def preset_shadows(params: dict) -> list[str]:
-    """The dotted keys that the preset ``train.preset`` sets where the file also sets them to
-    another value: edits to those keys outside the preset have no effect (the preset wins).
-
-    The preset itself is not checked here (:func:`apply_preset` raises on a bad one).
-    """
-    train = params.get(SECTION) or {}
-    name = train.get("preset", "default")
-    presets = train.get("presets") or {}
-    if name in (None, "default") or not isinstance(presets, dict) or not isinstance(presets.get(name), dict):
-        return []
-    shadowed = []
-    for key, value in presets[name].items():
-        path = _override_path(key)
-        node = params
-        for part in path[:-1]:
-            node = node.get(part) if isinstance(node, dict) else None
-        if isinstance(node, dict) and path[-1] in node and node[path[-1]] != value:
-            shadowed.append(".".join(path))
-    return shadowed
