@@ -669,8 +669,10 @@ def test_train_section_of_params_yaml_builds_a_herd_dqn():
     with pytest.raises(ParamsError, match="n_steps"):
         learner_params_from({"train": {"n_steps": 0}})
     assert learner_params_from({"train": {"n_steps": 3}}).herd_dqn_kwargs()["replay_buffer_kwargs"]["n_steps"] == 3
-    with pytest.raises(ParamsError, match=r"train\.state_net_arch: expected a list of widths >= 1"):
+    with pytest.raises(ParamsError, match=r"train\.state_net_arch\[1\]: must be >= 1, got 0"):
         learner_params_from({"train": {"state_net_arch": [64, 0]}})
+    with pytest.raises(ParamsError, match=r"train\.state_net_arch: expected at least one width"):
+        learner_params_from({"train": {"state_net_arch": []}})
     narrow = learner_params_from({"train": {"state_net_arch": [64]}})
     assert narrow.herd_dqn_kwargs(observation="state")["policy_kwargs"] == {"sigma0": 0.5, "net_arch": [64]}
     assert "net_arch" not in narrow.herd_dqn_kwargs()["policy_kwargs"]  # the frames keep the paper's network

@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal, get_args
 
-from herdflow.errors import ParamsError
+from herdflow.errors import InvalidValue
 from herdflow.loader import dataclass_from_section
 from herdflow.ranges import RangeChecked, at_least, fraction, non_negative, positive
 
 SECTION = "train"
+# The supervised term on labelled samples: DQfD's large margin, or cross-entropy.
+ExpertLoss = Literal["margin", "cross_entropy"]
+# Which labelled samples the supervised term applies to: all, or the Q-filter's.
+LabelFilter = Literal["none", "q_filter"]
+# The gradient step's arithmetic: float32, or bfloat16 autocast (mixed precision).
+Precision = Literal["float32", "bfloat16"]
+EXPERT_LOSSES, LABEL_FILTERS, PRECISIONS = get_args(ExpertLoss), get_args(LabelFilter), get_args(Precision)
 # Keys of the section that belong to the train stage (budget, logging), not to the learner.
 STAGE_KEYS = (
     "timesteps",
@@ -98,15 +105,20 @@ class LearnerParams(RangeChecked):
     margin_loss_weight: float = non_negative(1.0, "0: none")
     margin: float = non_negative(0.8)
     demo_bonus: float = non_negative(1.0)
-    expert_loss: str = "cross_entropy"
+    expert_loss: ExpertLoss = "cross_entropy"
     n_steps: int = at_least(1, 1, "1: one-step targets")
     state_net_arch: tuple[int, ...] = at_least(1, (256, 256))
-    precision: str = "float32"
-    label_filter: str = "none"
+    precision: Precision = "float32"
+    label_filter: LabelFilter = "none"
     label_weight_final: float = non_negative(0.0)
     label_decay_start: int = non_negative(0)
     label_decay_steps: int = non_negative(0, "0: no decay")
     td_loss_weight: float = non_negative(1.0, "0: no TD loss")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.state_net_arch:
+            raise InvalidValue("state_net_arch", "expected at least one width")
 
     def herd_dqn_kwargs(self, demonstrations: bool = False, observation: str = "frames") -> dict[str, Any]:
         """Keyword arguments for :class:`herdflow.rl.dqn.HerdDQN` with the policy
@@ -152,44 +164,11 @@ class LearnerParams(RangeChecked):
 
 
 def learner_params_from(params: dict, source: str = "params.yaml") -> LearnerParams:
-    """The learner part of section ``train`` (stage keys such as ``timesteps`` are skipped).
+    """The learner's keys of section ``train`` (the stage's and the runs' keys are theirs).
 
     :param params: the whole params mapping
     :param source: file name for error messages
     :raises ParamsError: on unknown keys or bad values
     """
-    data = dict(params.get(SECTION) or {})
-    for key in STAGE_KEYS + RUNS_KEYS:
-        data.pop(key, None)
-    beta = data.get("per_beta")
-    if beta is not None:
-        if not (isinstance(beta, (list, tuple)) and len(beta) == 2 and all(isinstance(b, (int, float)) for b in beta)):
-            raise ParamsError(source, f"{SECTION}.per_beta", f"expected [initial, final], got {beta!r}")
-        data["per_beta"] = (float(beta[0]), float(beta[1]))
-    widths = data.get("state_net_arch")
-    if widths is not None:
-        if not (
-            isinstance(widths, (list, tuple))
-            and widths
-            and all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths)
-        ):
-            raise ParamsError(source, f"{SECTION}.state_net_arch", f"expected a list of widths >= 1, got {widths!r}")
-        data["state_net_arch"] = tuple(widths)
-    learner = dataclass_from_section(LearnerParams, data, source, SECTION)
-    from herdflow.rl.dqn import EXPERT_LOSSES, LABEL_FILTERS, PRECISIONS
-
-    if learner.expert_loss not in EXPERT_LOSSES:
-        raise ParamsError(
-            source, f"{SECTION}.expert_loss", f"expected one of {', '.join(EXPERT_LOSSES)}, got {learner.expert_loss!r}"
-        )
-    if learner.precision not in PRECISIONS:
-        raise ParamsError(
-            source, f"{SECTION}.precision", f"expected one of {', '.join(PRECISIONS)}, got {learner.precision!r}"
-        )
-    if learner.label_filter not in LABEL_FILTERS:
-        raise ParamsError(
-            source,
-            f"{SECTION}.label_filter",
-            f"expected one of {', '.join(LABEL_FILTERS)}, got {learner.label_filter!r}",
-        )
-    return learner
+    data = {k: v for k, v in (params.get(SECTION) or {}).items() if k not in STAGE_KEYS + RUNS_KEYS}
+    return dataclass_from_section(LearnerParams, data, source, SECTION)

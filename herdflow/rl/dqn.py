@@ -55,14 +55,10 @@ from torch.nn import functional as F
 
 from herdflow.rl import model_file
 from herdflow.rl.buffers import DEFAULT_BETA0, PrioritizedReplayBuffer
+from herdflow.rl.config import EXPERT_LOSSES, LABEL_FILTERS, PRECISIONS
 from herdflow.rl.policies import NoisyCnnPolicy, NoisyMlpPolicy
 
 SelfHerdDQN = TypeVar("SelfHerdDQN", bound="HerdDQN")
-EXPERT_LOSSES = ("margin", "cross_entropy")
-# Which labelled samples the supervised term applies to: all, or the Q-filter's.
-LABEL_FILTERS = ("none", "q_filter")
-# The gradient step's arithmetic: float32, or bfloat16 autocast (mixed precision).
-PRECISIONS = ("float32", "bfloat16")
 
 
 class HerdDQN(DQN):
