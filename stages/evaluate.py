@@ -46,6 +46,7 @@ import typer
 from herdflow.atomic import atomic_dir, check_output_dir
 from herdflow.errors import HerdflowError, ModelError
 from herdflow.words import counted
+from stages.timings import check_timings, read_timings, timings_option, write_timings
 
 CELLS_DIR = "cells"
 RECORDINGS_DIR = "recordings"
@@ -198,6 +199,24 @@ def summary_row(document: dict) -> dict:
     row.update({"ci95_low": lo, "ci95_high": hi})
     row.update({f"success_rate_{run}": rate for run, rate in document.get("seed_success_rates", {}).items()})
     return row
+
+
+def timings_file(timings: Path | None, folder: str) -> Path | None:
+    """The timings file of the evaluate folder ``folder`` under ``--timings`` (None: none)."""
+    return timings / "evaluate" / f"{folder}.json" if timings is not None else None
+
+
+def _write_timings(path: Path, ids: list[str], results: dict, played: dict) -> None:
+    """Each cell's worker and CPU seconds (a learned shepherd's: summed over its runs); the
+    cells of the folder this command did not play (``--cell``) keep theirs."""
+    cells = dict(read_timings(path).get("cells") or {})
+    for cell_id in ids:
+        parts = [seed.result for seed in played[cell_id]] if cell_id in played else [results[cell_id]]
+        cells[cell_id] = {
+            "worker_seconds": round(sum(r.wall_seconds for r in parts), 3),
+            "cpu_seconds": round(sum(r.cpu_seconds for r in parts), 3),
+        }
+    write_timings(path, {"cells": cells})
 
 
 def _write_folder(tmp: Path, documents: list[dict]) -> None:
@@ -378,8 +397,10 @@ def evaluate(
         "loading reads them, never runs code from the file).",
     ),
     workers: int = typer.Option(None, "--workers", help="Processes (default: eval.workers)."),
+    timings: Path = timings_option(),
 ) -> None:
-    """Run the paper's experiments (its Sec. V) and write metrics per cell."""
+    """Run the paper's experiments (its Sec. V) and write metrics per cell; each cell's
+    worker and CPU seconds go to TIMINGS/evaluate/<experiment>-<method>.json."""
     from herdflow.evaluate.cells import SeedResult, cell_json, run_cells, seeded_cell_json
     from herdflow.params import read_params
 
@@ -398,6 +419,7 @@ def evaluate(
     for name in sorted({folder_name(c.experiment, c.method) for c in cells}):
         # Before any episode: a folder the run may not replace fails now, not after the run.
         check_output_dir(out / name, "--out", WRITER, inputs=[params, scenarios, fields, *(run.path for run in runs)])
+        check_timings(timings_file(timings, name))
     env_params = None
     if uses_model:
         from herdflow.shepherds import controller_for
@@ -479,4 +501,6 @@ def evaluate(
                 out / name / RECORDINGS_DIR,
                 [i for i in ids if i not in documents],
             )
+        if timings is not None:
+            _write_timings(timings_file(timings, name), [c.id for c in cells if c.id in ids], results, played)
     typer.echo(f"evaluated {counted(len(cells), 'cell')} ({config.scale} scale) -> {out}")

@@ -19,6 +19,7 @@ import typer
 from herdflow.atomic import atomic_dir, check_output_dir, check_writable, output_errors
 from herdflow.params import read_params
 from herdflow.words import counted
+from stages.timings import check_timings, timings_option, write_timings
 
 field_app = typer.Typer(help="Potential-field surrogate: optimise its parameters, draw it.", no_args_is_help=True)
 
@@ -54,11 +55,13 @@ def optimize(
     workers: int = typer.Option(None, "--workers", help="Processes (default: params field.optimize.workers)."),
     params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file."),
     quiet: bool = typer.Option(False, "--quiet", help="No per-value progress lines."),
+    timings: Path = timings_option(),
 ) -> None:
     """Search (1, β*, γ*, δ*) for SCENARIO with the paper's two steps.
 
     Writes OUT/field.json, OUT/sweep.csv (plus the per-step sweep_beta.csv and
-    sweep_repulsion.csv for `dvc plots`), OUT/field.npz and OUT/field.png.
+    sweep_repulsion.csv for `dvc plots`), OUT/field.npz and OUT/field.png; the search's
+    seconds go to TIMINGS/field/<OUT's name>.json.
     """
     from dataclasses import replace
 
@@ -88,6 +91,8 @@ def optimize(
             )
 
     check_output_dir(out, "--out", WRITER, inputs=[scenario_file, params])  # before the search, not after
+    timings_file = timings / "field" / f"{out.name}.json" if timings is not None else None
+    check_timings(timings_file)
     result = optimize_field(scenario, settings, base, sim_params, coefficients, progress=progress)
 
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -99,6 +104,11 @@ def optimize(
         _write_csv(tmp / SWEEP_REPULSION_CSV, [r for r in rows if r["step"] == 2], SWEEP_COLUMNS)
         result.field.save(tmp / FIELD_NPZ)
         save_field_png(result.field, scenario, tmp / FIELD_PNG)
+    if timings_file is not None:
+        write_timings(
+            timings_file,
+            {"scenario": scenario.name, "values_tried": len(result.rows), "seconds": round(result.seconds, 3)},
+        )
     b = result.best
     typer.echo(
         f"{scenario.name}: alpha={b.alpha:g} beta={b.beta:g} gamma={b.gamma:g} delta={b.delta:g} "

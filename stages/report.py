@@ -42,6 +42,7 @@ from herdflow.evaluate.report import (
     x_values,
 )
 from herdflow.words import counted
+from stages.timings import check_timings, read_timings, timings_option, write_timings
 
 REPORT_MD = "report.md"
 # The command recorded as the output folder's writer: only it replaces the folder again.
@@ -122,8 +123,10 @@ def report(
         "(train.json of one run, learning_curve.csv) works too.",
     ),
     ablation: Path = typer.Option(None, "--ablation", help="The learner's ablation table (a CSV)."),
+    timings: Path = timings_option(),
 ) -> None:
-    """Draw the paper's Figs. 5–10 from the evaluation and write report.md beside them."""
+    """Draw the paper's Figs. 5–10 from the evaluation and write report.md beside them; the
+    rollouts' time (TIMINGS/evaluate/*.json, the evaluate stage's) goes to TIMINGS/report.json."""
     from herdflow.evaluate.report import FIGURE_DPI, ReportParams, all_figures, pyplot
     from herdflow.params import read_params
 
@@ -131,6 +134,7 @@ def report(
 
     settings = read_params(params).report if params.exists() else ReportParams()
     check_output_dir(out, "--out", WRITER, inputs=[eval_dir, params, model_dir, ablation])
+    check_timings(timings / "report.json" if timings is not None else None)
     documents = load_documents(eval_dir)
     figures = all_figures(documents)
     training, curve = _training(model_dir)
@@ -154,10 +158,34 @@ def report(
             encoding="utf-8",
         )
     shots = sum(p.image is not None for p in pictures)
+    rollouts = ""
+    if timings is not None:
+        spent = rollout_seconds(documents, timings)
+        write_timings(timings / "report.json", spent)
+        rollouts = (
+            f" ({spent['worker_seconds'] / 60:.1f} worker-minutes of rollouts, {spent['cpu_seconds'] / 60:.1f} "
+            f"CPU-minutes, timed for {counted(spent['cells_timed'], 'cell')})"
+        )
     typer.echo(
         f"wrote {REPORT_MD}, {counted(len(names), 'figure')} and {counted(shots, 'viewer picture')} "
-        f"from {counted(len(documents), 'cell')} -> {out}"
+        f"from {counted(len(documents), 'cell')}{rollouts} -> {out}"
     )
+
+
+def rollout_seconds(documents: Sequence[dict], timings: Path) -> dict[str, Any]:
+    """The worker and CPU seconds of the cells in ``documents``, from the evaluate stage's
+    timings files under ``timings`` (a cell without one is not counted: ``cells_timed`` says
+    how many were)."""
+    per_cell: dict[str, dict] = {}
+    for path in sorted((timings / "evaluate").glob("*.json")):
+        per_cell.update(read_timings(path).get("cells") or {})
+    timed = [per_cell[d["cell"]] for d in documents if isinstance(per_cell.get(d.get("cell")), dict)]
+    return {
+        "cells": len(documents),
+        "cells_timed": len(timed),
+        "worker_seconds": round(sum(float(t.get("worker_seconds", 0.0)) for t in timed), 3),
+        "cpu_seconds": round(sum(float(t.get("cpu_seconds", 0.0)) for t in timed), 3),
+    }
 
 
 def _csv_rows(path: Path, option: str) -> list[dict]:
@@ -511,8 +539,7 @@ def _run_paragraph(training: dict, intro: str = "The model of the DRL+PF rows") 
     )
     return (
         f"{intro}: preset `{training.get('preset', 'default')}`, "
-        f"{training.get('timesteps')} agent steps in {training.get('wall_s')} s "
-        f"({training.get('agent_steps_per_s')} agent steps/s while learning, on {training.get('device')}), "
+        f"{training.get('timesteps')} agent steps on {training.get('device')}, "
         f"{training.get('pretrain_steps', 0)} pre-training steps on "
         f"{demos.get('transitions', 0)} demonstration transitions "
         f"({counted(demos.get('episodes', 0), 'episode')} of `{demos.get('source', 'none')}`), "
@@ -535,14 +562,13 @@ def _runs_table(runs: Sequence[dict]) -> list[str]:
                 str(run.get("seed", "–")),
                 f"`{run.get('preset', 'default')}`",
                 str(run.get("timesteps")),
-                str(run.get("wall_s")),
                 str(run.get("stopped_by", "–")),
                 f"`{stage.get('expert', 'none')}`",
                 str(run.get("final_eval_success_rate")),
                 f"{kept.get('keep')}: {kept.get('timesteps')} steps, {kept.get('eval_success_rate')}" if kept else "–",
             ]
         )
-    header = ["model", "seed", "preset", "agent steps", "wall (s)", "stopped by", "labels", "last eval", "kept"]
+    header = ["model", "seed", "preset", "agent steps", "stopped by", "labels", "last eval", "kept"]
     return _table(header, rows)
 
 
@@ -646,15 +672,12 @@ def report_markdown(
     documents = in_order(documents)
     methods = methods_of(documents)
     scales = sorted({d.get("scale", "?") for d in documents})
-    seconds = sum(d.get("worker_seconds", 0.0) for d in documents)
-    cpu = sum(d.get("cpu_seconds", 0.0) for d in documents)
     lines = [
         "# herdflow evaluation report",
         "",
         f"Scale: **{', '.join(scales)}** (`eval.scale`; `paper` = the paper's run counts and limits). "
         f"Methods: {', '.join(PAPER_NAMES.get(m, m) for m in methods)}. "
-        f"{counted(len(documents), 'cell')}, {counted(sum(d['episodes'] for d in documents), 'episode')}, "
-        f"{seconds / 60:.1f} worker-minutes of rollouts ({cpu / 60:.1f} CPU-minutes).",
+        f"{counted(len(documents), 'cell')}, {counted(sum(d['episodes'] for d in documents), 'episode')}.",
         "",
         "Success rates are shown as rate [95 % Wilson interval]; a DRL+PF cell that several training runs "
         "played as their mean (lowest-highest run, how many seeds); means are over successful runs only. "

@@ -250,7 +250,11 @@ def run_cells(
 
 
 def cell_json(cell: Cell, result: CellResult) -> dict:
-    """A cell's metrics document: the ``rollout --json`` document (docs/method.md) plus the cell's description."""
+    """A cell's metrics document: the ``rollout --json`` document (docs/method.md) plus the cell's description.
+
+    It holds no wall-clock figure (``result.wall_seconds``, ``result.cpu_seconds``): the same
+    cell gives the same document on every run.
+    """
     s = result.summary
     document = {**cell.info(), **rollout_json(result)}
     document.update(
@@ -260,8 +264,6 @@ def cell_json(cell: Cell, result: CellResult) -> dict:
             "std_max_radius_m": s.std_max_radius_m,
             "std_energy_per_s": s.std_energy_per_s,
             "successes": s.successes,
-            "worker_seconds": result.wall_seconds,
-            "cpu_seconds": result.cpu_seconds,
         }
     )
     return document
@@ -290,11 +292,10 @@ def seeded_cell_json(cell: Cell, seeds: Sequence[SeedResult]) -> dict:
     The fields of :func:`cell_json` hold what the runs give together: ``success_rate`` is
     the mean of the runs' rates (:func:`herdflow.evaluate.seeds.seed_spread`),
     ``success_ci95`` the widest of their Wilson intervals, ``successes`` the sum over every
-    run's episodes (``episodes`` stays the count each run played), the quality
-    means and standard deviations are over the successful episodes of every run, and the
-    times are summed. Beside them: ``seed_count``, ``success_rate_min``/``_max``,
-    ``seed_success_rates`` (run name -> rate) and ``seeds``, one block per run with its own
-    result and its episodes (``runs``).
+    run's episodes (``episodes`` stays the count each run played), the quality means and
+    standard deviations are over the successful episodes of every run. Beside them:
+    ``seed_count``, ``success_rate_min``/``_max``, ``seed_success_rates`` (run name -> rate)
+    and ``seeds``, one block per run with its own result and its episodes (``runs``).
 
     :param cell: the cell
     :param seeds: every model's result, in run order (at least one)

@@ -421,15 +421,21 @@ def run_label(model: str, seed: str) -> str:
 
 
 def figure_learning_curve(curve: Sequence[dict]):
-    """Success and mean return on held-out seeds against agent steps and against wall time,
-    one line per training run (rows with ``model`` and ``seed`` columns: one run each pair).
+    """Success and mean return on held-out seeds against agent steps (and against wall time
+    where the rows have it), one line per training run (rows with ``model`` and ``seed``
+    columns: one run each pair).
 
-    :param curve: the learning-curve rows (``timesteps``, ``wall_s``, ``success_rate``,
-        ``mean_reward``, and ``model``/``seed`` where there are several runs)
+    :param curve: the learning-curve rows (``timesteps``, ``success_rate``, ``mean_reward``,
+        ``wall_s`` where known, and ``model``/``seed`` where there are several runs)
     """
     from itertools import cycle
 
-    fig, axes = _subplots(2, 2, figsize=(10, 6), constrained_layout=True)
+    # The train stage's curves hold no wall time (a re-run writes the same bytes); an older
+    # run's curve with its wall_s column gets the panels against wall time too.
+    x_axes = [("timesteps", "agent steps")]
+    if curve and all(row.get("wall_s") not in (None, "") for row in curve):
+        x_axes.append(("wall_s", "wall time (s)"))
+    fig, axes = _subplots(2, len(x_axes), figsize=(5 * len(x_axes), 6), constrained_layout=True, squeeze=False)
     runs = curve_runs(curve)
     spare = cycle(("tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:olive", "tab:cyan"))
     colours = {}
@@ -437,7 +443,7 @@ def figure_learning_curve(curve: Sequence[dict]):
         if model not in colours:
             colours[model] = MODEL_COLOURS.get(model) or (METHOD_COLOURS["dqn"] if len(runs) == 1 else next(spare))
     styles = ("-", "--", ":", "-.")
-    for column, (x_key, x_label) in enumerate((("timesteps", "agent steps"), ("wall_s", "wall time (s)"))):
+    for column, (x_key, x_label) in enumerate(x_axes):
         for row_index, (y_key, y_label) in enumerate(
             (("success_rate", "success (held-out seeds)"), ("mean_reward", "mean return"))
         ):

@@ -145,7 +145,8 @@ class OptimizationResult:
     :param beta_row: the step-1 row of β*
     :param rows: every tried value, step 1 then step 2, in sweep order
     :param field: the field built with ``best``
-    :param seconds: wall time of the search
+    :param seconds: wall time of the search (not in :meth:`to_json`: the same search writes
+        the same ``field.json``)
     """
 
     best: FieldParams
@@ -170,7 +171,6 @@ class OptimizationResult:
             "mean_completion_steps": self.best_row.mean_completion_steps,
             "mean_max_radius_m": self.best_row.mean_max_radius_m,
             "values_tried": len(self.rows),
-            "seconds": round(self.seconds, 3),
             "field": self.field.to_json(),
             "optimizer": asdict(self.settings),
         }
