@@ -30,7 +30,7 @@ stages:
       - pachinko-goal3
       - three-layer-3gap
     do:
-      cmd: herdflow field optimize data/scenarios/${item}.yaml --out data/fields/${item} --params params.yaml
+      cmd: herdflow field optimize data/scenarios/${item}.yaml --out data/fields/${item} --params params.yaml --timings data/timings
       deps:
         - data/scenarios/${item}.yaml
         - herdflow/field/potential.py
@@ -82,7 +82,7 @@ stages:
   # runs side by side (the default: two runs, one per core, each within train.budget_s).
   # Its evaluations' recordings are sampled by train.record_every, not record.every.
   train:
-    cmd: herdflow train --params params.yaml --scenarios data/scenarios --fields data/fields --out data/models
+    cmd: herdflow train --params params.yaml --scenarios data/scenarios --fields data/fields --out data/models --timings data/timings
     deps:
       - data/scenarios
       - data/fields
@@ -143,7 +143,7 @@ stages:
     matrix:
       experiment: ${eval.experiments}
       method: ${eval.methods}
-    cmd: herdflow evaluate --params params.yaml --out data/eval --group ${item.experiment} --method ${item.method}
+    cmd: herdflow evaluate --params params.yaml --out data/eval --group ${item.experiment} --method ${item.method} --timings data/timings
     deps:
       - data/scenarios
       - data/fields
@@ -197,7 +197,7 @@ stages:
   evaluate-dqn:
     foreach: ${eval.dqn_models}
     do:
-      cmd: herdflow evaluate --params params.yaml --out data/eval --group ${key} --method dqn --models data/models/${item}
+      cmd: herdflow evaluate --params params.yaml --out data/eval --group ${key} --method dqn --models data/models/${item} --timings data/timings
       deps:
         - data/scenarios
         - data/fields
@@ -251,7 +251,7 @@ stages:
   # Figures mirroring the paper's Figs. 5-10 and report.md (our numbers beside the
   # paper's, the parameters used, how to re-run a cell), from every evaluate cell.
   report:
-    cmd: herdflow report --eval data/eval --out data/report --params params.yaml --model-dir data/models --ablation docs/ablation.csv
+    cmd: herdflow report --eval data/eval --out data/report --params params.yaml --model-dir data/models --ablation docs/ablation.csv --timings data/timings
     deps:
       - data/eval
       - data/models/train.json
@@ -266,8 +266,10 @@ stages:
     outs:
       - data/report
 
-# The learning curves of the train stage from the other sides: return against agent steps,
-# and success and return against wall time (`dvc plots show`), every model and seed.
+# The learning curves of the train stage against agent steps: the return (`dvc plots show`),
+# every model and seed. Their wall times are in data/timings/train/learning_curves.csv, which
+# no stage declares (outputs hold no wall clock, so a re-run leaves dvc.lock as it was):
+# `dvc plots show data/timings/train/learning_curves.csv -x wall_s -y success_rate`.
 plots:
   - train-return-vs-steps:
       x: timesteps
@@ -275,15 +277,3 @@ plots:
         data/models/learning_curves.csv: mean_reward
       template: scatter
       title: "train: mean return on held-out seeds, against agent steps"
-  - train-success-vs-wall:
-      x: wall_s
-      y:
-        data/models/learning_curves.csv: success_rate
-      template: scatter
-      title: "train: success rate on held-out seeds, against wall time (s)"
-  - train-return-vs-wall:
-      x: wall_s
-      y:
-        data/models/learning_curves.csv: mean_reward
-      template: scatter
-      title: "train: mean return on held-out seeds, against wall time (s)"

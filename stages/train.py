@@ -12,8 +12,8 @@ section's hyper-parameters, and the outputs of one run directory::
     DIR/best_model.zip            the model of the best evaluation so far (success rate, then mean return)
     DIR/checkpoints/herd_dqn_<run id>_<steps>_steps.zip  periodic checkpoints and the run's last model
                                   (``--resume`` continues from the last of the folder's own run)
-    DIR/logs/progress.csv         SB3's training log (and TensorBoard files when installed)
-    DIR/monitor.csv               one row per training episode (SB3's VecMonitor)
+    DIR/logs/progress.csv         SB3's training log, less its wall-clock columns (time/fps, time/time_elapsed)
+    DIR/monitor.csv               one row per training episode (SB3's VecMonitor, less its wall clock)
     DIR/learning_curve.csv        periodic evaluation on held-out seeds (``dvc plots``): every
                                   evaluation plays the same episodes, so its points compare
     DIR/eval/evaluations.npz      the same evaluations, per episode (SB3's EvalCallback)
@@ -21,6 +21,16 @@ section's hyper-parameters, and the outputs of one run directory::
                                   (``record`` section, sampled every ``train.record_every``
                                   steps; none with ``record.train: false``)
     DIR/train.json                the run's summary (``dvc metrics``)
+
+The same run (params, seed, steps, maps) writes the same bytes into DIR; its wall-clock
+figures go to a folder of their own, ``timings`` (:mod:`stages.timings`)::
+
+    TIMINGS/timings.json          the run's wall time, its agent steps per second and when it started
+    TIMINGS/learning_curve.csv    the wall time of each row of the learning curve
+    TIMINGS/tensorboard/          SB3's TensorBoard files, when TensorBoard is installed
+
+A run that ``budget_s`` stops depends on the machine's speed, so it is the same run only
+when it gets as far again.
 
 A fresh run refuses a folder that holds another run's files (``--overwrite`` removes them
 first); ``--resume`` continues the folder's own run, and its logs (``monitor.csv``,
@@ -49,6 +59,8 @@ The replay buffer is not checkpointed (0.7 GB); a resumed run refills it for
 from __future__ import annotations
 
 import csv
+import datetime
+import hashlib
 import json
 import shutil
 import time
@@ -82,7 +94,9 @@ from herdflow.rl.runs import (  # noqa: F401
     last_checkpoint,
     plan_run,
     read_run_record,
+    run_id_for,
 )
+from stages.timings import timings_option
 
 if TYPE_CHECKING:
     from herdflow.rl.dqn import HerdDQN
@@ -109,6 +123,8 @@ _FROM_CALLBACKS = (
 )
 # Gradient steps between wall-clock budget (and stop request) checks during pre-training.
 PRETRAIN_CHUNK = 250
+# The run's wall-clock figures, in its timings folder.
+RUN_TIMINGS = "timings.json"
 
 
 @dataclass(frozen=True)
@@ -355,6 +371,7 @@ def train(
     source: str = "params.yaml",
     record=None,
     stop: StopSignals | None = None,
+    timings: Path | None = None,
 ) -> HerdDQN:
     """Train HerdDQN and write the run directory ``out`` (see the module docstring).
 
@@ -381,6 +398,8 @@ def train(
         (None: none)
     :param stop: the signals' stop request to honour (None: a new one; SIGINT and SIGTERM
         are handled during training either way)
+    :param timings: the folder of the run's wall-clock figures (see the module docstring;
+        None: none written)
     :return: the trained model
     :raises HerdflowError: for bad input, before anything is written
     """
@@ -393,7 +412,8 @@ def train(
         raise HerdflowError(f"timesteps: expected a positive count (0 only with pretrain_steps), got {total}")
     observation = check_demos(stage, params, source)
     check_device(device)
-    plan = plan_run(Path(out), resume=resume, overwrite=overwrite)
+    recipe = run_recipe(params, total, field, maps)
+    plan = plan_run(Path(out), resume=resume, overwrite=overwrite, run_id=run_id_for(recipe))
     stop = StopSignals() if stop is None else stop
 
     # Read and build everything; nothing is written in `out` until begin_run.
@@ -475,8 +495,11 @@ def train(
     begin_run(plan)
     run_id = plan.record.run_id
     run_callbacks.monitor_to(monitor, out / "monitor.csv", append=plan.resumed)
-    model.set_logger(run_callbacks.run_logger(out / "logs", append=plan.resumed))
-    curve = run_callbacks.LearningCurveCallback(out / "learning_curve.csv", started)
+    started_at = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat()
+    tensorboard = Path(timings) / "tensorboard" if timings is not None else None
+    model.set_logger(run_callbacks.run_logger(out / "logs", append=plan.resumed, tensorboard=tensorboard))
+    wall_curve = Path(timings) / "learning_curve.csv" if timings is not None else None
+    curve = run_callbacks.LearningCurveCallback(out / "learning_curve.csv", started, wall_curve)
     resumed_best = None
     if plan.resumed and (out / "learning_curve.csv").exists():
         earlier = list(csv.DictReader((out / "learning_curve.csv").open(encoding="utf-8")))
@@ -575,8 +598,6 @@ def train(
         summary = {
             "run_id": run_id,
             "timesteps": int(model.num_timesteps),
-            "wall_s": round(wall, 1),
-            "agent_steps_per_s": round(stepped / learn_wall, 1) if stepped > 0 and learn_wall > 0 else None,
             # What ended the run: a run that budget_s stopped depends on the machine's speed.
             "stopped_by": "interrupt" if stop.requested else stopped_by(model.num_timesteps, total, stage.stop_steps),
             "signal": stop.name or None,
@@ -595,9 +616,38 @@ def train(
         }
         with atomic_file(out / "train.json", "w", encoding="utf-8") as stream:
             stream.write(json.dumps(summary, indent=2) + "\n")
+        if timings is not None:
+            from stages.timings import write_timings
+
+            speed = round(stepped / learn_wall, 1) if stepped > 0 and learn_wall > 0 else None
+            write_timings(
+                Path(timings) / RUN_TIMINGS,
+                {"started_at": started_at, "wall_s": round(wall, 1), "agent_steps_per_s": speed},
+            )
     env.close()
     eval_env.close()
     return model
+
+
+def run_recipe(params: dict, timesteps: int, field: str | Path | None, maps: TrainingMaps | None) -> dict[str, Any]:
+    """What a fresh run computes, for its run id (:func:`herdflow.rl.runs.run_id_for`): the
+    params (preset applied, the seed in them), its agent steps, and its maps and fields by
+    name and content."""
+
+    def digest(path: str | Path | None) -> str | None:
+        if path is None or not Path(path).is_file():
+            return None if path is None else str(path)
+        return f"{Path(path).name}:{hashlib.sha256(Path(path).read_bytes()).hexdigest()}"
+
+    files = [*maps.scenarios, *maps.fields] if maps is not None else [field]
+    ranges = maps.ranges if maps is not None else None
+    return {
+        "params": params,
+        "timesteps": int(timesteps),
+        "model": maps.name if maps is not None else None,
+        "files": [digest(path) for path in files],
+        "ranges": {k: list(v) for k, v in ranges.items()} if ranges else ranges,
+    }
 
 
 def demonstrations_summary(demos, stage: TrainStageParams) -> dict[str, Any] | None:
@@ -725,6 +775,7 @@ def train_command(
     progress: bool = typer.Option(
         True, "--progress/--no-progress", help="Show a progress bar (when the runs go one at a time)."
     ),
+    timings: Path = timings_option(),
 ) -> None:
     """Train the DQN shepherd: every model of train.models, once per seed, into OUT/<model>/seed-<seed>/.
 
@@ -764,6 +815,7 @@ def train_command(
             source=settings.source,
             stop=stop,
             report=typer.echo,
+            timings=timings,
         )
     except KeyboardInterrupt:
         # Before training began (nothing of the run written yet), or a second Ctrl-C during

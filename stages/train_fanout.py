@@ -13,9 +13,15 @@ A **model** is a training distribution (docs/method.md, the learner's two models
 Each (model, seed) is one run of :func:`stages.train.train` in its own folder::
 
     OUT/<model>/seed-<seed>/      the run folder (model.zip, best_model.zip, train.json, ...)
-    OUT/train.json                every run of the command: model, seed, timesteps, stopped_by,
-                                  wall_s and the kept model's evaluation (written last, whole)
+    OUT/train.json                every run of the command: model, seed, timesteps, stopped_by
+                                  and the kept model's evaluation (written last, whole)
     OUT/learning_curves.csv       every run's learning curve, with model and seed columns
+
+and, with ``timings`` (:mod:`stages.timings`), the wall-clock figures apart from them::
+
+    TIMINGS/train/<model>/seed-<seed>/  each run's (:func:`stages.train.train`'s ``timings``)
+    TIMINGS/train/runs.json             every run's wall time and agent steps per second
+    TIMINGS/train/learning_curves.csv   OUT/learning_curves.csv's rows with their wall time (wall_s)
 
 Every input (the models and seeds asked for, their map and field files, each run folder)
 is checked before anything is written. ``train.workers`` runs go side by side, one process
@@ -353,6 +359,7 @@ def train_one(job: dict[str, Any], stop: StopSignals, progress: bool) -> None:
         source=source,
         record=record if record.train else None,
         stop=stop,
+        timings=Path(job["timings"]) if job.get("timings") else None,
     )
 
 
@@ -388,6 +395,7 @@ def train_runs(
     stop: StopSignals | None = None,
     workers: int | None = None,
     report: Callable[[str], Any] = lambda line: None,
+    timings: Path | None = None,
 ) -> list[dict[str, Any]]:
     """Train every run of :func:`plan_runs`, then write ``OUT/train.json`` and ``OUT/learning_curves.csv``.
 
@@ -396,6 +404,7 @@ def train_runs(
 
     :param workers: runs side by side (None: ``train.workers``)
     :param report: called with one line per finished run
+    :param timings: the ``--timings`` folder (None: no wall-clock figures written)
     :return: every finished run's row of ``OUT/train.json``
     :raises HerdflowError: for bad input (before anything is written), or a run that failed
     """
@@ -414,7 +423,10 @@ def train_runs(
     )
     workers = runs_params.workers if workers is None else int(workers)
     options = dict(timesteps=timesteps, resume=resume, overwrite=overwrite, device=device)
-    jobs = [job_of(run, params, source, **options) for run in runs]
+    jobs = [
+        {**job_of(run, params, source, **options), "timings": str(run_timings(timings, run)) if timings else None}
+        for run in runs
+    ]
     failures: list[str] = []
     started: list[Run] = []
     with stop.installed():
@@ -424,26 +436,66 @@ def train_runs(
                     break  # no run starts after a signal
                 started.append(run)
                 train_one(job, stop, progress)
-                report(finished_line(run))
+                report(finished_line(run, timings))
         else:
-            failures = _side_by_side(runs, jobs, workers, stop, report, started)
+            failures = _side_by_side(runs, jobs, workers, stop, report, started, timings)
     rows = write_summaries(out, [r for r in started if (r.folder / SUMMARY).is_file()])
+    if timings is not None:
+        write_run_timings(timings, [r for r in started if (r.folder / SUMMARY).is_file()])
     if failures:
         raise HerdflowError("; ".join(failures))
     return rows
 
 
-def finished_line(run: Run) -> str:
-    """One line for a run that ended: its agent steps, what stopped it, its model."""
+def run_timings(timings: Path, run: Run) -> Path:
+    """The timings folder of ``run`` under ``--timings``."""
+    return Path(timings) / "train" / run.label
+
+
+def finished_line(run: Run, timings: Path | None = None) -> str:
+    """One line for a run that ended: its agent steps, what stopped it, its model (and its
+    wall time, from its timings file)."""
+    from stages.timings import read_timings
+    from stages.train import RUN_TIMINGS
+
     summary = json.loads((run.folder / SUMMARY).read_text(encoding="utf-8"))
+    wall = read_timings(run_timings(timings, run) / RUN_TIMINGS).get("wall_s") if timings is not None else None
     return (
         f"trained {run.label}: {summary['timesteps']} agent steps ({summary['stopped_by']}) "
-        f"on {summary['device']}: {run.folder / 'model.zip'}"
+        f"on {summary['device']}{f' in {wall} s' if wall is not None else ''}: {run.folder / 'model.zip'}"
     )
 
 
+def write_run_timings(timings: Path, runs: list[Run]) -> None:
+    """``TIMINGS/train/runs.json`` and ``TIMINGS/train/learning_curves.csv`` of the runs, from
+    each run's timings folder (a run without one is left out)."""
+    from herdflow.rl.callbacks import CURVE_WALL_FIELDS
+    from stages.timings import read_timings, write_timings
+    from stages.train import RUN_TIMINGS
+
+    document, curves = {}, []
+    for run in runs:
+        folder = run_timings(timings, run)
+        if (folder / RUN_TIMINGS).is_file():
+            document[run.label] = {"model": run.model, "seed": run.seed, **read_timings(folder / RUN_TIMINGS)}
+        if (folder / "learning_curve.csv").is_file():
+            with (folder / "learning_curve.csv").open(encoding="utf-8", newline="") as stream:
+                curves += [{"model": run.model, "seed": run.seed, **row} for row in csv.DictReader(stream)]
+    write_timings(Path(timings) / "train" / "runs.json", {"runs": document})
+    with atomic_file(Path(timings) / "train" / CURVES, "w", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=["model", "seed", *CURVE_WALL_FIELDS], extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(curves)
+
+
 def _side_by_side(
-    runs: list[Run], jobs: list[dict], workers: int, stop: StopSignals, report: Callable[[str], Any], started: list
+    runs: list[Run],
+    jobs: list[dict],
+    workers: int,
+    stop: StopSignals,
+    report: Callable[[str], Any],
+    started: list,
+    timings: Path | None = None,
 ) -> list[str]:
     """Train the runs in up to ``workers`` worker processes at a time (``started`` gets each run
     begun); the failures, one line each."""
@@ -473,7 +525,7 @@ def _side_by_side(
                 lines = errors.read().strip().splitlines()
                 errors.close()
                 if process.returncode == 0:
-                    report(finished_line(run))
+                    report(finished_line(run, timings))
                 elif not stop.requested:  # stopped runs (or runs killed while they started) are no failure
                     last = lines[-1] if lines else "no message"
                     failures.append(f"{run.folder}: the run failed (exit {process.returncode}): {last}")
@@ -532,7 +584,6 @@ def write_summaries(out: Path, runs: list[Run]) -> list[dict[str, Any]]:
                 "folder": run.label,
                 "timesteps": summary["timesteps"],
                 "stopped_by": summary["stopped_by"],
-                "wall_s": summary["wall_s"],
                 "eval_success_rate": kept.get("eval_success_rate"),
                 "eval_mean_reward": kept.get("eval_mean_reward"),
                 # The checkpoint --resume continues, under the models folder.

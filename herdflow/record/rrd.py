@@ -466,6 +466,18 @@ def make_blueprint(scenario: Scenario, traces: Sequence[EpisodeTrace], params: R
     )
 
 
+def recording_id_for(application_id: str, name: str, traces: Sequence[EpisodeTrace]) -> uuid.UUID:
+    """A recording's id from what it shows (a UUID 5 of the application, the file's name and
+    each episode's index, seed and last step): the same episodes get the same id.
+
+    :param application_id: Rerun's application id
+    :param name: the recording's file name
+    :param traces: its episodes
+    """
+    episodes = ";".join(f"{t.episode}:{t.seed}:{t.final_step}" for t in traces)
+    return uuid.uuid5(uuid.NAMESPACE_URL, f"herdflow:{application_id}:{name}:{episodes}")
+
+
 def write_recording(
     path: str | os.PathLike,
     scenario: Scenario,
@@ -511,8 +523,14 @@ def write_recording(
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     blueprint = make_blueprint(scenario, traces, params)
-    # A fresh recording id per file: the default one is shared by the whole process.
-    stream = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+    # A recording id of its own per file (the default one is shared by the whole process),
+    # named by what it shows, so the same episodes get the same id; no recording properties
+    # (their start time) and no log_time timeline (the wall clock of every row): the file
+    # keeps the step timeline only.
+    stream = rr.RecordingStream(
+        application_id, recording_id=recording_id_for(application_id, path.name, traces), send_properties=False
+    )
+    stream.set_log_time_enabled(False)
     with atomic_path(path) as tmp:
         with stream:  # closing the stream finishes the file before it is renamed into place
             stream.save(tmp, default_blueprint=blueprint)

@@ -25,14 +25,15 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.logger import CSVOutputFormat, KVWriter, Logger, make_output_format
-from stable_baselines3.common.monitor import ResultsWriter
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor
 
 from herdflow.atomic import atomic_path
 from herdflow.errors import FieldError, HerdflowError
 from herdflow.rl.runs import StopSignals, checkpoint_name
 
-CURVE_FIELDS = ("timesteps", "mean_reward", "std_reward", "success_rate", "mean_length", "wall_s")
+CURVE_FIELDS = ("timesteps", "mean_reward", "std_reward", "success_rate", "mean_length")
+# The columns of the curve with its wall times (a file of its own, apart from the run's outputs).
+CURVE_WALL_FIELDS = (*CURVE_FIELDS, "wall_s")
 # SB3's EvalCallback writes eval/evaluations.npz under these keys.
 EVALUATION_KEYS = ("timesteps", "results", "ep_lengths", "successes")
 
@@ -116,14 +117,20 @@ def save_checkpoint(model, folder: Path, run_id: str) -> Path:
 class LearningCurveCallback(BaseCallback):
     """After each evaluation of its parent ``EvalCallback``, appends one row to a CSV.
 
+    The curve holds no wall-clock figure, so that the same run writes the same file; the
+    seconds since ``start`` of each row go to ``wall_path`` (the rows again, with a
+    ``wall_s`` column), when given.
+
     :param path: the CSV file (created with a header if missing)
     :param start: the ``time.perf_counter()`` the rows' ``wall_s`` counts from (None: now)
+    :param wall_path: the CSV of the rows with their ``wall_s`` (None: none)
     """
 
-    def __init__(self, path: Path, start: float | None = None) -> None:
+    def __init__(self, path: Path, start: float | None = None, wall_path: Path | None = None) -> None:
         super().__init__()
         self.path = Path(path)
         self.start = time.perf_counter() if start is None else start
+        self.wall_path = Path(wall_path) if wall_path is not None else None
         self.last_row: dict[str, Any] | None = None
         # The model's gradient-step count at the last evaluation: SB3 runs a vector step's
         # gradient steps after its callbacks, so a run that ends on an evaluation step has
@@ -177,15 +184,27 @@ class LearningCurveCallback(BaseCallback):
             "std_reward": round(float(np.std(results)), 4),
             "success_rate": round(float(np.mean(successes)), 4),
             "mean_length": round(float(np.mean(lengths)), 1),
-            "wall_s": round(time.perf_counter() - self.start, 1),
         }
-        new = not self.path.exists()
-        with self.path.open("a", newline="", encoding="utf-8") as stream:
-            writer = csv.DictWriter(stream, fieldnames=CURVE_FIELDS)
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
+        _append_row(self.path, row, CURVE_FIELDS)
+        if self.wall_path is not None:
+            wall = {**row, "wall_s": round(time.perf_counter() - self.start, 1)}
+            _append_row(self.wall_path, wall, CURVE_WALL_FIELDS)
         self.last_row = row
+
+
+def _append_row(path: Path, row: dict[str, Any], columns: tuple[str, ...]) -> None:
+    """Append ``row`` to the CSV ``path``: under the file's own header when it has one (a
+    resumed run's older columns stay, those it lacks are left empty), else a new header."""
+    header = None
+    if path.is_file() and path.stat().st_size > 0:
+        with path.open(encoding="utf-8", newline="") as stream:
+            header = next(csv.reader(stream), None)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a", newline="", encoding="utf-8") as stream:
+        writer = csv.DictWriter(stream, fieldnames=header or list(columns), restval="", extrasaction="ignore")
+        if header is None:
+            writer.writeheader()
+        writer.writerow(row)
 
 
 def earlier_evaluations(path: Path, episodes: int) -> dict[str, list] | None:
@@ -317,35 +336,74 @@ class RecordEvaluationCallback(BaseCallback):
             raise HerdflowError(f"{path}: cannot write the evaluation's recording: {exc.strerror or exc}") from exc
 
 
+class EpisodeMonitor(VecMonitor):
+    """SB3's ``VecMonitor`` without its wall clock: an episode's info (``info["episode"]``,
+    which SB3 keeps in the model's ``ep_info_buffer`` and saves with it) and its row of
+    ``monitor.csv`` hold its return ``r`` and length ``l``, not SB3's ``t`` (seconds since
+    the monitor started), so the same run writes the same files."""
+
+    def step_wait(self):
+        obs, rewards, dones, infos = super().step_wait()
+        for info in infos:
+            episode = info.get("episode")
+            if isinstance(episode, dict):
+                episode.pop("t", None)
+        return obs, rewards, dones, infos
+
+
+class EpisodeWriter:
+    """The rows of ``monitor.csv`` (SB3's ``ResultsWriter`` without ``t_start`` and ``t``): a
+    JSON header line, the columns ``r, l`` and the info keywords, one row per episode.
+
+    :param path: ``monitor.csv``
+    :param header: the header line's JSON
+    :param extra_keys: the info keywords (columns after ``r`` and ``l``)
+    :param append: continue the file under its own columns (a resumed run's) instead of
+        starting it anew
+    """
+
+    def __init__(self, path: Path, header: dict[str, Any], extra_keys: tuple[str, ...], append: bool) -> None:
+        path = Path(path)
+        columns: list[str] | None = None
+        if append and path.is_file() and path.stat().st_size > 0:
+            with path.open(encoding="utf-8", newline="") as stream:
+                stream.readline()  # the JSON header
+                columns = next(csv.reader(stream), None)
+        self.file_handler = path.open("a" if columns else "w", encoding="utf-8", newline="\n")
+        fields = columns or ["r", "l", *extra_keys]
+        # A column an older file has and this monitor does not fill (its t) stays empty.
+        self.logger = csv.DictWriter(self.file_handler, fieldnames=fields, restval="", extrasaction="ignore")
+        if not columns:
+            self.file_handler.write(f"#{json.dumps(header)}\n")
+            self.logger.writeheader()
+        self.file_handler.flush()
+
+    def write_row(self, epinfo: dict[str, Any]) -> None:
+        """Write one episode's row."""
+        self.logger.writerow({k: v for k, v in epinfo.items() if k != "t"})
+        self.file_handler.flush()
+
+    def close(self) -> None:
+        """Close the file."""
+        self.file_handler.close()
+
+
 def episode_monitor(env: VecEnv, info_keywords: tuple[str, ...] = ()) -> VecMonitor:
-    """SB3's ``VecMonitor`` around ``env`` that writes no file yet (:func:`monitor_to` opens it,
-    once the run folder exists)."""
-    return VecMonitor(env, None, info_keywords=info_keywords)
+    """An :class:`EpisodeMonitor` around ``env`` that writes no file yet (:func:`monitor_to`
+    opens it, once the run folder exists)."""
+    return EpisodeMonitor(env, None, info_keywords=info_keywords)
 
 
 def monitor_to(monitor: VecMonitor, path: Path, append: bool) -> None:
     """Make ``monitor`` write its episodes to ``path``: a new file, or after a resumed run's rows.
 
-    An appended file keeps its header, whose ``t_start`` the rows' ``t`` counts from: the
-    monitor counts from it too, so ``t`` stays the seconds since the run first started.
-
     :param monitor: a monitor from :func:`episode_monitor`
     :param path: ``monitor.csv``
     :param append: continue the file's rows (a resumed run) instead of starting it anew
     """
-    path = Path(path)
-    if append and path.is_file() and path.stat().st_size > 0:
-        with path.open(encoding="utf-8") as stream:
-            first = stream.readline()
-        try:
-            monitor.t_start = float(json.loads(first[1:])["t_start"])
-        except (ValueError, KeyError, TypeError):  # a header SB3 did not write: keep this run's own clock
-            pass
-        monitor.results_writer = ResultsWriter(str(path), extra_keys=monitor.info_keywords, override_existing=False)
-        return
     env_id = getattr(getattr(monitor.venv, "spec", None), "id", None)
-    monitor.results_writer = ResultsWriter(
-        str(path), header={"t_start": monitor.t_start, "env_id": str(env_id)}, extra_keys=monitor.info_keywords
+    monitor.results_writer = EpisodeWriter(  # type: ignore[assignment]
+        Path(path), {"env_id": str(env_id)}, tuple(monitor.info_keywords), append
     )
 
 
@@ -370,21 +428,49 @@ class AppendingCSVOutputFormat(CSVOutputFormat):
         self.file.seek(0, os.SEEK_END)
 
 
-def run_logger(folder: Path, append: bool) -> Logger:
-    """SB3's logger of a run: ``progress.csv`` (continued when ``append``), and TensorBoard
-    event files when TensorBoard is installed (each run segment writes its own).
+# SB3's log keys that are wall-clock figures: kept out of the run's progress.csv.
+WALL_CLOCK_KEYS = ("time/fps", "time/time_elapsed")
+
+
+class WithoutWallClock(KVWriter):
+    """A log writer that passes every value but :data:`WALL_CLOCK_KEYS` on to ``inner``.
+
+    :param inner: the writer (SB3's CSV log)
+    """
+
+    def __init__(self, inner: KVWriter) -> None:
+        self.inner = inner
+
+    def write(self, key_values: dict[str, Any], key_excluded: dict[str, Any], step: int = 0) -> None:
+        kept = {k: v for k, v in key_values.items() if k not in WALL_CLOCK_KEYS}
+        self.inner.write(kept, {k: v for k, v in key_excluded.items() if k in kept}, step)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def run_logger(folder: Path, append: bool, tensorboard: Path | None = None) -> Logger:
+    """SB3's logger of a run: ``progress.csv`` (continued when ``append``) without SB3's
+    wall-clock columns (:data:`WALL_CLOCK_KEYS`), and TensorBoard event files (which hold
+    the time of every event) in ``tensorboard`` when TensorBoard is installed.
 
     :param folder: the run's ``logs`` folder (created here)
     :param append: continue a resumed run's ``progress.csv``
+    :param tensorboard: the folder of the TensorBoard files, outside the run's outputs
+        (None: none; each run segment writes its own)
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     csv_path = str(folder / "progress.csv")
-    formats: list[KVWriter] = [AppendingCSVOutputFormat(csv_path) if append else CSVOutputFormat(csv_path)]
-    try:
-        import tensorboard  # noqa: F401
+    formats: list[KVWriter] = [
+        WithoutWallClock(AppendingCSVOutputFormat(csv_path) if append else CSVOutputFormat(csv_path))
+    ]
+    if tensorboard is not None:
+        try:
+            import tensorboard as _tensorboard  # noqa: F401
 
-        formats.append(make_output_format("tensorboard", str(folder)))
-    except ImportError:  # optional: SB3 writes TensorBoard only when it is installed
-        pass
+            Path(tensorboard).mkdir(parents=True, exist_ok=True)
+            formats.append(make_output_format("tensorboard", str(tensorboard)))
+        except ImportError:  # optional: SB3 writes TensorBoard only when it is installed
+            pass
     return Logger(folder=str(folder), output_formats=formats)

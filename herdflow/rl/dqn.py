@@ -218,6 +218,11 @@ class HerdDQN(DQN):
             **kwargs,
         )
 
+    def _excluded_save_params(self) -> list[str]:
+        """SB3's, and ``start_time`` (the wall clock when ``learn`` began): the same model saves
+        the same bytes."""
+        return [*super()._excluded_save_params(), "start_time"]
+
     def save(
         self,
         path: str | pathlib.Path | io.BufferedIOBase,
@@ -225,7 +230,8 @@ class HerdDQN(DQN):
         include: Iterable[str] | None = None,
     ) -> None:
         """SB3's ``save``, plus ``herdflow.json``: plain JSON of the settings SB3 pickles, so
-        that :meth:`load` needs none of SB3's pickles.
+        that :meth:`load` needs none of SB3's pickles; the same model gives the same bytes
+        (:func:`herdflow.rl.model_file.reproducible_zip`).
 
         :param path: where to write (SB3 appends ``.zip`` to a name without a suffix), or a binary stream
         :param exclude: attributes not to save (as in SB3)
@@ -234,8 +240,8 @@ class HerdDQN(DQN):
         buffer = io.BytesIO()
         super().save(buffer, exclude=exclude, include=include)
         data, _ = model_file.read_entries(buffer.getvalue(), "<model>")
-        contents = model_file.with_settings(
-            buffer.getvalue(), model_file.settings_json(self, data, self.policy_aliases)
+        contents = model_file.reproducible_zip(
+            model_file.with_settings(buffer.getvalue(), model_file.settings_json(self, data, self.policy_aliases))
         )
         stream = open_path(path, "w", verbose=0, suffix="zip")
         try:

@@ -75,8 +75,13 @@ EPISODE_BUFFERS = ("ep_info_buffer", "ep_success_buffer")
 READ_BEFORE_KWARGS = ("policy_class", "observation_space", "action_space")
 # numpy dtype kinds a space may have: unsigned, signed, float, bool.
 SPACE_DTYPE_KINDS = "uifb"
-# SB3's str() of a method in a class's readable attributes: "<function Class.method at 0x...>".
-METHOD_REPR = re.compile(r"<function ([\w.<>]+)\.\w+ at 0x[0-9a-fA-F]+>")
+# SB3's str() of a method in a class's readable attributes: "<function Class.method at 0x...>"
+# (the address is left out of the files herdflow writes: :func:`reproducible_zip`).
+METHOD_REPR = re.compile(r"<function ([\w.<>]+)\.\w+(?: at 0x[0-9a-fA-F]+)?>")
+# An object's address in SB3's readable attributes (" at 0x7f...>"): another one every process.
+OBJECT_ADDRESS = re.compile(rb" at 0x[0-9a-fA-F]+>")
+# The date and time of every entry of a zip herdflow writes (zip's earliest: no clock in the file).
+ZIP_DATE_TIME = (1980, 1, 1, 0, 0, 0)
 # The space types SB3 writes in ":type:".
 BOX_TYPES = ("<class 'gymnasium.spaces.box.Box'>",)
 DISCRETE_TYPES = ("<class 'gymnasium.spaces.discrete.Discrete'>",)
@@ -481,3 +486,26 @@ def with_settings(contents: bytes, settings: Mapping[str, Any]) -> bytes:
     with zipfile.ZipFile(buffer, mode="a") as archive:
         archive.writestr(SETTINGS_ENTRY, json.dumps(settings, indent=2, allow_nan=False) + "\n")
     return buffer.getvalue()
+
+
+def reproducible_zip(contents: bytes) -> bytes:
+    """The zip ``contents`` with nothing of the moment or the process that wrote it: every
+    entry dated :data:`ZIP_DATE_TIME` (SB3's ``writestr`` dates its entries now), and the
+    objects' addresses dropped from the readable attributes of ``data`` (``<function
+    Class.method at 0x7f...>`` becomes ``<function Class.method>``). The same model then
+    gives the same bytes; entries, their order and their compression are kept.
+
+    :param contents: a model file's bytes
+    """
+    source = io.BytesIO(contents)
+    target = io.BytesIO()
+    with zipfile.ZipFile(source) as archive, zipfile.ZipFile(target, "w") as out:
+        for info in archive.infolist():
+            raw = archive.read(info)
+            if info.filename == "data":
+                raw = OBJECT_ADDRESS.sub(b">", raw)
+            entry = zipfile.ZipInfo(info.filename, date_time=ZIP_DATE_TIME)
+            entry.compress_type = info.compress_type
+            entry.external_attr = info.external_attr
+            out.writestr(entry, raw)
+    return target.getvalue()

@@ -1,6 +1,7 @@
 """A training run's folder holds one run; SIGINT and SIGTERM stop a run cleanly.
 
-Every run gets a **run id** when it starts, written in ``OUT/run.json`` before anything
+Every run gets a **run id** when it starts (a digest of what it computes, :func:`run_id_for`,
+so that the same run writes the same bytes), written in ``OUT/run.json`` before anything
 else of the run, in its checkpoints' names (``checkpoints/herd_dqn_<run id>_<steps>_steps.zip``)
 and inside every checkpoint (the model attribute :data:`RUN_ID_ATTRIBUTE`, which SB3 saves
 in the zip's JSON ``data``), so a folder says whose files it holds even after the run was
@@ -20,7 +21,7 @@ without them.
 
 from __future__ import annotations
 
-import datetime
+import hashlib
 import json
 import re
 import secrets
@@ -40,8 +41,8 @@ from herdflow.errors import FieldError
 RUN_RECORD = "run.json"
 CHECKPOINTS = "checkpoints"
 CHECKPOINT_PREFIX = "herd_dqn"
-# Random bytes of a run id: it names a run (it draws nothing of the computation), and 64
-# bits keep two runs' ids apart in practice while the checkpoint names stay readable.
+# Bytes of a run id: it names a run (it draws nothing of the computation), and 64 bits
+# keep two different runs' ids apart in practice while the checkpoint names stay readable.
 RUN_ID_BYTES = 8
 # What a run writes in its folder besides run.json. A fresh run refuses a folder that holds
 # any of them (a folder only when it is not empty); --overwrite removes exactly these.
@@ -69,8 +70,20 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def new_run_id() -> str:
-    """A fresh run id: ``2 * RUN_ID_BYTES`` hex digits from the operating system's randomness."""
+    """A random run id: ``2 * RUN_ID_BYTES`` hex digits from the operating system's randomness."""
     return secrets.token_hex(RUN_ID_BYTES)
+
+
+def run_id_for(recipe: Any) -> str:
+    """The run id of a fresh run of ``recipe``: ``2 * RUN_ID_BYTES`` hex digits of the SHA-256
+    of its JSON (keys sorted). The same recipe (params, seed, steps, model) gets the same id,
+    so a re-run writes the same ``run.json``, checkpoint names and checkpoints; another
+    recipe gets another id, so its checkpoints are still told apart.
+
+    :param recipe: what the run computes, JSON-serialisable (``str`` of anything else)
+    """
+    text = json.dumps(recipe, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[: 2 * RUN_ID_BYTES]
 
 
 def checkpoint_prefix(run_id: str) -> str:
@@ -122,20 +135,21 @@ def checkpoint_run_id(path: Path) -> str | None:
 
 @dataclass(frozen=True)
 class RunRecord:
-    """``OUT/run.json``: which run a folder holds.
+    """``OUT/run.json``: which run a folder holds (no start time: the same run writes the
+    same record; herdflow before this wrote a ``started_at``, which reading ignores).
 
-    :param run_id: the run's id (:func:`new_run_id`)
-    :param started_at: when the run began, UTC, ISO 8601
+    :param run_id: the run's id (:func:`run_id_for`)
     """
 
     run_id: str
-    started_at: str
 
     @classmethod
-    def new(cls) -> RunRecord:
-        """The record of a run starting now."""
-        now = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0)
-        return cls(new_run_id(), now.isoformat())
+    def new(cls, run_id: str | None = None) -> RunRecord:
+        """The record of a run starting now.
+
+        :param run_id: its id (None: a random one, :func:`new_run_id`)
+        """
+        return cls(run_id if run_id is not None else new_run_id())
 
 
 def read_run_record(out: Path) -> RunRecord | None:
@@ -153,7 +167,7 @@ def read_run_record(out: Path) -> RunRecord | None:
     run_id = data.get("run_id") if isinstance(data, dict) else None
     if not isinstance(run_id, str) or not re.fullmatch(rf"[0-9a-f]{{{2 * RUN_ID_BYTES}}}", run_id):
         raise FieldError(str(path), "run_id", f"expected {2 * RUN_ID_BYTES} hex digits, got {run_id!r}")
-    return RunRecord(run_id, str(data.get("started_at", "")))
+    return RunRecord(run_id)
 
 
 def write_run_record(out: Path, record: RunRecord) -> None:
@@ -196,12 +210,13 @@ class RunPlan:
         return self.start is not None
 
 
-def plan_run(out: Path, *, resume: bool = False, overwrite: bool = False) -> RunPlan:
+def plan_run(out: Path, *, resume: bool = False, overwrite: bool = False, run_id: str | None = None) -> RunPlan:
     """Check the run folder ``out`` for a fresh or a resumed run; read only, write nothing.
 
     :param out: the run folder (``--out``)
     :param resume: continue the folder's own run from its last checkpoint
     :param overwrite: a fresh run may first remove the results of the run the folder holds
+    :param run_id: a fresh run's id (:func:`run_id_for`; None: a random one)
     :raises FieldError: one line naming the folder and what to do
     """
     out = Path(out)
@@ -251,7 +266,7 @@ def plan_run(out: Path, *, resume: bool = False, overwrite: bool = False) -> Run
             "--overwrite, or give another --out",
         )
     stale = tuple(held) + ((RUN_RECORD,) if (out / RUN_RECORD).exists() else ())
-    return RunPlan(out, RunRecord.new(), None, stale)
+    return RunPlan(out, RunRecord.new(run_id), None, stale)
 
 
 def begin_run(plan: RunPlan) -> None:
