@@ -197,7 +197,7 @@ stages:
   evaluate-dqn:
     foreach: ${eval.dqn_models}
     do:
-      cmd: herdflow evaluate --params params.yaml --out data/eval --group ${key} --method dqn --models data/models/${item} --timings data/timings
+      cmd: herdflow evaluate --params params.yaml --out data/eval --group ${key} --method dqn --timings data/timings --models data/models/${item}
       deps:
         - data/scenarios
         - data/fields

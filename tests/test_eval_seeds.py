@@ -295,7 +295,8 @@ def test_a_cells_document_holds_the_runs_mean_and_each_runs_rate(lattice_cell, d
         assert doc["mean_completion_steps"] == pytest.approx(sum(won_steps) / len(won_steps))
     else:
         assert doc["mean_completion_steps"] is None
-    assert doc["worker_seconds"] == pytest.approx(len(wins)) and doc["cpu_seconds"] == pytest.approx(0.5 * len(wins))
+    # The runs' seconds are in the stage's timings file, not in the document (the same bytes every run).
+    assert not {"worker_seconds", "cpu_seconds"} & {*doc, *(key for block in doc["seeds"] for key in block)}
 
 
 # --------------------------------------------------------------------------------------

@@ -97,14 +97,21 @@ def test_each_model_and_seed_trains_its_own_run_folder_with_its_own_seed(tmp_pat
 
 def test_the_summaries_list_every_run_and_its_learning_curve(tmp_path, inputs):
     out = tmp_path / "models"
-    train_all(out, inputs, models=["perturbed"], seeds=[2, 0])
+    reported: list[str] = []
+    train_all(out, inputs, models=["perturbed"], seeds=[2, 0], timings=tmp_path / "timings", report=reported.append)
     document = json.loads((out / "train.json").read_text())
     assert list(document["runs"]) == ["perturbed/seed-2", "perturbed/seed-0"]
+    # The wall times: in the timings folder, and on each run's line.
+    timings = json.loads((tmp_path / "timings" / "train" / "runs.json").read_text())["runs"]
+    assert list(timings) == list(document["runs"]) and all(isinstance(t["wall_s"], float) for t in timings.values())
+    assert all(f" in {t['wall_s']} s: " in line for t, line in zip(timings.values(), reported))
+    with (tmp_path / "timings" / "train" / "learning_curves.csv").open() as stream:
+        assert {row["seed"] for row in csv.DictReader(stream) if row["wall_s"]} == {"2", "0"}
     for label, row in document["runs"].items():
         summary = json.loads((out / label / "train.json").read_text())
         assert row["timesteps"] == summary["timesteps"] == 16 and row["stopped_by"] == summary["stopped_by"]
         assert row["eval_success_rate"] == summary["model"]["eval_success_rate"]
-        assert row["eval_mean_reward"] == summary["model"]["eval_mean_reward"] and row["wall_s"] == summary["wall_s"]
+        assert row["eval_mean_reward"] == summary["model"]["eval_mean_reward"] and "wall_s" not in row
         assert (out / row["last_checkpoint"]).is_file()
     assert document["models"]["perturbed"]["seeds"] == [2, 0]
     with (out / "learning_curves.csv").open() as stream:
