@@ -421,6 +421,8 @@ def train_runs(
         device=device,
         source=source,
     )
+    if timings is not None:  # before any run: a timings folder nothing can be written in is one line now
+        check_folder_writable(timings, "--timings")
     workers = runs_params.workers if workers is None else int(workers)
     options = dict(timesteps=timesteps, resume=resume, overwrite=overwrite, device=device)
     jobs = [

@@ -160,3 +160,20 @@ def test_a_training_run_is_identical_on_rerun_and_its_wall_time_goes_to_timings(
     timings = json.loads((tmp_path / "first" / "timings" / "timings.json").read_text())
     assert isinstance(timings["wall_s"], float) and "started_at" in timings
     assert (tmp_path / "first" / "timings" / "learning_curve.csv").read_text().splitlines()[0].endswith(",wall_s")
+
+
+@pytest.mark.skipif(not Path("/proc/self").exists(), reason="no /proc on this system")
+def test_a_timings_folder_that_cannot_be_written_is_one_line_before_the_work(tmp_path, monkeypatch, capsys):
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("the search started before the timings file was checked")
+
+    scenario = tmp_path / "map.yaml"
+    save_scenario(make_scenario(), scenario)
+    monkeypatch.setattr("herdflow.field.optimize.optimize_field", must_not_run)
+    args = ["field", "optimize", scenario, "--params", REPO_PARAMS, "--out", tmp_path / "field", "--timings", "/proc/x"]
+    monkeypatch.setattr(sys, "argv", ["herdflow", *map(str, args)])
+    with pytest.raises(SystemExit) as info:
+        cli.main()
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and err.startswith("error: /proc/x/field/field.json: --timings: ")
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "field").exists()
