@@ -628,7 +628,7 @@ def train(
 
 def run_recipe(params: dict, timesteps: int, field: str | Path | None, maps: TrainingMaps | None) -> dict[str, Any]:
     """What a fresh run computes, for its run id (:func:`herdflow.rl.runs.run_id_for`): the
-    params (preset applied, the seed in them), its agent steps, and its maps and fields by
+    params (the seed in them), its agent steps, and its maps and fields by
     name and content."""
 
     def digest(path: str | Path | None) -> str | None:
