@@ -36,7 +36,7 @@ from herdflow.rl import demos as demo_io
 from herdflow.rl.curriculum import GoalEdgeCurriculum
 from herdflow.rl.dqn import HerdDQN
 from herdflow.rl.noisy import reset_noise
-from stages.train import env_options, rule_shepherd
+from herdflow.training.settings import env_options, rule_shepherd
 
 
 def main() -> None:

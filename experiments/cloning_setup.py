@@ -18,7 +18,7 @@ import numpy as np
 
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.params import load_params
-from stages.train import env_options
+from herdflow.training.settings import env_options
 
 # The rule's demonstrations, the DAgger episodes and the held-out maps never share a seed.
 DEMO_SEED, DAGGER_SEED, HELD_OUT_SEED = 2_000_000, 3_000_000, 9_000_000

@@ -24,7 +24,7 @@ import numpy as np
 
 from cloning_setup import experiment_params, held_out_wins, logger, parser_with_env_options
 from herdflow.env.config import ActionParams
-from stages.train import rule_shepherd
+from herdflow.training.settings import rule_shepherd
 
 
 def main() -> None:

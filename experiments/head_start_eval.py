@@ -29,7 +29,7 @@ from herdflow.env.vec_env import HerdVecEnv
 from herdflow.params import load_params
 from herdflow.rl.demos import rule_labels
 from herdflow.rl.dqn import HerdDQN
-from stages.train import HELD_OUT_SEED_OFFSET, env_options, rule_shepherd
+from herdflow.training.settings import HELD_OUT_SEED_OFFSET, env_options, rule_shepherd
 
 # Apart from the train stage's held-out evaluation seeds (HELD_OUT_SEED_OFFSET + k).
 SEED_OFFSET = 777

@@ -21,7 +21,7 @@ import numpy as np
 from cloning_setup import DEMO_SEED, ENVS, experiment_params, held_out_wins, logger, parser_with_env_options
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.rl import demos as demo_io
-from stages.train import env_options, rule_shepherd
+from herdflow.training.settings import env_options, rule_shepherd
 
 
 def main() -> None:

@@ -22,7 +22,7 @@ from cloning_setup import DEMO_SEED, ENVS, experiment_params, held_out_wins, log
 from herdflow.env.state import state_observation, state_size
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.rl import demos as demo_io
-from stages.train import env_options, rule_shepherd
+from herdflow.training.settings import env_options, rule_shepherd
 
 NEAREST_SHEEP = 8
 FEATURES = state_size(NEAREST_SHEEP, 0)

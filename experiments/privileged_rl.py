@@ -41,8 +41,8 @@ from herdflow.params import load_params
 from herdflow.rl.config import learner_params_from
 from herdflow.rl.dqn import HerdDQN
 from herdflow.scenario import load_scenario
+from herdflow.training.settings import env_options
 from privileged_clone import FEATURES, features
-from stages.train import env_options
 
 
 class PrivilegedObservation(VecEnvWrapper):
@@ -242,7 +242,7 @@ def main() -> None:
     env = ProgressReward(venv, args.progress_scale) if args.progress_scale else venv
     if args.expert != "none":  # the supervised term on the rule's labels of the learner's own states
         from herdflow.rl.demos import RuleLabels
-        from stages.train import rule_shepherd
+        from herdflow.training.settings import rule_shepherd
 
         env = RuleLabels(env, rule_shepherd(args.expert, params, args.params))
     if not args.frames:

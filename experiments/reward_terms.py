@@ -21,8 +21,8 @@ from herdflow.env.reward import REWARD_TERMS
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.params import load_params
 from herdflow.rl import demos as demo_io
+from herdflow.training.settings import env_options, rule_shepherd
 from privileged_rl import ProgressReward
-from stages.train import env_options, rule_shepherd
 
 
 def play(venv, act, decisions: int, gamma: float) -> dict:

@@ -19,7 +19,7 @@ import tempfile
 from pathlib import Path
 
 from herdflow.params import load_params
-from stages.train import train
+from herdflow.training.run import train
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -18,13 +18,12 @@ command's own output line. Without ``--timings`` a command writes no such file.
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
 from typing import Any
 
 import typer
 
-from herdflow.atomic import atomic_file, check_writable, output_errors
+# The files' helpers, importable from here beside the option.
+from herdflow.timings import check_timings, read_timings, write_timings  # noqa: F401
 
 TIMINGS_HELP = (
     "Folder for the wall-clock figures (the outputs hold none, so a re-run writes the same bytes); "
@@ -35,34 +34,3 @@ TIMINGS_HELP = (
 def timings_option() -> Any:
     """The ``--timings DIR`` option every stage command takes."""
     return typer.Option(None, "--timings", metavar="DIR", help=TIMINGS_HELP)
-
-
-def check_timings(path: Path | None) -> None:
-    """Refuse, before the work, a timings file that could not be written (None: none asked for).
-
-    :raises OutputError: one line naming ``path``
-    """
-    if path is not None:
-        check_writable(path, "--timings")
-
-
-def write_timings(path: Path, document: dict[str, Any]) -> None:
-    """Write ``document`` to the timings file ``path`` whole (its folders are created).
-
-    :raises OutputError: one line naming ``path`` when it cannot be written
-    """
-    path = Path(path)
-    with output_errors(path, "--timings"):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_file(path, "w") as stream:
-            stream.write(json.dumps(document, indent=2) + "\n")
-
-
-def read_timings(path: Path) -> dict[str, Any]:
-    """The timings file ``path`` (an empty mapping when it is missing or unreadable: timings
-    are a courtesy, never an input a result depends on)."""
-    try:
-        document = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return {}
-    return document if isinstance(document, dict) else {}

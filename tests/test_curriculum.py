@@ -160,7 +160,7 @@ def test_bad_curriculum_params_name_the_field(key, value):
     from pathlib import Path
 
     from herdflow.params import load_params
-    from stages.train import stage_params_from
+    from herdflow.training.settings import stage_params_from
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
     params["train"][key] = value
@@ -171,7 +171,7 @@ def test_bad_curriculum_params_name_the_field(key, value):
 def test_the_train_stage_runs_its_training_episodes_on_the_curriculum(tmp_path):
     from test_rl import _tiny_train_params
 
-    from stages.train import train
+    from herdflow.training.run import train
 
     params = _tiny_train_params(
         max_steps=20, budget_s=None, expert="none", curriculum_advance_m=40.0, curriculum_steps=16, eval_every=1_000
@@ -299,7 +299,7 @@ def test_bad_reverse_curriculum_params_name_the_field(key, value):
     from pathlib import Path
 
     from herdflow.params import load_params
-    from stages.train import stage_params_from
+    from herdflow.training.settings import stage_params_from
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
     params["train"][key] = value
@@ -311,7 +311,7 @@ def test_two_curricula_at_once_are_refused():
     from pathlib import Path
 
     from herdflow.params import load_params
-    from stages.train import stage_params_from
+    from herdflow.training.settings import stage_params_from
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
     params["train"].update(curriculum_advance_m=20.0, goal_curriculum_m=10.0)
@@ -322,7 +322,7 @@ def test_two_curricula_at_once_are_refused():
 def test_the_train_stage_feeds_the_reverse_curriculum_and_a_resume_keeps_its_reach(tmp_path):
     from test_rl import _tiny_train_params
 
-    from stages.train import train
+    from herdflow.training.run import train
 
     # Every episode lasts 10 simulation steps (2 decisions) and fails: a window of 1 and a
     # success rate of 1 never promote; the reach stays, and travels in the checkpoint.
@@ -343,7 +343,7 @@ def test_the_train_stage_feeds_the_reverse_curriculum_and_a_resume_keeps_its_rea
     assert getattr(model, REACH_ATTRIBUTE) == 7.0
     # A checkpoint carries the reach: pretend the run had grown it, then resume.
     from herdflow.rl.dqn import HerdDQN
-    from stages.train import last_checkpoint
+    from herdflow.rl.runs import last_checkpoint
 
     checkpoint = last_checkpoint(tmp_path / "checkpoints")
     saved = HerdDQN.load(checkpoint, device="cpu")

@@ -191,7 +191,7 @@ def test_the_complex_rule_plays_successful_demonstrations_of_the_training_env():
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.params import load_params
     from herdflow.shepherds import ShepherdsParams, make_shepherd
-    from stages.train import env_options
+    from herdflow.training.settings import env_options
 
     params = load_params(FRAMES)
     env = HerdVecEnv.from_options(4, **env_options(params, None))
@@ -396,7 +396,7 @@ def test_a_loop_of_extends_and_a_missing_base_name_the_file(tmp_path):
 @pytest.mark.parametrize("setup", sorted((ROOT / "experiments" / "params").glob("*.yaml")), ids=lambda p: p.stem)
 def test_every_shipped_setup_resolves_to_valid_settings(setup):
     from herdflow.params import load_params
-    from stages.train import stage_params_from
+    from herdflow.training.settings import stage_params_from
 
     resolved = load_params(setup)
     learner_params_from(resolved, str(setup))
@@ -479,7 +479,7 @@ def checkpoint_with(tmp_path, **env_overrides) -> Path:
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.params import load_params
     from herdflow.rl.runs import RUN_ID_ATTRIBUTE, RunRecord, checkpoint_name, write_run_record
-    from stages.train import env_options
+    from herdflow.training.settings import env_options
 
     params = load_params(FRAMES)
     params["env"]["observation"].update(env_overrides)
@@ -534,7 +534,8 @@ def test_resume_refuses_a_checkpoint_with_other_network_settings(tmp_path):
 def test_resume_builds_the_replay_with_this_runs_replay_settings_and_precision(tmp_path):
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.params import load_params
-    from stages.train import env_options, load_checkpoint
+    from herdflow.training.run import load_checkpoint
+    from herdflow.training.settings import env_options
 
     folder = checkpoint_with(tmp_path)
     params = load_params(FRAMES)
@@ -553,7 +554,7 @@ def test_rule_labels_tag_each_transition_with_the_rules_action_for_its_state():
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.params import load_params
     from herdflow.shepherds import ShepherdsParams, make_shepherd
-    from stages.train import env_options
+    from herdflow.training.settings import env_options
 
     params = load_params(FRAMES)
     env = HerdVecEnv.from_options(3, **env_options(params, None))
@@ -614,7 +615,7 @@ def test_the_labelling_rule_takes_its_own_roadmap_size_and_the_rules_keep_theirs
     from pathlib import Path
 
     from herdflow.params import load_params
-    from stages.train import rule_shepherd
+    from herdflow.training.settings import rule_shepherd
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
     own = params["shepherds"]["roadmap"]["nodes"]
@@ -629,7 +630,7 @@ def test_a_labelling_roadmap_without_nodes_is_refused_naming_the_field(nodes):
     from pathlib import Path
 
     from herdflow.params import load_params
-    from stages.train import stage_params_from
+    from herdflow.training.settings import stage_params_from
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
     params["train"]["expert_roadmap_nodes"] = nodes

@@ -146,7 +146,7 @@ def test_report_is_identical_on_rerun_and_holds_no_rollout_time(tmp_path, params
 def test_a_training_run_is_identical_on_rerun_and_its_wall_time_goes_to_timings(tmp_path):
     """Run id, checkpoints, models, logs, monitor and curves: the same bytes; the wall time,
     the speed and the curve's wall times are in the run's timings folder."""
-    from stages.train import train
+    from herdflow.training.run import train
 
     params = _tiny_train_params(
         max_steps=20, budget_s=None, expert="none", learning_starts=8, checkpoint_every=16, eval_every=16

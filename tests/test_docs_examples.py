@@ -135,7 +135,7 @@ def test_the_head_start_probe_runs_a_model_or_a_rule_from_head_starts(shepherd, 
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.params import load_params
     from herdflow.rl.dqn import HerdDQN
-    from stages.train import env_options
+    from herdflow.training.settings import env_options
 
     env = HerdVecEnv.from_options(1, **env_options(load_params(ROOT / "params.yaml"), None))
     HerdDQN("NoisyCnnPolicy", env, buffer_size=16, device="cpu").save(tmp_path / "model.zip")
@@ -204,7 +204,7 @@ def test_the_reward_terms_probe_plays_the_rule_random_and_a_model(tmp_path):
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.params import load_params
     from herdflow.rl.dqn import HerdDQN
-    from stages.train import env_options
+    from herdflow.training.settings import env_options
 
     env = HerdVecEnv.from_options(1, **env_options(load_params(ROOT / "params.yaml"), None))
     HerdDQN("NoisyCnnPolicy", env, buffer_size=16, device="cpu").save(tmp_path / "model.zip")

@@ -496,7 +496,8 @@ def test_resume_loads_a_checkpoint_without_running_its_pickles(tmp_path, name):
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.params import load_params
     from herdflow.rl.config import learner_params_from
-    from stages.train import env_options, load_checkpoint
+    from herdflow.training.run import load_checkpoint
+    from herdflow.training.settings import env_options
 
     params = load_params(REPO / "experiments" / "params" / "frames.yaml")  # the CNN's checkpoints
     kwargs = learner_params_from(params).herd_dqn_kwargs()

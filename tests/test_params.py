@@ -151,7 +151,7 @@ def _differences(values, defaults, prefix: str = "") -> list[str]:
 
 def test_params_yaml_departs_from_the_library_defaults_only_where_it_says():
     from herdflow.rl.config import LearnerParams, learner_params_from
-    from stages.train import TrainStageParams, stage_params_from
+    from herdflow.training.settings import TrainStageParams, stage_params_from
 
     shipped, defaults = read_params(REPO / "params.yaml"), Params({})
     found = {}
@@ -160,3 +160,12 @@ def test_params_yaml_departs_from_the_library_defaults_only_where_it_says():
     found["train.learner"] = _differences(learner_params_from(shipped.raw), LearnerParams())
     found["train.stage"] = _differences(stage_params_from(shipped.raw), TrainStageParams())
     assert {k: v for k, v in found.items() if v} == PIPELINE_DEPARTURES
+
+
+def test_the_train_sections_rule_choices_are_the_rules():
+    from typing import get_args
+
+    from herdflow.shepherds import RULE_METHODS
+    from herdflow.training.settings import Expert
+
+    assert set(get_args(Expert)) == {"none", *RULE_METHODS}

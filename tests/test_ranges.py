@@ -45,25 +45,25 @@ DEFAULTS = yaml.safe_load((REPO / "params.yaml").read_text())
 
 
 def _stage(raw: dict) -> Any:
-    from stages.train import stage_params_from
+    from herdflow.training.settings import stage_params_from
 
     return stage_params_from(raw, SOURCE)
 
 
 def _runs(raw: dict) -> Any:
-    from stages.train_fanout import runs_params_from
+    from herdflow.training.fanout import runs_params_from
 
     return runs_params_from(raw, SOURCE)
 
 
 def _runs_class() -> type:
-    from stages.train_fanout import RunsParams
+    from herdflow.training.fanout import RunsParams
 
     return RunsParams
 
 
 def _train_stage_class() -> type:
-    from stages.train import TrainStageParams
+    from herdflow.training.settings import TrainStageParams
 
     return TrainStageParams
 

@@ -682,7 +682,7 @@ def test_train_section_of_params_yaml_builds_a_herd_dqn():
 def test_bench_train_rows():
     from herdflow.bench import BENCHES
     from herdflow.bench.train import STAGE_N_ENVS
-    from stages.train import TrainStageParams
+    from herdflow.training.settings import TrainStageParams
 
     rows = BENCHES["train"](0.1)
     assert [r["algorithm"] for r in rows] == [
@@ -706,7 +706,8 @@ def test_train_stage_params_and_last_checkpoint(tmp_path):
     from pathlib import Path
 
     from herdflow.params import load_params
-    from stages.train import TrainStageParams, last_checkpoint, stage_params_from
+    from herdflow.rl.runs import last_checkpoint
+    from herdflow.training.settings import TrainStageParams, stage_params_from
 
     params = load_params(Path(__file__).parents[1] / "experiments" / "params" / "frames.yaml")
     assert stage_params_from(params) == TrainStageParams()  # the code defaults are the frames recipe's
@@ -735,7 +736,7 @@ def _tiny_train_params(**overrides) -> dict:
 @pytest.mark.slow
 def test_train_writes_the_run_directory_and_resumes(tmp_path):
     from herdflow.rl.runs import read_run_record
-    from stages.train import train
+    from herdflow.training.run import train
 
     params = _tiny_train_params(learning_starts=8, checkpoint_every=16, eval_every=16, max_steps=50, budget_s=None)
     model = train(params, tmp_path, device="cpu", progress=False)
@@ -755,7 +756,7 @@ def test_a_budget_spent_before_the_first_env_step_still_writes_every_output(tmp_
 
     import yaml
 
-    from stages.train import train
+    from herdflow.training.run import train
 
     params = _tiny_train_params(max_steps=20, budget_s=1e-9, expert="none")
     model = train(params, tmp_path, device="cpu", progress=False)
@@ -773,7 +774,7 @@ def test_a_run_stopped_at_stop_steps_is_the_start_of_the_full_run(tmp_path):
     import json
 
     from herdflow.rl.runs import checkpoint_name, read_run_record
-    from stages.train import train
+    from herdflow.training.run import train
 
     common = dict(max_steps=20, budget_s=None, expert="none", timesteps=64, checkpoint_every=32, eval_every=32)
     train(_tiny_train_params(**common), tmp_path / "full", device="cpu", progress=False)
@@ -792,7 +793,7 @@ def test_a_run_stopped_at_stop_steps_is_the_start_of_the_full_run(tmp_path):
 def test_evaluations_do_not_change_the_training_run(tmp_path):
     """The held-out evaluations play their own seeded env: evaluating more often changes the
     curve, never the weights (so eval_every is a cost, not a hyper-parameter of learning)."""
-    from stages.train import train
+    from herdflow.training.run import train
 
     weights = []
     for eval_every in (16, 64):
@@ -806,7 +807,7 @@ def test_evaluations_do_not_change_the_training_run(tmp_path):
 def test_a_run_the_budget_stopped_says_so(tmp_path):
     import json
 
-    from stages.train import train
+    from herdflow.training.run import train
 
     train(_tiny_train_params(max_steps=20, budget_s=1e-9, expert="none"), tmp_path, device="cpu", progress=False)
     assert json.loads((tmp_path / "train.json").read_text())["stopped_by"] == "budget_s"
@@ -815,7 +816,7 @@ def test_a_run_the_budget_stopped_says_so(tmp_path):
 @pytest.mark.parametrize("value", [0, -5])
 def test_stop_steps_must_be_positive(value):
     from herdflow.errors import ParamsError
-    from stages.train import stage_params_from
+    from herdflow.training.settings import stage_params_from
 
     with pytest.raises(ParamsError, match=r"train\.stop_steps"):
         stage_params_from({"train": {"stop_steps": value}})
@@ -886,7 +887,7 @@ def test_the_run_keeps_the_model_it_is_told_to_and_says_which(tmp_path, keep):
 
     from herdflow.rl.callbacks import best_row
     from herdflow.rl.runs import checkpoint_name, read_run_record
-    from stages.train import train
+    from herdflow.training.run import train
 
     params = _tiny_train_params(
         learning_starts=8, checkpoint_every=16, eval_every=16, max_steps=50, budget_s=None, timesteps=48, keep=keep
@@ -910,7 +911,7 @@ def test_the_run_keeps_the_model_it_is_told_to_and_says_which(tmp_path, keep):
 @pytest.mark.parametrize("keep", ["first", "", 3])
 def test_an_unknown_model_choice_is_refused_naming_the_field(keep):
     from herdflow.errors import ParamsError
-    from stages.train import stage_params_from
+    from herdflow.training.settings import stage_params_from
 
     with pytest.raises(ParamsError, match=r"train\.keep"):
         stage_params_from({"train": {"keep": keep}})
@@ -919,7 +920,7 @@ def test_an_unknown_model_choice_is_refused_naming_the_field(keep):
 def test_a_resumed_run_keeps_the_best_model_of_its_earlier_part(tmp_path):
     import json
 
-    from stages.train import train
+    from herdflow.training.run import train
 
     params = _tiny_train_params(
         learning_starts=8, checkpoint_every=16, eval_every=16, max_steps=50, budget_s=None, timesteps=32, keep="best"

@@ -98,7 +98,7 @@ def one_line(result: subprocess.CompletedProcess) -> str:
 
 
 def test_a_fresh_run_refuses_a_folder_holding_another_run_and_leaves_it_as_it_was(tmp_path):
-    from stages.train import train
+    from herdflow.training.run import train
 
     out = tmp_path / "run"
     another_runs_folder(out)
@@ -120,7 +120,7 @@ def test_train_into_another_runs_folder_says_what_to_do_in_one_line(tmp_path):
 
 def test_an_empty_folder_or_one_with_only_a_run_record_starts_a_fresh_run(tmp_path):
     """run.json alone is what DVC leaves once it has removed the stage's outputs: no results to keep."""
-    from stages.train import train
+    from herdflow.training.run import train
 
     empty, leftover = tmp_path / "empty", tmp_path / "leftover"
     empty.mkdir()
@@ -135,7 +135,7 @@ def test_an_empty_folder_or_one_with_only_a_run_record_starts_a_fresh_run(tmp_pa
 
 
 def test_overwrite_removes_only_what_a_run_wrote_and_starts_a_new_run(tmp_path):
-    from stages.train import train
+    from herdflow.training.run import train
 
     out = tmp_path / "run"
     old = another_runs_folder(out)
@@ -149,7 +149,7 @@ def test_overwrite_removes_only_what_a_run_wrote_and_starts_a_new_run(tmp_path):
 
 
 def test_resume_refuses_a_folder_without_a_run_record_and_another_runs_checkpoints(tmp_path):
-    from stages.train import train
+    from herdflow.training.run import train
 
     params = _tiny_train_params(**TINY)
     plain = tmp_path / "plain"  # checkpoints of herdflow before run ids: no run.json
@@ -215,7 +215,7 @@ def test_the_run_id_inside_a_checkpoint_reads_back_without_loading_it(tmp_path):
 def test_resume_continues_its_own_run_not_a_larger_checkpoint_of_another(tmp_path):
     """A stale 50 000-step checkpoint of another run lies beside the run's own: resume takes its own,
     and the run's per-episode evaluations keep their earlier rows."""
-    from stages.train import train
+    from herdflow.training.run import train
 
     params = _tiny_train_params(**TINY, checkpoint_every=16, eval_every=16, timesteps=32)
     train(params, tmp_path, device="cpu", progress=False)
@@ -237,7 +237,7 @@ def test_resume_continues_its_own_run_not_a_larger_checkpoint_of_another(tmp_pat
 
 
 def test_a_bad_demonstrations_file_leaves_no_folder(tmp_path):
-    from stages.train import train
+    from herdflow.training.run import train
 
     bad = tmp_path / "bad.npz"
     np.savez(bad, something_else=np.zeros(3))
@@ -250,7 +250,7 @@ def test_a_bad_demonstrations_file_leaves_no_folder(tmp_path):
 
 
 def test_resume_without_a_checkpoint_leaves_no_folder(tmp_path):
-    from stages.train import train
+    from herdflow.training.run import train
 
     out = tmp_path / "run"
     with pytest.raises(FieldError, match="--resume"):
@@ -263,7 +263,7 @@ def test_resume_without_a_checkpoint_leaves_no_folder(tmp_path):
     [("n_envs", 0), ("seed", -1), ("eval_episodes", 0), ("checkpoint_every", 0), ("max_steps", 0)],
 )
 def test_a_bad_train_param_names_its_key_and_leaves_no_folder(tmp_path, key, value):
-    from stages.train import train
+    from herdflow.training.run import train
 
     out = tmp_path / "run"
     with pytest.raises(ParamsError, match=rf"train\.{key}: must be >= "):
@@ -436,11 +436,7 @@ def test_importing_the_train_stage_loads_no_learner_library():
     if heavy_modules_after("import herdflow.rl.runs"):  # the package itself, not this stage
         pytest.skip("herdflow.rl imports the learner eagerly")
     assert heavy_modules_after("import stages.train") == ""
-    # The callbacks that moved to the library stay importable from the stage.
-    from herdflow.rl import callbacks
-    from stages import train
-
-    assert train.HeldOutEvalCallback is callbacks.HeldOutEvalCallback and train.best_row is callbacks.best_row
+    assert heavy_modules_after("import herdflow.training.run") == ""
 
 
 def test_a_run_record_that_is_not_one_is_refused_naming_the_file(tmp_path):

@@ -67,7 +67,7 @@ def same_weights(a: dict[str, th.Tensor], b: dict[str, th.Tensor]) -> bool:
 
 
 def train_all(out: Path, inputs, params: dict | None = None, **options):
-    from stages.train_fanout import train_runs
+    from herdflow.training.fanout import train_runs
 
     scenarios, fields = inputs
     options.setdefault("workers", 1)
@@ -128,8 +128,8 @@ def test_the_summaries_list_every_run_and_its_learning_curve(tmp_path, inputs):
 
 def test_a_run_trained_side_by_side_is_the_run_trained_alone(tmp_path, inputs):
     """Two worker processes (workers 2) train each run as train() alone does, weight for weight."""
-    from stages.train import train
-    from stages.train_fanout import TrainingMaps, models_from, run_params
+    from herdflow.training.fanout import TrainingMaps, models_from, run_params
+    from herdflow.training.run import train
 
     params = tiny_params()
     out = tmp_path / "models"
@@ -144,7 +144,7 @@ def test_a_run_trained_side_by_side_is_the_run_trained_alone(tmp_path, inputs):
 @pytest.fixture(scope="module")
 def predefined_env(inputs):
     from herdflow.env.vec_env import HerdVecEnv
-    from stages.train_fanout import TrainingMaps, models_from
+    from herdflow.training.fanout import TrainingMaps, models_from
 
     params = tiny_params()
     maps = TrainingMaps.of(models_from(params)["predefined"], *inputs)
@@ -174,7 +174,7 @@ def test_the_predefined_model_draws_alignment_uniformly_as_the_evaluation_does(i
     """The env draws through the evaluation's CoefficientDistribution: the same numbers from the same stream."""
     from herdflow.evaluate.suites import CoefficientDistribution
     from herdflow.sim import Coefficients
-    from stages.train_fanout import TrainingMaps, models_from
+    from herdflow.training.fanout import TrainingMaps, models_from
 
     params = tiny_params()
     options = TrainingMaps.of(models_from(params)["predefined"], *inputs).options(params, 20)
@@ -188,7 +188,7 @@ def test_the_predefined_model_draws_alignment_uniformly_as_the_evaluation_does(i
 def test_the_train_stage_outputs_one_folder_per_model_and_the_summaries():
     import yaml
 
-    from stages.train_fanout import models_from
+    from herdflow.training.fanout import models_from
 
     stage = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["train"]
     models = models_from(_tiny_train_params())

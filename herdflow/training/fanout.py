@@ -10,22 +10,22 @@ A **model** is a training distribution (docs/method.md, the learner's two models
 * ``perturbed``: a new perturbed three-layer map per episode with one map's field
   (``three-layer-3gap``), every coefficient drawn from ``env.randomization``.
 
-Each (model, seed) is one run of :func:`stages.train.train` in its own folder::
+Each (model, seed) is one run of :func:`herdflow.training.run.train` in its own folder::
 
     OUT/<model>/seed-<seed>/      the run folder (model.zip, best_model.zip, train.json, ...)
     OUT/train.json                every run of the command: model, seed, timesteps, stopped_by
                                   and the kept model's evaluation (written last, whole)
     OUT/learning_curves.csv       every run's learning curve, with model and seed columns
 
-and, with ``timings`` (:mod:`stages.timings`), the wall-clock figures apart from them::
+and, with ``timings`` (:mod:`herdflow.timings`), the wall-clock figures apart from them::
 
-    TIMINGS/train/<model>/seed-<seed>/  each run's (:func:`stages.train.train`'s ``timings``)
+    TIMINGS/train/<model>/seed-<seed>/  each run's (:func:`herdflow.training.run.train`'s ``timings``)
     TIMINGS/train/runs.json             every run's wall time and agent steps per second
     TIMINGS/train/learning_curves.csv   OUT/learning_curves.csv's rows with their wall time (wall_s)
 
 Every input (the models and seeds asked for, their map and field files, each run folder)
 is checked before anything is written. ``train.workers`` runs go side by side, one process
-each (``python -m stages.train_fanout`` reading its run on stdin, in a session of its own so
+each (``python -m herdflow.training.fanout`` reading its run on stdin, in a session of its own so
 that a terminal's Ctrl-C reaches this process only, which passes it on to each run once).
 A run in its own process is the run it would be alone: the same params with its seed, its
 own torch thread count, nothing shared. One worker, or one run, trains in this process.
@@ -49,11 +49,20 @@ from pathlib import Path
 from typing import Any
 
 from herdflow.atomic import atomic_file, check_folder_writable
-from herdflow.errors import HerdflowError, ParamsError
-from herdflow.params import Params, check_keys, dataclass_from_section
+from herdflow.errors import HerdflowError, InvalidValue, ParamsError
+from herdflow.evaluate.suites import (
+    CoefficientDistribution,
+    _ranges,  # the evaluation's reading of ranges, so both say the same
+)
+from herdflow.loader import check_keys, dataclass_from_section
+from herdflow.params import Params
 from herdflow.ranges import RangeChecked, at_least, non_negative
-from herdflow.rl.config import SECTION
+from herdflow.rl.config import SECTION, learner_params_from
 from herdflow.rl.runs import CHECKPOINTS, StopSignals, plan_run
+from herdflow.scenario import load_scenario
+from herdflow.timings import read_timings, write_timings
+from herdflow.training.run import train
+from herdflow.training.settings import RUN_TIMINGS, check_demos, check_device, env_options, stage_params_from
 
 MODEL_KEYS = ("maps", "field", "ranges")
 # maps: this word instead of a list of scenario names: a new perturbed three-layer map per episode.
@@ -84,6 +93,13 @@ class RunsParams(RangeChecked):
     seeds: tuple[int, ...] = non_negative((0,))
     workers: int = at_least(1, 2)
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.seeds:
+            raise InvalidValue("seeds", "expected a list of seeds, e.g. [0, 1, 2], got []")
+        if len(set(self.seeds)) != len(self.seeds):
+            raise InvalidValue("seeds", f"a seed is listed twice: {list(self.seeds)}")
+
 
 def runs_params_from(params: dict, source: str = "params.yaml") -> RunsParams:
     """``train.seeds`` and ``train.workers``.
@@ -96,12 +112,7 @@ def runs_params_from(params: dict, source: str = "params.yaml") -> RunsParams:
             source, f"{SECTION}.seed", "superseded by train.seeds (one run per seed): set train.seeds: [N] or --seed N"
         )
     data = {key: section[key] for key in ("seeds", "workers") if key in section}
-    seeds = data.get("seeds")
-    if seeds is not None:
-        seeds = check_seeds(seeds, source, f"{SECTION}.seeds")
-        data["seeds"] = list(seeds)
-    runs = dataclass_from_section(RunsParams, data, source, SECTION)
-    return RunsParams(tuple(int(s) for s in runs.seeds), runs.workers)
+    return dataclass_from_section(RunsParams, data, source, SECTION)
 
 
 def check_seeds(seeds: Any, source: str, where: str) -> tuple[int, ...]:
@@ -159,8 +170,6 @@ def models_from(params: dict, source: str = "params.yaml") -> dict[str, ModelSpe
 
     :raises ParamsError: naming the key of a bad entry
     """
-    from herdflow.evaluate.suites import _ranges  # the evaluation's reading of ranges, so both say the same
-
     where = f"{SECTION}.models"
     data = (params.get(SECTION) or {}).get("models")
     if not isinstance(data, dict) or not data:
@@ -199,7 +208,7 @@ def models_from(params: dict, source: str = "params.yaml") -> dict[str, ModelSpe
 
 @dataclass(frozen=True)
 class TrainingMaps:
-    """A model's training environment, its files found: what :func:`stages.train.train` trains on.
+    """A model's training environment, its files found: what :func:`herdflow.training.run.train` trains on.
 
     :param name: the model's name (into the run's ``train.json``)
     :param scenarios: the scenario files, one drawn per episode (empty: perturbed three-layer maps)
@@ -224,12 +233,9 @@ class TrainingMaps:
         :param params: the run's params
         :param max_steps: ``train.max_steps``
         """
-        from stages.train import env_options
-
         if not self.scenarios:
             return env_options(params, self.fields[0], max_steps)
         from herdflow.env.config import env_params_from_params
-        from herdflow.evaluate.suites import CoefficientDistribution
 
         base = env_params_from_params(params).coefficients
         uniform = tuple((name, low, high) for name, (low, high) in (self.ranges or {}).items())
@@ -248,7 +254,6 @@ class TrainingMaps:
         """
         from herdflow.env.maps import read_field_json
         from herdflow.field.potential import FieldParams
-        from herdflow.scenario import load_scenario
 
         for path in self.scenarios:
             if not path.is_file():
@@ -304,8 +309,6 @@ def plan_runs(
     :param source: the params file's name
     :raises HerdflowError: one line naming the option, key or file
     """
-    from stages.train import check_demos, check_device, learner_params_from, stage_params_from
-
     runs_params = runs_params_from(params, source)
     specs = models_from(params, source)
     names = list(dict.fromkeys(models)) if models else list(specs)
@@ -340,8 +343,6 @@ def run_params(params: dict, seed: int) -> dict:
 
 def train_one(job: dict[str, Any], stop: StopSignals, progress: bool) -> None:
     """Train one run of :func:`plan_runs` in this process (``job``: :func:`job_of`'s mapping)."""
-    from stages.train import train
-
     params, source = job["params"], job["source"]
     record = Params(params, source).record
     ranges = None if job["ranges"] is None else {k: (float(v[0]), float(v[1])) for k, v in job["ranges"].items()}
@@ -456,9 +457,6 @@ def run_timings(timings: Path, run: Run) -> Path:
 def finished_line(run: Run, timings: Path | None = None) -> str:
     """One line for a run that ended: its agent steps, what stopped it, its model (and its
     wall time, from its timings file)."""
-    from stages.timings import read_timings
-    from stages.train import RUN_TIMINGS
-
     summary = json.loads((run.folder / SUMMARY).read_text(encoding="utf-8"))
     wall = read_timings(run_timings(timings, run) / RUN_TIMINGS).get("wall_s") if timings is not None else None
     return (
@@ -471,8 +469,6 @@ def write_run_timings(timings: Path, runs: list[Run]) -> None:
     """``TIMINGS/train/runs.json`` and ``TIMINGS/train/learning_curves.csv`` of the runs, from
     each run's timings folder (a run without one is left out)."""
     from herdflow.rl.callbacks import CURVE_WALL_FIELDS
-    from stages.timings import read_timings, write_timings
-    from stages.train import RUN_TIMINGS
 
     document, curves = {}, []
     for run in runs:
@@ -500,9 +496,8 @@ def _side_by_side(
 ) -> list[str]:
     """Train the runs in up to ``workers`` worker processes at a time (``started`` gets each run
     begun); the failures, one line each."""
-    import stages
-
-    root = str(Path(stages.__file__).resolve().parents[1])
+    # The worker imports this package from where this process found it (a checkout, not an install).
+    root = str(Path(__file__).resolve().parents[2])
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
     pending = list(zip(runs, jobs))
     running: list[tuple[Run, subprocess.Popen, Any]] = []
@@ -549,7 +544,7 @@ def _start_worker(job: dict, env: dict) -> tuple[subprocess.Popen, Any]:
     """A worker process training ``job`` (:func:`main`), and the file its stderr goes to."""
     errors = tempfile.TemporaryFile(mode="w+", encoding="utf-8")
     process = subprocess.Popen(
-        [sys.executable, "-m", "stages.train_fanout"],
+        [sys.executable, "-m", "herdflow.training.fanout"],
         stdin=subprocess.PIPE,
         stdout=subprocess.DEVNULL,
         stderr=errors,
