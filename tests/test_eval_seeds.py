@@ -382,16 +382,16 @@ def test_the_learning_curve_figure_draws_one_line_per_run():
 
 
 def test_the_report_reads_each_run_folder_without_the_combined_files(models_dir):
-    from stages.report import _training
+    from stages.report import read_training
 
-    runs, curve = _training(models_dir)  # no data/models/train.json or learning_curves.csv here
+    runs, curve = read_training(models_dir)  # no data/models/train.json or learning_curves.csv here
     assert [(r["model"], r["seed"]) for r in runs] == [("predefined", 0), ("predefined", 2), ("predefined", 10)]
     assert [(row["model"], row["seed"]) for row in curve][::3] == [("predefined", "0"), ("predefined", "2"),
                                                                   ("predefined", "10")]  # fmt: skip
 
 
 def test_the_report_reads_data_models_combined_files_first(tmp_path):
-    from stages.report import _training
+    from stages.report import read_training
 
     runs = [{"model": m, "seed": s, "stopped_by": "timesteps"} for m in ("predefined", "perturbed") for s in (0, 1)]
     (tmp_path / "train.json").write_text(json.dumps(runs))
@@ -402,8 +402,8 @@ def test_the_report_reads_data_models_combined_files_first(tmp_path):
         writer.writeheader()
         for run in runs:
             writer.writerows({"model": run["model"], "seed": run["seed"], **row} for row in _curve_rows(run["seed"]))
-    read_runs, curve = _training(tmp_path)
+    read_runs, curve = read_training(tmp_path)
     assert read_runs == runs and len(curve) == 3 * len(runs)
     (tmp_path / "train.json").write_text('{"model": "predefined"')
     with pytest.raises(HerdflowError, match="train.json: not valid JSON"):
-        _training(tmp_path)
+        read_training(tmp_path)

@@ -326,7 +326,7 @@ def test_report_draws_every_figure_and_the_paper_side_by_side(tmp_path):
 
 
 def test_pick_recordings_takes_the_preferred_method_of_each_group():
-    from stages.report import pick_recordings
+    from herdflow.evaluate.markdown import pick_recordings
 
     docs = [
         {**_cell_document("lattice", m, f"lattice-goal{g}", "goal", g, 7, 0.5), "group": 1}
@@ -570,21 +570,21 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
 
 
 def test_the_reports_learner_section_names_the_labelling_rule_and_its_roadmap():
-    from stages.report import _learner_section
+    from herdflow.evaluate.markdown import learner_section
 
     training = {"preset": "state", "timesteps": 10, "stage": {"expert": "complex-rule", "expert_roadmap_nodes": 400}}
-    text = "\n".join(_learner_section(training, [], []))
+    text = "\n".join(learner_section(training, [], []))
     assert "`complex-rule` on a 400-node roadmap." in text
     training["stage"]["expert_roadmap_nodes"] = None  # the rules' own roadmap: nothing to add
-    text = "\n".join(_learner_section(training, [], []))
+    text = "\n".join(learner_section(training, [], []))
     assert "`complex-rule`. " in text and "roadmap" not in text
 
 
 def test_the_reports_learner_section_says_which_model_the_rows_come_from():
-    from stages.report import _learner_section
+    from herdflow.evaluate.markdown import learner_section
 
     training = {"preset": "state", "timesteps": 10, "stage": {"expert": "complex-rule"}}
-    assert "The rows' model" not in "\n".join(_learner_section(training, [], []))  # an older summary
+    assert "The rows' model" not in "\n".join(learner_section(training, [], []))  # an older summary
     training["model"] = {"keep": "best", "timesteps": 8, "eval_success_rate": 0.75, "eval_mean_reward": 3.5}
-    text = "\n".join(_learner_section(training, [], []))
+    text = "\n".join(learner_section(training, [], []))
     assert "model is the best one (`train.keep`): 8 agent steps, success 0.75 and mean return 3.5 on those" in text

@@ -2,8 +2,8 @@
 
 Input: the cell documents ``herdflow evaluate`` writes (the ``rollout --json`` document plus
 the cell's description), as a list of dicts. Output: matplotlib figures; the report stage
-(``stages/report.py``) saves them and writes report.md beside them. Nothing here reads or
-writes files.
+(``stages/report.py``) saves them and writes report.md (:mod:`herdflow.evaluate.markdown`)
+beside them. Nothing here reads or writes files.
 
 - Fig. 5 — success rate per goal area (lattice, pachinko) with 95 % Wilson intervals,
   the paper's lattice numbers drawn beside ours;
