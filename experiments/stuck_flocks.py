@@ -21,8 +21,9 @@ import numpy as np
 
 from herdflow.evaluate.cells import CellWorker
 from herdflow.evaluate.runner import run_rollout
+from herdflow.evaluate.suites import select_cells
 from herdflow.params import read_params
-from stages.evaluate import load_inputs, select_cells
+from stages.evaluate import load_inputs
 
 SNAPSHOT_EVERY = 1000  # simulation steps between two snapshots
 

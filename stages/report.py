@@ -30,7 +30,7 @@ from herdflow.evaluate.report import FIGURE_DPI, ReportParams, all_figures, figu
 from herdflow.params import read_params
 from herdflow.record import viewer
 from herdflow.words import counted
-from stages.evaluate import SEED_FOLDER
+from stages.models import SEED_FOLDER
 
 REPORT_MD = "report.md"
 # The command recorded as the output folder's writer: only it replaces the folder again.

@@ -22,9 +22,9 @@ from herdflow.errors import HerdflowError
 from herdflow.evaluate.controllers import make_controller
 from herdflow.evaluate.metrics import EpisodeMetrics, aggregate
 from herdflow.evaluate.runner import RolloutResult, rollout_json, run_rollout
-from herdflow.evaluate.seeds import seed_spread, widest_interval
+from herdflow.evaluate.seeds import ModelRun, seed_spread, widest_interval
 from herdflow.evaluate.suites import Cell, perturbed_maps
-from herdflow.field.potential import FieldParams
+from herdflow.field.potential import FieldParams, PotentialField
 from herdflow.rl.shepherd import load_model
 from herdflow.scenario.layouts import LayoutGeometry, PerturbationBounds
 from herdflow.scenario.schema import Scenario
@@ -337,3 +337,62 @@ def _without_cell(cell: Cell, document: dict) -> dict:
     scenario: the maps it played)."""
     info = set(cell.info()) - {"scenario"}
     return {k: v for k, v in document.items() if k not in info}
+
+
+def play_cells(
+    cells: Sequence[Cell],
+    context: CellContext,
+    plays: dict[str, Sequence[ModelRun]],
+    workers: int = 1,
+    progress_of: Callable[[ModelRun | None, bool], CellProgress | None] | None = None,
+) -> tuple[dict[str, dict], dict[str, CellResult]]:
+    """Play every cell: the rule cells once, the dqn cells once with each model of their experiment.
+
+    Every model plays the same episodes of a cell (they follow ``eval.seed``, not the
+    model); only the first model of each set is traced (``context.record_every``).
+
+    :param cells: the cells to play
+    :param context: what every cell needs (its ``model`` is replaced by each run's)
+    :param plays: the models each experiment's dqn cells play, by experiment
+    :param workers: processes (:func:`run_cells`)
+    :param progress_of: the progress callback of a run (None for the rule cells) and
+        whether it is one of several
+    :return: each cell's document (:func:`cell_json`, or :func:`seeded_cell_json` of its
+        models' results), and each cell's result (a dqn cell's: its first model's), by cell id
+    """
+    progress_of = progress_of or (lambda run, several: None)
+    rule_cells = [c for c in cells if c.method != "dqn"]
+    dqn_cells = [c for c in cells if c.method == "dqn"]
+    results = run_cells(rule_cells, context, workers, progress_of(None, False)) if rule_cells else {}
+    documents = {c.id: cell_json(c, results[c.id]) for c in rule_cells}
+    played: dict[str, list[SeedResult]] = {c.id: [] for c in dqn_cells}
+    by_models: dict[tuple, list] = {}  # the cells of the experiments one model's runs play
+    for c in dqn_cells:
+        by_models.setdefault(tuple(plays[c.experiment]), []).append(c)
+    for model_set, model_cells in by_models.items():
+        for k, run in enumerate(model_set):
+            # The recordings are the first run's, the others are not traced.
+            run_context = replace(context, model=str(run.path), record_every=context.record_every if k == 0 else 0)
+            got = run_cells(model_cells, run_context, workers, progress_of(run, len(model_set) > 1))
+            for c in model_cells:
+                played[c.id].append(SeedResult(run.run, run.seed, str(run.path), got[c.id]))
+            if k == 0:
+                results.update(got)
+    documents.update({c.id: seeded_cell_json(c, played[c.id]) for c in dqn_cells})
+    return documents, results
+
+
+def recording_scene(cell: Cell, context: CellContext) -> tuple[Scenario, PotentialField | None, list[Scenario] | None]:
+    """What a cell's recording draws its episodes on.
+
+    :return: the map (a perturbed cell's first map), the field the sheep followed (field-flow
+        on a fixed map; else None) and a perturbed cell's map of every episode (regenerated
+        from its seeds; None for a fixed map)
+    """
+    if cell.gaps is not None:
+        maps = perturbed_maps(cell.gaps, cell.episodes, cell.map_seed, context.bounds, cell.max_steps, context.geometry)
+        return maps[0], None, maps
+    scenario = context.fixed_maps[cell.scenario]
+    if cell.method == "field-flow":  # the field the sheep followed, drawn under the map
+        return scenario, PotentialField.build(scenario, context.field_params[cell.field_environment]), None
+    return scenario, None, None

@@ -15,9 +15,24 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Sequence
 
 from herdflow.errors import HerdflowError
+
+
+@dataclass(frozen=True)
+class ModelRun:
+    """One trained model the dqn cells play with.
+
+    :param run: its name in the outputs (``seed-<n>``, or ``model`` for a single model file)
+    :param seed: its training seed (None for a single model file)
+    :param path: its model file
+    """
+
+    run: str
+    seed: int | None
+    path: Path
 
 
 @dataclass(frozen=True)

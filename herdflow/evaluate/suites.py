@@ -28,7 +28,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from herdflow.errors import ParamsError
+from herdflow.errors import HerdflowError, ParamsError
 from herdflow.loader import check_keys, check_range
 from herdflow.ranges import RANGE, REQUIRED, Range, RangeChecked, at_least, non_negative
 from herdflow.scenario.layouts import (
@@ -498,3 +498,43 @@ def perturbed_maps(
         )
         for k in range(first, first + episodes)
     ]
+
+
+def select_cells(
+    config: EvalConfig, behaviour: Coefficients, group: str | None, method: str | None, cell: str | None
+) -> tuple[list[Cell], list[Cell]]:
+    """The cells of ``eval`` that the options ``--group``, ``--method`` and ``--cell`` choose.
+
+    :param config: the ``eval`` section
+    :param behaviour: the ``behaviour`` section
+    :param group: an experiment or a group number (None: every experiment of ``eval.experiments``)
+    :param method: one method (None: every method of ``eval.methods``)
+    :param cell: one cell id (None: every cell of the chosen experiments and methods)
+    :return: the cells to run, and every cell of the chosen experiments and methods (the
+        cells of their output folders)
+    :raises HerdflowError: an unknown group, method or cell
+    """
+    experiments = list(config.experiments)
+    if group is not None:
+        if group in EXPERIMENTS:
+            experiments = [group]
+        elif group in {str(g) for g in GROUP_OF.values()}:
+            experiments = [e for e in EXPERIMENTS if str(GROUP_OF[e]) == group]
+        else:
+            raise HerdflowError(f"--group: unknown group {group!r} (choose from 1, 2, 3, {', '.join(EXPERIMENTS)})")
+    methods = list(config.methods)
+    if method is not None:
+        if method not in EVAL_METHODS:
+            raise HerdflowError(f"--method: unknown method {method!r} (choose from {', '.join(EVAL_METHODS)})")
+        methods = [method]
+    cells = build_cells(config, behaviour, experiments, methods)
+    if cell is not None:
+        chosen = [c for c in cells if c.id == cell]
+        if not chosen:
+            known = ", ".join(c.id for c in cells[:6])
+            raise HerdflowError(
+                f"--cell: no cell {cell!r} in the chosen experiments and methods "
+                f"(e.g. {known}{', ...' if len(cells) > 6 else ''})"
+            )
+        cells = chosen
+    return cells, build_cells(config, behaviour, experiments, methods)
