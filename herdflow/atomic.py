@@ -249,6 +249,16 @@ def output_errors(path: str | os.PathLike[str], option: str) -> Iterator[None]:
         raise OutputError(str(path), option, f"cannot write it: {exc.strerror or exc}") from exc
 
 
+def write_json(path: str | os.PathLike[str], data: Any, option: str) -> None:
+    """Write ``data`` as indented JSON to ``path`` (atomically, parents created); an
+    operating-system failure is one line naming ``path`` and ``option``."""
+    path = Path(path)
+    with output_errors(path, option):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_file(path, "w", encoding="utf-8") as stream:
+            stream.write(json.dumps(data, indent=2) + "\n")
+
+
 def _refuse_protected(path: Path, option: str, inputs: Iterable[str | os.PathLike[str] | None]) -> None:
     """Refuse a folder whose replacement would delete what is not an output of this command."""
     where = path.resolve()

@@ -2,9 +2,9 @@
 
 The pipeline's stages have their own modules in this package (``stages/scenarios.py``,
 ``field.py``, ``train.py``, ``evaluate.py``, ``report.py``), each with its command; this
-module assembles them, adds the user's tools (``rollout``, ``view``, ``env show``,
-``scenario check|show``, ``bench``) and turns the library's typed errors into one
-``error: FILE: FIELD: message`` line, exit 2.
+module assembles them and ``rollout`` (``stages/rollout.py``), adds the user's small tools
+(``view``, ``env show``, ``scenario check|show``, ``bench``) and turns the library's typed
+errors into one ``error: FILE: FIELD: message`` line, exit 2.
 
 Every command line imports this module, so it imports only what the command line itself
 needs: torch, Stable-Baselines3, matplotlib, rerun and the simulator's numba kernels load
@@ -14,7 +14,6 @@ is registered as a :class:`LazyCommand`.
 
 from __future__ import annotations
 
-import json
 import sys
 from importlib import import_module
 from pathlib import Path
@@ -24,14 +23,11 @@ import click
 import typer
 from typer.core import TyperGroup
 
-from herdflow.atomic import atomic_file, check_writable, output_errors
-from herdflow.errors import HerdflowError, ModelError, ParamsError
+from herdflow.atomic import check_writable, output_errors, write_json
+from herdflow.errors import HerdflowError
 from herdflow.record.viewer import DEFAULT_WINDOW_SIZE
 from herdflow.words import counted
-from stages import evaluate, field, report, scenarios
-
-# Below this many episode-steps a run is over before a progress bar would help.
-PROGRESS_MIN_EPISODE_STEPS = 100_000
+from stages import evaluate, field, report, rollout, scenarios
 
 
 class LazyCommand(click.Command):
@@ -167,156 +163,6 @@ def show_env(
     typer.echo(f"wrote {out}")
 
 
-def _fmt(mean, std, digits: int) -> str:
-    if mean is None:
-        return "-"
-    return f"{mean:.{digits}f} ± {std:.{digits}f}"
-
-
-def _fmt_all(mean, digits: int) -> str:
-    """A mean over every episode (the flock statistics have no std in the summary)."""
-    if mean is None:
-        return "-"
-    return f"{mean:.{digits}f}  (all runs)"
-
-
-def write_json(path: Path, data, option: str) -> None:
-    """Write ``data`` as indented JSON to ``path`` (atomically, parents created); an
-    operating-system failure is one line naming ``path`` and ``option``."""
-    with output_errors(path, option):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_file(path, "w", encoding="utf-8") as stream:
-            stream.write(json.dumps(data, indent=2) + "\n")
-
-
-def format_table(result, n_sheep: int, seed: int) -> str:
-    """The short terminal summary of a rollout."""
-    s = result.summary
-    seeds = f"seed {seed}" if s.episodes == 1 else f"seeds {seed}..{seed + s.episodes - 1}"
-    lo, hi = s.success_ci95
-    rows = [
-        ("success rate", f"{s.success_rate:.2f}  [{lo:.2f}, {hi:.2f}] (95 % Wilson)  {s.successes}/{s.episodes}"),
-        ("completion steps", _fmt(s.mean_completion_steps, s.std_completion_steps, 0)),
-        ("path length (m)", _fmt(s.mean_path_length_m, s.std_path_length_m, 1)),
-        ("max radius (m)", _fmt(s.mean_max_radius_m, s.std_max_radius_m, 2)),
-        ("energy (m/s)", _fmt(s.mean_energy_per_s, s.std_energy_per_s, 2)),
-        ("flock speed (m/s)", _fmt_all(s.mean_flock_speed_mps, 3)),
-        ("flock radius (m)", _fmt_all(s.mean_flock_radius_m, 2)),
-        ("shepherd-nearest sheep (m)", _fmt_all(s.mean_shepherd_nearest_sheep_m, 2)),
-        ("wall time (s)", f"{result.wall_seconds:.1f}"),
-    ]
-    head = (
-        f"{result.scenario} · {result.method} · {counted(s.episodes, 'episode')} · {n_sheep} sheep · "
-        f"{seeds}  (means ± std over successes)"
-    )
-    width = max(len(name) for name, _ in rows)
-    return "\n".join([head] + [f"  {name:<{width}}  {value}" for name, value in rows])
-
-
-def rollout(
-    scenario_file: Path = typer.Argument(..., metavar="SCENARIO", help="Scenario YAML file."),
-    method: str = typer.Option(..., "--method", help="strombom, simple-rule, complex-rule, field-flow or dqn."),
-    model: Path = typer.Option(
-        None,
-        "--model",
-        help="dqn: the trained model.zip (JSON settings and torch tensors: loading reads them, never runs code "
-        "from the file); field-flow: the optimiser's field.json (default: params.yaml field.potential).",
-    ),
-    sheep: int = typer.Option(7, "--sheep", help="Sheep per episode."),
-    episodes: int = typer.Option(10, "--episodes", help="Episodes K, run as one batch."),
-    seed: int = typer.Option(0, "--seed", help="Seed S >= 0; episode k uses seed S + k."),
-    max_steps: int = typer.Option(
-        None, "--max-steps", help="Episode limit in simulation steps (default: the scenario's)."
-    ),
-    record: Path = typer.Option(None, "--record", help="Write a Rerun recording (.rrd)."),
-    json_out: Path = typer.Option(None, "--json", help="Write the results as JSON (docs/method.md, *Metrics*)."),
-    field: Path = typer.Option(
-        None, "--field", help="dqn: field.json of the observation's field line (default: params.yaml field.potential)."
-    ),
-    params: Path = typer.Option(None, "--params", help="Parameters file (default: ./params.yaml if present)."),
-) -> None:
-    """Run K episodes of METHOD on SCENARIO and report success rate and control quality."""
-    from herdflow.evaluate.controllers import controller_for
-    from herdflow.evaluate.runner import rollout_json, run_rollout
-    from herdflow.params import read_params
-    from herdflow.record.output import check_recording_path, recording_field, write_recording_file
-    from herdflow.scenario import load_scenario
-    from herdflow.shepherds import METHODS, field_params_for
-
-    # Every check before any work, so a bad option costs nothing and writes nothing.
-    if method not in METHODS:
-        raise HerdflowError(f"--method: unknown method {method!r} (choose from: {', '.join(METHODS)})")
-    if record is not None:
-        check_recording_path(record, "--record")
-    if model is not None and method not in ("dqn", "field-flow"):
-        raise HerdflowError(f"--model is only used by --method dqn or field-flow, not {method}")
-    if field is not None and method != "dqn":
-        raise HerdflowError(
-            f"--field is only used by --method dqn (field-flow takes its field.json as --model), not {method}"
-        )
-    if sheep < 1:
-        raise HerdflowError(f"--sheep must be at least 1, got {sheep}")
-    if episodes < 1:
-        raise HerdflowError(f"--episodes must be at least 1, got {episodes}")
-    if seed < 0:
-        raise HerdflowError(f"--seed must be >= 0, got {seed}")
-    if max_steps is not None and max_steps < 1:
-        raise HerdflowError(f"--max-steps must be at least 1, got {max_steps}")
-    if json_out is not None:
-        check_writable(json_out, "--json")
-    settings = read_params(params)
-    sim_params, coefficients, shepherd_params = settings.sim, settings.behaviour, settings.shepherds
-    record_params = settings.record if record is not None else None
-    scenario = load_scenario(scenario_file, herdable=True, body_radius=sim_params.body_radius)
-    env_params = settings.with_preset().env if method == "dqn" else None
-    if field is not None:  # read here first, so that a bad file is named --field (controller_for reads it again)
-        try:
-            field_params_for(settings.field_potential, field)
-        except HerdflowError as exc:
-            raise HerdflowError(f"--field: {exc}") from None
-    try:
-        shepherd = controller_for(method, settings, model, field, env_params)
-    except HerdflowError as exc:
-        # The model file, a model that does not fit params env, or no --model at all; any
-        # other error (params) names its own source.
-        if isinstance(exc, ModelError) or (method == "dqn" and model is None):
-            raise HerdflowError(f"--model: {exc}") from None
-        raise
-
-    limit = max_steps or scenario.max_steps or sim_params.default_max_steps
-    show_progress = episodes * limit >= PROGRESS_MIN_EPISODE_STEPS and sys.stderr.isatty()
-    with typer.progressbar(
-        length=limit, label=f"{method} x{episodes}", file=sys.stderr, hidden=not show_progress
-    ) as bar:
-        last = [0]
-
-        def progress(done: int, total: int) -> None:
-            bar.update(done - last[0])
-            last[0] = done
-
-        result = run_rollout(
-            scenario,
-            shepherd,
-            episodes=episodes,
-            seed=seed,
-            n_sheep=sheep,
-            coefficients=coefficients,
-            max_steps=max_steps,
-            sim_params=sim_params,
-            control_interval=shepherd_params.control_interval,
-            progress=progress,
-            record_every=record_params.every if record_params else 0,
-        )
-    typer.echo(format_table(result, sheep, seed))
-    if json_out is not None:
-        write_json(json_out, rollout_json(result), "--json")
-    if record is not None:
-        write_recording_file(
-            record, scenario, result.traces, recording_field(shepherd, scenario), record_params, "--record"
-        )
-        typer.echo(f"recording ({counted(episodes, 'episode')}) -> {record}")
-
-
 def view(
     recording: Path = typer.Argument(..., metavar="FILE.rrd", help="Recording to open."),
     screenshot_out: Path = typer.Option(
@@ -361,11 +207,11 @@ def bench(
     ),
 ) -> None:
     """Measure throughput and print it as tables (and JSON with --json)."""
-    from herdflow.bench import format_tables, run_benchmarks, with_authors_figures
+    from herdflow.bench import format_tables, read_authors_figures, run_benchmarks, with_authors_figures
 
     if json_out is not None:
         check_writable(json_out, "--json")  # before minutes of measuring
-    reference = _authors_figures(authors) if authors is not None else None
+    reference = read_authors_figures(authors) if authors is not None else None
     results = run_benchmarks(only=only or None, seconds=seconds)
     if reference:
         results = with_authors_figures(results, reference)
@@ -374,32 +220,12 @@ def bench(
         write_json(json_out, results, "--json")
 
 
-def _authors_figures(path: Path) -> dict[str, float]:
-    """The ``env_steps_per_s`` of each map in the authors' figures file."""
-    import yaml
-
-    try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as error:
-        raise ParamsError(str(path), "file", f"cannot read: {error}") from error
-    maps = data.get("maps") if isinstance(data, dict) else None
-    if not isinstance(maps, dict):
-        raise ParamsError(str(path), "maps", "expected a mapping of map name to figures")
-    out = {}
-    for name, figures in maps.items():
-        rate = figures.get("env_steps_per_s") if isinstance(figures, dict) else None
-        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or rate <= 0:
-            raise ParamsError(str(path), f"maps.{name}.env_steps_per_s", f"expected a positive number, got {rate!r}")
-        out[str(name)] = float(rate)
-    return out
-
-
 app.add_typer(scenario_app, name="scenario")
 app.add_typer(scenarios_app, name="scenarios")
 app.add_typer(field.field_app, name="field")
 app.add_typer(env_app, name="env")
 app.command("bench")(bench)
-app.command("rollout")(rollout)
+app.command("rollout")(rollout.rollout)
 # Click's plain help cuts a summary at its first ". ": these two have abbreviations in it.
 app.command("evaluate", short_help="Run the paper's experiments (its Sec. V) and write metrics per cell.")(
     evaluate.evaluate

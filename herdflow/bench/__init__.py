@@ -18,13 +18,13 @@ from typing import Callable
 from herdflow.bench.env import bench_env
 from herdflow.bench.field import bench_field
 from herdflow.bench.learned import bench_learned
-from herdflow.bench.rollout import bench_rollout, with_authors_figures
+from herdflow.bench.rollout import bench_rollout, read_authors_figures, with_authors_figures
 from herdflow.bench.sim import bench_sim
 from herdflow.bench.startup import bench_startup
 from herdflow.bench.train import bench_train
 from herdflow.errors import HerdflowError
 
-__all__ = ["BENCHES", "MISSING", "format_tables", "run_benchmarks", "with_authors_figures"]
+__all__ = ["BENCHES", "MISSING", "format_tables", "read_authors_figures", "run_benchmarks", "with_authors_figures"]
 
 
 BENCHES: dict[str, Callable[[float], list[dict]]] = {

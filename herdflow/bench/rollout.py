@@ -8,7 +8,11 @@ The first rows are the comparison with the authors' C++ simulator (docs/benchmar
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
+import yaml
+
+from herdflow.errors import ParamsError
 from herdflow.evaluate.runner import run_rollout
 from herdflow.scenario import scenario_from_dict
 from herdflow.scenario.layouts import lattice, pachinko
@@ -163,3 +167,25 @@ def _bench_scenario() -> Scenario:
             "goal": {"center": [8.0, 42.0], "radius": 5.0},
         }
     )
+
+
+def read_authors_figures(path: Path) -> dict[str, float]:
+    """The ``env_steps_per_s`` of each map in the authors' figures file (``maps: {name:
+    {env_steps_per_s: ...}}``, e.g. docs/authors-cpp.yaml).
+
+    :raises ParamsError: a file that cannot be read, or a map without a positive rate
+    """
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise ParamsError(str(path), "file", f"cannot read: {error}") from error
+    maps = data.get("maps") if isinstance(data, dict) else None
+    if not isinstance(maps, dict):
+        raise ParamsError(str(path), "maps", "expected a mapping of map name to figures")
+    out = {}
+    for name, figures in maps.items():
+        rate = figures.get("env_steps_per_s") if isinstance(figures, dict) else None
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or rate <= 0:
+            raise ParamsError(str(path), f"maps.{name}.env_steps_per_s", f"expected a positive number, got {rate!r}")
+        out[str(name)] = float(rate)
+    return out
