@@ -25,7 +25,9 @@ from typer.core import TyperGroup
 
 from herdflow.atomic import check_writable, output_errors, write_json
 from herdflow.errors import HerdflowError
+from herdflow.record import viewer
 from herdflow.record.viewer import DEFAULT_WINDOW_SIZE
+from herdflow.scenario import load_scenario
 from herdflow.words import counted
 from stages import evaluate, field, report, rollout, scenarios
 
@@ -95,8 +97,6 @@ scenario_app = typer.Typer(help="Check or draw one scenario file.", no_args_is_h
 @scenario_app.command("check")
 def check(file: Path = typer.Argument(..., help="Scenario YAML file.")) -> None:
     """Validate FILE and check it can be herded; print a one-line summary, or one error line and exit 2."""
-    from herdflow.scenario import load_scenario
-
     typer.echo(f"ok: {file}: {load_scenario(file, herdable=True).summary()}")
 
 
@@ -106,7 +106,6 @@ def show_scenario(
     out: Path = typer.Option(..., "--out", help="PNG to write."),
 ) -> None:
     """Draw FILE (walls, obstacles, start and goal discs, shepherd start) to a PNG."""
-    from herdflow.scenario import load_scenario
     from herdflow.scenario.draw import save_scenario_png
 
     check_writable(out, "--out")
@@ -183,14 +182,12 @@ def view(
     FILE must be an .rrd recording: anything else is refused before a viewer starts. The
     viewer's server listens on 127.0.0.1 only, and no viewer process outlives the command.
     """
-    from herdflow.record.viewer import open_viewer, screenshot
-
     if screenshot_out is not None:
         check_writable(screenshot_out, "--screenshot")  # before the viewer starts
-        written = screenshot(recording, screenshot_out, window_size)
+        written = viewer.screenshot(recording, screenshot_out, window_size)
         typer.echo(f"wrote {written}")
         return
-    open_viewer(recording)
+    viewer.open_viewer(recording)
 
 
 def bench(

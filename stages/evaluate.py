@@ -44,9 +44,11 @@ import typer
 from herdflow.atomic import atomic_dir, check_output_dir
 from herdflow.errors import HerdflowError, ModelError
 from herdflow.evaluate.seeds import ModelRun
+from herdflow.evaluate.suites import select_cells
 from herdflow.evaluate.summary import folder_metrics, summary_columns, summary_rows
 from herdflow.params import read_params
 from herdflow.record.output import write_recording_file
+from herdflow.scenario import load_scenario
 from herdflow.words import counted
 from stages.models import runs_of_experiments
 
@@ -137,7 +139,6 @@ def load_inputs(cells, settings, scenarios_dir: Path, fields_dir: Path):
     :raises HerdflowError: a map or a field file the cells need is missing
     """
     from herdflow.evaluate.cells import CellContext
-    from herdflow.scenario import load_scenario
     from herdflow.shepherds import field_params_for
 
     sim_params, shepherd_params = settings.sim, settings.shepherds
@@ -257,7 +258,6 @@ def evaluate(
 ) -> None:
     """Run the paper's experiments (its Sec. V) and write metrics per cell."""
     from herdflow.evaluate.cells import play_cells
-    from herdflow.evaluate.suites import select_cells
 
     settings = read_params(params)
     config = settings.eval

@@ -12,12 +12,15 @@ from __future__ import annotations
 import csv
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import typer
 
 from herdflow.atomic import atomic_dir, check_output_dir, check_writable, output_errors
+from herdflow.errors import HerdflowError
 from herdflow.params import read_params
+from herdflow.scenario import load_scenario
 from herdflow.words import counted
 
 field_app = typer.Typer(help="Potential-field surrogate: optimise its parameters, draw it.", no_args_is_help=True)
@@ -60,12 +63,8 @@ def optimize(
     Writes OUT/field.json, OUT/sweep.csv (plus the per-step sweep_beta.csv and
     sweep_repulsion.csv for `dvc plots`), OUT/field.npz and OUT/field.png.
     """
-    from dataclasses import replace
-
-    from herdflow.errors import HerdflowError
     from herdflow.field.draw import save_field_png
     from herdflow.field.optimize import SWEEP_COLUMNS, optimize_field
-    from herdflow.scenario import load_scenario
 
     settings_file = read_params(params)
     base, settings = settings_file.field_potential, settings_file.field_optimize
@@ -119,10 +118,8 @@ def show(
     params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file."),
 ) -> None:
     """Draw the potential field of SCENARIO for one parameter set to a PNG."""
-    from herdflow.errors import HerdflowError
     from herdflow.field.draw import save_field_png
     from herdflow.field.potential import PotentialField, load_field_params
-    from herdflow.scenario import load_scenario
 
     check_writable(out, "--out")
     scenario = load_scenario(scenario_file)

@@ -20,6 +20,7 @@ from herdflow.errors import HerdflowError, ModelError
 from herdflow.evaluate.summary import rollout_table
 from herdflow.params import read_params
 from herdflow.record.output import check_recording_path, recording_field, write_recording_file
+from herdflow.scenario import load_scenario
 from herdflow.words import counted
 
 # Below this many episode-steps a run is over before a progress bar would help.
@@ -95,7 +96,6 @@ def rollout(
     """Run K episodes of METHOD on SCENARIO and report success rate and control quality."""
     from herdflow.evaluate.controllers import controller_for
     from herdflow.evaluate.runner import rollout_json, run_rollout
-    from herdflow.scenario import load_scenario
     from herdflow.shepherds import METHODS, field_params_for
 
     _check_options(method, METHODS, record, model, field, sheep, episodes, seed, max_steps, json_out)
