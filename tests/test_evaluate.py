@@ -588,3 +588,29 @@ def test_the_reports_learner_section_says_which_model_the_rows_come_from():
     training["model"] = {"keep": "best", "timesteps": 8, "eval_success_rate": 0.75, "eval_mean_reward": 3.5}
     text = "\n".join(learner_section(training, [], []))
     assert "model is the best one (`train.keep`): 8 agent steps, success 0.75 and mean return 3.5 on those" in text
+
+
+def test_the_reports_text_names_the_pipelines_files_only_where_the_stage_gives_them():
+    from herdflow.evaluate.markdown import report_markdown
+    from stages.report import PIPELINE_TEXT
+
+    docs = [_cell_document("lattice", "complex-rule", "lattice-goal1", "goal", 1, 7, 0.5)]
+    runs = [{"model": "predefined", "seed": 0}, {"model": "predefined", "seed": 1}]
+    bare = report_markdown(docs, ["fig5_goals.png"], training=runs, ablation=[{"row": "a"}])
+    assert "data/" not in bare and "dvc" not in bare and "## Re-running" not in bare
+    text = report_markdown(docs, ["fig5_goals.png"], training=runs, ablation=[{"row": "a"}], pipeline=PIPELINE_TEXT)
+    assert "2 training runs (`herdflow train`; each row one run folder `data/models/<model>/seed-<n>/`):" in text
+    assert "e.g. `herdflow evaluate --cell lattice-goal1-complex-rule`." in text and "`experiments/run.sh`" in text
+
+
+def test_a_summary_row_leaves_a_missing_mean_empty():
+    from herdflow.evaluate.summary import SUMMARY_COLUMNS, folder_metrics, summary_rows
+
+    failed = _cell_document("lattice", "complex-rule", "lattice-goal1", "goal", 1, 7, 0.0)  # no success: no means
+    played = _cell_document("lattice", "complex-rule", "lattice-goal2", "goal", 2, 7, 0.5)
+    played["mean_energy_per_s"] = float("nan")
+    rows = summary_rows([failed, played])
+    assert [list(row)[: len(SUMMARY_COLUMNS)] for row in rows] == [list(SUMMARY_COLUMNS)] * 2
+    assert rows[0]["mean_completion_steps"] == "" and rows[1]["mean_energy_per_s"] == ""
+    assert rows[1]["mean_completion_steps"] == 50.0 and rows[1]["ci95_low"] == played["success_ci95"][0]
+    assert folder_metrics([failed, played])["lattice-goal2"]["success_rate"] == 0.5
