@@ -8,6 +8,7 @@ stages:
       - herdflow/scenario
       - herdflow/geometry.py
       - herdflow/atomic.py
+      - herdflow/loader.py
       - stages/scenarios.py
     params:
       - scenarios
@@ -39,7 +40,9 @@ stages:
         - herdflow/field/draw.py
         - herdflow/sim
         - herdflow/params.py
+        - herdflow/loader.py
         - herdflow/atomic.py
+        - herdflow/timings.py
         - stages/field.py
       params:
         - field.potential
@@ -94,10 +97,12 @@ stages:
       - herdflow/record
       - herdflow/shepherds
       - herdflow/evaluate/suites.py
+      - herdflow/training
       - herdflow/params.py
+      - herdflow/loader.py
       - herdflow/atomic.py
+      - herdflow/timings.py
       - stages/train.py
-      - stages/train_fanout.py
     params:
       - train
       - env
@@ -154,7 +159,9 @@ stages:
       - herdflow/scenario
       - herdflow/record
       - herdflow/params.py
+      - herdflow/loader.py
       - herdflow/atomic.py
+      - herdflow/timings.py
       - stages/evaluate.py
     params:
       - eval.scale
@@ -211,8 +218,11 @@ stages:
         - herdflow/scenario
         - herdflow/record
         - herdflow/params.py
+        - herdflow/loader.py
         - herdflow/atomic.py
+        - herdflow/timings.py
         - stages/evaluate.py
+        - stages/models.py
       params:
         - eval.scale
         - eval.seed
@@ -256,9 +266,12 @@ stages:
       - data/models/learning_curves.csv
       - docs/ablation.csv
       - herdflow/evaluate/report.py
+      - herdflow/evaluate/markdown.py
       - herdflow/record/viewer.py
       - herdflow/atomic.py
+      - herdflow/timings.py
       - stages/report.py
+      - stages/models.py
     params:
       - report
     outs:

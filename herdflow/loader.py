@@ -87,6 +87,12 @@ def check_sections(data: Mapping, source: str) -> None:
             raise ParamsError(source, str(name), f"unknown section ({hint}known: {', '.join(SECTIONS)})")
 
 
+# A dataclass's class attribute naming fields that another section sets, e.g.
+# ``ELSEWHERE: ClassVar = {"px_per_m": "world.px_per_m"}``: they are no keys of its own mapping.
+ELSEWHERE = "ELSEWHERE"
+# A dataclass's class attribute naming a field's key in the file where the two differ, e.g.
+# ``FILE_KEYS: ClassVar = {"separation_cohesion": "separation-cohesion"}``.
+FILE_KEYS = "FILE_KEYS"
 # The top-level key of a params file that names the file it changes (a path from its folder).
 EXTENDS = "extends"
 
@@ -171,7 +177,7 @@ def _optional(hint: Any) -> Any:
     return None
 
 
-def _typed(hint: Any, value: Any, source: str, where: str) -> Any:
+def _typed(hint: Any, value: Any, source: str, where: str, every_key: bool = False) -> Any:
     """``value`` checked against a field's type (numbers, optional numbers, booleans)."""
     inner = _optional(hint)
     if inner is not None:
@@ -194,7 +200,7 @@ def _typed(hint: Any, value: Any, source: str, where: str) -> Any:
         raise ParamsError(source, where, f"expected a string, got {value!r}")
     if dataclasses.is_dataclass(hint):
         # A nested section: the same checks one level down (``shepherds.roadmap.nodes``).
-        return dataclass_from_section(hint, value, source, where)
+        return dataclass_from_section(hint, value, source, where, every_key=every_key)
     if get_origin(hint) is Literal:
         choices = get_args(hint)
         if isinstance(value, bool) or value not in choices:
@@ -202,7 +208,29 @@ def _typed(hint: Any, value: Any, source: str, where: str) -> Any:
         return value
     if hint is tuple or get_origin(hint) is tuple:
         return _typed_tuple(hint, value, source, where)
+    if get_origin(hint) is dict:
+        return _typed_dict(hint, value, source, where)
+    if get_origin(hint) in (Union, types.UnionType):
+        # Several shapes: the value's own shape picks the one (a list, or a single value).
+        shapes = [a for a in get_args(hint) if a is not type(None)]
+        listed = [a for a in shapes if a is tuple or get_origin(a) is tuple]
+        mapped = [a for a in shapes if get_origin(a) is dict or dataclasses.is_dataclass(a)]
+        single = [a for a in shapes if a not in listed and a not in mapped]
+        chosen = listed if isinstance(value, (list, tuple)) else mapped if isinstance(value, Mapping) else single
+        if len(chosen) == 1:
+            return _typed(chosen[0], value, source, where, every_key)
     return value
+
+
+def _typed_dict(hint: Any, value: Any, source: str, where: str) -> dict:
+    """A mapping of the file: ``dict[K, V]``, its keys among ``K``'s choices when ``K`` is a
+    ``Literal``, each value a ``V``."""
+    if not isinstance(value, Mapping):
+        raise ParamsError(source, where, f"expected a mapping, got {value!r}")
+    keys, values = get_args(hint) or (str, Any)
+    if get_origin(keys) is Literal:
+        check_keys(value, get_args(keys), source, where)
+    return {key: _typed(values, item, source, f"{where}.{key}") for key, item in value.items()}
 
 
 def _typed_tuple(hint: Any, value: Any, source: str, where: str) -> tuple:
@@ -253,7 +281,7 @@ def check_range(cls: type, name: str, value: Any, source: str, where: str) -> No
             raise ParamsError(source, *problem)
 
 
-def dataclass_from_section(cls: type[T], data: Any, source: str, where: str) -> T:
+def dataclass_from_section(cls: type[T], data: Any, source: str, where: str, *, every_key: bool = False) -> T:
     """Instantiate a (frozen) dataclass from a params mapping, checking keys, types and ranges.
 
     The dataclass holds the defaults and the ranges (:mod:`herdflow.ranges`); a key the
@@ -265,6 +293,8 @@ def dataclass_from_section(cls: type[T], data: Any, source: str, where: str) -> 
     :param data: the mapping (None: every default)
     :param source: the file name, for the message
     :param where: the dotted path of the mapping in the file
+    :param every_key: every field must be given, in nested mappings too (a section whose values
+        the file spells out: the defaults are the file's, not the dataclass's)
     :raises ParamsError: naming the key at fault
     """
     if data is None:
@@ -272,19 +302,41 @@ def dataclass_from_section(cls: type[T], data: Any, source: str, where: str) -> 
     if not isinstance(data, dict):
         raise ParamsError(source, where, "expected a mapping")
     hints = get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    aliases = getattr(cls, FILE_KEYS, {})
+    if aliases:
+        fields_of_keys = {key: name for name, key in aliases.items()}
+        data = {fields_of_keys.get(key, key): value for key, value in data.items()}
+    elsewhere = getattr(cls, ELSEWHERE, {})
+    for key in data:
+        if key in elsewhere:
+            raise ParamsError(source, f"{where}.{key}", f"set in {elsewhere[key]}, not here")
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name not in elsewhere}
     required = [
-        f.name for f in fields.values() if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        f.name
+        for f in fields.values()
+        if every_key or (f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
     ]
-    check_keys(data, fields, source, where, required=required)
+    check_keys(
+        {aliases.get(k, k): v for k, v in data.items()},
+        [aliases.get(k, k) for k in fields],
+        source,
+        where,
+        required=[aliases.get(k, k) for k in required],
+    )
     kwargs = {}
     for key, value in data.items():
-        typed = _typed(hints[key], value, source, f"{where}.{key}")
+        at = f"{where}.{aliases.get(key, key)}"
+        typed = _typed(hints[key], value, source, at, every_key)
         declared = fields[key].metadata.get(RANGE)
         if declared is not None and value is not None:
             # The value as written, so the message quotes the file (0, not 0.0).
-            problem = range_problem(value, declared, f"{where}.{key}")
+            problem = range_problem(value, declared, at)
             if problem is not None:
                 raise ParamsError(source, *problem)
         kwargs[key] = typed
-    return construct(cls, kwargs, source, where)
+    try:
+        return cls(**kwargs)
+    except InvalidValue as exc:
+        key = exc.key.split(".", 1)
+        key[0] = aliases.get(key[0], key[0])
+        raise ParamsError(source, f"{where}.{'.'.join(key)}" if where else exc.key, exc.message) from None

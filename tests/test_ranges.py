@@ -8,7 +8,7 @@ import dataclasses
 import math
 import types
 from pathlib import Path
-from typing import Any, Union, get_args, get_origin, get_type_hints
+from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import pytest
 import yaml
@@ -20,7 +20,7 @@ from herdflow.env.config import ActionParams, EnvParams, RandomizationParams
 from herdflow.env.observation import ObservationParams, PixelValues
 from herdflow.env.reward import RewardParams
 from herdflow.errors import InvalidValue, ParamsError
-from herdflow.evaluate.suites import EvalConfig, ExperimentSettings
+from herdflow.evaluate.suites import EvalSection, PerturbedSection, ScaleCounts
 from herdflow.field.optimize import OptimizerParams
 from herdflow.field.potential import FieldParams
 from herdflow.params import SECTIONS, Params, load_params
@@ -94,8 +94,9 @@ LOCATIONS: list[tuple[tuple[str, ...], Any, Any]] = [
     (("train",), _train_stage_class, _stage),
     (("train",), _runs_class, _runs),
     (("record",), RecordParams, _attribute("record")),
-    (("eval",), EvalConfig, _attribute("eval")),
-    (("eval", "perturbed"), ExperimentSettings, _attribute("eval")),
+    (("eval",), EvalSection, _attribute("eval")),
+    (("eval", "perturbed"), PerturbedSection, _attribute("eval")),
+    (("eval", "perturbed", "paper"), ScaleCounts, _attribute("eval")),
     (("scenarios",), ScenariosConfig, _attribute("scenarios")),
     (("scenarios", "perturbation"), PerturbationBounds, _attribute("scenarios")),
     (("scenarios", "max_steps"), MaxSteps, _attribute("scenarios")),
@@ -117,6 +118,8 @@ def _numbers_in(hint: Any) -> type | None:
     if hint in (tuple, list):
         return float
     origin, args = get_origin(hint), get_args(hint)
+    if origin is Literal and all(isinstance(a, int) and not isinstance(a, bool) for a in args):
+        return int  # a choice of numbers (goal areas, gap variants)
     if origin in (Union, types.UnionType):
         kinds = {_numbers_in(a) for a in args if a is not type(None)} - {None}
         return (int if kinds == {int} else float) if kinds else None
@@ -148,7 +151,7 @@ def _ranged_cases() -> list[tuple[tuple[str, ...], type, Any, str, Any, type]]:
 CASES = _ranged_cases()
 # The dataclasses a library user may make in code (the others spell out every key, and only
 # their section's reader builds them).
-CODE_CASES = [c for c in CASES if c[1] not in (ExperimentSettings, EvalConfig, ScenariosConfig)]
+CODE_CASES = [c for c in CASES if c[1] not in (PerturbedSection, ScaleCounts, EvalSection, ScenariosConfig)]
 
 
 def _case_id(case) -> str:

@@ -9,20 +9,19 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import ClassVar, Mapping
 
 import numpy as np
 
-from herdflow.env.observation import ObservationParams, PixelValues
+from herdflow.env.observation import ObservationParams
 from herdflow.env.reward import RewardParams
 from herdflow.errors import InvalidValue, ParamsError
-from herdflow.loader import check_keys, check_range, construct, dataclass_from_section
+from herdflow.loader import dataclass_from_section
 from herdflow.ranges import RangeChecked, at_least, between, non_negative, positive
+from herdflow.scenario.config import world_params
 from herdflow.sim import Coefficients, SimParams
 
 SECTION = "env"
-# The keys of section ``world``: the pixel scale (read here) and the size (the layouts').
-WORLD_KEYS = ("px_per_m", "size")
 # The randomised behaviour coefficients (docs/method.md, the sheep); obstacle repulsion stays fixed.
 RANDOMISED_COEFFICIENTS = ("separation", "alignment", "cohesion", "fear")
 
@@ -133,6 +132,9 @@ class EnvParams(RangeChecked):
     :param coefficients: the behaviour coefficients when not randomised
     """
 
+    # Sections of their own: the flock's physics and its fixed behaviour coefficients.
+    ELSEWHERE: ClassVar[dict[str, str]] = {"sim": "sim", "coefficients": "behaviour"}
+
     frame_skip: int = at_least(1, 5)
     frame_stack: int = at_least(1, 4)
     n_sheep: tuple[int, int] = at_least(1, (5, 6))
@@ -156,101 +158,20 @@ class EnvParams(RangeChecked):
 # reading params.yaml
 
 
-def _mapping(data: Any, source: str, where: str) -> dict:
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise ParamsError(source, where, "expected a mapping")
-    return data
-
-
-def _pair(value: Any, source: str, where: str, kind: type) -> tuple:
-    if isinstance(value, (int, float)) and not isinstance(value, bool) and kind is int:
-        value = [value, value]
-    if (
-        not isinstance(value, (list, tuple))
-        or len(value) != 2
-        or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)
-    ):
-        raise ParamsError(source, where, f"expected [low, high], got {value!r}")
-    if kind is int and any(float(v) != int(v) for v in value):
-        raise ParamsError(source, where, f"expected integers, got {value!r}")
-    return tuple(kind(v) for v in value)
-
-
-def observation_params_from_dict(
-    data: Any, px_per_m: float, source: str = "params.yaml", where: str = "env.observation"
-) -> ObservationParams:
-    """An :class:`ObservationParams` from its section (``values`` nested)."""
-    data = dict(_mapping(data, source, where))
-    if "px_per_m" in data:
-        raise ParamsError(source, f"{where}.px_per_m", "the pixel scale is world.px_per_m (one scale for all pictures)")
-    values = PixelValues()
-    if "values" in data:
-        values = dataclass_from_section(PixelValues, data.pop("values"), source, f"{where}.values")
-    base = dataclass_from_section(ObservationParams, data, source, where)
-    try:
-        return dataclasses.replace(base, px_per_m=float(px_per_m), values=values)
-    except InvalidValue as exc:
-        # Only here do the pixel values meet the blob levels, and px_per_m is world's.
-        key = "world.px_per_m" if exc.key == "px_per_m" else f"{where}.{exc.key}"
-        raise ParamsError(source, key, exc.message) from None
-
-
-def randomization_from_dict(
-    data: Any, source: str = "params.yaml", where: str = "env.randomization"
-) -> RandomizationParams:
-    """A :class:`RandomizationParams` from its section."""
-    data = _mapping(data, source, where)
-    check_keys(data, {f.name for f in dataclasses.fields(RandomizationParams)}, source, where)
-    kwargs: dict[str, Any] = {}
-    for name in RANDOMISED_COEFFICIENTS:
-        if name in data:
-            kwargs[name] = _pair(data[name], source, f"{where}.{name}", float)
-    if "std_fraction" in data:
-        kwargs["std_fraction"] = dataclass_from_section(
-            RandomizationParams, {"std_fraction": data["std_fraction"]}, source, where
-        ).std_fraction
-    return construct(RandomizationParams, kwargs, source, where)
-
-
 def env_params_from_params(params: Mapping, source: str = "params.yaml") -> EnvParams:
-    """Build :class:`EnvParams` from the whole params mapping (sections ``env``, ``world``,
-    ``sim``, ``behaviour``; a missing section keeps the defaults).
+    """:class:`EnvParams` from the whole params mapping: section ``env``, with ``world``'s pixel
+    scale, ``sim`` and ``behaviour`` (a missing section keeps its defaults).
 
     :raises ParamsError: naming the key at fault
     """
-    env = _mapping(params.get(SECTION), source, SECTION)
-    nested = {"observation", "action", "reward", "randomization"}
-    flat = {"frame_skip", "frame_stack", "n_sheep", "render_px_per_m", "parallel_threshold"}
-    check_keys(env, nested | flat, source, SECTION)
-    world = _mapping(params.get("world"), source, "world")
-    check_keys(world, WORLD_KEYS, source, "world")
-    px_per_m = world.get("px_per_m", ObservationParams.px_per_m)
-    check_range(ObservationParams, "px_per_m", px_per_m, source, "world.px_per_m")
-    kwargs: dict[str, Any] = {}
-    scalars = {k: env[k] for k in ("frame_skip", "frame_stack", "render_px_per_m", "parallel_threshold") if k in env}
-    if scalars:
-        kwargs.update(dataclasses.asdict(dataclass_from_section(_EnvScalars, scalars, source, SECTION)))
-        kwargs = {k: v for k, v in kwargs.items() if k in scalars}
-    if "n_sheep" in env:
-        kwargs["n_sheep"] = _pair(env["n_sheep"], source, f"{SECTION}.n_sheep", int)
-    kwargs["observation"] = observation_params_from_dict(env.get("observation"), float(px_per_m), source)
-    kwargs["action"] = dataclass_from_section(ActionParams, env.get("action"), source, f"{SECTION}.action")
-    kwargs["reward"] = dataclass_from_section(RewardParams, env.get("reward"), source, f"{SECTION}.reward")
-    kwargs["randomization"] = randomization_from_dict(env.get("randomization"), source)
-    if "sim" in params:
-        kwargs["sim"] = dataclass_from_section(SimParams, params["sim"], source, "sim")
-    if "behaviour" in params:
-        kwargs["coefficients"] = dataclass_from_section(Coefficients, params["behaviour"], source, "behaviour")
-    return construct(EnvParams, kwargs, source, SECTION)
-
-
-@dataclass(frozen=True)
-class _EnvScalars:
-    """The flat keys of ``env`` (typed and range-checked through :func:`dataclass_from_section`)."""
-
-    frame_skip: int = at_least(1, 5)
-    frame_stack: int = at_least(1, 4)
-    render_px_per_m: float = positive(10.0)
-    parallel_threshold: int = at_least(1, 64)
+    env = dataclass_from_section(EnvParams, params.get(SECTION), source, SECTION)
+    px_per_m = world_params(params, source).px_per_m
+    try:
+        # Only here do the pixel values meet the blob levels at world's scale.
+        observation = dataclasses.replace(env.observation, px_per_m=px_per_m)
+    except InvalidValue as exc:
+        key = "world.px_per_m" if exc.key == "px_per_m" else f"{SECTION}.observation.{exc.key}"
+        raise ParamsError(source, key, exc.message) from None
+    sim = dataclass_from_section(SimParams, params.get("sim"), source, "sim")
+    coefficients = dataclass_from_section(Coefficients, params.get("behaviour"), source, "behaviour")
+    return dataclasses.replace(env, observation=observation, sim=sim, coefficients=coefficients)

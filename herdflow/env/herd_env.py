@@ -29,7 +29,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from herdflow.env.config import EnvParams, env_params_from_params, randomization_from_dict
+from herdflow.env.config import EnvParams, RandomizationParams, env_params_from_params
 from herdflow.env.core import HerdBatch
 from herdflow.env.maps import (
     FieldSpec,
@@ -235,7 +235,9 @@ def env_settings(
     if isinstance(randomize_coefficients, Mapping):
         ranges = dataclasses.asdict(env_params.randomization)
         ranges.update({k: list(v) if isinstance(v, (list, tuple)) else v for k, v in randomize_coefficients.items()})
-        randomization = randomization_from_dict(ranges, "randomize_coefficients", "randomize_coefficients")
+        randomization = dataclass_from_section(
+            RandomizationParams, ranges, "randomize_coefficients", "randomize_coefficients"
+        )
         env_params = dataclasses.replace(env_params, randomization=randomization)
     elif randomize_coefficients is not None and not isinstance(randomize_coefficients, bool):
         if not isinstance(randomize_coefficients, CoefficientDistribution):

@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import cv2
 import numba as nb
@@ -104,6 +105,9 @@ class ObservationParams(RangeChecked):
     :param obstacle_rays: with ``state``: obstacle distances along this many directions
     :param ray_range_m: with ``state``: the longest obstacle distance reported, metres
     """
+
+    # The pixel scale of every picture is one: world.px_per_m.
+    ELSEWHERE: ClassVar[dict[str, str]] = {"px_per_m": "world.px_per_m"}
 
     # A frame smaller than this has no room for the shepherd, the lines and the border marks.
     size_px: int = at_least(8, 84)

@@ -20,16 +20,15 @@ mapping, and :func:`perturbed_maps` generates maps in memory.
 
 from __future__ import annotations
 
-import math
 import re
 import zlib
 from dataclasses import dataclass, field, replace
-from typing import Any, Sequence
+from typing import ClassVar, Literal, Sequence
 
 import numpy as np
 
-from herdflow.errors import HerdflowError, ParamsError
-from herdflow.loader import check_keys, check_range
+from herdflow.errors import HerdflowError, InvalidValue
+from herdflow.loader import dataclass_from_section, section
 from herdflow.ranges import RANGE, REQUIRED, Range, RangeChecked, at_least, non_negative
 from herdflow.scenario.layouts import (
     LATTICE_GOALS,
@@ -40,7 +39,7 @@ from herdflow.scenario.layouts import (
     perturbed_three_layer,
 )
 from herdflow.scenario.schema import Scenario
-from herdflow.sim.params import COEFFICIENT_NAMES, CoefficientDistribution, Coefficients
+from herdflow.sim.params import CoefficientDistribution, Coefficients
 
 SECTION = "eval"
 SCALES = ("laptop", "paper")
@@ -177,153 +176,180 @@ class EvalConfig(RangeChecked):
 
 
 # --------------------------------------------------------------------------------------
-# params parsing: every key required (the defaults live in params.yaml), nothing unknown.
+# the section as the file writes it: every key required (the defaults live in params.yaml),
+# nothing unknown; read through the generic loader, then resolved at its scale.
 
-
-def _fail(source: str, where: str, message: str) -> None:
-    raise ParamsError(source, where, message)
-
-
-def _mapping(data: Any, keys: Sequence[str], source: str, where: str) -> dict:
-    if not isinstance(data, dict):
-        _fail(source, where, "expected a mapping")
-    check_keys(data, keys, source, where, required=keys)
-    return data
-
-
-def _integer(value: Any, source: str, where: str, cls: type, name: str) -> int:
-    """An integer within the range field ``name`` of ``cls`` declares."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        _fail(source, where, f"expected an integer, got {value!r}")
-    check_range(cls, name, value, source, where)
-    return int(value)
-
-
-def _number(value: Any, source: str, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        _fail(source, where, f"expected a finite number, got {value!r}")
-    return float(value)
-
-
-def _list(value: Any, source: str, where: str) -> list:
-    if not isinstance(value, list) or not value:
-        _fail(source, where, f"expected a non-empty list, got {value!r}")
-    return value
-
-
-def _names(value: Any, allowed: Sequence[str], source: str, where: str) -> tuple[str, ...]:
-    out = []
-    for k, item in enumerate(_list(value, source, where)):
-        if item not in allowed:
-            _fail(source, f"{where}[{k}]", f"must be one of {', '.join(allowed)}, got {item!r}")
-        if item in out:
-            _fail(source, f"{where}[{k}]", f"{item} is listed twice")
-        out.append(item)
-    return tuple(out)
-
-
-def _ranges(data: Any, source: str, where: str) -> dict[str, tuple[float, float]]:
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        _fail(source, where, "expected a mapping of coefficient: [low, high]")
-    check_keys(data, COEFFICIENT_NAMES, source, where)
-    out = {}
-    for name, pair in data.items():
-        if not isinstance(pair, list) or len(pair) != 2:
-            _fail(source, f"{where}.{name}", f"expected [low, high], got {pair!r}")
-        low, high = (_number(v, source, f"{where}.{name}") for v in pair)
-        check_range(ExperimentSettings, "ranges", pair, source, f"{where}.{name}")
-        if low > high:
-            _fail(source, f"{where}.{name}", f"needs 0 <= low <= high, got {pair!r}")
-        out[name] = (low, high)
-    return out
-
-
-def _values(experiment: str, value: Any, source: str, where: str) -> tuple:
-    items = _list(value, source, where)
-    allowed = {"lattice": LATTICE_GOALS, "pachinko": PACHINKO_GOALS, "perturbed": SHORT_FENCES_FOR_GAPS}.get(experiment)
-    out = []
-    for k, item in enumerate(items):
-        at = f"{where}[{k}]"
-        if allowed is not None:
-            if isinstance(item, bool) or item not in allowed:
-                _fail(source, at, f"must be one of {sorted(allowed)}, got {item!r}")
-            out.append(int(item))
-        elif experiment == "separation-cohesion":
-            if not isinstance(item, list) or len(item) != 2:
-                _fail(source, at, f"expected [separation, cohesion], got {item!r}")
-            out.append(tuple(_number(v, source, at) for v in item))
-        else:
-            out.append(_number(item, source, at))
-    check_range(ExperimentSettings, "values", out, source, where)
-    if len(set(out)) != len(out):
-        _fail(source, where, "lists a value twice")
-    return tuple(out)
-
-
-def _experiment(experiment: str, data: Any, scale: str, source: str) -> ExperimentSettings:
-    where = f"{SECTION}.{KEY_OF[experiment]}"
-    keys = ["values", "sheep", "ranges", "episodes", "max_steps", "paper"]
-    if experiment == "perturbed":
-        keys.append("map_seed")
-    data = _mapping(data, keys, source, where)
-    paper = _mapping(data["paper"], ["episodes", "max_steps"], source, f"{where}.paper")
-    sheep = tuple(
-        _integer(v, source, f"{where}.sheep[{k}]", ExperimentSettings, "sheep")
-        for k, v in enumerate(_list(data["sheep"], source, f"{where}.sheep"))
-    )
-    values = _values(experiment, data["values"], source, f"{where}.values")
-
-    def counts(block: dict, at: str, active: bool) -> tuple[int, int | tuple[int, ...]]:
-        """(episodes, max_steps) of one scale's block (one limit per value: the active scale's)."""
-        limits = block["max_steps"]
-        if isinstance(limits, list):
-            if active and len(limits) != len(values):
-                _fail(source, f"{at}.max_steps", f"needs one limit per value ({len(values)}), got {len(limits)}")
-            max_steps = tuple(
-                _integer(v, source, f"{at}.max_steps[{k}]", ExperimentSettings, "max_steps")
-                for k, v in enumerate(limits)
-            )
-        else:
-            max_steps = _integer(limits, source, f"{at}.max_steps", ExperimentSettings, "max_steps")
-        return _integer(block["episodes"], source, f"{at}.episodes", ExperimentSettings, "episodes"), max_steps
-
-    # Both scales' counts are checked, whichever runs: switching eval.scale uncovers no bad count.
-    # Only the active scale needs a limit per value, so narrowing values needs no edit of the other.
-    laptop_counts = counts(data, where, scale != "paper")
-    paper_counts = counts(paper, f"{where}.paper", scale == "paper")
-    episodes, max_steps = paper_counts if scale == "paper" else laptop_counts
-    map_seed = None
-    if experiment == "perturbed":
-        map_seed = _integer(data["map_seed"], source, f"{where}.map_seed", ExperimentSettings, "map_seed")
-    return ExperimentSettings(
-        values=values,
-        sheep=sheep,
-        ranges=_ranges(data["ranges"], source, f"{where}.ranges"),
-        episodes=episodes,
-        max_steps=max_steps,
-        map_seed=map_seed,
-    )
-
-
+Experiment = Literal["lattice", "pachinko", "perturbed", "fear", "alignment", "separation-cohesion"]
+Method = Literal["strombom", "simple-rule", "complex-rule", "field-flow", "dqn"]
+Scale = Literal["laptop", "paper"]
+CoefficientName = Literal["separation", "alignment", "cohesion", "obstacle", "fear"]
 # A model's name is a folder name (data/models/<model>): lower-case words joined by - or _.
 MODEL_NAME = re.compile(r"^[a-z0-9][a-z0-9_-]*$")
 
 
-def _dqn_models(data: Any, source: str, where: str) -> dict[str, str]:
-    """``eval.dqn_models``: experiment -> model name (a folder name)."""
-    if not isinstance(data, dict):
-        _fail(source, where, "expected a mapping of experiment: model name")
-    check_keys(data, EXPERIMENTS, source, where)
-    for experiment, name in data.items():
-        if not isinstance(name, str) or not MODEL_NAME.match(name):
-            _fail(
-                source,
-                f"{where}.{experiment}",
-                f"expected a model name (lower-case letters, digits, - and _; a folder name), got {name!r}",
-            )
-    return {e: data[e] for e in EXPERIMENTS if e in data}
+def _listed_once(name: str, items: Sequence) -> None:
+    """Refuse an empty list, or an item listed twice (naming the item)."""
+    if not items:
+        raise InvalidValue(name, "expected a non-empty list")
+    for k, item in enumerate(items):
+        if item in items[:k]:
+            raise InvalidValue(f"{name}[{k}]", f"{item} is listed twice")
+
+
+def coefficient_ranges(ranges: dict[str, tuple[float, float]]) -> None:
+    """Refuse a coefficient range whose low end exceeds its high end.
+
+    :raises InvalidValue: naming ``ranges.<coefficient>``
+    """
+    for name, (low, high) in ranges.items():
+        if low > high:
+            raise InvalidValue(f"ranges.{name}", f"needs 0 <= low <= high, got {[low, high]}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScaleCounts(RangeChecked):
+    """One scale's counts of an experiment (``eval.<experiment>`` and its ``paper`` block).
+
+    :param episodes: runs per cell
+    :param max_steps: the episode limit: one for every value, or one per value
+    """
+
+    episodes: int = at_least(1, REQUIRED)
+    max_steps: int | tuple[int, ...] = at_least(1, REQUIRED)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExperimentSection(ScaleCounts):
+    """One experiment's subsection of ``eval`` as the file writes it: the laptop scale's counts,
+    the paper's in ``paper``, the swept coefficient values, the flocks and the drawn ranges.
+
+    :param values: the swept values (coefficient values here; goals, gaps or pairs in the subclasses)
+    :param sheep: sheep counts (one cell per count)
+    :param ranges: coefficients drawn per episode, ``name -> (low, high)``
+    :param paper: the paper scale's counts
+    """
+
+    values: tuple[float, ...] = non_negative(REQUIRED)
+    sheep: tuple[int, ...] = at_least(1, REQUIRED)
+    ranges: dict[CoefficientName, tuple[float, float]] = field(default_factory=dict, metadata={RANGE: Range(0)})
+    paper: ScaleCounts
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _listed_once("values", self.values)
+        if not self.sheep:
+            raise InvalidValue("sheep", "expected a non-empty list")
+        coefficient_ranges(self.ranges)
+
+    def counts(self, scale: str) -> ScaleCounts:
+        """The counts of ``scale``."""
+        return self.paper if scale == "paper" else self
+
+    def settings(self, scale: str) -> ExperimentSettings:
+        """The experiment at ``scale``."""
+        counts = self.counts(scale)
+        return ExperimentSettings(
+            values=self.values,
+            sheep=self.sheep,
+            ranges=self.ranges,
+            episodes=counts.episodes,
+            max_steps=counts.max_steps,
+            map_seed=getattr(self, "map_seed", None),
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
+class LatticeSection(ExperimentSection):
+    """``eval.lattice``: the goal areas swept."""
+
+    values: tuple[Literal[tuple(LATTICE_GOALS)], ...] = non_negative(REQUIRED)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PachinkoSection(ExperimentSection):
+    """``eval.pachinko``: the goal areas swept."""
+
+    values: tuple[Literal[tuple(PACHINKO_GOALS)], ...] = non_negative(REQUIRED)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PerturbedSection(ExperimentSection):
+    """``eval.perturbed``: the gap variants swept, every episode on its own seeded map.
+
+    :param map_seed: the maps' seed
+    """
+
+    values: tuple[Literal[tuple(SHORT_FENCES_FOR_GAPS)], ...] = non_negative(REQUIRED)
+    map_seed: int = non_negative(REQUIRED)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PairsSection(ExperimentSection):
+    """``eval.separation-cohesion``: [separation, cohesion] pairs swept."""
+
+    values: tuple[tuple[float, float], ...] = non_negative(REQUIRED)
+
+
+@dataclass(frozen=True, kw_only=True)
+class EvalSection(RangeChecked):
+    """The ``eval`` section as the file writes it (:meth:`resolved`: at its scale).
+
+    :param scale: ``laptop`` or ``paper``: which counts run
+    :param methods: methods run in every experiment
+    :param experiments: which experiments run
+    :param seed: first episode seed of every cell
+    :param dqn_models: the learned shepherd's model of each experiment (a folder name)
+    :param workers: processes a command spreads its episodes over
+    """
+
+    FILE_KEYS: ClassVar[dict[str, str]] = {"separation_cohesion": "separation-cohesion"}
+
+    scale: Scale
+    methods: tuple[Method, ...]
+    experiments: tuple[Experiment, ...]
+    seed: int = non_negative(REQUIRED)
+    dqn_models: dict[Experiment, str]
+    workers: int = at_least(1, REQUIRED)
+    lattice: LatticeSection
+    pachinko: PachinkoSection
+    perturbed: PerturbedSection
+    fear: ExperimentSection
+    alignment: ExperimentSection
+    separation_cohesion: PairsSection
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _listed_once("methods", self.methods)
+        _listed_once("experiments", self.experiments)
+        for experiment, name in self.dqn_models.items():
+            if not MODEL_NAME.match(name):
+                raise InvalidValue(
+                    f"dqn_models.{experiment}",
+                    f"expected a model name (lower-case letters, digits, - and _; a folder name), got {name!r}",
+                )
+        # Only the active scale needs a limit per value, so narrowing values needs no edit of the other.
+        for experiment in EXPERIMENTS:
+            section = self.experiment(experiment)
+            limits = section.counts(self.scale).max_steps
+            if isinstance(limits, tuple) and len(limits) != len(section.values):
+                at = f"{experiment}.paper.max_steps" if self.scale == "paper" else f"{experiment}.max_steps"
+                raise InvalidValue(at, f"needs one limit per value ({len(section.values)}), got {len(limits)}")
+
+    def experiment(self, name: str) -> ExperimentSection:
+        """The subsection of experiment ``name``."""
+        return getattr(self, name.replace("-", "_"))
+
+    def resolved(self) -> EvalConfig:
+        """The section at its scale."""
+        return EvalConfig(
+            scale=self.scale,
+            methods=self.methods,
+            experiments=self.experiments,
+            seed=self.seed,
+            workers=self.workers,
+            settings={e: self.experiment(e).settings(self.scale) for e in EXPERIMENTS},
+            dqn_models={e: self.dqn_models[e] for e in EXPERIMENTS if e in self.dqn_models},
+        )
 
 
 def load_eval_config(params: dict, source: str = "params.yaml") -> EvalConfig:
@@ -333,22 +359,9 @@ def load_eval_config(params: dict, source: str = "params.yaml") -> EvalConfig:
     :param source: the file name, for error messages
     :raises ParamsError: on a missing, unknown or invalid key
     """
-    data = params.get(SECTION)
-    top = ["scale", "methods", "experiments", "seed", "dqn_models", "workers"] + [KEY_OF[e] for e in EXPERIMENTS]
-    data = _mapping(data, top, source, SECTION)
-    scale = data["scale"]
-    if scale not in SCALES:
-        _fail(source, f"{SECTION}.scale", f"must be one of {', '.join(SCALES)}, got {scale!r}")
-    experiments = _names(data["experiments"], EXPERIMENTS, source, f"{SECTION}.experiments")
-    return EvalConfig(
-        scale=scale,
-        methods=_names(data["methods"], EVAL_METHODS, source, f"{SECTION}.methods"),
-        experiments=experiments,
-        seed=_integer(data["seed"], source, f"{SECTION}.seed", EvalConfig, "seed"),
-        workers=_integer(data["workers"], source, f"{SECTION}.workers", EvalConfig, "workers"),
-        settings={e: _experiment(e, data[KEY_OF[e]], scale, source) for e in EXPERIMENTS},
-        dqn_models=_dqn_models(data["dqn_models"], source, f"{SECTION}.dqn_models"),
-    )
+    return dataclass_from_section(
+        EvalSection, section(params, SECTION, source), source, SECTION, every_key=True
+    ).resolved()
 
 
 # --------------------------------------------------------------------------------------

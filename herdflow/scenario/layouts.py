@@ -35,10 +35,11 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
-from herdflow.errors import ScenarioError
+from herdflow.errors import InvalidValue, ScenarioError
 from herdflow.geometry import circle_polygon, distance_to_segments, points_in_polygons, polygon_edges, rotated_rectangle
 from herdflow.ranges import REQUIRED, RangeChecked, at_least, between, non_negative, positive
 from herdflow.scenario.schema import Scenario, scenario_from_dict
@@ -124,6 +125,10 @@ LONG_FENCE_SIDES: tuple[str, str, str] = ("left", "right", "left")
 # for each long/short fence pair: six fences = three gaps, and "removing one median shorter
 # fence" leaves two (Fig. 4). With one gap we keep the median short fence.
 SHORT_FENCES_FOR_GAPS: dict[int, tuple[int, ...]] = {0: (), 1: (1,), 2: (0, 2), 3: (0, 1, 2)}
+# The goal areas and gap variants a params file may name (the keys above).
+LatticeGoal = Literal[tuple(LATTICE_GOALS)]
+PachinkoGoal = Literal[tuple(PACHINKO_GOALS)]
+Gaps = Literal[tuple(SHORT_FENCES_FOR_GAPS)]
 # The unperturbed map's start and goal (ours; the example scenario file of docs/method.md): bottom right and top right.
 THREE_LAYER_START: tuple[float, float] = (40.0, 5.0)
 THREE_LAYER_GOAL: tuple[float, float] = (42.0, 45.0)
@@ -206,13 +211,41 @@ class ScenariosConfig(RangeChecked):
     """
 
     seed: int = non_negative(REQUIRED)
-    lattice_goals: tuple[int, ...] = between(min(LATTICE_GOALS), max(LATTICE_GOALS), REQUIRED)
-    pachinko_goals: tuple[int, ...] = between(min(PACHINKO_GOALS), max(PACHINKO_GOALS), REQUIRED)
-    three_layer_gaps: tuple[int, ...] = between(min(SHORT_FENCES_FOR_GAPS), max(SHORT_FENCES_FOR_GAPS), REQUIRED)
+    lattice_goals: tuple[LatticeGoal, ...] = between(min(LATTICE_GOALS), max(LATTICE_GOALS), REQUIRED)
+    pachinko_goals: tuple[PachinkoGoal, ...] = between(min(PACHINKO_GOALS), max(PACHINKO_GOALS), REQUIRED)
+    three_layer_gaps: tuple[Gaps, ...] = between(min(SHORT_FENCES_FOR_GAPS), max(SHORT_FENCES_FOR_GAPS), REQUIRED)
     perturbed_per_variant: int = non_negative(REQUIRED, "0: none")
     perturbation: PerturbationBounds = PerturbationBounds()
     max_steps: MaxSteps = MaxSteps()
     geometry: LayoutGeometry = LayoutGeometry()
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("lattice_goals", "pachinko_goals", "three_layer_gaps"):
+            items = getattr(self, name)
+            for k, item in enumerate(items):
+                if item in items[:k]:
+                    raise InvalidValue(f"{name}[{k}]", f"{item} is listed twice")
+
+
+@dataclass(frozen=True)
+class WorldParams(RangeChecked):
+    """The ``world`` section of params.yaml: the world's size and the pictures' pixel scale.
+
+    :param px_per_m: pixels per metre of the learner's frames and the paper's thresholds
+    :param size: width and height, metres; the layouts are drawn for :data:`WORLD_SIZE` only
+    """
+
+    px_per_m: float = positive(5.0)
+    size: tuple[float, float] = WORLD_SIZE
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if tuple(self.size) != WORLD_SIZE:
+            raise InvalidValue(
+                "size",
+                f"the layouts are drawn for a {WORLD_SIZE[0]:g} x {WORLD_SIZE[1]:g} m world, got {list(self.size)}",
+            )
 
 
 # ---------------------------------------------------------------------------------------

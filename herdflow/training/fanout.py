@@ -50,13 +50,10 @@ from typing import Any
 
 from herdflow.atomic import atomic_file, check_folder_writable
 from herdflow.errors import HerdflowError, InvalidValue, ParamsError
-from herdflow.evaluate.suites import (
-    CoefficientDistribution,
-    _ranges,  # the evaluation's reading of ranges, so both say the same
-)
-from herdflow.loader import check_keys, dataclass_from_section
+from herdflow.evaluate.suites import CoefficientDistribution, CoefficientName, coefficient_ranges
+from herdflow.loader import dataclass_from_section
 from herdflow.params import Params
-from herdflow.ranges import RangeChecked, at_least, non_negative
+from herdflow.ranges import Range, RangeChecked, at_least, non_negative, range_problem
 from herdflow.rl.config import SECTION, learner_params_from
 from herdflow.rl.runs import CHECKPOINTS, StopSignals, plan_run
 from herdflow.scenario import load_scenario
@@ -64,7 +61,6 @@ from herdflow.timings import read_timings, write_timings
 from herdflow.training.run import train
 from herdflow.training.settings import RUN_TIMINGS, check_demos, check_device, env_options, stage_params_from
 
-MODEL_KEYS = ("maps", "field", "ranges")
 # maps: this word instead of a list of scenario names: a new perturbed three-layer map per episode.
 PERTURBED_MAPS = "perturbed"
 # ranges: this word instead of a mapping: every coefficient drawn from env.randomization.
@@ -165,8 +161,33 @@ def known_maps(params: dict, source: str) -> tuple[str, ...]:
     )
 
 
+@dataclass(frozen=True, kw_only=True)
+class ModelEntry(RangeChecked):
+    """One model of ``train.models`` as the file writes it.
+
+    :param maps: ``perturbed`` (a new perturbed three-layer map per episode) or the scenario
+        names, one drawn per episode
+    :param field: perturbed maps: the map whose field serves them all
+    :param ranges: ``randomization`` (every coefficient from ``env.randomization``) or
+        ``name: [low, high]``, drawn uniformly over ``behaviour``
+    """
+
+    maps: str | tuple[str, ...]
+    field: str | None = None
+    ranges: str | dict[CoefficientName, tuple[float, float]]
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if isinstance(self.ranges, dict):
+            problem = range_problem(self.ranges, Range(0), "ranges")
+            if problem is not None:
+                raise InvalidValue(*problem)
+            coefficient_ranges(self.ranges)
+
+
 def models_from(params: dict, source: str = "params.yaml") -> dict[str, ModelSpec]:
-    """``train.models``, by name.
+    """``train.models``, by name: each entry read by the generic loader, then checked against
+    the maps the scenarios stage writes.
 
     :raises ParamsError: naming the key of a bad entry
     """
@@ -176,33 +197,34 @@ def models_from(params: dict, source: str = "params.yaml") -> dict[str, ModelSpe
         raise ParamsError(source, where, "expected a mapping of model names to {maps, field, ranges}")
     maps_known = known_maps(params, source)
     specs = {}
-    for name, entry in data.items():
+    for name, raw in data.items():
         at = f"{where}.{name}"
         if not isinstance(name, str) or not MODEL_NAME.match(name):
             raise ParamsError(source, at, "a model's name is a folder name: lower-case letters, digits, - and _")
-        if not isinstance(entry, dict):
-            raise ParamsError(source, at, "expected a mapping with maps, field, ranges")
-        check_keys(entry, MODEL_KEYS, source, at, required=("maps", "ranges"))
-        maps, field, ranges = entry["maps"], entry.get("field"), entry["ranges"]
-        if maps == PERTURBED_MAPS:
-            if not isinstance(field, str) or field not in maps_known:
+        entry = dataclass_from_section(ModelEntry, raw, source, at)
+        if entry.maps == PERTURBED_MAPS:
+            if entry.field not in maps_known:
                 raise ParamsError(
                     source, f"{at}.field", f"perturbed maps need the map whose field serves them, one of {maps_known}"
                 )
-            if ranges != RANDOMIZATION:
+            if entry.ranges != RANDOMIZATION:
                 raise ParamsError(source, f"{at}.ranges", f"perturbed maps draw every coefficient: {RANDOMIZATION}")
-            specs[name] = ModelSpec(name, None, field, None)
+            specs[name] = ModelSpec(name, None, entry.field, None)
             continue
-        if not isinstance(maps, list) or not maps:
+        if not isinstance(entry.maps, tuple) or not entry.maps:
             raise ParamsError(source, f"{at}.maps", f"expected {PERTURBED_MAPS} or a list of scenario names")
-        for k, m in enumerate(maps):
+        for k, m in enumerate(entry.maps):
             if m not in maps_known:
                 raise ParamsError(source, f"{at}.maps[{k}]", f"{m!r} is no map of the scenarios stage {maps_known}")
-        if len(set(maps)) != len(maps):
+        if len(set(entry.maps)) != len(entry.maps):
             raise ParamsError(source, f"{at}.maps", "a map is listed twice")
-        if field is not None:
+        if entry.field is not None:
             raise ParamsError(source, f"{at}.field", "fixed maps each use their own field: leave field out")
-        specs[name] = ModelSpec(name, tuple(maps), None, _ranges(ranges, source, f"{at}.ranges"))
+        if not isinstance(entry.ranges, dict):
+            raise ParamsError(
+                source, f"{at}.ranges", f"expected {RANDOMIZATION} or a mapping of coefficient: [low, high]"
+            )
+        specs[name] = ModelSpec(name, entry.maps, None, entry.ranges)
     return specs
 
 
