@@ -52,7 +52,9 @@ class NatureConv(BaseFeaturesExtractor):
             nn.Flatten(),
         )
         with th.no_grad():
-            n_flatten = cnn(th.as_tensor(observation_space.sample()[None]).float()).shape[1]
+            # Zeros, not a sample: sampling would seed the space's generator from the OS, and
+            # the space (pickled into every model file) would differ from run to run.
+            n_flatten = cnn(th.zeros((1, *observation_space.shape))).shape[1]
         super().__init__(observation_space, features_dim=n_flatten)
         self.cnn = cnn
 
