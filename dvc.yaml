@@ -80,9 +80,11 @@ stages:
   # field; perturbed: the perturbed three-layer family with the domain randomisation of
   # docs/env.md and three-layer-3gap's field), once per seed of train.seeds, train.workers
   # runs side by side (the default: two runs, one per core, each within train.budget_s).
-  # Its evaluations' recordings are sampled by train.record_every, not record.every.
+  # Its evaluations' recordings are sampled by train.record_every, not record.every, and go
+  # to data/recordings/train/<model>/seed-<n>/ (no stage declares them: their bytes differ
+  # on every run, docs/recordings.md).
   train:
-    cmd: herdflow train --params params.yaml --scenarios data/scenarios --fields data/fields --out data/models --timings data/timings
+    cmd: herdflow train --params params.yaml --scenarios data/scenarios --fields data/fields --out data/models --timings data/timings --recordings data/recordings
     deps:
       - data/scenarios
       - data/fields
@@ -139,11 +141,14 @@ stages:
   # come from params eval.experiments / eval.methods. Perturbed maps are generated in the
   # stage from eval.perturbed.map_seed (the scenarios stage's recipe); field-flow reads the
   # field stage's field.json per map family (three-layer-3gap serves every three-layer map).
+  # One Rerun recording per cell goes to data/recordings/<experiment>-<method>/<cell>.rrd
+  # (none with record.evaluate: false), which no stage declares, as data/timings: a
+  # recording's bytes differ on every run, so a re-run leaves dvc.lock as it was.
   evaluate:
     matrix:
       experiment: ${eval.experiments}
       method: ${eval.methods}
-    cmd: herdflow evaluate --params params.yaml --out data/eval --group ${item.experiment} --method ${item.method} --timings data/timings
+    cmd: herdflow evaluate --params params.yaml --out data/eval --group ${item.experiment} --method ${item.method} --timings data/timings --recordings data/recordings
     deps:
       - data/scenarios
       - data/fields
@@ -176,8 +181,6 @@ stages:
       - record.shepherd_radius_m
     outs:
       - data/eval/${item.experiment}-${item.method}/cells
-      # One Rerun recording per cell (empty with record.evaluate: false).
-      - data/eval/${item.experiment}-${item.method}/recordings
     metrics:
       - data/eval/${item.experiment}-${item.method}/metrics.json:
           cache: false
@@ -197,7 +200,7 @@ stages:
   evaluate-dqn:
     foreach: ${eval.dqn_models}
     do:
-      cmd: herdflow evaluate --params params.yaml --out data/eval --group ${key} --method dqn --timings data/timings --models data/models/${item}
+      cmd: herdflow evaluate --params params.yaml --out data/eval --group ${key} --method dqn --timings data/timings --recordings data/recordings --models data/models/${item}
       deps:
         - data/scenarios
         - data/fields
@@ -235,7 +238,6 @@ stages:
         - record.shepherd_radius_m
       outs:
         - data/eval/${key}-dqn/cells
-        - data/eval/${key}-dqn/recordings
       metrics:
         - data/eval/${key}-dqn/metrics.json:
             cache: false
@@ -247,9 +249,10 @@ stages:
             title: "${key}, dqn: success rate (95 % Wilson bounds in ci95_low/ci95_high)"
 
   # Figures mirroring the paper's Figs. 5-10 and report.md (our numbers beside the
-  # paper's, the parameters used, how to re-run a cell), from every evaluate cell.
+  # paper's, the parameters used, how to re-run a cell), from every evaluate cell; its
+  # viewer pictures from the recordings in data/recordings.
   report:
-    cmd: herdflow report --eval data/eval --out data/report --params params.yaml --model-dir data/models --ablation docs/ablation.csv --timings data/timings
+    cmd: herdflow report --eval data/eval --out data/report --params params.yaml --model-dir data/models --ablation docs/ablation.csv --timings data/timings --recordings data/recordings
     deps:
       - data/eval
       - data/models/train.json

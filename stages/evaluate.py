@@ -20,6 +20,11 @@ checked before any episode runs and replaced only when absent, empty or written 
                                                   (params ``record``; empty folder with
                                                   ``record.evaluate: false``)
 
+With ``--recordings DIR`` (``data/recordings`` in ``dvc.yaml``) the recordings go to
+``DIR/<experiment>-<method>/<cell>.rrd`` instead, a folder replaced as a whole as the output
+folder is, and the output folder holds no ``recordings``: a recording's bytes differ from
+run to run (:mod:`stages.recordings`), the other outputs are the same bytes every time.
+
 ``--cell`` re-runs one cell and rewrites only its file inside its folder (and the
 folder's metrics and summary).
 
@@ -44,12 +49,13 @@ from pathlib import Path
 import typer
 
 from herdflow.atomic import atomic_dir, check_output_dir
-from herdflow.errors import HerdflowError, ModelError
+from herdflow.errors import HerdflowError, ModelError, OutputError
 from herdflow.words import counted
+from stages.recordings import EVALUATE_FOLDER, evaluate_recordings, recordings_option
 from stages.timings import check_timings, read_timings, timings_option, write_timings
 
 CELLS_DIR = "cells"
-RECORDINGS_DIR = "recordings"
+RECORDINGS_DIR = EVALUATE_FOLDER
 METRICS_JSON = "metrics.json"
 SUMMARY_CSV = "summary.csv"
 # The command recorded as each output folder's writer: only it replaces the folder again.
@@ -219,6 +225,18 @@ def _write_timings(path: Path, ids: list[str], results: dict, played: dict) -> N
     write_timings(path, {"cells": cells})
 
 
+def check_recordings_dir(folder: Path, output: Path, inputs: list) -> None:
+    """Refuse, before any episode, a ``--recordings`` folder that cannot be replaced, or one
+    that is, holds or lies in the output folder ``output`` (replacing one would delete the other).
+
+    :raises OutputError: one line naming ``folder``
+    """
+    check_output_dir(folder, "--recordings", WRITER, inputs=inputs)
+    where, cells = folder.resolve(), output.resolve()
+    if where.is_relative_to(cells) or cells.is_relative_to(where):
+        raise OutputError(str(folder), "--recordings", f"give a folder apart from the output folder {output}")
+
+
 def _write_folder(tmp: Path, documents: list[dict]) -> None:
     (tmp / CELLS_DIR).mkdir(parents=True, exist_ok=True)
     metrics = {}
@@ -253,14 +271,13 @@ def _write_folder(tmp: Path, documents: list[dict]) -> None:
             )
 
 
-def _write_recordings(tmp: Path, cells, results, context, record_params, previous: Path, keep: list[str]) -> None:
-    """One ``.rrd`` per cell of ``results`` in ``tmp/recordings``; ``keep``: other cells' files
+def _write_recordings(folder: Path, cells, results, context, record_params, previous: Path, keep: list[str]) -> None:
+    """One ``.rrd`` per cell of ``results`` in ``folder`` (created); ``keep``: other cells' files
     copied from ``previous`` (``--cell`` rewrites only its own)."""
     from herdflow.evaluate.suites import perturbed_maps
     from herdflow.field.potential import PotentialField
     from herdflow.record.output import write_recording_file
 
-    folder = tmp / RECORDINGS_DIR
     folder.mkdir(parents=True, exist_ok=True)
     for cell in cells:
         traces = results[cell.id].traces
@@ -398,9 +415,11 @@ def evaluate(
     ),
     workers: int = typer.Option(None, "--workers", help="Processes (default: eval.workers)."),
     timings: Path = timings_option(),
+    recordings: Path = recordings_option(),
 ) -> None:
     """Run the paper's experiments (its Sec. V) and write metrics per cell; each cell's
-    worker and CPU seconds go to TIMINGS/evaluate/<experiment>-<method>.json."""
+    worker and CPU seconds go to TIMINGS/evaluate/<experiment>-<method>.json, its recording
+    (with --recordings) to RECORDINGS/<experiment>-<method>/<cell>.rrd."""
     from herdflow.evaluate.cells import SeedResult, cell_json, run_cells, seeded_cell_json
     from herdflow.params import read_params
 
@@ -418,8 +437,11 @@ def evaluate(
     runs = list({run.path: run for played in plays.values() for run in played}.values())  # every model, once
     for name in sorted({folder_name(c.experiment, c.method) for c in cells}):
         # Before any episode: a folder the run may not replace fails now, not after the run.
-        check_output_dir(out / name, "--out", WRITER, inputs=[params, scenarios, fields, *(run.path for run in runs)])
+        inputs = [params, scenarios, fields, *(run.path for run in runs)]
+        check_output_dir(out / name, "--out", WRITER, inputs=inputs)
         check_timings(timings_file(timings, name))
+        if recordings is not None:
+            check_recordings_dir(evaluate_recordings(out, recordings, name), out / name, inputs)
     env_params = None
     if uses_model:
         from herdflow.evaluate.controllers import controller_for
@@ -490,17 +512,17 @@ def evaluate(
                 docs.append(documents[i])
             elif (previous / f"{i}.json").exists():  # --cell: keep the folder's other cells
                 docs.append(json.loads((previous / f"{i}.json").read_text(encoding="utf-8")))
+        recorded = ([c for c in cells if c.id in ids], results, context, record_params)
+        previous_recordings = evaluate_recordings(out, recordings, name)
+        kept = [i for i in ids if i not in documents]
         with atomic_dir(out / name, writer=WRITER) as tmp:
             _write_folder(tmp, docs)
-            _write_recordings(
-                tmp,
-                [c for c in cells if c.id in ids],
-                results,
-                context,
-                record_params,
-                out / name / RECORDINGS_DIR,
-                [i for i in ids if i not in documents],
-            )
+            if recordings is None:
+                _write_recordings(tmp / RECORDINGS_DIR, *recorded, previous_recordings, kept)
+            else:  # a folder of their own, replaced as a whole as the output folder is
+                previous_recordings.parent.mkdir(parents=True, exist_ok=True)
+                with atomic_dir(previous_recordings, writer=WRITER, option="--recordings") as held:
+                    _write_recordings(held, *recorded, previous_recordings, kept)
         if timings is not None:
             _write_timings(timings_file(timings, name), [c.id for c in cells if c.id in ids], results, played)
     typer.echo(f"evaluated {counted(len(cells), 'cell')} ({config.scale} scale) -> {out}")

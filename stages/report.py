@@ -6,7 +6,8 @@ here.
 
 Reads every cell document under ``--eval`` (``<experiment>-<method>/cells/*.json``, as
 ``herdflow evaluate`` writes them), draws the figures, renders one cell's recording per
-experiment group in the headless Rerun viewer (``viewer-group<g>.png``, params ``report``)
+experiment group in the headless Rerun viewer (``viewer-group<g>.png``, params ``report``;
+the recordings under ``--recordings``, the evaluate stage's, or else beside the cells)
 and writes ``report.md`` next to them; the output folder is checked before anything is
 drawn (only a folder this stage wrote is replaced), built in a temporary folder and
 renamed into place. Where the viewer cannot run (no Vulkan driver: ``make
@@ -42,6 +43,7 @@ from herdflow.evaluate.report import (
     x_values,
 )
 from herdflow.words import counted
+from stages.recordings import READ_HELP, cell_recording, recordings_option
 from stages.timings import check_timings, read_timings, timings_option, write_timings
 
 REPORT_MD = "report.md"
@@ -70,19 +72,22 @@ def load_documents(eval_dir: Path) -> list[dict]:
     return documents
 
 
-def recording_of(eval_dir: Path, document: dict) -> Path:
-    """Where ``herdflow evaluate`` wrote a cell's recording."""
-    return eval_dir / f"{document['experiment']}-{document['method']}" / "recordings" / f"{document['cell']}.rrd"
+def recording_of(eval_dir: Path, document: dict, recordings: Path | None = None) -> Path:
+    """Where ``herdflow evaluate`` wrote a cell's recording: under ``recordings`` (its
+    ``--recordings``) when it is there, else beside the cell in ``eval_dir``."""
+    return cell_recording(eval_dir, recordings, document)
 
 
-def _viewer_pictures(documents: list[dict], eval_dir: Path, folder: Path, settings) -> list:
+def _viewer_pictures(
+    documents: list[dict], eval_dir: Path, folder: Path, settings, recordings: Path | None = None
+) -> list:
     """Render the chosen recordings into ``folder``; a viewer failure becomes the picture's problem."""
     from herdflow.record.viewer import screenshot
 
-    chosen = pick_recordings(documents, settings.methods, lambda d: recording_of(eval_dir, d).is_file())
+    chosen = pick_recordings(documents, settings.methods, lambda d: recording_of(eval_dir, d, recordings).is_file())
     pictures = []
     for group, document in chosen.items():
-        recording = recording_of(eval_dir, document)
+        recording = recording_of(eval_dir, document, recordings)
         image = f"viewer-group{group}.png"
         try:
             screenshot(recording, folder / image, settings.window_size)
@@ -124,6 +129,7 @@ def report(
     ),
     ablation: Path = typer.Option(None, "--ablation", help="The learner's ablation table (a CSV)."),
     timings: Path = timings_option(),
+    recordings: Path = recordings_option(READ_HELP),
 ) -> None:
     """Draw the paper's Figs. 5–10 from the evaluation and write report.md beside them; the
     rollouts' time (TIMINGS/evaluate/*.json, the evaluate stage's) goes to TIMINGS/report.json."""
@@ -133,7 +139,7 @@ def report(
     plt = pyplot()  # the Agg backend before any figure
 
     settings = read_params(params).report if params.exists() else ReportParams()
-    check_output_dir(out, "--out", WRITER, inputs=[eval_dir, params, model_dir, ablation])
+    check_output_dir(out, "--out", WRITER, inputs=[eval_dir, params, model_dir, ablation, recordings])
     check_timings(timings / "report.json" if timings is not None else None)
     documents = load_documents(eval_dir)
     figures = all_figures(documents)
@@ -150,7 +156,7 @@ def report(
             figure.savefig(tmp / f"{stem}.png", dpi=FIGURE_DPI)
             plt.close(figure)
             names.append(f"{stem}.png")
-        pictures = _viewer_pictures(documents, eval_dir, tmp, settings) if settings.screenshots else []
+        pictures = _viewer_pictures(documents, eval_dir, tmp, settings, recordings) if settings.screenshots else []
         (tmp / REPORT_MD).write_text(
             report_markdown(
                 documents, [n for n in names if n != "learning_curve.png"], pictures, training, curve, ablation_rows
@@ -465,8 +471,9 @@ def _viewer_section(pictures: Sequence[ViewerPicture]) -> list[str]:
     lines = [
         "## The recordings in the viewer (one per experiment group)",
         "",
-        "Every cell's episodes are recorded (`data/eval/<experiment>-<method>/recordings/<cell>.rrd`); "
-        "open one with `herdflow view FILE.rrd`. These pictures are the real Rerun viewer, run without "
+        "Every cell's episodes are recorded, one `<cell>.rrd` per cell (the pipeline's in "
+        "`data/recordings/<experiment>-<method>/`, docs/recordings.md); open one with `herdflow view FILE.rrd`. "
+        "These pictures are the real Rerun viewer, run without "
         "a screen (`herdflow view FILE.rrd --screenshot OUT.png`).",
         "",
         VIEWER_CAPTION,

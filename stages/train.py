@@ -19,7 +19,8 @@ section's hyper-parameters, and the outputs of one run directory::
     DIR/eval/evaluations.npz      the same evaluations, per episode (SB3's EvalCallback)
     DIR/eval/recordings/eval-<steps>.rrd  each evaluation's episodes as one Rerun recording
                                   (``record`` section, sampled every ``train.record_every``
-                                  steps; none with ``record.train: false``)
+                                  steps; none with ``record.train: false``; in a folder of
+                                  their own with ``recordings``)
     DIR/train.json                the run's summary (``dvc metrics``)
 
 The same run (params, seed, steps, maps) writes the same bytes into DIR; its wall-clock
@@ -30,7 +31,9 @@ figures go to a folder of their own, ``timings`` (:mod:`stages.timings`)::
     TIMINGS/tensorboard/          SB3's TensorBoard files, when TensorBoard is installed
 
 A run that ``budget_s`` stops depends on the machine's speed, so it is the same run only
-when it gets as far again.
+when it gets as far again. A recording's bytes differ on every run (:mod:`stages.recordings`):
+``recordings`` puts them in a folder apart from DIR, where a fresh run first removes the
+``eval-*.rrd`` an earlier run left.
 
 A fresh run refuses a folder that holds another run's files (``--overwrite`` removes them
 first); ``--resume`` continues the folder's own run, and its logs (``monitor.csv``,
@@ -94,6 +97,7 @@ from herdflow.rl.runs import (  # noqa: F401
     read_run_record,
     run_id_for,
 )
+from stages.recordings import TRAIN_FOLDER, recordings_option
 from stages.timings import timings_option
 
 if TYPE_CHECKING:
@@ -370,6 +374,7 @@ def train(
     record=None,
     stop: StopSignals | None = None,
     timings: Path | None = None,
+    recordings: Path | None = None,
 ) -> HerdDQN:
     """Train HerdDQN and write the run directory ``out`` (see the module docstring).
 
@@ -398,6 +403,8 @@ def train(
         are handled during training either way)
     :param timings: the folder of the run's wall-clock figures (see the module docstring;
         None: none written)
+    :param recordings: the folder of the evaluations' recordings with ``record`` (None:
+        ``out/eval/recordings``)
     :return: the trained model
     :raises HerdflowError: for bad input, before anything is written
     """
@@ -502,7 +509,12 @@ def train(
         earlier = list(csv.DictReader((out / "learning_curve.csv").open(encoding="utf-8")))
         resumed_best = run_callbacks.best_row(earlier) if (out / BEST_MODEL).exists() else None
     best = run_callbacks.BestModelCallback(curve, out / BEST_MODEL, resumed_best)
-    recordings = out / "eval" / "recordings"
+    if recordings is None:
+        recordings = out / TRAIN_FOLDER
+    elif not plan.resumed:
+        # Outside the run folder nothing else clears them: a fresh run's recordings are its own only.
+        for stale in Path(recordings).glob("eval-*.rrd"):
+            stale.unlink()
 
     with stop.installed():
         pretrained = 0
@@ -773,6 +785,7 @@ def train_command(
         True, "--progress/--no-progress", help="Show a progress bar (when the runs go one at a time)."
     ),
     timings: Path = timings_option(),
+    recordings: Path = recordings_option(),
 ) -> None:
     """Train the DQN shepherd: every model of train.models, once per seed, into OUT/<model>/seed-<seed>/.
 
@@ -805,6 +818,7 @@ def train_command(
             stop=stop,
             report=typer.echo,
             timings=timings,
+            recordings=recordings,
         )
     except KeyboardInterrupt:
         # Before training began (nothing of the run written yet), or a second Ctrl-C during

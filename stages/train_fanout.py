@@ -23,6 +23,10 @@ and, with ``timings`` (:mod:`stages.timings`), the wall-clock figures apart from
     TIMINGS/train/runs.json             every run's wall time and agent steps per second
     TIMINGS/train/learning_curves.csv   OUT/learning_curves.csv's rows with their wall time (wall_s)
 
+and, with ``recordings`` (:mod:`stages.recordings`), each run's evaluation recordings::
+
+    RECORDINGS/train/<model>/seed-<seed>/eval-<steps>.rrd  instead of the run folder's eval/recordings/
+
 Every input (the models and seeds asked for, their map and field files, each run folder)
 is checked before anything is written. ``train.workers`` runs go side by side, one process
 each (``python -m stages.train_fanout`` reading its run on stdin, in a session of its own so
@@ -54,6 +58,7 @@ from herdflow.params import Params, check_keys, dataclass_from_section
 from herdflow.ranges import RangeChecked, at_least, non_negative
 from herdflow.rl.config import SECTION
 from herdflow.rl.runs import CHECKPOINTS, StopSignals, plan_run
+from stages.recordings import train_recordings
 
 MODEL_KEYS = ("maps", "field", "ranges")
 # maps: this word instead of a list of scenario names: a new perturbed three-layer map per episode.
@@ -359,6 +364,7 @@ def train_one(job: dict[str, Any], stop: StopSignals, progress: bool) -> None:
         record=record if record.train else None,
         stop=stop,
         timings=Path(job["timings"]) if job.get("timings") else None,
+        recordings=Path(job["recordings"]) if job.get("recordings") else None,
     )
 
 
@@ -395,6 +401,7 @@ def train_runs(
     workers: int | None = None,
     report: Callable[[str], Any] = lambda line: None,
     timings: Path | None = None,
+    recordings: Path | None = None,
 ) -> list[dict[str, Any]]:
     """Train every run of :func:`plan_runs`, then write ``OUT/train.json`` and ``OUT/learning_curves.csv``.
 
@@ -404,6 +411,7 @@ def train_runs(
     :param workers: runs side by side (None: ``train.workers``)
     :param report: called with one line per finished run
     :param timings: the ``--timings`` folder (None: no wall-clock figures written)
+    :param recordings: the ``--recordings`` folder (None: each run's in its own folder)
     :return: every finished run's row of ``OUT/train.json``
     :raises HerdflowError: for bad input (before anything is written), or a run that failed
     """
@@ -422,10 +430,16 @@ def train_runs(
     )
     if timings is not None:  # before any run: a timings folder nothing can be written in is one line now
         check_folder_writable(timings, "--timings")
+    if recordings is not None:  # the same for the recordings' folder
+        check_folder_writable(recordings, "--recordings")
     workers = runs_params.workers if workers is None else int(workers)
     options = dict(timesteps=timesteps, resume=resume, overwrite=overwrite, device=device)
     jobs = [
-        {**job_of(run, params, source, **options), "timings": str(run_timings(timings, run)) if timings else None}
+        {
+            **job_of(run, params, source, **options),
+            "timings": str(run_timings(timings, run)) if timings else None,
+            "recordings": str(train_recordings(recordings, run.label)) if recordings else None,
+        }
         for run in runs
     ]
     failures: list[str] = []

@@ -123,6 +123,50 @@ def test_evaluate_cells_are_identical_on_rerun_and_their_seconds_go_to_timings(
     assert set(timings["cells"]["lattice-goal1-simple-rule"]) == {"worker_seconds", "cpu_seconds"}
 
 
+def test_evaluate_with_recordings_leaves_every_tracked_file_identical_and_the_recordings_in_their_folder(
+    tmp_path, params_file, scenarios, monkeypatch, capsys
+):
+    params = yaml.safe_load(params_file.read_text())
+    params["record"]["evaluate"] = True
+    recording = tmp_path / "params.yaml"
+    recording.write_text(yaml.safe_dump(params))
+    for run in ("first", "second"):
+        args = ["evaluate", "--params", recording, "--out", tmp_path / run / "eval", "--scenarios", scenarios]
+        args += ["--group", "lattice", "--method", "simple-rule", "--recordings", tmp_path / run / "recordings"]
+        herdflow(args, monkeypatch, capsys)
+    assert_same_files(tmp_path / "first" / "eval", tmp_path / "second" / "eval")
+    assert not list((tmp_path / "first" / "eval").rglob("*.rrd"))
+    assert not (tmp_path / "first/eval/lattice-simple-rule/recordings").exists()
+    for run in ("first", "second"):
+        recorded = sorted(p.relative_to(tmp_path / run) for p in (tmp_path / run).rglob("*.rrd"))
+        assert recorded == [Path("recordings/lattice-simple-rule/lattice-goal1-simple-rule.rrd")]
+
+
+def test_a_training_run_with_recordings_is_identical_on_rerun_and_its_recordings_go_to_their_folder(tmp_path):
+    from herdflow.record import RecordParams
+    from stages.train import train
+
+    params = _tiny_train_params(max_steps=20, budget_s=None, expert="none", learning_starts=8, eval_every=16)
+    stale = tmp_path / "first" / "recordings" / "eval-000999999.rrd"  # an earlier run's, in the same folder
+    stale.parent.mkdir(parents=True)
+    stale.write_bytes(b"an earlier run's recording")
+    for run in ("first", "second"):
+        folder = tmp_path / run
+        train(
+            params,
+            folder / "run",
+            device="cpu",
+            progress=False,
+            record=RecordParams(),
+            recordings=folder / "recordings",
+        )
+    assert_same_files(tmp_path / "first" / "run", tmp_path / "second" / "run")
+    assert not list((tmp_path / "first" / "run").rglob("*.rrd"))
+    names = sorted(p.name for p in (tmp_path / "first" / "recordings").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "second" / "recordings").iterdir())
+    assert names and stale.name not in names and all(n.startswith("eval-") and n.endswith(".rrd") for n in names)
+
+
 def test_report_is_identical_on_rerun_and_holds_no_rollout_time(tmp_path, params_file, monkeypatch, capsys):
     eval_dir = tmp_path / "eval"
     for d in [_cell_document("lattice", "simple-rule", "lattice-goal1", "goal", 1, 7, 0.5)]:
@@ -177,3 +221,36 @@ def test_a_timings_folder_that_cannot_be_written_is_one_line_before_the_work(tmp
     err = capsys.readouterr().err
     assert info.value.code == 2 and err.startswith("error: /proc/x/field/field.json: --timings: ")
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "field").exists()
+
+
+@pytest.mark.skipif(not Path("/proc/self").exists(), reason="no /proc on this system")
+def test_a_recordings_folder_that_cannot_be_written_is_one_line_before_the_work(
+    tmp_path, params_file, scenarios, monkeypatch, capsys
+):
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("the cells ran before the recordings folder was checked")
+
+    monkeypatch.setattr("herdflow.evaluate.cells.run_cells", must_not_run)
+    args = ["evaluate", "--params", params_file, "--out", tmp_path / "eval", "--scenarios", scenarios]
+    args += ["--group", "lattice", "--method", "simple-rule", "--recordings", "/proc/x"]
+    monkeypatch.setattr(sys, "argv", ["herdflow", *map(str, args)])
+    with pytest.raises(SystemExit) as info:
+        cli.main()
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and err.startswith("error: /proc/x/lattice-simple-rule: --recordings: ")
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "eval").exists()
+
+
+def test_evaluate_refuses_a_recordings_folder_inside_its_output_folder(
+    tmp_path, params_file, scenarios, monkeypatch, capsys
+):
+    monkeypatch.setattr("herdflow.evaluate.cells.run_cells", lambda *a, **k: pytest.fail("the cells ran"))
+    out = tmp_path / "eval"
+    args = ["evaluate", "--params", params_file, "--out", out, "--scenarios", scenarios]
+    args += ["--group", "lattice", "--method", "simple-rule", "--recordings", out / "lattice-simple-rule"]
+    monkeypatch.setattr(sys, "argv", ["herdflow", *map(str, args)])
+    with pytest.raises(SystemExit) as info:
+        cli.main()
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and "--recordings: give a folder apart from the output folder" in err
+    assert len(err.strip().splitlines()) == 1

@@ -494,7 +494,9 @@ def _minute_params(params: dict) -> dict:
 
 
 def test_pipeline_end_to_end_in_a_copy(tmp_path):
-    """`dvc repro` of every stage on minute parameters in a copy of the tracked files."""
+    """`dvc repro` of every stage on minute parameters in a copy of the tracked files; then
+    stages forced again (evaluate cells with their recordings, a learned shepherd's) leave
+    `dvc.lock` byte for byte as it was."""
     files = subprocess.run(["git", "ls-files", "-z"], cwd=REPO, capture_output=True, check=True).stdout.split(b"\0")
     copy = tmp_path / "repo"
     for name in filter(None, (f.decode() for f in files)):
@@ -531,10 +533,16 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
         # One run folder per model and seed (data/models/<model>/seed-<n>/), each with its periodic evaluation.
         runs = sorted(copy.glob("data/models/*/seed-*/model.zip"))
         assert {p.parent.parent.name for p in runs} == set(params["eval"]["dqn_models"].values())
-        assert all(list((p.parent / "eval/recordings").glob("eval-*.rrd")) for p in runs)
-    # Every recording the pipeline wrote (evaluate cells, train evaluations) passes the viewer's check.
+        # Each run's evaluation recordings: in data/recordings, which no stage declares.
+        assert all(
+            list((copy / "data/recordings/train" / p.parent.parent.name / p.parent.name).glob("eval-*.rrd"))
+            for p in runs
+        )
+    # Every recording the pipeline wrote (evaluate cells, train evaluations) is in data/recordings
+    # and passes the viewer's check.
     recordings = sorted(copy.glob("data/**/*.rrd"))
-    assert any("data/eval" in str(r) for r in recordings)
+    assert recordings and all(r.is_relative_to(copy / "data/recordings") for r in recordings)
+    assert (copy / "data/recordings/lattice-complex-rule/lattice-goal1-complex-rule.rrd") in recordings
     home = tmp_path / "home"
     (home / "run").mkdir(parents=True, mode=0o700)
     rerun_env = {**env, "HOME": str(home), "XDG_RUNTIME_DIR": str(home / "run")}
@@ -563,6 +571,16 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
     assert "Data and pipelines are up to date" in dvc("status")
     shown = dvc("metrics", "show")
     assert "data/eval/perturbed-complex-rule/metrics.json" in shown and "success_rate" in shown
+    # A re-run on the same machine leaves dvc.lock as it was: the outputs are the same bytes
+    # (the recordings, whose bytes differ, are rewritten outside them).
+    lock = (copy / "dvc.lock").read_bytes()
+    recording = copy / "data/recordings/lattice-complex-rule/lattice-goal1-complex-rule.rrd"
+    before = recording.stat().st_mtime_ns
+    again = ["scenarios", "evaluate@lattice-complex-rule", "evaluate@perturbed-field-flow"]
+    dvc("repro", "-f", *again, *(["evaluate-dqn@lattice"] if "train" in stages else []))
+    assert recording.stat().st_mtime_ns != before  # written again
+    assert (copy / "dvc.lock").read_bytes() == lock
+    assert "Data and pipelines are up to date" in dvc("status")
 
 
 def test_the_reports_learner_section_names_the_labelling_rule_and_its_roadmap():

@@ -473,7 +473,8 @@ def test_dvc_repro_replaces_the_outputs_of_an_older_herdflow(tmp_path, stage, it
     names = {
         "field": [field.FIELD_JSON, field.SWEEP_CSV, field.SWEEP_BETA_CSV, field.SWEEP_REPULSION_CSV]
         + [field.FIELD_NPZ, field.FIELD_PNG],
-        "evaluate": [evaluate.CELLS_DIR, evaluate.RECORDINGS_DIR, evaluate.METRICS_JSON, evaluate.SUMMARY_CSV],
+        # dvc.yaml's evaluate writes its recordings under --recordings, outside the folder.
+        "evaluate": [evaluate.CELLS_DIR, evaluate.METRICS_JSON, evaluate.SUMMARY_CSV],
         "scenarios": ["lattice-goal1.yaml", "contact-sheet.png"],
         "report": ["report.md", "fig5_goals.png"],
     }[written]
