@@ -24,7 +24,13 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
-from stable_baselines3.common.logger import CSVOutputFormat, KVWriter, Logger, make_output_format
+from stable_baselines3.common.logger import (
+    CSVOutputFormat,
+    KVWriter,
+    Logger,
+    filter_excluded_keys,
+    make_output_format,
+)
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor
 
 from herdflow.atomic import atomic_path
@@ -407,7 +413,28 @@ def monitor_to(monitor: VecMonitor, path: Path, append: bool) -> None:
     )
 
 
-class AppendingCSVOutputFormat(CSVOutputFormat):
+class SortedCSVOutputFormat(CSVOutputFormat):
+    """SB3's CSV log with each new column after the others in sorted order: SB3 adds them in
+    the order of a set of strings, which Python's string hashing makes differ from process to
+    process, so the same run's ``progress.csv`` would not be the same bytes.
+
+    :param filename: the CSV file
+    """
+
+    def write(self, key_values: dict[str, Any], key_excluded: dict[str, tuple[str, ...]], step: int = 0) -> None:
+        new = sorted(filter_excluded_keys(key_values, key_excluded, "csv").keys() - set(self.keys))
+        if new:  # SB3's own rewrite of the header and the earlier rows, in a fixed order
+            self.keys.extend(new)
+            self.file.seek(0)
+            lines = self.file.readlines()
+            self.file.seek(0)
+            self.file.write(self.separator.join(self.keys) + "\n")
+            for line in lines[1:]:
+                self.file.write(line[:-1] + self.separator * len(new) + "\n")
+        super().write(key_values, key_excluded, step)  # no new column left: it writes the row
+
+
+class AppendingCSVOutputFormat(SortedCSVOutputFormat):
     """SB3's CSV log that continues an existing file (its header's columns, then new rows)
     instead of truncating it; a missing or empty file starts as SB3's own.
 
@@ -463,7 +490,7 @@ def run_logger(folder: Path, append: bool, tensorboard: Path | None = None) -> L
     folder.mkdir(parents=True, exist_ok=True)
     csv_path = str(folder / "progress.csv")
     formats: list[KVWriter] = [
-        WithoutWallClock(AppendingCSVOutputFormat(csv_path) if append else CSVOutputFormat(csv_path))
+        WithoutWallClock(AppendingCSVOutputFormat(csv_path) if append else SortedCSVOutputFormat(csv_path))
     ]
     if tensorboard is not None:
         try:
