@@ -254,3 +254,24 @@ def test_evaluate_refuses_a_recordings_folder_inside_its_output_folder(
     err = capsys.readouterr().err
     assert info.value.code == 2 and "--recordings: give a folder apart from the output folder" in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_the_training_log_puts_new_columns_in_the_same_order_in_every_process(tmp_path):
+    """SB3 adds a log's new columns in a set's order, which string hashing makes differ from
+    one process to the next; the run's log sorts them, so ``progress.csv`` is the same bytes."""
+    from herdflow.rl.callbacks import SortedCSVOutputFormat
+
+    first = ["train/loss", "eval/mean_reward", "time/total_timesteps"]
+    for name, keys in (("one.csv", first), ("other.csv", first[::-1])):
+        log = SortedCSVOutputFormat(str(tmp_path / name))
+        log.write({k: 1.0 for k in keys}, dict.fromkeys(keys), 0)
+        later = {"rollout/exploration_rate": 0.5, "train/n_updates": 3, **{k: 2.0 for k in keys}}
+        log.write(later, dict.fromkeys(later), 1)
+        log.close()
+    text = (tmp_path / "one.csv").read_text()
+    assert text == (tmp_path / "other.csv").read_text()
+    assert text.splitlines() == [
+        "eval/mean_reward,time/total_timesteps,train/loss,rollout/exploration_rate,train/n_updates",
+        "1.0,1.0,1.0,,",
+        "2.0,2.0,2.0,0.5,3",
+    ]

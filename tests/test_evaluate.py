@@ -3,6 +3,7 @@ runner, ``herdflow evaluate`` / ``herdflow report``, and a tiny end-to-end ``dvc
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
 import os
@@ -495,8 +496,8 @@ def _minute_params(params: dict) -> dict:
 
 def test_pipeline_end_to_end_in_a_copy(tmp_path):
     """`dvc repro` of every stage on minute parameters in a copy of the tracked files; then
-    stages forced again (evaluate cells with their recordings, a learned shepherd's) leave
-    `dvc.lock` byte for byte as it was."""
+    stages forced again (evaluate cells with their recordings, the training runs, a learned
+    shepherd's cells) leave `dvc.lock` byte for byte as it was."""
     files = subprocess.run(["git", "ls-files", "-z"], cwd=REPO, capture_output=True, check=True).stdout.split(b"\0")
     copy = tmp_path / "repo"
     for name in filter(None, (f.decode() for f in files)):
@@ -576,10 +577,14 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
     lock = (copy / "dvc.lock").read_bytes()
     recording = copy / "data/recordings/lattice-complex-rule/lattice-goal1-complex-rule.rrd"
     before = recording.stat().st_mtime_ns
-    again = ["scenarios", "evaluate@lattice-complex-rule", "evaluate@perturbed-field-flow"]
-    dvc("repro", "-f", *again, *(["evaluate-dqn@lattice"] if "train" in stages else []))
+    again = ["scenarios", "evaluate@lattice-complex-rule"]
+    again += ["train", "evaluate-dqn@lattice"] if "train" in stages else []  # the runs in processes of their own
+    dvc("repro", "--force", "--single-item", *again)  # these stages only, not every stage before them
     assert recording.stat().st_mtime_ns != before  # written again
-    assert (copy / "dvc.lock").read_bytes() == lock
+    changed = difflib.unified_diff(
+        lock.decode().splitlines(), (copy / "dvc.lock").read_text().splitlines(), lineterm=""
+    )
+    assert (copy / "dvc.lock").read_bytes() == lock, "\n".join(list(changed)[:60])
     assert "Data and pipelines are up to date" in dvc("status")
 
 
