@@ -400,6 +400,35 @@ def test_report_embeds_one_viewer_picture_per_group(tmp_path):
     assert "viewer-group2.png" not in text  # no group 2 cells here
 
 
+def test_report_finds_the_recordings_under_recordings_and_else_beside_their_cells(tmp_path, monkeypatch):
+    from herdflow.record import viewer as view
+
+    shown = []
+
+    def fake_screenshot(recording, out, window_size="1200x800", timeout_s=1.0):
+        shown.append(Path(recording))
+        Path(out).write_bytes(b"a picture")
+
+    monkeypatch.setattr(view, "screenshot", fake_screenshot)
+    eval_dir, recordings = tmp_path / "eval", tmp_path / "recordings"
+    for experiment, group, condition in (("lattice", 1, "lattice-goal1"), ("fear", 3, "fear-5")):
+        doc = {**_cell_document(experiment, "complex-rule", condition, "x", 1, 5, 0.5), "group": group}
+        (eval_dir / f"{experiment}-complex-rule" / "cells").mkdir(parents=True)
+        (eval_dir / f"{experiment}-complex-rule" / "cells" / f"{doc['cell']}.json").write_text(json.dumps(doc))
+    moved = recordings / "lattice-complex-rule" / "lattice-goal1-complex-rule.rrd"  # evaluate --recordings
+    beside = eval_dir / "fear-complex-rule" / "recordings" / "fear-5-complex-rule.rrd"  # evaluate without it
+    for path in (moved, beside):
+        path.parent.mkdir(parents=True)
+        path.write_bytes(b"RRF2")
+    out = tmp_path / "report"
+    args = ["report", "--eval", str(eval_dir), "--out", str(out), "--params", str(_report_params(tmp_path))]
+    result = runner.invoke(app, [*args, "--recordings", str(recordings)])
+    assert result.exit_code == 0, result.output
+    assert shown == [moved, beside]
+    text = (out / "report.md").read_text()
+    assert f"Recording: `{moved}`" in text and f"Recording: `{beside}`" in text
+
+
 def test_report_without_a_working_viewer_says_why_and_still_writes(tmp_path, monkeypatch):
     from herdflow.errors import HerdflowError
     from herdflow.record import viewer as view

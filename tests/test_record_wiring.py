@@ -214,6 +214,19 @@ def test_evaluate_record_switch_off_leaves_an_empty_folder(tmp_path, scenarios_d
     assert (out / "lattice-complex-rule" / "cells" / "lattice-goal1-complex-rule.json").is_file()
 
 
+def test_evaluate_with_recordings_replaces_its_recordings_folder_whole(tmp_path, scenarios_dir):
+    out, recordings = tmp_path / "eval", tmp_path / "recordings"
+    args = ["evaluate", "--params", str(params_file(tmp_path, every=EVERY)), "--out", str(out)]
+    args += ["--group", "lattice", "--method", "complex-rule", "--scenarios", str(scenarios_dir)]
+    assert invoke([*args, "--recordings", str(recordings)]).exit_code == 0
+    folder = recordings / "lattice-complex-rule"
+    (folder / "an-earlier-cell.rrd").write_bytes(b"RRF2")
+    result = invoke([*args, "--cell", "lattice-goal1-complex-rule", "--recordings", str(recordings)])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in folder.iterdir()) == [".herdflow-output", "lattice-goal1-complex-rule.rrd"]
+    assert not list(out.rglob("*.rrd")) and not (out / "lattice-complex-rule" / "recordings").exists()
+
+
 def test_cell_traces_do_not_depend_on_workers():
     """Chunks traced in worker processes come back numbered by their episode in the cell."""
     from dataclasses import replace

@@ -289,6 +289,17 @@ def test_train_out_where_no_folder_can_be_made_is_one_line(tmp_path):
     assert one_line(result).startswith("error: /proc/herdflow-run: --out: nothing can be created in /proc")
 
 
+def test_train_recordings_where_no_folder_can_be_made_is_one_line_before_anything_is_written(tmp_path):
+    out = tmp_path / "models"
+    params = write_params(tmp_path / "params.yaml", _tiny_train_params(**TINY))
+    result = train_cli(tmp_path, params, out, "--recordings", "/proc/herdflow-recordings")
+    assert result.returncode == 2
+    assert one_line(result).startswith(
+        "error: /proc/herdflow-recordings: --recordings: nothing can be created in /proc"
+    )
+    assert not out.exists()
+
+
 def test_an_unknown_device_is_one_line_before_anything_is_written(tmp_path):
     out = tmp_path / "models"
     params = write_params(tmp_path / "params.yaml", _tiny_train_params(**TINY))
