@@ -290,8 +290,8 @@ record:                    # Rerun recordings of rollouts (herdflow.record, docs
   field_opacity: 0.6       # ours: opacity of the potential image under the map
   sheep_radius_m: 0.4      # ours: drawn sheep radius
   shepherd_radius_m: 0.6   # ours: drawn shepherd radius
-  evaluate: true           # ours: the evaluate stage writes data/eval/<experiment>-<method>/recordings/<cell>.rrd (false: none)
-  train: true              # ours: the train stage writes data/models/<model>/seed-<seed>/eval/recordings/eval-<steps>.rrd, one per periodic evaluation (false: none)
+  evaluate: true           # ours: the evaluate stage writes data/recordings/<experiment>-<method>/<cell>.rrd (false: none)
+  train: true              # ours: the train stage writes data/recordings/train/<model>/seed-<seed>/eval-<steps>.rrd, one per periodic evaluation (false: none)
 
 eval:                      # the paper's experiments (stages `evaluate` and `report`, docs/method.md)
   scale: paper             # paper: each experiment's `paper` episodes and step limits (fear 8000, alignment and

@@ -105,7 +105,8 @@ class RecordParams(RangeChecked):
     :param evaluate: the ``evaluate`` stage writes one recording per cell (off: none, and
         its ``recordings`` folders stay empty)
     :param train: the ``train`` stage writes one recording per periodic evaluation
-        (``eval/recordings/eval-<steps>.rrd`` in its run directory; off: none)
+        (``eval-<steps>.rrd``, in its run directory's ``eval/recordings`` or under the
+        stage's ``--recordings``; off: none)
     """
 
     every: int = at_least(1, 5)
