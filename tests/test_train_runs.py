@@ -405,17 +405,15 @@ _KEYS = st.lists(st.sampled_from(["time/fps", "rollout/ep_rew_mean", "train/loss
 @settings(max_examples=60, deadline=None)
 @given(rows=st.lists(_KEYS.map(lambda keys: {key: i for i, key in enumerate(keys)}), max_size=8), data=st.data())
 def test_a_progress_log_continued_in_two_parts_is_the_log_written_in_one(tmp_path_factory, rows, data):
-    from stable_baselines3.common.logger import CSVOutputFormat
-
-    from herdflow.rl.callbacks import AppendingCSVOutputFormat
+    from herdflow.rl.callbacks import AppendingCSVOutputFormat, SortedCSVOutputFormat
 
     folder = tmp_path_factory.mktemp("progress")
     split = data.draw(st.integers(0, len(rows)))
-    whole = CSVOutputFormat(str(folder / "whole.csv"))
+    whole = SortedCSVOutputFormat(str(folder / "whole.csv"))  # a fresh run's log
     for row in rows:
         whole.write(row, {})
     whole.close()
-    first = CSVOutputFormat(str(folder / "parts.csv"))
+    first = SortedCSVOutputFormat(str(folder / "parts.csv"))
     for row in rows[:split]:
         first.write(row, {})
     first.close()
