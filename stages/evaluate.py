@@ -20,6 +20,11 @@ checked before any episode runs and replaced only when absent, empty or written 
                                                   (params ``record``; empty folder with
                                                   ``record.evaluate: false``)
 
+With ``--recordings DIR`` (``data/recordings`` in ``dvc.yaml``) the recordings go to
+``DIR/<experiment>-<method>/<cell>.rrd`` instead, a folder replaced as a whole as the output
+folder is, and the output folder holds no ``recordings``: a recording's bytes differ from
+run to run (:mod:`stages.recordings`), the other outputs are the same bytes every time.
+
 ``--cell`` re-runs one cell and rewrites only its file inside its folder (and the
 folder's metrics and summary).
 
@@ -51,10 +56,11 @@ from herdflow.record.output import write_recording_file
 from herdflow.scenario import load_scenario
 from herdflow.words import counted
 from stages.models import runs_of_experiments
-from stages.timings import check_timings, read_timings, timings_option, write_timings
+from stages.recordings import EVALUATE_FOLDER, check_recordings_dir, evaluate_recordings, recordings_option
+from stages.timings import check_timings, evaluate_timings, timings_option, write_cell_timings
 
 CELLS_DIR = "cells"
-RECORDINGS_DIR = "recordings"
+RECORDINGS_DIR = EVALUATE_FOLDER
 METRICS_JSON = "metrics.json"
 SUMMARY_CSV = "summary.csv"
 # The command recorded as each output folder's writer: only it replaces the folder again.
@@ -78,12 +84,11 @@ def _write_folder(tmp: Path, documents: list[dict]) -> None:
         writer.writerows(summary_rows(documents))
 
 
-def _write_recordings(tmp: Path, cells, results, context, record_params, previous: Path, keep: list[str]) -> None:
-    """One ``.rrd`` per cell of ``results`` in ``tmp/recordings``; ``keep``: other cells' files
+def _write_recordings(folder: Path, cells, results, context, record_params, previous: Path, keep: list[str]) -> None:
+    """One ``.rrd`` per cell of ``results`` in ``folder`` (created); ``keep``: other cells' files
     copied from ``previous`` (``--cell`` rewrites only its own)."""
     from herdflow.evaluate.cells import recording_scene
 
-    folder = tmp / RECORDINGS_DIR
     folder.mkdir(parents=True, exist_ok=True)
     for cell in cells:
         traces = results[cell.id].traces
@@ -99,22 +104,13 @@ def _write_recordings(tmp: Path, cells, results, context, record_params, previou
             shutil.copy2(old, folder / old.name)
 
 
-def timings_file(timings: Path | None, folder: str) -> Path | None:
-    """The timings file of the evaluate folder ``folder`` under ``--timings`` (None: none)."""
-    return timings / "evaluate" / f"{folder}.json" if timings is not None else None
-
-
-def _write_timings(path: Path, ids: list[str], seconds: dict[str, dict]) -> None:
-    """Each played cell's worker and CPU seconds; the cells of the folder this command did not
-    play (``--cell``) keep theirs."""
-    cells = dict(read_timings(path).get("cells") or {})
-    cells.update({cell_id: seconds[cell_id] for cell_id in ids if cell_id in seconds})
-    write_timings(path, {"cells": cells})
-
-
-def _write_outputs(out: Path, folder_cells, cells, documents: dict, results, context, record_params) -> None:
+def _write_outputs(
+    out: Path, folder_cells, cells, documents: dict, results, context, record_params, recordings: Path | None
+) -> None:
     """Every output folder that holds a cell of ``documents``, each through a temporary folder;
-    ``--cell`` keeps the folder's other cells (their documents and recordings)."""
+    ``--cell`` keeps the folder's other cells (their documents and recordings). The recordings
+    go into the output folder, or with ``recordings`` into a folder of their own, replaced
+    whole as the output folder is."""
     out.mkdir(parents=True, exist_ok=True)
     folders: dict[str, list[str]] = {}
     for c in folder_cells:
@@ -129,17 +125,17 @@ def _write_outputs(out: Path, folder_cells, cells, documents: dict, results, con
                 docs.append(documents[i])
             elif (previous / f"{i}.json").exists():  # --cell: keep the folder's other cells
                 docs.append(json.loads((previous / f"{i}.json").read_text(encoding="utf-8")))
+        recorded = ([c for c in cells if c.id in ids], results, context, record_params)
+        previous_recordings = evaluate_recordings(out, recordings, name)
+        kept = [i for i in ids if i not in documents]
         with atomic_dir(out / name, writer=WRITER) as tmp:
             _write_folder(tmp, docs)
-            _write_recordings(
-                tmp,
-                [c for c in cells if c.id in ids],
-                results,
-                context,
-                record_params,
-                out / name / RECORDINGS_DIR,
-                [i for i in ids if i not in documents],
-            )
+            if recordings is None:
+                _write_recordings(tmp / RECORDINGS_DIR, *recorded, previous_recordings, kept)
+            else:  # a folder of their own, replaced as a whole as the output folder is
+                previous_recordings.parent.mkdir(parents=True, exist_ok=True)
+                with atomic_dir(previous_recordings, writer=WRITER, option="--recordings") as held:
+                    _write_recordings(held, *recorded, previous_recordings, kept)
 
 
 def load_inputs(cells, settings, scenarios_dir: Path, fields_dir: Path):
@@ -270,9 +266,11 @@ def evaluate(
     ),
     workers: int = typer.Option(None, "--workers", help="Processes (default: eval.workers)."),
     timings: Path = timings_option(),
+    recordings: Path = recordings_option(),
 ) -> None:
     """Run the paper's experiments (its Sec. V) and write metrics per cell; each cell's
-    worker and CPU seconds go to TIMINGS/evaluate/<experiment>-<method>.json."""
+    worker and CPU seconds go to TIMINGS/evaluate/<experiment>-<method>.json, its recording
+    (with --recordings) to RECORDINGS/<experiment>-<method>/<cell>.rrd."""
     from herdflow.evaluate.cells import play_cells
 
     settings = read_params(params)
@@ -284,16 +282,19 @@ def evaluate(
     runs = list({run.path: run for played in plays.values() for run in played}.values())  # every model, once
     for name in sorted({folder_name(c.experiment, c.method) for c in cells}):
         # Before any episode: a folder the run may not replace fails now, not after the run.
-        check_output_dir(out / name, "--out", WRITER, inputs=[params, scenarios, fields, *(run.path for run in runs)])
-        check_timings(timings_file(timings, name))
+        inputs = [params, scenarios, fields, *(run.path for run in runs)]
+        check_output_dir(out / name, "--out", WRITER, inputs=inputs)
+        check_timings(evaluate_timings(timings, name))
+        if recordings is not None:
+            check_recordings_dir(evaluate_recordings(out, recordings, name), out / name, inputs, WRITER)
     option = "--model" if model is not None else "--models" if models is not None else "eval.dqn_models"
     context = _context(cells, settings, scenarios, fields, runs, option)
     played, results, seconds = play_cells(cells, context, plays, workers or config.workers, _progress_of)
     documents = {i: {**doc, "scale": config.scale} for i, doc in played.items()}
     # Everything ran: now write, one folder at a time, each through a temporary folder.
-    _write_outputs(out, folder_cells, cells, documents, results, context, settings.record)
+    _write_outputs(out, folder_cells, cells, documents, results, context, settings.record, recordings)
     if timings is not None:
         for name in sorted({folder_name(c.experiment, c.method) for c in cells}):
             ids = [c.id for c in folder_cells if folder_name(c.experiment, c.method) == name]
-            _write_timings(timings_file(timings, name), ids, seconds)
+            write_cell_timings(evaluate_timings(timings, name), ids, seconds)
     typer.echo(f"evaluated {counted(len(cells), 'cell')} ({config.scale} scale) -> {out}")

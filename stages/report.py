@@ -7,7 +7,8 @@ files lie (:data:`PIPELINE_TEXT`) and writes the outputs.
 
 Reads every cell document under ``--eval`` (``<experiment>-<method>/cells/*.json``, as
 ``herdflow evaluate`` writes them), draws the figures, renders one cell's recording per
-experiment group in the headless Rerun viewer (``viewer-group<g>.png``, params ``report``)
+experiment group in the headless Rerun viewer (``viewer-group<g>.png``, params ``report``;
+the recordings under ``--recordings``, the evaluate stage's, or else beside the cells)
 and writes ``report.md`` next to them; the output folder is checked before anything is
 drawn (only a folder this stage wrote is replaced), built in a temporary folder and
 renamed into place. Where the viewer cannot run (no Vulkan driver: ``make
@@ -32,6 +33,7 @@ from herdflow.params import read_params
 from herdflow.record import viewer
 from herdflow.words import counted
 from stages.models import SEED_FOLDER
+from stages.recordings import READ_HELP, cell_recording, recordings_option
 from stages.timings import check_timings, read_timings, timings_option, write_timings
 
 REPORT_MD = "report.md"
@@ -39,8 +41,9 @@ REPORT_MD = "report.md"
 WRITER = "herdflow report"
 # What report.md says of this pipeline's files and commands (the library knows neither).
 PIPELINE_TEXT = PipelineText(
-    recordings="Every cell's episodes are recorded (`data/eval/<experiment>-<method>/recordings/<cell>.rrd`); "
-    "open one with `herdflow view FILE.rrd`. These pictures are the real Rerun viewer, run without "
+    recordings="Every cell's episodes are recorded, one `<cell>.rrd` per cell (the pipeline's in "
+    "`data/recordings/<experiment>-<method>/`, docs/recordings.md); open one with `herdflow view FILE.rrd`. "
+    "These pictures are the real Rerun viewer, run without "
     "a screen (`herdflow view FILE.rrd --screenshot OUT.png`).",
     run_folders="{runs} (`herdflow train`; each row one run folder `data/models/<model>/seed-<n>/`):",
     ablation="Each row trained with the same `train.budget_s`, then was evaluated on held-out perturbed "
@@ -87,18 +90,20 @@ def load_documents(eval_dir: Path) -> list[dict]:
     return documents
 
 
-def recording_of(eval_dir: Path, document: dict) -> Path:
-    """Where ``herdflow evaluate`` wrote a cell's recording."""
-    return eval_dir / f"{document['experiment']}-{document['method']}" / "recordings" / f"{document['cell']}.rrd"
+def recording_of(eval_dir: Path, document: dict, recordings: Path | None = None) -> Path:
+    """Where ``herdflow evaluate`` wrote a cell's recording: under ``recordings`` (its
+    ``--recordings``) when it is there, else beside the cell in ``eval_dir``."""
+    return cell_recording(eval_dir, recordings, document)
 
 
-def _viewer_pictures(documents: list[dict], eval_dir: Path, folder: Path, settings) -> list:
+def _viewer_pictures(
+    documents: list[dict], eval_dir: Path, folder: Path, settings, recordings: Path | None = None
+) -> list:
     """Render the chosen recordings into ``folder``; a viewer failure becomes the picture's problem."""
-
-    chosen = pick_recordings(documents, settings.methods, lambda d: recording_of(eval_dir, d).is_file())
+    chosen = pick_recordings(documents, settings.methods, lambda d: recording_of(eval_dir, d, recordings).is_file())
     pictures = []
     for group, document in chosen.items():
-        recording = recording_of(eval_dir, document)
+        recording = recording_of(eval_dir, document, recordings)
         image = f"viewer-group{group}.png"
         try:
             viewer.screenshot(recording, folder / image, settings.window_size)
@@ -140,13 +145,14 @@ def report(
     ),
     ablation: Path = typer.Option(None, "--ablation", help="The learner's ablation table (a CSV)."),
     timings: Path = timings_option(),
+    recordings: Path = recordings_option(READ_HELP),
 ) -> None:
     """Draw the paper's Figs. 5–10 from the evaluation and write report.md beside them; the
     rollouts' time (TIMINGS/evaluate/*.json, the evaluate stage's) goes to TIMINGS/report.json."""
     plt = pyplot()  # the Agg backend before any figure
 
     settings = read_params(params).report if params.exists() else ReportParams()
-    check_output_dir(out, "--out", WRITER, inputs=[eval_dir, params, model_dir, ablation])
+    check_output_dir(out, "--out", WRITER, inputs=[eval_dir, params, model_dir, ablation, recordings])
     check_timings(timings / "report.json" if timings is not None else None)
     documents = load_documents(eval_dir)
     figures = all_figures(documents)
@@ -161,7 +167,7 @@ def report(
             figure.savefig(tmp / f"{stem}.png", dpi=FIGURE_DPI)
             plt.close(figure)
             names.append(f"{stem}.png")
-        pictures = _viewer_pictures(documents, eval_dir, tmp, settings) if settings.screenshots else []
+        pictures = _viewer_pictures(documents, eval_dir, tmp, settings, recordings) if settings.screenshots else []
         (tmp / REPORT_MD).write_text(
             report_markdown(
                 documents,

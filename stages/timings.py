@@ -18,6 +18,7 @@ command's own output line. Without ``--timings`` a command writes no such file.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import typer
@@ -34,3 +35,16 @@ TIMINGS_HELP = (
 def timings_option() -> Any:
     """The ``--timings DIR`` option every stage command takes."""
     return typer.Option(None, "--timings", metavar="DIR", help=TIMINGS_HELP)
+
+
+def evaluate_timings(timings: Path | None, folder: str) -> Path | None:
+    """The timings file of the evaluate folder ``folder`` under ``--timings`` (None: none)."""
+    return timings / "evaluate" / f"{folder}.json" if timings is not None else None
+
+
+def write_cell_timings(path: Path, ids: list[str], seconds: dict[str, dict]) -> None:
+    """Each played cell's worker and CPU seconds; the cells of the folder a command did not
+    play (``--cell``) keep theirs."""
+    cells = dict(read_timings(path).get("cells") or {})
+    cells.update({cell_id: seconds[cell_id] for cell_id in ids if cell_id in seconds})
+    write_timings(path, {"cells": cells})

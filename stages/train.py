@@ -9,7 +9,6 @@ folder's files.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import typer
 
@@ -28,10 +27,8 @@ from herdflow.rl.runs import (  # noqa: F401
     run_id_for,
 )
 from herdflow.training.fanout import describe_stop, train_runs
+from stages.recordings import recordings_option
 from stages.timings import timings_option
-
-if TYPE_CHECKING:
-    pass
 
 
 def train_command(
@@ -77,6 +74,7 @@ def train_command(
         True, "--progress/--no-progress", help="Show a progress bar (when the runs go one at a time)."
     ),
     timings: Path = timings_option(),
+    recordings: Path = recordings_option(),
 ) -> None:
     """Train the DQN shepherd: every model of train.models, once per seed, into OUT/<model>/seed-<seed>/.
 
@@ -94,7 +92,7 @@ def train_command(
         finished = train_runs(
             settings.raw, out, scenarios=scenarios, fields=fields, models=model_names or None, seeds=seeds or None,
             timesteps=timesteps, resume=resume, overwrite=overwrite, device=device, progress=progress,
-            source=settings.source, stop=stop, report=typer.echo, timings=timings,
+            source=settings.source, stop=stop, report=typer.echo, timings=timings, recordings=recordings,
         )  # fmt: skip
     except KeyboardInterrupt:
         # Before training began (nothing of the run written yet), or a second Ctrl-C during

@@ -3,6 +3,7 @@ runner, ``herdflow evaluate`` / ``herdflow report``, and a tiny end-to-end ``dvc
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
 import os
@@ -399,6 +400,35 @@ def test_report_embeds_one_viewer_picture_per_group(tmp_path):
     assert "viewer-group2.png" not in text  # no group 2 cells here
 
 
+def test_report_finds_the_recordings_under_recordings_and_else_beside_their_cells(tmp_path, monkeypatch):
+    from herdflow.record import viewer as view
+
+    shown = []
+
+    def fake_screenshot(recording, out, window_size="1200x800", timeout_s=1.0):
+        shown.append(Path(recording))
+        Path(out).write_bytes(b"a picture")
+
+    monkeypatch.setattr(view, "screenshot", fake_screenshot)
+    eval_dir, recordings = tmp_path / "eval", tmp_path / "recordings"
+    for experiment, group, condition in (("lattice", 1, "lattice-goal1"), ("fear", 3, "fear-5")):
+        doc = {**_cell_document(experiment, "complex-rule", condition, "x", 1, 5, 0.5), "group": group}
+        (eval_dir / f"{experiment}-complex-rule" / "cells").mkdir(parents=True)
+        (eval_dir / f"{experiment}-complex-rule" / "cells" / f"{doc['cell']}.json").write_text(json.dumps(doc))
+    moved = recordings / "lattice-complex-rule" / "lattice-goal1-complex-rule.rrd"  # evaluate --recordings
+    beside = eval_dir / "fear-complex-rule" / "recordings" / "fear-5-complex-rule.rrd"  # evaluate without it
+    for path in (moved, beside):
+        path.parent.mkdir(parents=True)
+        path.write_bytes(b"RRF2")
+    out = tmp_path / "report"
+    args = ["report", "--eval", str(eval_dir), "--out", str(out), "--params", str(_report_params(tmp_path))]
+    result = runner.invoke(app, [*args, "--recordings", str(recordings)])
+    assert result.exit_code == 0, result.output
+    assert shown == [moved, beside]
+    text = (out / "report.md").read_text()
+    assert f"Recording: `{moved}`" in text and f"Recording: `{beside}`" in text
+
+
 def test_report_without_a_working_viewer_says_why_and_still_writes(tmp_path, monkeypatch):
     from herdflow.errors import HerdflowError
     from herdflow.record import viewer as view
@@ -494,7 +524,9 @@ def _minute_params(params: dict) -> dict:
 
 
 def test_pipeline_end_to_end_in_a_copy(tmp_path):
-    """`dvc repro` of every stage on minute parameters in a copy of the tracked files."""
+    """`dvc repro` of every stage on minute parameters in a copy of the tracked files; then
+    stages forced again (evaluate cells with their recordings, the training runs, a learned
+    shepherd's cells) leave `dvc.lock` byte for byte as it was."""
     files = subprocess.run(["git", "ls-files", "-z"], cwd=REPO, capture_output=True, check=True).stdout.split(b"\0")
     copy = tmp_path / "repo"
     for name in filter(None, (f.decode() for f in files)):
@@ -531,10 +563,16 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
         # One run folder per model and seed (data/models/<model>/seed-<n>/), each with its periodic evaluation.
         runs = sorted(copy.glob("data/models/*/seed-*/model.zip"))
         assert {p.parent.parent.name for p in runs} == set(params["eval"]["dqn_models"].values())
-        assert all(list((p.parent / "eval/recordings").glob("eval-*.rrd")) for p in runs)
-    # Every recording the pipeline wrote (evaluate cells, train evaluations) passes the viewer's check.
+        # Each run's evaluation recordings: in data/recordings, which no stage declares.
+        assert all(
+            list((copy / "data/recordings/train" / p.parent.parent.name / p.parent.name).glob("eval-*.rrd"))
+            for p in runs
+        )
+    # Every recording the pipeline wrote (evaluate cells, train evaluations) is in data/recordings
+    # and passes the viewer's check.
     recordings = sorted(copy.glob("data/**/*.rrd"))
-    assert any("data/eval" in str(r) for r in recordings)
+    assert recordings and all(r.is_relative_to(copy / "data/recordings") for r in recordings)
+    assert (copy / "data/recordings/lattice-complex-rule/lattice-goal1-complex-rule.rrd") in recordings
     home = tmp_path / "home"
     (home / "run").mkdir(parents=True, mode=0o700)
     rerun_env = {**env, "HOME": str(home), "XDG_RUNTIME_DIR": str(home / "run")}
@@ -563,6 +601,20 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
     assert "Data and pipelines are up to date" in dvc("status")
     shown = dvc("metrics", "show")
     assert "data/eval/perturbed-complex-rule/metrics.json" in shown and "success_rate" in shown
+    # A re-run on the same machine leaves dvc.lock as it was: the outputs are the same bytes
+    # (the recordings, whose bytes differ, are rewritten outside them).
+    lock = (copy / "dvc.lock").read_bytes()
+    recording = copy / "data/recordings/lattice-complex-rule/lattice-goal1-complex-rule.rrd"
+    before = recording.stat().st_mtime_ns
+    again = ["scenarios", "evaluate@lattice-complex-rule"]
+    again += ["train", "evaluate-dqn@lattice"] if "train" in stages else []  # the runs in processes of their own
+    dvc("repro", "--force", "--single-item", *again)  # these stages only, not every stage before them
+    assert recording.stat().st_mtime_ns != before  # written again
+    changed = difflib.unified_diff(
+        lock.decode().splitlines(), (copy / "dvc.lock").read_text().splitlines(), lineterm=""
+    )
+    assert (copy / "dvc.lock").read_bytes() == lock, "\n".join(list(changed)[:60])
+    assert "Data and pipelines are up to date" in dvc("status")
 
 
 def test_the_reports_learner_section_names_the_labelling_rule_and_its_roadmap():

@@ -289,6 +289,17 @@ def test_train_out_where_no_folder_can_be_made_is_one_line(tmp_path):
     assert one_line(result).startswith("error: /proc/herdflow-run: --out: nothing can be created in /proc")
 
 
+def test_train_recordings_where_no_folder_can_be_made_is_one_line_before_anything_is_written(tmp_path):
+    out = tmp_path / "models"
+    params = write_params(tmp_path / "params.yaml", _tiny_train_params(**TINY))
+    result = train_cli(tmp_path, params, out, "--recordings", "/proc/herdflow-recordings")
+    assert result.returncode == 2
+    assert one_line(result).startswith(
+        "error: /proc/herdflow-recordings: --recordings: nothing can be created in /proc"
+    )
+    assert not out.exists()
+
+
 def test_an_unknown_device_is_one_line_before_anything_is_written(tmp_path):
     out = tmp_path / "models"
     params = write_params(tmp_path / "params.yaml", _tiny_train_params(**TINY))
@@ -394,17 +405,15 @@ _KEYS = st.lists(st.sampled_from(["time/fps", "rollout/ep_rew_mean", "train/loss
 @settings(max_examples=60, deadline=None)
 @given(rows=st.lists(_KEYS.map(lambda keys: {key: i for i, key in enumerate(keys)}), max_size=8), data=st.data())
 def test_a_progress_log_continued_in_two_parts_is_the_log_written_in_one(tmp_path_factory, rows, data):
-    from stable_baselines3.common.logger import CSVOutputFormat
-
-    from herdflow.rl.callbacks import AppendingCSVOutputFormat
+    from herdflow.rl.callbacks import AppendingCSVOutputFormat, SortedCSVOutputFormat
 
     folder = tmp_path_factory.mktemp("progress")
     split = data.draw(st.integers(0, len(rows)))
-    whole = CSVOutputFormat(str(folder / "whole.csv"))
+    whole = SortedCSVOutputFormat(str(folder / "whole.csv"))  # a fresh run's log
     for row in rows:
         whole.write(row, {})
     whole.close()
-    first = CSVOutputFormat(str(folder / "parts.csv"))
+    first = SortedCSVOutputFormat(str(folder / "parts.csv"))
     for row in rows[:split]:
         first.write(row, {})
     first.close()

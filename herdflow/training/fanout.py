@@ -23,6 +23,10 @@ and, with ``timings`` (:mod:`herdflow.timings`), the wall-clock figures apart fr
     TIMINGS/train/runs.json             every run's wall time and agent steps per second
     TIMINGS/train/learning_curves.csv   OUT/learning_curves.csv's rows with their wall time (wall_s)
 
+and, with ``recordings``, each run's evaluation recordings::
+
+    RECORDINGS/train/<model>/seed-<seed>/eval-<steps>.rrd  instead of the run folder's eval/recordings/
+
 Every input (the models and seeds asked for, their map and field files, each run folder)
 is checked before anything is written. ``train.workers`` runs go side by side, one process
 each (``python -m herdflow.training.fanout`` reading its run on stdin, in a session of its own so
@@ -59,7 +63,14 @@ from herdflow.rl.runs import CHECKPOINTS, StopSignals, plan_run
 from herdflow.scenario import load_scenario
 from herdflow.timings import read_timings, write_timings
 from herdflow.training.run import train
-from herdflow.training.settings import RUN_TIMINGS, check_demos, check_device, env_options, stage_params_from
+from herdflow.training.settings import (
+    RUN_TIMINGS,
+    check_demos,
+    check_device,
+    env_options,
+    run_recordings,
+    stage_params_from,
+)
 
 # maps: this word instead of a list of scenario names: a new perturbed three-layer map per episode.
 PERTURBED_MAPS = "perturbed"
@@ -382,6 +393,7 @@ def train_one(job: dict[str, Any], stop: StopSignals, progress: bool) -> None:
         record=record if record.train else None,
         stop=stop,
         timings=Path(job["timings"]) if job.get("timings") else None,
+        recordings=Path(job["recordings"]) if job.get("recordings") else None,
     )
 
 
@@ -418,6 +430,7 @@ def train_runs(
     workers: int | None = None,
     report: Callable[[str], Any] = lambda line: None,
     timings: Path | None = None,
+    recordings: Path | None = None,
 ) -> list[dict[str, Any]]:
     """Train every run of :func:`plan_runs`, then write ``OUT/train.json`` and ``OUT/learning_curves.csv``.
 
@@ -427,6 +440,7 @@ def train_runs(
     :param workers: runs side by side (None: ``train.workers``)
     :param report: called with one line per finished run
     :param timings: the ``--timings`` folder (None: no wall-clock figures written)
+    :param recordings: the ``--recordings`` folder (None: each run's in its own folder)
     :return: every finished run's row of ``OUT/train.json``
     :raises HerdflowError: for bad input (before anything is written), or a run that failed
     """
@@ -445,10 +459,16 @@ def train_runs(
     )
     if timings is not None:  # before any run: a timings folder nothing can be written in is one line now
         check_folder_writable(timings, "--timings")
+    if recordings is not None:  # the same for the recordings' folder
+        check_folder_writable(recordings, "--recordings")
     workers = runs_params.workers if workers is None else int(workers)
     options = dict(timesteps=timesteps, resume=resume, overwrite=overwrite, device=device)
     jobs = [
-        {**job_of(run, params, source, **options), "timings": str(run_timings(timings, run)) if timings else None}
+        {
+            **job_of(run, params, source, **options),
+            "timings": str(run_timings(timings, run)) if timings else None,
+            "recordings": str(run_recordings(recordings, run.label)) if recordings else None,
+        }
         for run in runs
     ]
     failures: list[str] = []

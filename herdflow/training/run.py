@@ -19,7 +19,8 @@ section's hyper-parameters, and the outputs of one run directory::
     DIR/eval/evaluations.npz      the same evaluations, per episode (SB3's EvalCallback)
     DIR/eval/recordings/eval-<steps>.rrd  each evaluation's episodes as one Rerun recording
                                   (``record`` section, sampled every ``train.record_every``
-                                  steps; none with ``record.train: false``)
+                                  steps; none with ``record.train: false``; in a folder of
+                                  their own with ``recordings``)
     DIR/train.json                the run's summary (``dvc metrics``)
 
 The same run (params, seed, steps, maps) writes the same bytes into DIR; its wall-clock
@@ -30,7 +31,9 @@ figures go to a folder of their own, ``timings`` (:mod:`herdflow.timings`)::
     TIMINGS/tensorboard/          SB3's TensorBoard files, when TensorBoard is installed
 
 A run that ``budget_s`` stops depends on the machine's speed, so it is the same run only
-when it gets as far again.
+when it gets as far again. A recording's bytes differ on every run (docs/recordings.md):
+``recordings`` puts them in a folder apart from DIR, where a fresh run first removes the
+``eval-*.rrd`` an earlier run left.
 
 A fresh run refuses a folder that holds another run's files (``--overwrite`` removes them
 first); ``--resume`` continues the folder's own run, and its logs (``monitor.csv``,
@@ -94,6 +97,7 @@ from herdflow.training.settings import (
     BEST_MODEL,
     HELD_OUT_SEED_OFFSET,
     PRETRAIN_CHUNK,
+    RUN_RECORDINGS,
     RUN_TIMINGS,
     TrainStageParams,
     check_demos,
@@ -124,6 +128,7 @@ def train(
     record=None,
     stop: StopSignals | None = None,
     timings: Path | None = None,
+    recordings: Path | None = None,
 ) -> HerdDQN:
     """Train HerdDQN and write the run directory ``out`` (see the module docstring).
 
@@ -152,6 +157,8 @@ def train(
         are handled during training either way)
     :param timings: the folder of the run's wall-clock figures (see the module docstring;
         None: none written)
+    :param recordings: the folder of the evaluations' recordings with ``record`` (None:
+        ``out/eval/recordings``)
     :return: the trained model
     :raises HerdflowError: for bad input, before anything is written
     """
@@ -172,11 +179,15 @@ def train(
         import torch  # deferred: torch loads only when a run trains
 
         torch.set_num_threads(int(stage.torch_threads))
-    run = build_run(params, stage, learner, observation, plan, field, maps, device, source, record)
+    run = build_run(params, stage, learner, observation, plan, field, maps, device, source, record, recordings)
     deadline = started + stage.budget_s if stage.budget_s is not None else None
 
     # The run's folder: a resumed run's logs go on after their earlier rows.
     begin_run(plan)
+    if recordings is not None and not plan.resumed:
+        # Outside the run folder nothing else clears them: a fresh run's recordings are its own only.
+        for stale in Path(recordings).glob("eval-*.rrd"):
+            stale.unlink()
     started_at = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat()
     curve, best = open_logs(run, started, timings)
     with stop.installed():
@@ -231,6 +242,7 @@ class TrainingRun:
     :param earlier_evaluations: a resumed run's earlier evaluations
     :param held_out_seed: the evaluations' seed
     :param observation: the observation kind
+    :param recordings: the folder of the evaluations' recordings
     """
 
     stage: TrainStageParams
@@ -248,11 +260,7 @@ class TrainingRun:
     earlier_evaluations: Any
     held_out_seed: int
     observation: str
-
-    @property
-    def recordings(self) -> Path:
-        """The folder of the evaluations' recordings."""
-        return self.plan.out / "eval" / "recordings"
+    recordings: Path
 
 
 def build_run(
@@ -266,6 +274,7 @@ def build_run(
     device: str,
     source: str,
     record,
+    recordings: Path | None = None,
 ) -> TrainingRun:
     """The environments, the model, the demonstrations and the curricula of a run (nothing written).
 
@@ -317,6 +326,7 @@ def build_run(
     return TrainingRun(
         stage, learner, plan, env, monitor, eval_env, recorder, record, model, demos, curriculum,
         curriculum_callbacks, earlier_evaluations, held_out_seed, observation,
+        Path(recordings) if recordings is not None else plan.out / RUN_RECORDINGS,
     )  # fmt: skip
 
 

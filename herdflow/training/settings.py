@@ -50,6 +50,8 @@ PRETRAIN_LOSSES, KEEP_CHOICES = get_args(PretrainLoss), get_args(Keep)
 BEST_MODEL = "best_model.zip"
 # Gradient steps between wall-clock budget (and stop request) checks during pre-training.
 PRETRAIN_CHUNK = 250
+# A run's evaluation recordings, in its folder, unless they go to a folder of their own.
+RUN_RECORDINGS = Path("eval") / "recordings"
 # The run's wall-clock figures, in its timings folder.
 RUN_TIMINGS = "timings.json"
 
@@ -262,3 +264,9 @@ def check_device(device: str) -> None:
         torch.device(device)
     except (RuntimeError, TypeError) as exc:
         raise HerdflowError(f"--device: {device!r} is not a torch device (cpu, cuda, cuda:0, auto ...)") from exc
+
+
+def run_recordings(recordings: Path | None, label: str) -> Path | None:
+    """The folder of one training run's evaluation recordings under a recordings folder of
+    their own (``label``: ``<model>/seed-<seed>``; None: the run's own ``eval/recordings``)."""
+    return Path(recordings) / "train" / label if recordings is not None else None
