@@ -32,7 +32,8 @@ def parser_with_env_options(description: str) -> argparse.ArgumentParser:
     """An argument parser with the tag and the env options both experiments take."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("tag")
-    parser.add_argument("--params", default="params.yaml")
+    # The frames recipe: these probes study the learner on the paper's frames.
+    parser.add_argument("--params", default="experiments/params/frames.yaml")
     parser.add_argument("--field", default=None, help="the field stage's field.json (default: field.potential)")
     parser.add_argument("--waypoint-m", type=float, default=None, help="env.action.waypoint_m (default: none)")
     parser.add_argument("--stop", action="store_true", help="env.action.stop")

@@ -42,7 +42,8 @@ def main() -> None:
     parser.add_argument("--advance", type=float, nargs="+", required=True, help="head starts, metres")
     parser.add_argument("--from-goal", action="store_true", help="count the metres back from the goal's edge")
     parser.add_argument("--field", default=None, help="field.json of the three-layer map (default: params')")
-    parser.add_argument("--params", default="params.yaml")
+    # The frames recipe: these probes study the learner on the paper's frames.
+    parser.add_argument("--params", default="experiments/params/frames.yaml")
     parser.add_argument("--episodes", type=int, default=16, help="episodes per head start, stepped together")
     parser.add_argument("--decisions", type=int, default=2200, help="decisions per episode at most")
     parser.add_argument("--seed", type=int, default=HELD_OUT_SEED_OFFSET + SEED_OFFSET)

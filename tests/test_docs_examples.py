@@ -137,7 +137,7 @@ def test_the_head_start_probe_runs_a_model_or_a_rule_from_head_starts(shepherd, 
     from herdflow.rl.dqn import HerdDQN
     from herdflow.training.settings import env_options
 
-    env = HerdVecEnv.from_options(1, **env_options(load_params(ROOT / "params.yaml"), None))
+    env = HerdVecEnv.from_options(1, **env_options(load_params(ROOT / "experiments" / "params" / "frames.yaml"), None))
     HerdDQN("NoisyCnnPolicy", env, buffer_size=16, device="cpu").save(tmp_path / "model.zip")
     # The model from head starts, the rule counting back from the goal's edge.
     who = [str(tmp_path / "model.zip")] if shepherd == "model" else ["--rule", shepherd, "--from-goal"]
@@ -206,7 +206,7 @@ def test_the_reward_terms_probe_plays_the_rule_random_and_a_model(tmp_path):
     from herdflow.rl.dqn import HerdDQN
     from herdflow.training.settings import env_options
 
-    env = HerdVecEnv.from_options(1, **env_options(load_params(ROOT / "params.yaml"), None))
+    env = HerdVecEnv.from_options(1, **env_options(load_params(ROOT / "experiments" / "params" / "frames.yaml"), None))
     HerdDQN("NoisyCnnPolicy", env, buffer_size=16, device="cpu").save(tmp_path / "model.zip")
     lines = _probe_lines("reward_terms.py", ["--decisions", "3", "--model", str(tmp_path / "model.zip")])
     policies = [line["policy"] for line in lines]
