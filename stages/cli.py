@@ -28,33 +28,35 @@ from herdflow.errors import HerdflowError
 from herdflow.record import viewer
 from herdflow.record.viewer import DEFAULT_WINDOW_SIZE
 from herdflow.scenario import load_scenario
-from herdflow.words import counted
-from stages import evaluate, field, report, rollout, scenarios
 
 
 class LazyCommand(click.Command):
-    """A command whose module is imported only when the command runs (or shows its own help).
+    """A command (or a group of them) whose module is imported only when it runs (or shows its own help).
 
     The command list of ``herdflow --help`` shows :attr:`help`, given here, so listing the
     commands imports nothing.
 
     :param name: the command's name
-    :param target: ``"module:function"``, the Typer command function
+    :param target: ``"module:name"``: a Typer command function, or a Typer app (a group)
     :param summary: the one line of ``herdflow --help`` (the function's docstring's first line)
     """
 
     def __init__(self, name: str, target: str, summary: str) -> None:
-        super().__init__(name, help=summary)
+        super().__init__(name, help=summary, short_help=summary)
         self.target = target
         self._loaded: click.Command | None = None
 
     def load(self) -> click.Command:
         """The real command: the target function as Typer builds it."""
         if self._loaded is None:
-            module, function = self.target.split(":")
-            single = typer.Typer(pretty_exceptions_enable=False, add_completion=False, rich_markup_mode=None)
-            single.command(self.name)(getattr(import_module(module), function))
-            self._loaded = typer.main.get_command(single)
+            module, name = self.target.split(":")
+            target = getattr(import_module(module), name)
+            if isinstance(target, typer.Typer):  # a group of commands (``field optimize``, ``field show``)
+                self._loaded = typer.main.get_group(target)
+            else:
+                single = typer.Typer(pretty_exceptions_enable=False, add_completion=False, rich_markup_mode=None)
+                single.command(self.name)(target)
+                self._loaded = typer.main.get_command(single)
         return self._loaded
 
     def make_context(self, info_name: str | None, args: list[str], parent: click.Context | None = None, **extra: Any):
@@ -64,6 +66,14 @@ class LazyCommand(click.Command):
 
 # name -> (module:function, the line of `herdflow --help`)
 LAZY_COMMANDS = {
+    "scenarios": ("stages.scenarios:scenarios_app", "Generate the scenario set (the DVC stage `scenarios`)."),
+    "field": ("stages.field:field_app", "Potential-field surrogate: optimise its parameters, draw it."),
+    "rollout": (
+        "stages.rollout:rollout",
+        "Run K episodes of METHOD on SCENARIO and report success rate and control quality.",
+    ),
+    "evaluate": ("stages.evaluate:evaluate", "Run the paper's experiments (its Sec. V) and write metrics per cell."),
+    "report": ("stages.report:report", "Draw the paper's Figs. 5–10 and write report.md beside them."),
     "train": (
         "stages.train:train_command",
         "Train the DQN shepherd: every model of train.models, once per seed, into OUT/<model>/seed-<seed>/.",
@@ -114,24 +124,6 @@ def show_scenario(
         out.parent.mkdir(parents=True, exist_ok=True)
         save_scenario_png(scenario, out)
     typer.echo(f"wrote {out}")
-
-
-scenarios_app = typer.Typer(help="Generate the scenario set (the DVC stage `scenarios`).", no_args_is_help=True)
-
-
-@scenarios_app.command("generate")
-def generate(
-    params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file (its `scenarios` section)."),
-    out: Path = typer.Option(
-        Path("data/scenarios"),
-        "--out",
-        help="Folder to write: created, or replaced as a whole if empty or written by `scenarios generate` "
-        "before; any other existing file or folder is refused.",
-    ),
-) -> None:
-    """Write every map of the `scenarios` section as OUT/<name>.yaml, plus OUT/contact-sheet.png."""
-    names = scenarios.run(params, out)
-    typer.echo(f"wrote {counted(len(names), 'scenario')} and contact-sheet.png to {out}")
 
 
 env_app = typer.Typer(help="Look at the learning environment (herdflow/Herd-v0).", no_args_is_help=True)
@@ -218,18 +210,10 @@ def bench(
 
 
 app.add_typer(scenario_app, name="scenario")
-app.add_typer(scenarios_app, name="scenarios")
-app.add_typer(field.field_app, name="field")
 app.add_typer(env_app, name="env")
 app.command("bench")(bench)
-app.command("rollout")(rollout.rollout)
-# Click's plain help cuts a summary at its first ". ": these two have abbreviations in it.
-app.command("evaluate", short_help="Run the paper's experiments (its Sec. V) and write metrics per cell.")(
-    evaluate.evaluate
-)
-app.command("report", short_help="Draw the paper's Figs. 5–10 and write report.md beside them.")(report.report)
 app.command("view")(view)
-# train: LAZY_COMMANDS
+# scenarios, field, rollout, evaluate, report, train: LAZY_COMMANDS (their modules load when they run)
 
 
 def main() -> None:

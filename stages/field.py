@@ -24,7 +24,13 @@ from herdflow.scenario import load_scenario
 from herdflow.words import counted
 from stages.timings import check_timings, timings_option, write_timings
 
-field_app = typer.Typer(help="Potential-field surrogate: optimise its parameters, draw it.", no_args_is_help=True)
+field_app = typer.Typer(
+    help="Potential-field surrogate: optimise its parameters, draw it.",
+    no_args_is_help=True,
+    rich_markup_mode=None,  # click's plain help: rich costs 0.2 s at each start
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
 
 # File names inside the optimiser's output folder (the stage's public layout).
 FIELD_JSON = "field.json"

@@ -13,10 +13,13 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
+import typer
+
 from herdflow.atomic import atomic_dir, check_output_dir
 from herdflow.params import read_params
 from herdflow.scenario.layouts import ScenariosConfig, generate_all
 from herdflow.scenario.schema import save_scenario
+from herdflow.words import counted
 
 CONTACT_SHEET = "contact-sheet.png"
 # The command recorded as the folder's writer: only it replaces the folder again.
@@ -62,3 +65,27 @@ def run(params_path: str | os.PathLike, out: str | os.PathLike) -> list[str]:
     """
     cfg = read_params(params_path).scenarios  # bad params fail here, before anything is written
     return write_scenario_set(cfg, out, inputs=[params_path])
+
+
+scenarios_app = typer.Typer(
+    help="Generate the scenario set (the DVC stage `scenarios`).",
+    no_args_is_help=True,
+    rich_markup_mode=None,  # click's plain help: rich costs 0.2 s at each start
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+
+@scenarios_app.command("generate")
+def generate(
+    params: Path = typer.Option(Path("params.yaml"), "--params", help="Parameters file (its `scenarios` section)."),
+    out: Path = typer.Option(
+        Path("data/scenarios"),
+        "--out",
+        help="Folder to write: created, or replaced as a whole if empty or written by `scenarios generate` "
+        "before; any other existing file or folder is refused.",
+    ),
+) -> None:
+    """Write every map of the `scenarios` section as OUT/<name>.yaml, plus OUT/contact-sheet.png."""
+    names = run(params, out)
+    typer.echo(f"wrote {counted(len(names), 'scenario')} and contact-sheet.png to {out}")

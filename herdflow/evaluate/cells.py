@@ -25,7 +25,6 @@ from herdflow.evaluate.runner import RolloutResult, rollout_json, run_rollout
 from herdflow.evaluate.seeds import ModelRun, seed_spread, widest_interval
 from herdflow.evaluate.suites import Cell, perturbed_maps
 from herdflow.field.potential import FieldParams, PotentialField
-from herdflow.rl.shepherd import load_model
 from herdflow.scenario.layouts import LayoutGeometry, PerturbationBounds
 from herdflow.scenario.schema import Scenario
 from herdflow.shepherds.params import ShepherdsParams
@@ -101,6 +100,8 @@ class CellWorker:
                 options["field_params"] = self.context.field_params[cell.field_environment]
             elif cell.method == "dqn":
                 if self._model is None:  # loaded once per worker, shared by its dqn controllers
+                    from herdflow.rl.shepherd import load_model  # the learner's env and torch: dqn cells only
+
                     self._model = load_model(self.context.model)
                 options.update(
                     model=self._model,

@@ -10,12 +10,12 @@ from __future__ import annotations
 import os
 from typing import TYPE_CHECKING
 
-from herdflow.env.config import EnvParams
 from herdflow.errors import HerdflowError
-from herdflow.rl.shepherd import LearnedShepherd
 from herdflow.shepherds import Shepherd, ShepherdsParams, field_params_for, make_shepherd
 
 if TYPE_CHECKING:
+    from herdflow.env.config import EnvParams
+
     # The aggregate of every section sits above this package.
     from herdflow.params import Params
 
@@ -31,6 +31,9 @@ def make_controller(method: str, params: ShepherdsParams | None = None, **option
     if method == "dqn":
         if options.get("model") is None:
             raise HerdflowError("method dqn needs a trained model (the train stage's model.zip)")
+        # The learner's env and model load only for the learned shepherd: OpenCV, numba's env kernels, torch.
+        from herdflow.rl.shepherd import LearnedShepherd
+
         return LearnedShepherd(**options)
     return make_shepherd(method, params, **options)
 
@@ -40,7 +43,7 @@ def controller_for(
     params: "Params",
     model: str | os.PathLike | None = None,
     field: str | os.PathLike | None = None,
-    env_params: EnvParams | None = None,
+    env_params: "EnvParams | None" = None,
 ) -> Shepherd:
     """The controller of ``method`` as a rollout or an evaluation cell builds it.
 

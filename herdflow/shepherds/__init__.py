@@ -8,16 +8,18 @@ the learned shepherd is the learner's (:mod:`herdflow.rl.shepherd`), and
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING
 
 from herdflow.errors import HerdflowError
-from herdflow.field.potential import FieldParams, load_field_params
 from herdflow.shepherds.base import Shepherd, ShepherdCommand, pull_towards
 from herdflow.shepherds.complex_rule import ComplexRule
-from herdflow.shepherds.field_flow import FieldFlow
 from herdflow.shepherds.params import ShepherdsParams
 from herdflow.shepherds.roadmap import Roadmap, RoadmapBatch
 from herdflow.shepherds.simple_rule import SimpleRule
 from herdflow.shepherds.strombom import Strombom
+
+if TYPE_CHECKING:
+    from herdflow.field.potential import FieldParams
 
 RULE_METHODS = {"strombom": Strombom, "simple-rule": SimpleRule, "complex-rule": ComplexRule}
 METHODS = ("strombom", "simple-rule", "complex-rule", "field-flow", "dqn")
@@ -37,6 +39,9 @@ def make_shepherd(method: str, params: ShepherdsParams | None = None, **options)
     if method in RULE_METHODS:
         return RULE_METHODS[method](params)
     if method == "field-flow":
+        # The field's compiled kernels load only for the field-flow controller (numba's cache costs a start).
+        from herdflow.shepherds.field_flow import FieldFlow
+
         return FieldFlow(**options)
     if method == "dqn":
         raise HerdflowError(
@@ -51,7 +56,11 @@ def field_params_for(base: FieldParams, field_json: str | os.PathLike | None = N
     :param base: the params file's ``field.potential``
     :param field_json: the optimiser's ``field.json`` (None: ``base`` itself)
     """
-    return load_field_params(field_json, base) if field_json is not None else base
+    if field_json is None:
+        return base
+    from herdflow.field.potential import load_field_params  # the field's kernels: numba's cache costs a start
+
+    return load_field_params(field_json, base)
 
 
 __all__ = [
