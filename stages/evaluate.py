@@ -54,10 +54,11 @@ from herdflow.evaluate.summary import folder_metrics, summary_columns, summary_r
 from herdflow.params import read_params
 from herdflow.record.output import write_recording_file
 from herdflow.scenario import load_scenario
+from herdflow.timings import check_timings
 from herdflow.words import counted
 from stages.models import runs_of_experiments
 from stages.recordings import EVALUATE_FOLDER, check_recordings_dir, evaluate_recordings, recordings_option
-from stages.timings import check_timings, evaluate_timings, timings_option, write_cell_timings
+from stages.timings import evaluate_timings, timings_option, write_cell_timings
 
 CELLS_DIR = "cells"
 RECORDINGS_DIR = EVALUATE_FOLDER

@@ -21,8 +21,9 @@ from herdflow.atomic import atomic_dir, check_output_dir, check_writable, output
 from herdflow.errors import HerdflowError
 from herdflow.params import read_params
 from herdflow.scenario import load_scenario
+from herdflow.timings import check_timings, write_timings
 from herdflow.words import counted
-from stages.timings import check_timings, timings_option, write_timings
+from stages.timings import timings_option
 
 field_app = typer.Typer(
     help="Potential-field surrogate: optimise its parameters, draw it.",

@@ -31,10 +31,11 @@ from herdflow.evaluate.markdown import PipelineText, ViewerPicture, kept_model, 
 from herdflow.evaluate.report import FIGURE_DPI, ReportParams, all_figures, figure_learning_curve, pyplot
 from herdflow.params import read_params
 from herdflow.record import viewer
+from herdflow.timings import check_timings, read_timings, write_timings
 from herdflow.words import counted
 from stages.models import SEED_FOLDER
 from stages.recordings import READ_HELP, cell_recording, recordings_option
-from stages.timings import check_timings, read_timings, timings_option, write_timings
+from stages.timings import timings_option
 
 REPORT_MD = "report.md"
 # The command recorded as the output folder's writer: only it replaces the folder again.

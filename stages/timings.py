@@ -23,8 +23,7 @@ from typing import Any
 
 import typer
 
-# The files' helpers, importable from here beside the option.
-from herdflow.timings import check_timings, read_timings, write_timings  # noqa: F401
+from herdflow.timings import read_timings, write_timings
 
 TIMINGS_HELP = (
     "Folder for the wall-clock figures (the outputs hold none, so a re-run writes the same bytes); "

@@ -13,19 +13,7 @@ from pathlib import Path
 import typer
 
 from herdflow.params import read_params
-
-# CHECKPOINT_PREFIX stays importable from here, as before the run folder had a module of its own.
-from herdflow.rl.runs import (  # noqa: F401
-    CHECKPOINT_PREFIX,
-    CHECKPOINTS,
-    RUN_ID_ATTRIBUTE,
-    StopSignals,
-    begin_run,
-    last_checkpoint,
-    plan_run,
-    read_run_record,
-    run_id_for,
-)
+from herdflow.rl.runs import StopSignals
 from herdflow.training.fanout import describe_stop, train_runs
 from stages.recordings import recordings_option
 from stages.timings import timings_option

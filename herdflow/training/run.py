@@ -79,17 +79,12 @@ from herdflow.rl.config import (
     POLICY_FOR_OBSERVATION,
     learner_params_from,
 )
-
-# CHECKPOINT_PREFIX stays importable from here, as before the run folder had a module of its own.
-from herdflow.rl.runs import (  # noqa: F401
-    CHECKPOINT_PREFIX,
+from herdflow.rl.runs import (
     CHECKPOINTS,
     RUN_ID_ATTRIBUTE,
     StopSignals,
     begin_run,
-    last_checkpoint,
     plan_run,
-    read_run_record,
     run_id_for,
 )
 from herdflow.timings import write_timings

@@ -19,19 +19,6 @@ from herdflow.rl.config import (
     STAGE_KEYS,
 )
 
-# CHECKPOINT_PREFIX stays importable from here, as before the run folder had a module of its own.
-from herdflow.rl.runs import (  # noqa: F401
-    CHECKPOINT_PREFIX,
-    CHECKPOINTS,
-    RUN_ID_ATTRIBUTE,
-    StopSignals,
-    begin_run,
-    last_checkpoint,
-    plan_run,
-    read_run_record,
-    run_id_for,
-)
-
 if TYPE_CHECKING:
     pass
 
