@@ -206,6 +206,16 @@ def test_a_training_run_is_identical_on_rerun_and_its_wall_time_goes_to_timings(
     assert (tmp_path / "first" / "timings" / "learning_curve.csv").read_text().splitlines()[0].endswith(",wall_s")
 
 
+def test_a_fresh_run_replaces_the_wall_times_of_the_curve_in_the_same_timings_folder(tmp_path):
+    from herdflow.training.run import train
+
+    params = _tiny_train_params(max_steps=20, budget_s=None, expert="none", learning_starts=8, eval_every=16)
+    for run in ("first", "second"):
+        train(params, tmp_path / run, device="cpu", progress=False, timings=tmp_path / "timings")
+    curve = (tmp_path / "second" / "learning_curve.csv").read_text().splitlines()
+    wall = (tmp_path / "timings" / "learning_curve.csv").read_text().splitlines()
+    assert len(wall) == len(curve)  # a header and a row per evaluation, not both runs' rows
+
 @pytest.mark.skipif(not Path("/proc/self").exists(), reason="no /proc on this system")
 def test_a_timings_folder_that_cannot_be_written_is_one_line_before_the_work(tmp_path, monkeypatch, capsys):
     def must_not_run(*args, **kwargs):

@@ -364,6 +364,9 @@ def open_logs(run: TrainingRun, started: float, timings: Path | None):
     tensorboard = Path(timings) / "tensorboard" if timings is not None else None
     run.model.set_logger(run_callbacks.run_logger(out / "logs", append=resumed, tensorboard=tensorboard))
     wall_curve = Path(timings) / "learning_curve.csv" if timings is not None else None
+    if wall_curve is not None and not resumed:
+        # The timings folder outlives the run folder: a fresh run's wall times are its own only.
+        wall_curve.unlink(missing_ok=True)
     curve = run_callbacks.LearningCurveCallback(out / "learning_curve.csv", started, wall_curve)
     resumed_best = None
     if resumed and (out / "learning_curve.csv").exists():
