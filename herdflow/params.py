@@ -45,7 +45,7 @@ from herdflow.sim.params import Coefficients, SimParams
 
 if TYPE_CHECKING:
     from herdflow.env.config import EnvParams
-    from herdflow.field.optimize import OptimizerParams
+    from herdflow.field.optimize import FieldSection, OptimizerParams
     from herdflow.field.potential import FieldParams
     from herdflow.record.rrd import RecordParams
     from herdflow.shepherds.params import ShepherdsParams
@@ -101,24 +101,21 @@ class Params:
         return dataclass_from_section(ShepherdsParams, self.section("shepherds"), self.source, "shepherds")
 
     @cached_property
-    def _field(self) -> dict:
-        data = self.section("field")
-        check_keys(data, ("potential", "optimize"), self.source, "field")
-        return data
+    def field(self) -> "FieldSection":
+        """Section ``field``: the potential field (``potential``) and its search (``optimize``)."""
+        from herdflow.field.optimize import FieldSection  # numba: on first use
 
-    @cached_property
+        return dataclass_from_section(FieldSection, self.section("field"), self.source, "field")
+
+    @property
     def field_potential(self) -> "FieldParams":
         """Section ``field.potential``: the potential field's parameters (before optimisation)."""
-        from herdflow.field.potential import FieldParams  # numba: on first use
+        return self.field.potential
 
-        return dataclass_from_section(FieldParams, self._field.get("potential"), self.source, "field.potential")
-
-    @cached_property
+    @property
     def field_optimize(self) -> "OptimizerParams":
         """Section ``field.optimize``: the field optimiser's settings."""
-        from herdflow.field.optimize import OptimizerParams  # numba: on first use
-
-        return dataclass_from_section(OptimizerParams, self._field.get("optimize"), self.source, "field.optimize")
+        return self.field.optimize
 
     @cached_property
     def scenarios(self) -> "ScenariosConfig":

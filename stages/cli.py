@@ -28,6 +28,7 @@ from herdflow.errors import HerdflowError
 from herdflow.record import viewer
 from herdflow.record.viewer import DEFAULT_WINDOW_SIZE
 from herdflow.scenario import load_scenario
+from stages.apps import plain_app
 
 
 class LazyCommand(click.Command):
@@ -54,7 +55,7 @@ class LazyCommand(click.Command):
             if isinstance(target, typer.Typer):  # a group of commands (``field optimize``, ``field show``)
                 self._loaded = typer.main.get_group(target)
             else:
-                single = typer.Typer(pretty_exceptions_enable=False, add_completion=False, rich_markup_mode=None)
+                single = plain_app()
                 single.command(self.name)(target)
                 self._loaded = typer.main.get_command(single)
         return self._loaded
@@ -90,18 +91,14 @@ class HerdflowGroup(TyperGroup):
             self.add_command(LazyCommand(name, target, summary))
 
 
-app = typer.Typer(
+app = plain_app(
+    "Learning to herd amongst obstacles from an optimized surrogate: the pipeline's commands.",
     name="herdflow",
-    help="Learning to herd amongst obstacles from an optimized surrogate: the pipeline's commands.",
     cls=HerdflowGroup,
     no_args_is_help=True,
-    # Click's plain help and usage errors: Typer's rich panels import rich, 0.2 s on each start.
-    rich_markup_mode=None,
-    pretty_exceptions_enable=False,
-    add_completion=False,
 )
 
-scenario_app = typer.Typer(help="Check or draw one scenario file.", no_args_is_help=True)
+scenario_app = plain_app("Check or draw one scenario file.", no_args_is_help=True)
 
 
 @scenario_app.command("check")
@@ -126,7 +123,7 @@ def show_scenario(
     typer.echo(f"wrote {out}")
 
 
-env_app = typer.Typer(help="Look at the learning environment (herdflow/Herd-v0).", no_args_is_help=True)
+env_app = plain_app("Look at the learning environment (herdflow/Herd-v0).", no_args_is_help=True)
 
 
 @env_app.command("show")

@@ -23,15 +23,10 @@ from herdflow.params import read_params
 from herdflow.scenario import load_scenario
 from herdflow.timings import check_timings, write_timings
 from herdflow.words import counted
+from stages.apps import plain_app
 from stages.timings import timings_option
 
-field_app = typer.Typer(
-    help="Potential-field surrogate: optimise its parameters, draw it.",
-    no_args_is_help=True,
-    rich_markup_mode=None,  # click's plain help: rich costs 0.2 s at each start
-    pretty_exceptions_enable=False,
-    add_completion=False,
-)
+field_app = plain_app("Potential-field surrogate: optimise its parameters, draw it.", no_args_is_help=True)
 
 # File names inside the optimiser's output folder (the stage's public layout).
 FIELD_JSON = "field.json"

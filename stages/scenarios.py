@@ -20,6 +20,7 @@ from herdflow.params import read_params
 from herdflow.scenario.layouts import ScenariosConfig, generate_all
 from herdflow.scenario.schema import save_scenario
 from herdflow.words import counted
+from stages.apps import plain_app
 
 CONTACT_SHEET = "contact-sheet.png"
 # The command recorded as the folder's writer: only it replaces the folder again.
@@ -67,13 +68,7 @@ def run(params_path: str | os.PathLike, out: str | os.PathLike) -> list[str]:
     return write_scenario_set(cfg, out, inputs=[params_path])
 
 
-scenarios_app = typer.Typer(
-    help="Generate the scenario set (the DVC stage `scenarios`).",
-    no_args_is_help=True,
-    rich_markup_mode=None,  # click's plain help: rich costs 0.2 s at each start
-    pretty_exceptions_enable=False,
-    add_completion=False,
-)
+scenarios_app = plain_app("Generate the scenario set (the DVC stage `scenarios`).", no_args_is_help=True)
 
 
 @scenarios_app.command("generate")

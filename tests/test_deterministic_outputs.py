@@ -216,6 +216,7 @@ def test_a_fresh_run_replaces_the_wall_times_of_the_curve_in_the_same_timings_fo
     wall = (tmp_path / "timings" / "learning_curve.csv").read_text().splitlines()
     assert len(wall) == len(curve)  # a header and a row per evaluation, not both runs' rows
 
+
 @pytest.mark.skipif(not Path("/proc/self").exists(), reason="no /proc on this system")
 def test_a_timings_folder_that_cannot_be_written_is_one_line_before_the_work(tmp_path, monkeypatch, capsys):
     def must_not_run(*args, **kwargs):

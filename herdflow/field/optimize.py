@@ -101,6 +101,18 @@ class OptimizerParams(RangeChecked):
             object.__setattr__(self, name, tuple(float(v) for v in grid))
 
 
+@dataclass(frozen=True)
+class FieldSection:
+    """Section ``field`` of the parameters file: the field before optimisation and its search.
+
+    :param potential: the potential field's parameters (``field.potential``)
+    :param optimize: the two-step search's settings (``field.optimize``)
+    """
+
+    potential: FieldParams = field(default_factory=FieldParams)
+    optimize: OptimizerParams = field(default_factory=OptimizerParams)
+
+
 def grid_values(start: float, stop: float, step: float) -> np.ndarray:
     """start, start+step, … up to stop (inclusive within round-off), rounded to 1e-9."""
     count = int(math.floor((stop - start) / step + 1e-9)) + 1
