@@ -17,8 +17,7 @@ checked before any episode runs and replaced only when absent, empty or written 
     OUT/<experiment>-<method>/metrics.json        success rate and 95 % Wilson bounds per condition
     OUT/<experiment>-<method>/summary.csv         one row per cell (for `dvc plots` and the report)
     OUT/<experiment>-<method>/recordings/<cell>.rrd  the cell's episodes as one Rerun recording
-                                                  (params ``record``; empty folder with
-                                                  ``record.evaluate: false``)
+                                                  (params ``record``; ``record.evaluate: false``: empty)
 
 With ``--recordings DIR`` (``data/recordings`` in ``dvc.yaml``) the recordings go to
 ``DIR/<experiment>-<method>/<cell>.rrd`` instead, a folder replaced as a whole as the output
