@@ -423,7 +423,10 @@ def figure_learning_curve(curve: Sequence[dict]):
     x_axes = [("timesteps", "agent steps")]
     if curve and all(row.get("wall_s") not in (None, "") for row in curve):
         x_axes.append(("wall_s", "wall time (s)"))
-    fig, axes = _subplots(2, len(x_axes), figsize=(5 * len(x_axes), 6), constrained_layout=True, squeeze=False)
+    # 6.5 inches at the least: the title's line fits above a single column of panels.
+    fig, axes = _subplots(
+        2, len(x_axes), figsize=(max(6.5, 5 * len(x_axes)), 6), constrained_layout=True, squeeze=False
+    )
     runs = curve_runs(curve)
     spare = cycle(("tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:olive", "tab:cyan"))
     colours = {}
@@ -454,7 +457,7 @@ def figure_learning_curve(curve: Sequence[dict]):
     if len(runs) > 1:
         axes[0][0].legend(fontsize=7)
     fig.suptitle(
-        f"train: learning curve{'s of ' + str(len(runs)) + ' runs' if len(runs) > 1 else ''} "
+        f"train: learning curve{'s of ' + str(len(runs)) + ' runs' if len(runs) > 1 else ''}\n"
         "(step 0 = after pre-training on the demonstrations)"
     )
     return fig
