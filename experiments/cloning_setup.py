@@ -17,7 +17,7 @@ from collections.abc import Callable
 import numpy as np
 
 from herdflow.env.vec_env import HerdVecEnv
-from herdflow.params import load_params
+from herdflow.loader import load_params
 from herdflow.training.settings import env_options
 
 # The rule's demonstrations, the DAgger episodes and the held-out maps never share a seed.

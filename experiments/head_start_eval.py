@@ -26,7 +26,7 @@ import numpy as np
 import torch as th
 
 from herdflow.env.vec_env import HerdVecEnv
-from herdflow.params import load_params
+from herdflow.loader import load_params
 from herdflow.rl.demos import rule_labels
 from herdflow.rl.dqn import HerdDQN
 from herdflow.training.settings import HELD_OUT_SEED_OFFSET, env_options, rule_shepherd

@@ -10,7 +10,7 @@ import sys
 
 import yaml
 
-from herdflow.params import load_params
+from herdflow.loader import load_params
 
 source, target, budget, episodes, *overrides = sys.argv[1:]
 params = load_params(source)  # a setup that extends params.yaml is written out whole

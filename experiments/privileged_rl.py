@@ -37,7 +37,7 @@ from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor
 from cloning_setup import HELD_OUT_SEED, NO_LIMITS, episode_wins, held_out_wins, logger, parser_with_env_options
 from herdflow.env.vec_env import HerdVecEnv
 from herdflow.field.potential import nearest_free
-from herdflow.params import load_params
+from herdflow.loader import load_params
 from herdflow.rl.config import learner_params_from
 from herdflow.rl.dqn import HerdDQN
 from herdflow.scenario import load_scenario

@@ -19,7 +19,7 @@ import numpy as np
 from cloning_setup import DEMO_SEED, ENVS, logger, parser_with_env_options
 from herdflow.env.reward import REWARD_TERMS
 from herdflow.env.vec_env import HerdVecEnv
-from herdflow.params import load_params
+from herdflow.loader import load_params
 from herdflow.rl import demos as demo_io
 from herdflow.training.settings import env_options, rule_shepherd
 from privileged_rl import ProgressReward

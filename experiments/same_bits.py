@@ -18,7 +18,7 @@ import hashlib
 import tempfile
 from pathlib import Path
 
-from herdflow.params import load_params
+from herdflow.loader import load_params
 from herdflow.training.run import train
 
 ROOT = Path(__file__).resolve().parents[1]

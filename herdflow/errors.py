@@ -52,7 +52,7 @@ class OutputError(FieldError):
 class InvalidValue(HerdflowError):
     """A value of a parameters dataclass is out of range; raised by its ``__post_init__``.
 
-    :func:`herdflow.params.dataclass_from_section` turns it into a :class:`ParamsError` that
+    :func:`herdflow.loader.dataclass_from_section` turns it into a :class:`ParamsError` that
     names the file and the key's whole path.
 
     :param key: the field of the dataclass

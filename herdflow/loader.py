@@ -249,38 +249,6 @@ def _typed_tuple(hint: Any, value: Any, source: str, where: str) -> tuple:
     return tuple(_typed(item, v, source, f"{where}[{k}]") for k, (item, v) in enumerate(zip(items, value)))
 
 
-def construct(cls: type[T], kwargs: Mapping[str, Any], source: str, where: str) -> T:
-    """``cls(**kwargs)``, its :class:`InvalidValue` turned into a :class:`ParamsError` naming
-    the key's whole path (``where`` + the field); for parsers that build a dataclass by hand.
-
-    :param cls: the dataclass
-    :param kwargs: its fields
-    :param source: the file name, for the message
-    :param where: the dotted path of the section in the file
-    """
-    try:
-        return cls(**kwargs)
-    except InvalidValue as exc:
-        raise ParamsError(source, f"{where}.{exc.key}" if where else exc.key, exc.message) from None
-
-
-def check_range(cls: type, name: str, value: Any, source: str, where: str) -> None:
-    """The range field ``name`` of ``cls`` declares, checked on a value read by hand.
-
-    :param cls: the dataclass that declares the range
-    :param name: its field
-    :param value: the value read
-    :param source: the file name, for the message
-    :param where: the dotted path of the value in the file
-    :raises ParamsError: naming ``where`` (and the item, for a list)
-    """
-    declared = next(f.metadata.get(RANGE) for f in dataclasses.fields(cls) if f.name == name)
-    if declared is not None and value is not None:
-        problem = range_problem(value, declared, where)
-        if problem is not None:
-            raise ParamsError(source, *problem)
-
-
 def dataclass_from_section(cls: type[T], data: Any, source: str, where: str, *, every_key: bool = False) -> T:
     """Instantiate a (frozen) dataclass from a params mapping, checking keys, types and ranges.
 

@@ -27,19 +27,7 @@ from typing import TYPE_CHECKING
 from herdflow.errors import ParamsError
 from herdflow.evaluate.report import ReportParams
 from herdflow.evaluate.suites import EvalConfig, load_eval_config
-
-# The generic checks, importable from here as before the loader had a module of its own.
-from herdflow.loader import (  # noqa: F401
-    DEFAULT_PARAMS_FILE,
-    SECTIONS,
-    check_keys,
-    check_range,
-    check_sections,
-    construct,
-    dataclass_from_section,
-    load_params,
-    section,
-)
+from herdflow.loader import DEFAULT_PARAMS_FILE, check_sections, dataclass_from_section, load_params
 from herdflow.scenario.config import ScenariosConfig, scenarios_config_from_params
 from herdflow.sim.params import Coefficients, SimParams
 

@@ -11,7 +11,7 @@ A parameters dataclass states each numeric field's range where it states its def
 The range lives in the field's metadata (:data:`RANGE`). :class:`RangeChecked` checks every
 declared range when an instance is made (a value outside raises
 :class:`~herdflow.errors.InvalidValue` naming the field), and
-:func:`herdflow.params.dataclass_from_section` checks them while reading params.yaml, so a
+:func:`herdflow.loader.dataclass_from_section` checks them while reading params.yaml, so a
 bad value always reads the same way::
 
     error: params.yaml: sim.dt: must be > 0, got -0.05

@@ -159,7 +159,7 @@ def test_automatic_resets_of_the_vec_env_take_the_curriculums_head_starts():
 def test_bad_curriculum_params_name_the_field(key, value):
     from pathlib import Path
 
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.training.settings import stage_params_from
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
@@ -298,7 +298,7 @@ def test_a_bad_reverse_curriculum_is_refused(args):
 def test_bad_reverse_curriculum_params_name_the_field(key, value):
     from pathlib import Path
 
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.training.settings import stage_params_from
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
@@ -310,7 +310,7 @@ def test_bad_reverse_curriculum_params_name_the_field(key, value):
 def test_two_curricula_at_once_are_refused():
     from pathlib import Path
 
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.training.settings import stage_params_from
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")

@@ -189,7 +189,7 @@ def test_demonstrations_file_errors_name_the_file(tmp_path):
 
 def test_the_complex_rule_plays_successful_demonstrations_of_the_training_env():
     from herdflow.env.vec_env import HerdVecEnv
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.shepherds import ShepherdsParams, make_shepherd
     from herdflow.training.settings import env_options
 
@@ -368,7 +368,7 @@ def test_behaviour_cloning_runs_and_agreement_is_a_fraction():
 
 
 def test_a_params_file_that_extends_another_changes_only_its_own_keys(tmp_path):
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
 
     (tmp_path / "base.yaml").write_text(
         "train: {timesteps: 10, gamma: 0.9}\nenv: {reward: {radius_terminate_m: 25.0}}\n"
@@ -382,7 +382,7 @@ def test_a_params_file_that_extends_another_changes_only_its_own_keys(tmp_path):
 
 
 def test_a_loop_of_extends_and_a_missing_base_name_the_file(tmp_path):
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
 
     (tmp_path / "a.yaml").write_text("extends: b.yaml\n")
     (tmp_path / "b.yaml").write_text("extends: a.yaml\n")
@@ -395,7 +395,7 @@ def test_a_loop_of_extends_and_a_missing_base_name_the_file(tmp_path):
 
 @pytest.mark.parametrize("setup", sorted((ROOT / "experiments" / "params").glob("*.yaml")), ids=lambda p: p.stem)
 def test_every_shipped_setup_resolves_to_valid_settings(setup):
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.training.settings import stage_params_from
 
     resolved = load_params(setup)
@@ -413,7 +413,7 @@ def run_train(tmp_path, overrides: dict, *extra: str, base: Path = ROOT / "param
 
     import yaml
 
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
 
     params = load_params(base)
     for key, value in overrides.items():
@@ -477,7 +477,7 @@ def test_train_refuses_bad_settings_and_demonstration_sources_in_one_line(tmp_pa
 def checkpoint_with(tmp_path, **env_overrides) -> Path:
     """A checkpoint of an untrained HerdDQN on the training env with some env settings changed."""
     from herdflow.env.vec_env import HerdVecEnv
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.rl.runs import RUN_ID_ATTRIBUTE, RunRecord, checkpoint_name, write_run_record
     from herdflow.training.settings import env_options
 
@@ -533,7 +533,7 @@ def test_resume_refuses_a_checkpoint_with_other_network_settings(tmp_path):
 
 def test_resume_builds_the_replay_with_this_runs_replay_settings_and_precision(tmp_path):
     from herdflow.env.vec_env import HerdVecEnv
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.training.run import load_checkpoint
     from herdflow.training.settings import env_options
 
@@ -552,7 +552,7 @@ def test_resume_builds_the_replay_with_this_runs_replay_settings_and_precision(t
 
 def test_rule_labels_tag_each_transition_with_the_rules_action_for_its_state():
     from herdflow.env.vec_env import HerdVecEnv
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.shepherds import ShepherdsParams, make_shepherd
     from herdflow.training.settings import env_options
 
@@ -614,7 +614,7 @@ def test_cross_entropy_expert_loss_is_the_softmax_loss():
 def test_the_labelling_rule_takes_its_own_roadmap_size_and_the_rules_keep_theirs():
     from pathlib import Path
 
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.training.settings import rule_shepherd
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
@@ -629,7 +629,7 @@ def test_the_labelling_rule_takes_its_own_roadmap_size_and_the_rules_keep_theirs
 def test_a_labelling_roadmap_without_nodes_is_refused_naming_the_field(nodes):
     from pathlib import Path
 
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.training.settings import stage_params_from
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")

@@ -133,7 +133,7 @@ def test_the_cloning_experiments_run_end_to_end_on_tiny_settings(script, argumen
 @pytest.mark.parametrize("shepherd", ["model", "complex-rule"])
 def test_the_head_start_probe_runs_a_model_or_a_rule_from_head_starts(shepherd, tmp_path):
     from herdflow.env.vec_env import HerdVecEnv
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.rl.dqn import HerdDQN
     from herdflow.training.settings import env_options
 
@@ -202,7 +202,7 @@ def test_the_privileged_rl_probe_learns_and_judges_on_tiny_settings(arguments, t
 
 def test_the_reward_terms_probe_plays_the_rule_random_and_a_model(tmp_path):
     from herdflow.env.vec_env import HerdVecEnv
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.rl.dqn import HerdDQN
     from herdflow.training.settings import env_options
 

@@ -25,7 +25,7 @@ from herdflow.evaluate.cells import CellResult, SeedResult, seeded_cell_json
 from herdflow.evaluate.metrics import EpisodeMetrics, aggregate, wilson_interval
 from herdflow.evaluate.seeds import seed_spread, widest_interval
 from herdflow.evaluate.suites import EXPERIMENTS, build_cells, load_eval_config
-from herdflow.params import load_params
+from herdflow.loader import load_params
 from herdflow.scenario import save_scenario
 from herdflow.scenario.layouts import ScenariosConfig, generate_all
 

@@ -23,7 +23,7 @@ from herdflow.errors import ParamsError
 from herdflow.evaluate.cells import CellContext, CellWorker, chunks, run_cells
 from herdflow.evaluate.metrics import wilson_interval
 from herdflow.evaluate.suites import EXPERIMENTS, build_cells, load_eval_config, perturbed_maps
-from herdflow.params import load_params
+from herdflow.loader import load_params
 from herdflow.scenario.layouts import ScenariosConfig, generate_all
 from herdflow.shepherds.params import ShepherdsParams
 from herdflow.sim import Coefficients, SimParams

@@ -246,7 +246,7 @@ def _dqn_cell(model_path, episodes: int, max_steps: int):
     from herdflow.evaluate.cells import CellContext
     from herdflow.evaluate.suites import build_cells, load_eval_config
     from herdflow.field.potential import FieldParams
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.shepherds.params import ShepherdsParams
     from herdflow.sim import SimParams
 

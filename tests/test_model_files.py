@@ -494,7 +494,7 @@ def test_resume_loads_a_checkpoint_without_running_its_pickles(tmp_path, name):
     """``train --resume``'s loader: an evil checkpoint of the run's own settings loads with
     nothing run (a file SB3 wrote takes the run's train_freq), or is refused in one line."""
     from herdflow.env.vec_env import HerdVecEnv
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.rl.config import learner_params_from
     from herdflow.training.run import load_checkpoint
     from herdflow.training.settings import env_options

@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 
 import herdflow.loader as params_module
 from herdflow.errors import ParamsError, ScenarioError
-from herdflow.params import Params, check_keys, read_params
+from herdflow.loader import check_keys
+from herdflow.params import Params, read_params
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -23,7 +23,8 @@ from herdflow.errors import InvalidValue, ParamsError
 from herdflow.evaluate.suites import EvalSection, PerturbedSection, ScaleCounts
 from herdflow.field.optimize import OptimizerParams
 from herdflow.field.potential import FieldParams
-from herdflow.params import SECTIONS, Params, load_params
+from herdflow.loader import SECTIONS, load_params
+from herdflow.params import Params
 from herdflow.ranges import RANGE, Range
 from herdflow.record import RecordParams
 from herdflow.rl.config import LearnerParams, learner_params_from

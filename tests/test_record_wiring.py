@@ -235,7 +235,7 @@ def test_cell_traces_do_not_depend_on_workers():
 
     from herdflow.evaluate.cells import CellContext, run_cells
     from herdflow.evaluate.suites import build_cells, load_eval_config
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.shepherds.params import ShepherdsParams
     from herdflow.sim import SimParams
 

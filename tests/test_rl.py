@@ -648,7 +648,7 @@ def test_train_section_of_params_yaml_builds_a_herd_dqn():
     from pathlib import Path
 
     from herdflow.errors import ParamsError
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.rl.config import LearnerParams, learner_params_from
 
     params = load_params(Path(__file__).parents[1] / "experiments" / "params" / "frames.yaml")
@@ -705,7 +705,7 @@ def test_bench_train_rows():
 def test_train_stage_params_and_last_checkpoint(tmp_path):
     from pathlib import Path
 
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
     from herdflow.rl.runs import last_checkpoint
     from herdflow.training.settings import TrainStageParams, stage_params_from
 
@@ -723,7 +723,7 @@ def _tiny_train_params(**overrides) -> dict:
     a test run, without demonstrations."""
     from pathlib import Path
 
-    from herdflow.params import load_params
+    from herdflow.loader import load_params
 
     params = load_params(Path(__file__).parents[1] / "experiments" / "params" / "frames.yaml")
     params["train"].update(
