@@ -8,12 +8,13 @@ command's own output line. Without ``--timings`` a command writes no such file.
 
 ::
 
-    DIR/field/<out folder name>.json        the field search's seconds
-    DIR/evaluate/<experiment>-<method>.json each cell's worker and CPU seconds
-    DIR/train/<model>/seed-<seed>.json      one training run's wall time and speed
-    DIR/train/runs.json                     every run of the last ``herdflow train``
-    DIR/train/learning_curves.csv           its learning curves' wall times (model, seed, timesteps, wall_s)
-    DIR/report.json                         the rollout time of the cells the report read
+    DIR/field/<out folder name>.json                  the field search's seconds
+    DIR/evaluate/<experiment>-<method>.json           each cell's worker and CPU seconds
+    DIR/train/<model>/seed-<seed>/timings.json        one training run's wall time and speed
+    DIR/train/<model>/seed-<seed>/learning_curve.csv  its learning curve's wall times
+    DIR/train/runs.json                               every run of the last ``herdflow train``
+    DIR/train/learning_curves.csv                     its learning curves' wall times (model, seed, timesteps, wall_s)
+    DIR/report.json                                   the rollout time of the cells the report read
 """
 
 from __future__ import annotations
