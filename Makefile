@@ -13,7 +13,7 @@ export NUMBA_CACHE_DIR ?= $(abspath $(VENV))/numba-cache
 $(VENV)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[test]'
+	$(BIN)/python -m pip install -q -e '.[test,ray]'
 	touch $@
 
 install: $(VENV)/.installed

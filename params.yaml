@@ -350,3 +350,11 @@ report:                    # the report stage: figures, report.md, viewer pictur
   screenshots: true        # ours: embed one headless Rerun viewer picture per experiment group (needs a Vulkan driver, `make viewer-deps`; without one the report says why)
   methods: [complex-rule, simple-rule, dqn, field-flow, strombom]  # ours: a group's picture shows a recorded cell of the first of these that has one
   window_size: 1200x800    # ours: the viewer window of the pictures
+engine: local              # ours: where a stage's pieces run: local (this machine's processes: the *.workers above) or
+                           # ray (a Ray cluster, section ray: docs/cluster.md); the same numbers either way
+ray:                       # the cluster of engine: ray (pip install -e '.[ray]')
+  address: ""              # ours: the head node HOST:PORT (`ray start --head` prints it) or auto; "" starts a Ray
+                           # instance on this machine for each command
+  num_cpus: 0              # ours: that local instance's CPUs (0: the machine's cores)
+  max_retries: 3           # ours: times a task runs again when its worker process dies
+  connect_timeout_s: 5     # ours: seconds to wait for the head node before giving up

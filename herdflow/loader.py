@@ -34,7 +34,21 @@ T = TypeVar("T")
 DEFAULT_PARAMS_FILE = "params.yaml"
 
 # The top-level sections of a params file (one per stage, docs/method.md); any other is an error.
-SECTIONS = ("world", "sim", "behaviour", "scenarios", "field", "shepherds", "env", "train", "record", "eval", "report")
+SECTIONS = (
+    "world",
+    "sim",
+    "behaviour",
+    "scenarios",
+    "field",
+    "shepherds",
+    "env",
+    "train",
+    "record",
+    "eval",
+    "report",
+    "engine",
+    "ray",
+)
 
 # Parsed files, keyed by (resolved path, modification time, size): a file is parsed once per
 # process however many stages and sections read it, and again only when it changes.

@@ -24,6 +24,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from herdflow.engine import EngineParams, engine_params_from
 from herdflow.errors import ParamsError
 from herdflow.evaluate.report import ReportParams
 from herdflow.evaluate.suites import EvalConfig, load_eval_config
@@ -133,6 +134,11 @@ class Params:
     def report(self) -> "ReportParams":
         """Section ``report``: the report stage."""
         return dataclass_from_section(ReportParams, self.section("report"), self.source, "report")
+
+    @cached_property
+    def engine(self) -> EngineParams:
+        """The top-level ``engine`` and section ``ray``: where a stage's pieces of work run."""
+        return engine_params_from(self.raw, self.source)
 
 
 def read_params(path: str | os.PathLike | None = None) -> Params:

@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("herdflow", "stages")
 # Seconds of import each: a command that does not use them must not load them, so these are
 # the modules an import inside a function may defer (directly or through a herdflow module).
-HEAVY = ("torch", "stable_baselines3", "matplotlib", "rerun", "cv2", "numba", "rich")
+HEAVY = ("torch", "stable_baselines3", "matplotlib", "rerun", "cv2", "numba", "rich", "ray")
 
 
 def _module_files() -> dict[str, Path]:
