@@ -46,6 +46,7 @@ from pathlib import Path
 import typer
 
 from herdflow.atomic import atomic_dir, check_output_dir
+from herdflow.engine import session
 from herdflow.errors import HerdflowError, ModelError
 from herdflow.evaluate.seeds import ModelRun
 from herdflow.evaluate.suites import select_cells
@@ -289,7 +290,8 @@ def evaluate(
             check_recordings_dir(evaluate_recordings(out, recordings, name), out / name, inputs, WRITER)
     option = "--model" if model is not None else "--models" if models is not None else "eval.dqn_models"
     context = _context(cells, settings, scenarios, fields, runs, option)
-    played, results, seconds = play_cells(cells, context, plays, workers or config.workers, _progress_of)
+    with session(settings.engine) as cluster:
+        played, results, seconds = play_cells(cells, context, plays, workers or config.workers, _progress_of, cluster)
     documents = {i: {**doc, "scale": config.scale} for i, doc in played.items()}
     # Everything ran: now write, one folder at a time, each through a temporary folder.
     _write_outputs(out, folder_cells, cells, documents, results, context, settings.record, recordings)

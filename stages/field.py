@@ -18,6 +18,7 @@ from pathlib import Path
 import typer
 
 from herdflow.atomic import atomic_dir, check_output_dir, check_writable, output_errors
+from herdflow.engine import session
 from herdflow.errors import HerdflowError
 from herdflow.params import read_params
 from herdflow.scenario import load_scenario
@@ -94,7 +95,8 @@ def optimize(
     check_output_dir(out, "--out", WRITER, inputs=[scenario_file, params])  # before the search, not after
     timings_file = timings / "field" / f"{out.name}.json" if timings is not None else None
     check_timings(timings_file)
-    result = optimize_field(scenario, settings, base, sim_params, coefficients, progress=progress)
+    with session(settings_file.engine) as cluster:
+        result = optimize_field(scenario, settings, base, sim_params, coefficients, progress=progress, cluster=cluster)
 
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_dir(out, writer=WRITER) as tmp:

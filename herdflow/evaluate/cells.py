@@ -7,6 +7,12 @@ and the 8-sheep cells of a gap variant draw the same maps). Episode k of a cell 
 has seed ``cell.seed + k``, coefficients ``cell.draw_coefficients()[k]`` and (perturbed)
 map k, whatever the chunking, so the numbers do not depend on ``workers``.
 
+With a Ray cluster (:class:`herdflow.engine.RayCluster`) each chunk is a task of its own,
+the cell's episodes cut into as many chunks as the cluster has CPUs; the context (the maps,
+the field parameters and the model file's bytes) travels once through the object store, and
+each worker process keeps one :class:`CellWorker` per context, so its caches serve every
+chunk it runs.
+
 Pure computation: the caller loads the fixed maps and field parameters and passes them in.
 """
 
@@ -16,8 +22,10 @@ import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from herdflow.engine import RayCluster, local_file, worker_cached
 from herdflow.errors import HerdflowError
 from herdflow.evaluate.controllers import make_controller
 from herdflow.evaluate.metrics import EpisodeMetrics, aggregate
@@ -201,15 +209,61 @@ def _result(cell: Cell, parts: list[tuple[int, list[EpisodeMetrics], float, floa
     )
 
 
+def _run_chunk(shared: tuple[CellContext, bytes | None], key: str, task: tuple[Cell, int, int]) -> tuple:
+    """A Ray task: one chunk of one cell, on the worker process's :class:`CellWorker` of this context."""
+    context, model_bytes = shared
+    cell, first, count = task
+    if cell.method == "dqn":
+        _one_torch_thread()
+
+    model = context.model if model_bytes is None else str(local_file(model_bytes, ".zip"))
+    worker = worker_cached(f"cells:{key}", lambda: CellWorker(replace(context, model=model)))
+    try:
+        return worker.run(cell, first, count)
+    except HerdflowError as exc:  # the user's name of the model file, not this node's copy
+        if model == context.model:
+            raise
+        raise HerdflowError(str(exc).replace(model, str(context.model))) from None
+
+
+def _run_cells_on(
+    cluster: RayCluster, cells: Sequence[Cell], context: CellContext, progress: CellProgress | None
+) -> dict[str, CellResult]:
+    """:func:`run_cells` on a Ray cluster: every chunk a task, the results gathered here."""
+    tasks = [(cell, first, count) for cell in cells for first, count in chunks(cell.episodes, cluster.cpus)]
+    model = context.model
+    model_bytes = Path(model).read_bytes() if model is not None and Path(model).is_file() else None
+    labels = [f"cell {cell.id} (episodes {first}-{first + count - 1})" for cell, first, count in tasks]
+    parts: dict[str, list] = {cell.id: [] for cell in cells}
+    left = {cell.id: sum(1 for t in tasks if t[0].id == cell.id) for cell in cells}
+    results: dict[str, CellResult] = {}
+    for (cell, first, _), part in zip(tasks, cluster.map(_run_chunk, (context, model_bytes), tasks, labels=labels)):
+        parts[cell.id].append((first, *part))
+        left[cell.id] -= 1
+        if not left[cell.id]:
+            results[cell.id] = _result(cell, parts[cell.id])
+            if progress is not None:
+                progress(cell, results[cell.id])
+    return {cell.id: results[cell.id] for cell in cells}
+
+
 def run_cells(
-    cells: Sequence[Cell], context: CellContext, workers: int = 1, progress: CellProgress | None = None
+    cells: Sequence[Cell],
+    context: CellContext,
+    workers: int = 1,
+    progress: CellProgress | None = None,
+    cluster: RayCluster | None = None,
 ) -> dict[str, CellResult]:
     """Run every cell; returns its :class:`CellResult` by cell id (in ``cells`` order).
 
     :param workers: processes (1: everything in this process, in order; with a dqn cell,
         this process's torch then keeps one thread, as every worker's)
     :param progress: called once per finished cell (in this process)
+    :param cluster: a Ray cluster to run the chunks on instead (``workers`` is then unused)
+    :raises EngineError: naming the cell of a chunk that failed on the cluster
     """
+    if cluster is not None and cells:
+        return _run_cells_on(cluster, cells, context, progress)
     plans = {cell.id: chunks(cell.episodes, workers) for cell in cells}
     parts: dict[str, list] = {cell.id: [] for cell in cells}
     results: dict[str, RolloutResult] = {}
@@ -347,6 +401,7 @@ def play_cells(
     plays: dict[str, Sequence[ModelRun]],
     workers: int = 1,
     progress_of: Callable[[ModelRun | None, bool], CellProgress | None] | None = None,
+    cluster: RayCluster | None = None,
 ) -> tuple[dict[str, dict], dict[str, CellResult], dict[str, dict[str, float]]]:
     """Play every cell: the rule cells once, the dqn cells once with each model of their experiment.
 
@@ -357,6 +412,7 @@ def play_cells(
     :param context: what every cell needs (its ``model`` is replaced by each run's)
     :param plays: the models each experiment's dqn cells play, by experiment
     :param workers: processes (:func:`run_cells`)
+    :param cluster: a Ray cluster to play them on instead (:func:`run_cells`)
     :param progress_of: the progress callback of a run (None for the rule cells) and
         whether it is one of several
     :return: each cell's document (:func:`cell_json`, or :func:`seeded_cell_json` of its
@@ -366,7 +422,7 @@ def play_cells(
     progress_of = progress_of or (lambda run, several: None)
     rule_cells = [c for c in cells if c.method != "dqn"]
     dqn_cells = [c for c in cells if c.method == "dqn"]
-    results = run_cells(rule_cells, context, workers, progress_of(None, False)) if rule_cells else {}
+    results = run_cells(rule_cells, context, workers, progress_of(None, False), cluster) if rule_cells else {}
     documents = {c.id: cell_json(c, results[c.id]) for c in rule_cells}
     played: dict[str, list[SeedResult]] = {c.id: [] for c in dqn_cells}
     by_models: dict[tuple, list] = {}  # the cells of the experiments one model's runs play
@@ -376,7 +432,7 @@ def play_cells(
         for k, run in enumerate(model_set):
             # The recordings are the first run's, the others are not traced.
             run_context = replace(context, model=str(run.path), record_every=context.record_every if k == 0 else 0)
-            got = run_cells(model_cells, run_context, workers, progress_of(run, len(model_set) > 1))
+            got = run_cells(model_cells, run_context, workers, progress_of(run, len(model_set) > 1), cluster)
             for c in model_cells:
                 played[c.id].append(SeedResult(run.run, run.seed, str(run.path), got[c.id]))
             if k == 0:

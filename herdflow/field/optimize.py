@@ -27,10 +27,11 @@ import math
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
+from herdflow.engine import RayCluster
 from herdflow.errors import HerdflowError, InvalidValue
 from herdflow.field.flow import FlowResult, run_field_flow
 from herdflow.field.potential import FieldGeometry, FieldParams, PotentialField
@@ -231,6 +232,14 @@ def _init_worker(
     _WORKER.update(scenario=scenario, geometry=geometry, coefficients=coefficients, settings=settings, sim=sim)
 
 
+def _evaluate_task(setup: tuple, key: str, params: FieldParams) -> FlowResult:
+    """A Ray task: one tried value, on this worker process's simulator of the search ``key``."""
+    if _WORKER.get("key") != key:
+        _init_worker(*setup, True)  # serial kernels: each task holds one CPU
+        _WORKER["key"] = key
+    return _evaluate(params)
+
+
 def _evaluate(params: FieldParams) -> FlowResult:
     """All runs of one parameter value: one batched field-flow call."""
     w = _WORKER
@@ -261,6 +270,7 @@ def optimize_field(
     sim_params: SimParams | None = None,
     coefficients: Coefficients | None = None,
     progress: Callable[[SweepRow, int, int], None] | None = None,
+    cluster: RayCluster | None = None,
 ) -> OptimizationResult:
     """Run the two-step search on one scenario.
 
@@ -270,6 +280,9 @@ def optimize_field(
     :param sim_params: simulator constants
     :param coefficients: the sheep's behaviour (fear is switched off: the field replaces it)
     :param progress: called after each tried value with (row, index, total)
+    :param cluster: a Ray cluster: each tried value is a task there (``settings.workers``
+        is then unused); the same rows as on this machine
+    :raises EngineError: naming the value whose task failed on the cluster
     """
     settings = settings or OptimizerParams()
     base = base or FieldParams()
@@ -291,11 +304,21 @@ def optimize_field(
         raise HerdflowError("optimiser: the gamma grid must be >= 0")
     total = len(betas) + len(gammas) * len(deltas)
 
-    workers = min(settings.workers, total)
+    workers = 1 if cluster is not None else min(settings.workers, total)
     init_args = (scenario, geometry, sim_params, coefficients, settings, workers > 1)
     pool = ProcessPoolExecutor(workers, initializer=_init_worker, initargs=init_args) if workers > 1 else None
-    if pool is None:
+    if pool is None and cluster is None:
         _init_worker(*init_args)
+
+    def mapper(function: Callable, values) -> Iterator[FlowResult]:
+        if pool is not None:
+            return pool.map(function, values)
+        if cluster is None:
+            return map(function, values)
+        values = list(values)
+        labels = [f"{scenario.name}: field value beta={p.beta:g} gamma={p.gamma:g} delta={p.delta:g}" for p in values]
+        return cluster.map(_evaluate_task, init_args[:5], values, labels=labels)
+
     cache: dict[str, FlowResult] = {}
     rows: list[SweepRow] = []
 
@@ -305,7 +328,6 @@ def optimize_field(
         for k, p in zip(keys, candidates):
             if k not in cache and k not in todo:
                 todo[k] = p
-        mapper = pool.map if pool is not None else map
         results = zip(todo, mapper(_evaluate, todo.values()))  # lazy: in order, as they finish
         out = []
         first_use = set(todo)

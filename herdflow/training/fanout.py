@@ -47,19 +47,21 @@ import subprocess
 import sys
 import tempfile
 import time
+import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from herdflow.atomic import atomic_file, check_folder_writable
+from herdflow.engine import EngineError, EngineParams, session
 from herdflow.errors import HerdflowError, InvalidValue, ParamsError
 from herdflow.evaluate.suites import CoefficientDistribution, CoefficientName, coefficient_ranges
 from herdflow.loader import dataclass_from_section
 from herdflow.params import Params
 from herdflow.ranges import Range, RangeChecked, at_least, non_negative, range_problem
 from herdflow.rl.config import SECTION, learner_params_from
-from herdflow.rl.runs import CHECKPOINTS, StopSignals, plan_run
+from herdflow.rl.runs import CHECKPOINTS, RUN_RECORD, StopSignals, last_checkpoint, plan_run
 from herdflow.scenario import load_scenario
 from herdflow.timings import read_timings, write_timings
 from herdflow.training.run import train
@@ -473,8 +475,12 @@ def train_runs(
     ]
     failures: list[str] = []
     started: list[Run] = []
+    engine = Params(params, source).engine
     with stop.installed():
-        if workers == 1 or len(runs) == 1:
+        if engine.on_ray:
+            threads = stage_params_from(params, source).torch_threads or 1
+            failures = _on_ray(engine, runs, jobs, threads, stop, report, started, timings)
+        elif workers == 1 or len(runs) == 1:
             for run, job in zip(runs, jobs):
                 if stop.requested:
                     break  # no run starts after a signal
@@ -580,6 +586,53 @@ def _side_by_side(
             process.wait()
             errors.close()
     return failures
+
+
+def _on_ray(
+    engine: EngineParams,
+    runs: list[Run],
+    jobs: list[dict],
+    threads: int,
+    stop: StopSignals,
+    report: Callable[[str], Any],
+    started: list,
+    timings: Path | None,
+) -> list[str]:
+    """Train every run as a Ray task of ``threads`` CPUs (``started`` gets every run); the
+    failure, one line. The run folders must be on a file system every node sees at the same path."""
+    attempt = uuid.uuid4().hex  # this command's: a retried task resumes its own attempt's checkpoint
+    jobs = [{**job, "attempt": attempt} for job in jobs]
+    started.extend(runs)
+    labels = [f"run {run.label}" for run in runs]
+    with session(engine) as cluster:
+        assert cluster is not None
+        results = cluster.map(
+            _train_task, None, jobs, labels=labels, threads=threads, cpus=threads, stop=lambda: stop.requested
+        )
+        try:
+            for run, _ in zip(runs, results):
+                report(finished_line(run, timings))
+        except EngineError as exc:
+            return [str(exc)]
+    return []
+
+
+def _train_task(shared: None, key: str, job: dict) -> None:
+    """A Ray task: one run. A retry (its worker died) continues from the run's last checkpoint
+    when it reached one, and starts the run again when it did not."""
+    marker = Path(tempfile.gettempdir()) / "herdflow-ray-attempts" / job["attempt"] / f"{job['model']}-{job['seed']}"
+    if marker.exists():
+        folder = Path(job["folder"])
+        resumable = (folder / RUN_RECORD).is_file() and last_checkpoint(folder / CHECKPOINTS) is not None
+        job = {**job, "resume": resumable, "overwrite": not resumable}
+    else:
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.touch()
+    stop = StopSignals()
+    try:
+        train_one(job, stop, progress=False)
+    except KeyboardInterrupt:  # cancelled: the command was stopped
+        pass
 
 
 def _start_worker(job: dict, env: dict) -> tuple[subprocess.Popen, Any]:
