@@ -45,6 +45,9 @@ from herdflow.loader import dataclass_from_section
 from herdflow.ranges import RangeChecked, non_negative, positive
 
 ENGINES = ("local", "ray")
+# The top-level params keys that say where the work runs, never what it computes: a training
+# run's id (its recipe) leaves them out, so the same run has the same id on either engine.
+ENGINE_KEYS = ("engine", "ray")
 # The thread-count variables a task pins (Ray sets OMP_NUM_THREADS=1 on its own on some
 # machines and not on others; a task sets them all, every time).
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
@@ -205,7 +208,7 @@ class RayCluster:
     def __init__(self, params: RayParams) -> None:
         self.params = params
         self._started = False
-        self._remote = None
+        self._remote: dict[bool, Any] = {}
 
     def __enter__(self) -> RayCluster:
         try:
@@ -251,6 +254,7 @@ class RayCluster:
         threads: int = 1,
         cpus: int = 1,
         stop: Callable[[], bool] | None = None,
+        fresh_process: bool = False,
     ) -> Iterator[Any]:
         """``function(shared, key, item)`` for every item, each a Ray task; the results in
         ``items`` order (each as soon as it and those before it are done).
@@ -261,27 +265,33 @@ class RayCluster:
         :param labels: each item's name, for the message of a task that fails
         :param threads: the torch and numba threads of each task (:func:`pin_threads`)
         :param cpus: the CPUs Ray reserves for each task
-        :param stop: asked while waiting: once it says True, the tasks are cancelled and the
-            results end there
+        :param stop: asked while waiting: once it says True, every task gets a SIGINT (as
+            Ray's cancel sends it; a task that handles it ends its own way), and the results
+            end once they all have
+        :param fresh_process: each task in a worker process of its own, ended after it (a
+            training run: nothing of an earlier task's torch or numba state carries over)
         :raises EngineError: ``LABEL: message`` for the first task that raised a herdflow
             error or whose worker died more than ``ray.max_retries`` times (the others are
             cancelled)
         """
         import ray
-        from ray.exceptions import RayTaskError, TaskCancelledError, WorkerCrashedError
+        from ray.exceptions import RayError, RayTaskError, TaskCancelledError
 
-        if self._remote is None:
-            self._remote = ray.remote(_task)
+        if fresh_process not in self._remote:  # max_calls is no option of .options(): one function each
+            self._remote[fresh_process] = ray.remote(max_calls=1 if fresh_process else 0)(_task)
         shared_ref = ray.put(shared)
         key = shared_ref.hex()
-        task = self._remote.options(num_cpus=cpus, max_retries=self.params.max_retries, retry_exceptions=False)
+        task = self._remote[fresh_process].options(
+            num_cpus=cpus, max_retries=self.params.max_retries, retry_exceptions=False
+        )
         refs = [task.remote(function, key, [shared_ref], item, threads) for item in items]
         try:
             for label, ref in zip(labels, refs):
                 while stop is not None and not ray.wait([ref], timeout=POLL_S)[0]:
                     if stop():
-                        for other in refs:  # each running task gets a KeyboardInterrupt
+                        for other in refs:  # a SIGINT in each running task (a queued one never starts)
                             ray.cancel(other)
+                        ray.wait(refs, num_returns=len(refs))  # each stopped task ends as it would alone
                         return
                 try:
                     yield ray.get(ref)
@@ -292,7 +302,7 @@ class RayCluster:
                     if cause is not None:
                         raise cause from None
                     raise
-                except (WorkerCrashedError, ray.exceptions.RayError) as exc:
+                except RayError as exc:  # its worker died once more than it may be retried
                     if isinstance(exc, TaskCancelledError):
                         raise
                     first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
