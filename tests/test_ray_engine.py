@@ -22,6 +22,7 @@ from herdflow.evaluate.cells import run_cells
 from herdflow.field.optimize import OptimizerParams, optimize_field
 from herdflow.field.potential import FieldParams
 from herdflow.loader import load_params
+from herdflow.rl.runs import CHECKPOINTS, last_checkpoint
 
 ray = pytest.importorskip("ray", reason="the Ray tests need the ray extra (make test installs it)")
 
@@ -103,6 +104,9 @@ def test_training_seeds_on_ray_give_the_local_weights(cluster, tmp_path, inputs)
     for seed in (0, 1):
         run = f"perturbed/seed-{seed}"
         assert same_weights(weights(tmp_path / "ray" / run), weights(tmp_path / "local" / run)), run
+        # The same run, byte for byte: its id leaves out where it ran, and its files hold no wall clock.
+        for name in ("model.zip", "run.json", "train.json", "monitor.csv", "learning_curve.csv"):
+            assert (tmp_path / "ray" / run / name).read_bytes() == (tmp_path / "local" / run / name).read_bytes(), name
 
 
 def _task_processes() -> list[int]:
@@ -147,3 +151,46 @@ def test_a_tasks_herdflow_error_is_one_line_naming_its_cell(cluster, tmp_path):
         run_cells([cell], context, cluster=cluster)
     message = str(caught.value)
     assert message.startswith(f"cell {cell.id} (episodes 0-3): {bad}: not a zip file"), message
+
+
+def test_a_training_seed_whose_worker_is_killed_resumes_from_its_checkpoint(cluster, tmp_path, inputs):  # noqa: F811
+    params = {**tiny_params(checkpoint_every=32, eval_every=100_000, timesteps=160), "engine": "ray"}
+    folder = tmp_path / "models" / "perturbed" / "seed-0"
+    rows: list = []
+    runner = threading.Thread(
+        target=lambda: rows.extend(train_all(tmp_path / "models", inputs, params, models=["perturbed"]))
+    )
+    runner.start()
+    deadline = time.monotonic() + 120
+    while runner.is_alive() and time.monotonic() < deadline and last_checkpoint(folder / CHECKPOINTS) is None:
+        time.sleep(0.01)
+    first = last_checkpoint(folder / CHECKPOINTS)
+    before = first.stat().st_ino
+    running = _task_processes()
+    assert running and runner.is_alive(), "the run ended before a worker could be killed"
+    os.kill(running[0], signal.SIGKILL)
+    runner.join(180)
+    assert [row["timesteps"] for row in rows] == [160]
+    # The retry went on from the checkpoints of its first attempt (a fresh start would have removed them).
+    assert first.stat().st_ino == before
+
+
+def test_a_signal_stops_every_run_on_ray_with_its_checkpoint(cluster, tmp_path, inputs):  # noqa: F811
+    from herdflow.rl.runs import StopSignals
+
+    params = {**tiny_params(checkpoint_every=32, eval_every=100_000, timesteps=1_000_000), "engine": "ray"}
+    folders = [tmp_path / "models" / "perturbed" / f"seed-{seed}" for seed in (0, 1)]
+
+    def signal_once_both_have_a_checkpoint() -> None:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not all(last_checkpoint(f / CHECKPOINTS) for f in folders):
+            time.sleep(0.01)
+        if all(last_checkpoint(f / CHECKPOINTS) for f in folders):
+            os.kill(os.getpid(), signal.SIGTERM)  # the command's handler (this thread is not the main one)
+
+    stop = StopSignals()
+    threading.Thread(target=signal_once_both_have_a_checkpoint, daemon=True).start()
+    rows = train_all(tmp_path / "models", inputs, params, models=["perturbed"], seeds=[0, 1], stop=stop)
+    assert stop.name == "SIGTERM"
+    assert [(row["seed"], row["stopped_by"]) for row in rows] == [(0, "interrupt"), (1, "interrupt")]
+    assert all((tmp_path / "models" / row["last_checkpoint"]).is_file() for row in rows)

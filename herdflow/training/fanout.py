@@ -33,6 +33,9 @@ each (``python -m herdflow.training.fanout`` reading its run on stdin, in a sess
 that a terminal's Ctrl-C reaches this process only, which passes it on to each run once).
 A run in its own process is the run it would be alone: the same params with its seed, its
 own torch thread count, nothing shared. One worker, or one run, trains in this process.
+With ``engine: ray`` every run is a Ray task instead, in a fresh worker process of
+``train.torch_threads`` CPUs (docs/cluster.md); the run folders must then be on a file
+system every node sees at the same path.
 """
 
 from __future__ import annotations
@@ -607,7 +610,14 @@ def _on_ray(
     with session(engine) as cluster:
         assert cluster is not None
         results = cluster.map(
-            _train_task, None, jobs, labels=labels, threads=threads, cpus=threads, stop=lambda: stop.requested
+            _train_task,
+            None,
+            jobs,
+            labels=labels,
+            threads=threads,
+            cpus=threads,
+            stop=lambda: stop.requested,
+            fresh_process=True,
         )
         try:
             for run, _ in zip(runs, results):
@@ -630,8 +640,10 @@ def _train_task(shared: None, key: str, job: dict) -> None:
         marker.touch()
     stop = StopSignals()
     try:
-        train_one(job, stop, progress=False)
-    except KeyboardInterrupt:  # cancelled: the command was stopped
+        # Ray's cancel (the command was stopped) is a SIGINT in the task: the run stops with its checkpoint.
+        with stop.installed():
+            train_one(job, stop, progress=False)
+    except KeyboardInterrupt:  # a second one: stopped without saving, as a run alone
         pass
 
 

@@ -74,6 +74,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from herdflow.atomic import atomic_file, atomic_path
+from herdflow.engine import ENGINE_KEYS
 from herdflow.errors import HerdflowError
 from herdflow.rl.config import (
     POLICY_FOR_OBSERVATION,
@@ -503,8 +504,8 @@ def run_summary(
 
 def run_recipe(params: dict, timesteps: int, field: str | Path | None, maps: TrainingMaps | None) -> dict[str, Any]:
     """What a fresh run computes, for its run id (:func:`herdflow.rl.runs.run_id_for`): the
-    params (the seed in them), its agent steps, and its maps and fields by
-    name and content."""
+    params (the seed in them; not where the run goes, :data:`herdflow.engine.ENGINE_KEYS`),
+    its agent steps, and its maps and fields by name and content."""
 
     def digest(path: str | Path | None) -> str | None:
         if path is None or not Path(path).is_file():
@@ -514,7 +515,7 @@ def run_recipe(params: dict, timesteps: int, field: str | Path | None, maps: Tra
     files = [*maps.scenarios, *maps.fields] if maps is not None else [field]
     ranges = maps.ranges if maps is not None else None
     return {
-        "params": params,
+        "params": {key: value for key, value in params.items() if key not in ENGINE_KEYS},
         "timesteps": int(timesteps),
         "model": maps.name if maps is not None else None,
         "files": [digest(path) for path in files],
