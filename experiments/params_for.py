@@ -28,5 +28,6 @@ perturbed = params["eval"]["perturbed"]
 sheep = [int(n) for n in os.environ.get("EVAL_SHEEP", "7").split(",")]  # run.sh's EVAL_SHEEP
 perturbed.update(sheep=sheep, episodes=int(episodes))
 params["eval"]["workers"] = int(os.environ.get("EVAL_WORKERS", params["eval"]["workers"]))
+params["engine"] = "local"  # a row is one trial: a sweep spreads the trials, not a trial's pieces
 with open(target, "w", encoding="utf-8") as stream:
     yaml.safe_dump(params, stream, sort_keys=False)

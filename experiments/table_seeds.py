@@ -1,4 +1,4 @@
-"""Collect the rows of experiments/run.sh that ran over several seeds (OUT/ROW/seed-K) into
+"""Collect the rows of experiments/sweep.py (or run.sh) that ran over several seeds (OUT/ROW/seed-K) into
 seeds.csv, seeds.md and a figure of every seed's learning curve (curves.png).
 
     python experiments/table_seeds.py OUT [RULE_METRICS]
@@ -45,6 +45,10 @@ for row in sorted(p for p in out.iterdir() if p.is_dir() and any(p.glob("seed-*"
             continue
         metrics = json.loads(metrics_file.read_text())
         train = json.loads(train_file.read_text())
+        # Wall-clock figures: in the trial's timings folder (sweep.py), in train.json before it.
+        timings_file = seed_dir / "timings" / "train" / "perturbed" / seed_dir.name / "timings.json"
+        if timings_file.exists():
+            train.update(json.loads(timings_file.read_text()))
         successes = sum(round(v["success_rate"] * v["episodes"]) for v in metrics.values())
         episodes = sum(v["episodes"] for v in metrics.values())
         low, high = wilson_interval(successes, episodes)
