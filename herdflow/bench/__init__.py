@@ -5,16 +5,18 @@ Each list is a function ``(seconds) -> rows`` (rows: flat dicts) in its own modu
 optimisation), :mod:`~herdflow.bench.rollout` (rule rollouts, beside the authors' C++
 simulator: docs/benchmarks.md), :mod:`~herdflow.bench.env` (the learning environment),
 :mod:`~herdflow.bench.train` (the learner), :mod:`~herdflow.bench.learned` (the learned
-shepherd) and :mod:`~herdflow.bench.startup` (how long commands take to start, each a fresh
-process). A list is added by registering its function in :data:`BENCHES`;
-:func:`format_tables` prints the results. :mod:`~herdflow.bench.cue_env` is the small image
-task the train list (and the learner's tests) fall back on.
+shepherd), :mod:`~herdflow.bench.startup` (how long commands take to start, each a fresh
+process) and :mod:`~herdflow.bench.cluster` (what the Ray engine costs). A list is added by
+registering its function in :data:`BENCHES`; :func:`format_tables` prints the results.
+:mod:`~herdflow.bench.cue_env` is the small image task the train list (and the learner's
+tests) fall back on.
 """
 
 from __future__ import annotations
 
 from typing import Callable
 
+from herdflow.bench.cluster import bench_cluster
 from herdflow.bench.env import bench_env
 from herdflow.bench.field import bench_field
 from herdflow.bench.learned import bench_learned
@@ -35,6 +37,7 @@ BENCHES: dict[str, Callable[[float], list[dict]]] = {
     "train": bench_train,
     "learned": bench_learned,
     "startup": bench_startup,
+    "cluster": bench_cluster,
 }
 
 
