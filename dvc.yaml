@@ -18,7 +18,8 @@ stages:
 
   # Optimise the potential field per environment (docs/method.md, the paper's Sec. IV). The
   # unperturbed six-fence three-layer map's parameters serve all its perturbed variants (as
-  # the paper). field.optimize.workers is left out: it changes how fast, not what.
+  # the paper). field.optimize.workers is left out: it changes how fast, not what; so are
+  # engine and ray, everywhere (docs/cluster.md: `dvc exp run --force -S engine=ray`).
   field:
     foreach:
       - lattice-goal1
@@ -43,6 +44,7 @@ stages:
         - herdflow/loader.py
         - herdflow/atomic.py
         - herdflow/timings.py
+        - herdflow/engine.py
         - stages/field.py
       params:
         - field.potential
@@ -104,6 +106,7 @@ stages:
       - herdflow/loader.py
       - herdflow/atomic.py
       - herdflow/timings.py
+      - herdflow/engine.py
       - stages/train.py
     params:
       - train
@@ -167,6 +170,7 @@ stages:
       - herdflow/loader.py
       - herdflow/atomic.py
       - herdflow/timings.py
+      - herdflow/engine.py
       - stages/evaluate.py
     params:
       - eval.scale
@@ -224,6 +228,7 @@ stages:
         - herdflow/loader.py
         - herdflow/atomic.py
         - herdflow/timings.py
+        - herdflow/engine.py
         - stages/evaluate.py
         - stages/models.py
       params:
