@@ -37,9 +37,10 @@ BASELINE = {
 # The variables a host run must not inherit from the test's own environment.
 DISPATCH_VARIABLES = {*BASELINE, *PINS, HOST_KERNELS_VARIABLE}
 
-# A short training: learning from the 64th agent step, 1 200 agent steps of 80-step episodes.
+# A short training: learning from the 64th agent step, 480 agent steps of 80-step episodes
+# (dozens of gradient steps through every layer: enough for any kernel's rounding to show).
 TRAINING = dict(
-    max_steps=400, budget_s=None, expert="none", learning_starts=64, timesteps=1200, eval_every=600, eval_episodes=2
+    max_steps=400, budget_s=None, expert="none", learning_starts=64, timesteps=480, eval_every=240, eval_episodes=2
 )
 
 

@@ -14,6 +14,8 @@ import time
 from dataclasses import replace
 
 from herdflow.engine import RayCluster, RayParams, init_options
+from herdflow.evaluate.suites import build_cells
+from herdflow.params import read_params
 
 # Tasks timed for the per-task overhead, per second of --seconds (at least 20).
 TASKS_PER_SECOND = 50
@@ -30,8 +32,6 @@ def _nothing(shared: object, key: str, item: int) -> int:
 def _slice(episodes: int):
     """The perturbed complex-rule cells of 7 sheep (0-3 gaps), ``episodes`` each, and their context."""
     from herdflow.evaluate.cells import CellContext
-    from herdflow.evaluate.suites import build_cells
-    from herdflow.params import read_params
 
     params = read_params()
     config = params.eval
