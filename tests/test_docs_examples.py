@@ -95,6 +95,7 @@ def test_ablation_params_for_writes_a_row_of_the_repository_params(tmp_path):
     assert params["eval"]["perturbed"]["sheep"] == [7] and params["eval"]["perturbed"]["episodes"] == 20
 
 
+@pytest.mark.slow  # a probe of docs/learning.md end to end (pytest -m slow): the suite's time limit
 @pytest.mark.parametrize(
     "script, arguments",
     [
@@ -130,6 +131,7 @@ def test_the_cloning_experiments_run_end_to_end_on_tiny_settings(script, argumen
     assert '"final"' in stages[-1] and '"held_out"' in stages[-1]
 
 
+@pytest.mark.slow  # a probe of docs/learning.md end to end (pytest -m slow): the suite's time limit
 @pytest.mark.parametrize("shepherd", ["model", "complex-rule"])
 def test_the_head_start_probe_runs_a_model_or_a_rule_from_head_starts(shepherd, tmp_path):
     from herdflow.env.vec_env import HerdVecEnv
@@ -169,6 +171,7 @@ def _probe_lines(script: str, arguments: list[str]) -> list[dict]:
     return [yaml.safe_load(line) for line in result.stdout.splitlines() if line.startswith("{")]
 
 
+@pytest.mark.slow  # a probe of docs/learning.md end to end (pytest -m slow): the suite's time limit
 @pytest.mark.parametrize(
     "arguments",
     [
@@ -200,6 +203,7 @@ def test_the_privileged_rl_probe_learns_and_judges_on_tiny_settings(arguments, t
     assert model.is_file()
 
 
+@pytest.mark.slow  # a probe of docs/learning.md end to end (pytest -m slow): the suite's time limit
 def test_the_reward_terms_probe_plays_the_rule_random_and_a_model(tmp_path):
     from herdflow.env.vec_env import HerdVecEnv
     from herdflow.loader import load_params

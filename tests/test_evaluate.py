@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import make_scenario, needs_vulkan, software_vulkan_present
+from conftest import make_scenario, needs_vulkan
 from typer.testing import CliRunner
 
 from herdflow.errors import ParamsError
@@ -508,6 +508,7 @@ def _minute_params(params: dict) -> dict:
                 "pretrain_steps": 0,
             }
         )
+    params["report"]["screenshots"] = False
     e = params["eval"]
     e["experiments"] = ["lattice", "perturbed"]  # groups 1 and 2 (group 3's cells: the suite tests)
     # The evaluate-dqn stages: one per experiment eval.dqn_models names (both models).
@@ -592,12 +593,8 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
             assert metrics and all(m["seed_count"] == len(m["per_seed"]) >= 1 for m in metrics.values())
     report = copy / "data/report"
     assert (report / "report.md").is_file() and len(list(report.glob("fig*.png"))) == 6
-    text = (report / "report.md").read_text()
-    if software_vulkan_present():  # one viewer picture per experiment group run here (1 and 2)
-        for group in (1, 2):
-            assert (report / f"viewer-group{group}.png").is_file() and f"](viewer-group{group}.png)" in text
-    else:
-        assert text.count("_No picture:") == 2
+    # No viewer pictures asked (they have their own test: each costs seconds where a Vulkan driver is).
+    assert not list(report.glob("viewer-group*.png"))
     assert "Data and pipelines are up to date" in dvc("status")
     shown = dvc("metrics", "show")
     assert "data/eval/perturbed-complex-rule/metrics.json" in shown and "success_rate" in shown

@@ -153,6 +153,7 @@ def test_a_tasks_herdflow_error_is_one_line_naming_its_cell(cluster, tmp_path):
     assert message.startswith(f"cell {cell.id} (episodes 0-3): {bad}: not a zip file"), message
 
 
+@pytest.mark.slow  # a training run in fresh worker processes, twice (pytest -m slow): the suite's time limit
 def test_a_training_seed_whose_worker_is_killed_resumes_from_its_checkpoint(cluster, tmp_path, inputs):  # noqa: F811
     params = {**tiny_params(checkpoint_every=32, eval_every=100_000, timesteps=160), "engine": "ray"}
     folder = tmp_path / "models" / "perturbed" / "seed-0"
@@ -175,6 +176,7 @@ def test_a_training_seed_whose_worker_is_killed_resumes_from_its_checkpoint(clus
     assert first.stat().st_ino == before
 
 
+@pytest.mark.slow  # a training run in fresh worker processes, twice (pytest -m slow): the suite's time limit
 def test_a_signal_stops_every_run_on_ray_with_its_checkpoint(cluster, tmp_path, inputs):  # noqa: F811
     from herdflow.rl.runs import StopSignals
 
