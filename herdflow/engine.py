@@ -49,8 +49,9 @@ ENGINES = ("local", "ray")
 # run's id (its recipe) leaves them out, so the same run has the same id on either engine.
 ENGINE_KEYS = ("engine", "ray")
 # The thread-count variables a task pins (Ray sets OMP_NUM_THREADS=1 on its own on some
-# machines and not on others; a task sets them all, every time).
-THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+# machines and not on others; a task sets them all, every time). numba reads its own when it
+# loads: a worker's first task sets its count, and every later task asks for its own up to it.
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
 # Seconds between two looks at a stop request while a task runs.
 POLL_S = 0.2
 # Shared setups a worker process keeps built (a stage shares one or two: its maps and model).
@@ -118,7 +119,9 @@ def pin_threads(threads: int) -> None:
     import sys
 
     for name in THREAD_VARIABLES:
-        os.environ[name] = str(int(threads))
+        # numba refuses another NUMBA_NUM_THREADS once its threads run: set it before it loads only.
+        if name != "NUMBA_NUM_THREADS" or "numba" not in sys.modules:
+            os.environ[name] = str(int(threads))
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(int(threads))
     if "numba" in sys.modules:
