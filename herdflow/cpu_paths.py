@@ -16,7 +16,7 @@ leaves the host's kernels in place: faster on some machines, not the same number
 
 numba's compiled kernels need no pin: they use no fast-math, so LLVM may not reorder or
 fuse their floating-point operations on any CPU, and the dispatch test
-(tests/test_cpu_paths.py) runs them also with ``NUMBA_CPU_NAME=generic``.
+(tests/test_cpu_paths.py, its variant marked slow) runs them also with ``NUMBA_CPU_NAME=generic``.
 
 What is not pinned: glibc's libm (numpy's float64 ``sin``/``cos``/``exp``/``log``/``arctan2``
 on the baseline path, numba's ``math`` calls) picks an FMA variant on CPUs with FMA and

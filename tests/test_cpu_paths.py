@@ -23,19 +23,20 @@ from herdflow.cpu_paths import HOST_KERNELS_VARIABLE, PINS, CpuPathsWarning, pin
 
 ROOT = Path(__file__).parents[1]
 
-# Every library's x86-64 baseline path forced from outside herdflow, including numba's code
-# generation, which herdflow leaves alone. (glibc's libm variants are the stated limit of
-# herdflow.cpu_paths: forcing its non-FMA variant would change numbers.)
+# Every library's x86-64 baseline path forced from outside herdflow. (glibc's libm variants
+# are the stated limit of herdflow.cpu_paths: forcing its non-FMA variant would change numbers.)
 BASELINE = {
     "NPY_DISABLE_CPU_FEATURES": "X86_V3 X86_V4 AVX512_ICL AVX512_SPR",
     "OPENBLAS_CORETYPE": "Nehalem",
     "ATEN_CPU_CAPABILITY": "default",
     "MKL_CBWR": "COMPATIBLE",
     "ONEDNN_MAX_CPU_ISA": "SSE41",
-    "NUMBA_CPU_NAME": "generic",
 }
+# numba's code generation too, which herdflow leaves alone: every kernel compiled again for a
+# generic CPU (a minute more on a fresh clone's empty cache, so that run is marked slow).
+GENERIC_NUMBA = {"NUMBA_CPU_NAME": "generic"}
 # The variables a host run must not inherit from the test's own environment.
-DISPATCH_VARIABLES = {*BASELINE, *PINS, HOST_KERNELS_VARIABLE}
+DISPATCH_VARIABLES = {*BASELINE, *GENERIC_NUMBA, *PINS, HOST_KERNELS_VARIABLE}
 
 # A short training: learning from the 64th agent step, 480 agent steps of 80-step episodes
 # (dozens of gradient steps through every layer: enough for any kernel's rounding to show).
@@ -95,13 +96,22 @@ def fresh_env(**extra: str) -> dict:
     return {**env, "PYTHONPATH": str(ROOT), **extra}
 
 
-def test_maps_rule_cells_and_training_are_the_same_bytes_on_the_host_and_the_baseline_paths(tmp_path):
-    host = outputs(fresh_env(), tmp_path / "host")
-    baseline = outputs(fresh_env(**BASELINE), tmp_path / "base")  # numba caches generic code apart
+def _same_bytes_on_the_host_and(forced: dict, folder: Path) -> None:
+    host = outputs(fresh_env(), folder / "host")
+    baseline = outputs(fresh_env(**forced), folder / "base")
     assert host.keys() == baseline.keys()
     assert any(k.startswith("scenarios/three-layer-3gap-p") for k in host) and any("eval" in k for k in host)
     differ = [k for k in host if host[k] != baseline[k]]
     assert not differ, f"these depend on the CPU's kernels: {differ}"
+
+
+def test_maps_rule_cells_and_training_are_the_same_bytes_on_the_host_and_the_baseline_paths(tmp_path):
+    _same_bytes_on_the_host_and(BASELINE, tmp_path)
+
+
+@pytest.mark.slow  # every numba kernel compiled again for a generic CPU (pytest -m slow)
+def test_the_same_bytes_with_numba_compiling_for_a_generic_cpu_too(tmp_path):
+    _same_bytes_on_the_host_and({**BASELINE, **GENERIC_NUMBA}, tmp_path)  # numba caches generic code apart
 
 
 def test_the_pins_reach_numpy_openblas_and_torch_in_a_process_that_imports_herdflow():
