@@ -216,8 +216,11 @@ def _run_chunk(shared: tuple[CellContext, bytes | None], key: str, task: tuple[C
     if cell.method == "dqn":
         _one_torch_thread()
 
-    model = context.model if model_bytes is None else str(local_file(model_bytes, ".zip"))
-    worker = worker_cached(f"cells:{key}", lambda: CellWorker(replace(context, model=model)))
+    def build() -> tuple[str | None, CellWorker]:  # once per worker and context, not per chunk
+        model = context.model if model_bytes is None else str(local_file(model_bytes, ".zip"))
+        return model, CellWorker(replace(context, model=model))
+
+    model, worker = worker_cached(f"cells:{key}", build)
     try:
         return worker.run(cell, first, count)
     except HerdflowError as exc:  # the user's name of the model file, not this node's copy
