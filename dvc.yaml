@@ -143,6 +143,60 @@ stages:
           template: scatter
           title: "train: success rate on held-out seeds, every model and seed (columns model, seed)"
 
+  # Distil each train stage run (the state observation) into a frames model (the paper's
+  # observation: four stacked 84 x 84 pixel-blob frames, its network and noisy layers): the
+  # student acts on the frames and fits its teacher's Q-values on the states it reaches
+  # (docs/learning.md). Section distill holds its own keys; every train key it leaves out is
+  # train's, so the whole train section is a param. Same run folders as the train stage.
+  # distill.models is [] by default: the stage then writes empty summaries (the frames
+  # models are opt-in, docs/learning.md: dvc exp run -S 'distill.models=[...]' ...).
+  distill:
+    cmd: herdflow distill --params params.yaml --teachers data/models --scenarios data/scenarios --fields data/fields --out data/models-frames --timings data/timings --recordings data/recordings
+    deps:
+      - data/scenarios
+      - data/fields
+      - data/models/predefined
+      - data/models/perturbed
+      - herdflow/rl
+      - herdflow/env
+      - herdflow/sim
+      - herdflow/field
+      - herdflow/scenario
+      - herdflow/record
+      - herdflow/shepherds
+      - herdflow/evaluate/suites.py
+      - herdflow/training
+      - herdflow/params.py
+      - herdflow/loader.py
+      - herdflow/atomic.py
+      - herdflow/timings.py
+      - herdflow/engine.py
+      - stages/distill.py
+    params:
+      - distill
+      - train
+      - env
+      - sim
+      - behaviour
+      - shepherds
+      - world
+      - scenarios.lattice_goals
+      - scenarios.pachinko_goals
+      - scenarios.three_layer_gaps
+      - scenarios.perturbation
+      - scenarios.geometry
+      - scenarios.max_steps
+      - field.potential
+      - record.train
+      - record.trail_steps
+      - record.max_episode_views
+      - record.arrow_spacing_m
+      - record.field_opacity
+      - record.sheep_radius_m
+      - record.shepherd_radius_m
+    outs:  # the whole folder: its models depend on distill.models (train.json, learning_curves.csv in it)
+      - data/models-frames
+
   # The paper's experiments (its Sec. V), one stage per (experiment, method), so
   # `dvc repro evaluate@lattice-complex-rule` re-runs one alone (one cell alone, outside
   # DVC: `herdflow evaluate --cell lattice-goal3-complex-rule`). Experiments and methods
@@ -263,15 +317,76 @@ stages:
             y: success_rate
             title: "${key}, dqn: success rate (95 % Wilson bounds in ci95_low/ci95_high)"
 
+  # The distilled frames models on the same episodes as the state models and the rules
+  # (method dqn-frames: the paper's observation), one stage per experiment of
+  # distill.experiments ([] by default), each with the frames runs of the model
+  # eval.dqn_models names for it (data/models-frames/<model>/seed-<n>/model.zip).
+  evaluate-dqn-frames:
+    foreach: ${distill.experiments}
+    do:
+      cmd: herdflow evaluate --params params.yaml --out data/eval --group ${item} --method dqn-frames --timings data/timings --recordings data/recordings
+      deps:
+        - data/scenarios
+        - data/fields
+        - data/models-frames
+        - herdflow/evaluate
+        - herdflow/shepherds
+        - herdflow/rl
+        - herdflow/env
+        - herdflow/sim
+        - herdflow/field
+        - herdflow/scenario
+        - herdflow/record
+        - herdflow/params.py
+        - herdflow/loader.py
+        - herdflow/atomic.py
+        - herdflow/timings.py
+        - herdflow/engine.py
+        - stages/evaluate.py
+        - stages/models.py
+      params:
+        - eval.scale
+        - eval.dqn_models
+        - eval.seed
+        - eval.${item}
+        - sim
+        - behaviour
+        - shepherds
+        - env
+        - world
+        - field.potential
+        - scenarios.perturbation
+        - scenarios.geometry
+        - record.every
+        - record.evaluate
+        - record.trail_steps
+        - record.max_episode_views
+        - record.arrow_spacing_m
+        - record.field_opacity
+        - record.sheep_radius_m
+        - record.shepherd_radius_m
+      outs:
+        - data/eval/${item}-dqn-frames/cells
+      metrics:
+        - data/eval/${item}-dqn-frames/metrics.json:
+            cache: false
+      plots:
+        - data/eval/${item}-dqn-frames/summary.csv:
+            cache: false
+            x: x_value
+            y: success_rate
+            title: "${item}, dqn-frames: success rate (95 % Wilson bounds in ci95_low/ci95_high)"
+
   # Figures mirroring the paper's Figs. 5-10 and report.md (our numbers beside the
   # paper's, the parameters used, how to re-run a cell), from every evaluate cell; its
   # viewer pictures from the recordings in data/recordings.
   report:
-    cmd: herdflow report --eval data/eval --out data/report --params params.yaml --model-dir data/models --ablation docs/ablation.csv --timings data/timings --recordings data/recordings
+    cmd: herdflow report --eval data/eval --out data/report --params params.yaml --model-dir data/models --model-dir data/models-frames --ablation docs/ablation.csv --timings data/timings --recordings data/recordings
     deps:
       - data/eval
       - data/models/train.json
       - data/models/learning_curves.csv
+      - data/models-frames
       - docs/ablation.csv
       - herdflow/evaluate/report.py
       - herdflow/evaluate/markdown.py

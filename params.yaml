@@ -280,6 +280,36 @@ train:                     # the learner HerdDQN (herdflow.rl, docs/method.md)
                                       # one grow_m: about 3x the complex rule's pace (310 steps from the edge, 870
                                       # from 20 m, 2 537 from 50 m, 3 550 for a whole three-layer path; 16 runs each)
 
+distill:                   # the frames learner of each train.models model, distilled from its state model (stage
+                           # `distill`, herdflow.rl.distill, docs/learning.md): env.observation.kind frames, the
+                           # paper's network and noisy layers, fitted to the teacher's Q-values on its own states
+  models: []               # ours: the train.models models to distil ([]: none, so make repro leaves the frames
+                           # models out: they add about 35 minutes; docs/learning.md gives the command)
+  experiments: []          # ours: the experiments whose dqn-frames cells the pipeline plays (evaluate-dqn-frames
+                           # stages, each with the frames model of eval.dqn_models)
+  workers: 2               # ours: runs distilled side by side, one process each (each keeps torch_threads)
+  train:                   # the train keys the students' runs change (every other is section train's)
+    distill_loss_weight: 1.0   # ours: weight of KL(softmax(q_teacher / tau) || softmax(q_student)) (Rusu et al. 2016)
+    distill_temperature: 1.0   # ours (Rusu et al. 2016: 0.01): the teacher's median action gap is 0.55, so 0.01 is
+                               # its greedy action alone; 1.0 keeps its ranking (held-out agreement 0.58 against
+                               # 0.56 at tau 0.1 after 6 500 offline steps, docs/learning.md)
+    td_loss_weight: 0.0    # ours: distillation alone (> 0: TD fine-tuning on the env's reward beside it)
+    teacher_drive_fraction: 0.5  # ours: the teacher drives half the first episodes (DAgger's beta), so the replay
+                                 # also holds flocks herded deep into the map
+    teacher_drive_steps: 100000  # ours: that share falls linearly to 0 over these agent steps
+    learning_rate: 5.0e-4  # ours: a supervised fit (the state learner's 2.5e-4 fitted slower)
+    per_alpha: 0.0         # ours: uniform replay (priorities from the loss chase states the frames cannot tell apart)
+    buffer_size: 100000    # ours: 100 000 frame stacks (2.8 GB a run): more states, less over-fitting
+    batch_size: 64         # ours
+    gradient_steps: 1      # ours: one gradient step of 64 per vector step of 16 agent steps (the update is 0.9
+                           # of a vector step's time: herdflow bench --only train)
+    sigma0: 0.1            # ours: the state learner's
+    eval_every: 20000      # ours: agent steps between evaluations on held-out seeds (the learning curve)
+    eval_episodes: 16      # ours: the train stage's
+    keep: best             # ours: the best evaluation's model (the train stage's)
+    stop_steps: 144000     # ours: agent steps of a student's run (9 000 gradient steps, about 15 minutes on one core)
+    budget_s: 1500         # ours: wall-clock cap of a run (a slow machine stops here, with another model)
+
 record:                    # Rerun recordings of rollouts (herdflow.record, docs/recordings.md)
   every: 20                # ours: write one sample every 20 simulation steps (1 s); the final step always.
                            # This bounds a file's size: ~N_steps / every samples per episode (the paper-scale

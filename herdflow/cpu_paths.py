@@ -69,6 +69,26 @@ def host_kernels_kept() -> bool:
     return os.environ.get(HOST_KERNELS_VARIABLE, "") not in ("", "0")
 
 
+def _cpu_flags(cpuinfo: str) -> set[str]:
+    try:
+        with open(cpuinfo) as stream:
+            return set(next((line.split(":", 1)[1].split() for line in stream if line.startswith("flags")), []))
+    except OSError:
+        return set()
+
+
+def native_bfloat16(cpuinfo: str = "/proc/cpuinfo") -> bool:
+    """Whether torch's CPU kernels may run bfloat16 natively here: the CPU has AVX512-BF16 or
+    AMX, and the host's kernels are kept (:data:`PINS` caps oneDNN and ATen at AVX2, where
+    bfloat16 is emulated: the frames learner's step ran 10 times slower than in float32).
+
+    :param cpuinfo: the kernel's CPU description (Linux); elsewhere the answer is False
+    """
+    if not host_kernels_kept():
+        return False
+    return bool({"avx512_bf16", "amx_bf16"} & _cpu_flags(cpuinfo))
+
+
 def same_libm_as_x86_64_v3(cpuinfo: str = "/proc/cpuinfo") -> bool:
     """Whether this machine runs glibc's libm variants of an x86-64-v3 CPU (AVX2 and FMA).
 
@@ -76,12 +96,7 @@ def same_libm_as_x86_64_v3(cpuinfo: str = "/proc/cpuinfo") -> bool:
     """
     if platform.machine().lower() not in ("x86_64", "amd64"):
         return False
-    try:
-        with open(cpuinfo) as stream:
-            flags = next((line.split(":", 1)[1].split() for line in stream if line.startswith("flags")), [])
-    except OSError:
-        return False
-    return {"avx2", "fma"} <= set(flags)
+    return {"avx2", "fma"} <= _cpu_flags(cpuinfo)
 
 
 def pin_cpu_paths() -> dict[str, str]:

@@ -43,6 +43,7 @@ SECTIONS = (
     "shepherds",
     "env",
     "train",
+    "distill",
     "record",
     "eval",
     "report",

@@ -79,6 +79,10 @@ LAZY_COMMANDS = {
         "stages.train:train_command",
         "Train the DQN shepherd: every model of train.models, once per seed, into OUT/<model>/seed-<seed>/.",
     ),
+    "distill": (
+        "stages.distill:distill_command",
+        "Distil every state model of the train stage into a frames model, into OUT/<model>/seed-<seed>/.",
+    ),
 }
 
 

@@ -30,6 +30,8 @@ folder's metrics and summary).
 The learned shepherd (``--method dqn``) plays with one model (``--model PATH``) or with
 every training run of one model (``--models DIR``: ``DIR/seed-<n>/model.zip``, in the
 order of n; default: each experiment's ``data/models/<model>`` of ``eval.dqn_models``).
+``--method dqn-frames`` is the same for the distill stage's frames models (default:
+``data/models-frames/<model>``); a model's observation is the one it was trained on.
 Every run plays the same episodes of each cell; the cell's document, metrics and summary
 row carry the runs' mean (:mod:`herdflow.evaluate.seeds`) in the fields a single model
 fills, and each run's result beside it. Only the first run's episodes are recorded.
@@ -54,6 +56,7 @@ from herdflow.evaluate.summary import folder_metrics, summary_columns, summary_r
 from herdflow.params import read_params
 from herdflow.record.output import write_recording_file
 from herdflow.scenario import load_scenario
+from herdflow.shepherds import LEARNED_METHODS
 from herdflow.timings import check_timings
 from herdflow.words import counted
 from stages.models import runs_of_experiments
@@ -161,8 +164,8 @@ def load_inputs(cells, settings, scenarios_dir: Path, fields_dir: Path):
             raise HerdflowError(f"{path}: no such file (run `dvc repro scenarios`, or pass --scenarios)")
         fixed[name] = load_scenario(path, herdable=True, body_radius=sim_params.body_radius)
     field_params = {}
-    # field-flow steers by the field; dqn draws its field line from it (as in training).
-    for env in sorted({c.field_environment for c in cells if c.method in ("field-flow", "dqn")}):
+    # field-flow steers by the field; the learned shepherds draw their field line from it (as in training).
+    for env in sorted({c.field_environment for c in cells if c.method in ("field-flow", *LEARNED_METHODS)}):
         path = fields_dir / env / "field.json"
         if not path.exists():
             raise HerdflowError(
@@ -181,12 +184,16 @@ def _plays(cells, config, models: Path | None, model: Path | None) -> dict[str, 
     :raises HerdflowError: ``--models`` or ``--model`` without dqn cells, or a bad folder or
         file (:func:`runs_of_experiments`)
     """
-    uses_model = any(c.method == "dqn" for c in cells)
-    if not uses_model and (models is not None or model is not None):
-        raise HerdflowError("--models and --model are only used by --method dqn")
+    learned = sorted({c.method for c in cells if c.method in LEARNED_METHODS})
+    if not learned and (models is not None or model is not None):
+        raise HerdflowError("--models and --model are only used by --method dqn or dqn-frames")
+    if len(learned) > 1:
+        raise HerdflowError(f"one learned method per command: pass --method {learned[0]} or --method {learned[1]}")
     # Before any episode: a bad --models folder or --model file is one line now.
-    dqn_experiments = list(dict.fromkeys(c.experiment for c in cells if c.method == "dqn"))
-    return runs_of_experiments(dqn_experiments, config.dqn_models, models, model) if uses_model else {}
+    dqn_experiments = list(dict.fromkeys(c.experiment for c in cells if c.method in LEARNED_METHODS))
+    if not learned:
+        return {}
+    return runs_of_experiments(dqn_experiments, config.dqn_models, models, model, learned[0])
 
 
 def _context(cells, settings, scenarios: Path, fields: Path, runs: list[ModelRun], option: str):

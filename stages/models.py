@@ -66,12 +66,18 @@ def model_runs(models: Path | None, model: Path | None, option: str = "--models"
 
 
 # Where the train stage writes each model's runs (data/models/<model>/seed-<n>/): the
-# default of --models, with the model eval.dqn_models names for the experiment.
+# default of --models, with the model eval.dqn_models names for the experiment; the distill
+# stage's frames students of the same models go to data/models-frames/<model>/seed-<n>/.
 MODELS_DIR = Path("data/models")
+MODELS_DIR_OF = {"dqn": MODELS_DIR, "dqn-frames": Path("data/models-frames")}
 
 
 def runs_of_experiments(
-    experiments: list[str], dqn_models: dict[str, str], models: Path | None, model: Path | None
+    experiments: list[str],
+    dqn_models: dict[str, str],
+    models: Path | None,
+    model: Path | None,
+    method: str = "dqn",
 ) -> dict[str, list[ModelRun]]:
     """The models each experiment's dqn cells play: those of ``--models``/``--model`` for
     all, else each experiment's ``data/models/<eval.dqn_models[experiment]>/seed-<n>``.
@@ -87,7 +93,8 @@ def runs_of_experiments(
         name = dqn_models.get(experiment)
         if name is None:
             raise HerdflowError(
-                f"method dqn on {experiment}: eval.dqn_models names no model for it; pass --models DIR or --model PATH"
+                f"method {method} on {experiment}: eval.dqn_models names no model for it; "
+                "pass --models DIR or --model PATH"
             )
-        plays[experiment] = model_runs(MODELS_DIR / name, None, f"eval.dqn_models.{experiment}")
+        plays[experiment] = model_runs(MODELS_DIR_OF[method] / name, None, f"eval.dqn_models.{experiment}")
     return plays

@@ -28,7 +28,14 @@ import typer
 from herdflow.atomic import atomic_dir, check_output_dir
 from herdflow.errors import HerdflowError
 from herdflow.evaluate.markdown import PipelineText, ViewerPicture, kept_model, pick_recordings, report_markdown
-from herdflow.evaluate.report import FIGURE_DPI, ReportParams, all_figures, figure_learning_curve, pyplot
+from herdflow.evaluate.report import (
+    FIGURE_DPI,
+    FRAMES_SUFFIX,
+    ReportParams,
+    all_figures,
+    figure_learning_curve,
+    pyplot,
+)
 from herdflow.params import read_params
 from herdflow.record import viewer
 from herdflow.timings import check_timings, read_timings, write_timings
@@ -136,13 +143,14 @@ def report(
         "--params",
         help="Parameters file (its `report` section; defaults when the file is absent).",
     ),
-    model_dir: Path = typer.Option(
+    model_dirs: list[Path] = typer.Option(
         None,
         "--model-dir",
         help="The train stage's folder (data/models): train.json (a list of runs, each with model and seed) and "
         "learning_curves.csv (every run's rows, model and seed columns); where they are missing, each "
         "<model>/seed-<n>/ run folder's train.json and learning_curve.csv. A single run's folder "
-        "(train.json of one run, learning_curve.csv) works too.",
+        "(train.json of one run, learning_curve.csv) works too. Repeat it for the distill stage's folder "
+        "(data/models-frames): its models are named <model>-frames.",
     ),
     ablation: Path = typer.Option(None, "--ablation", help="The learner's ablation table (a CSV)."),
     timings: Path = timings_option(),
@@ -153,11 +161,18 @@ def report(
     plt = pyplot()  # the Agg backend before any figure
 
     settings = read_params(params).report if params.exists() else ReportParams()
-    check_output_dir(out, "--out", WRITER, inputs=[eval_dir, params, model_dir, ablation, recordings])
+    model_dirs = list(model_dirs or [])
+    check_output_dir(out, "--out", WRITER, inputs=[eval_dir, params, *model_dirs, ablation, recordings])
     check_timings(timings / "report.json" if timings is not None else None)
     documents = load_documents(eval_dir)
     figures = all_figures(documents)
-    training, curve = read_training(model_dir)
+    training, curve = [], []
+    for model_dir in model_dirs:
+        runs, rows = read_training(model_dir)
+        if runs and all(is_distilled(run) for run in runs):
+            runs, rows = as_frames_models(runs, rows)
+        training += runs
+        curve += rows
     if curve:
         figures["learning_curve"] = figure_learning_curve(curve)
     ablation_rows = _csv_rows(ablation, "--ablation") if ablation is not None else []
@@ -225,6 +240,21 @@ def _read_json(path: Path):
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise HerdflowError(f"{path}: not valid JSON ({exc})") from None
+
+
+def is_distilled(run: dict) -> bool:
+    """Whether a training run's summary is the distill stage's (a frames student of a teacher)."""
+    return run.get("observation") == "frames" and bool((run.get("stage") or {}).get("teacher"))
+
+
+def as_frames_models(runs: list[dict], curve: list[dict]) -> tuple[list[dict], list[dict]]:
+    """The distill stage's runs and curve rows under their report names, ``<model>-frames``
+    (their folders are named as their teachers' models)."""
+    renamed = []
+    for run in runs:
+        name = run["model"] if isinstance(run.get("model"), str) else kept_model(run).get("name", "dqn")
+        renamed.append({**run, "model": f"{name}{FRAMES_SUFFIX}"})
+    return renamed, [{**row, "model": f"{row.get('model') or 'dqn'}{FRAMES_SUFFIX}"} for row in curve]
 
 
 def _run_folders(model_dir: Path) -> list[tuple[str, int, Path]]:

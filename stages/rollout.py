@@ -27,20 +27,24 @@ from herdflow.words import counted
 PROGRESS_MIN_EPISODE_STEPS = 100_000
 
 
-def _check_options(method: str, methods, record, model, field, sheep, episodes, seed, max_steps, json_out) -> None:
+def _check_options(
+    method: str, methods, learned, record, model, field, sheep, episodes, seed, max_steps, json_out
+) -> None:
     """Refuse a bad option, in the order of the command line, before any work.
 
     :param methods: the methods there are
+    :param learned: the learned ones among them (a model each)
     """
     if method not in methods:
         raise HerdflowError(f"--method: unknown method {method!r} (choose from: {', '.join(methods)})")
     if record is not None:
         check_recording_path(record, "--record")
-    if model is not None and method not in ("dqn", "field-flow"):
-        raise HerdflowError(f"--model is only used by --method dqn or field-flow, not {method}")
-    if field is not None and method != "dqn":
+    if model is not None and method not in (*learned, "field-flow"):
+        raise HerdflowError(f"--model is only used by --method dqn, dqn-frames or field-flow, not {method}")
+    if field is not None and method not in learned:
         raise HerdflowError(
-            f"--field is only used by --method dqn (field-flow takes its field.json as --model), not {method}"
+            f"--field is only used by --method dqn or dqn-frames (field-flow takes its field.json as --model), "
+            f"not {method}"
         )
     if sheep < 1:
         raise HerdflowError(f"--sheep must be at least 1, got {sheep}")
@@ -96,14 +100,14 @@ def rollout(
     """Run K episodes of METHOD on SCENARIO and report success rate and control quality."""
     from herdflow.evaluate.controllers import controller_for
     from herdflow.evaluate.runner import rollout_json, run_rollout
-    from herdflow.shepherds import METHODS, field_params_for
+    from herdflow.shepherds import LEARNED_METHODS, METHODS, field_params_for
 
-    _check_options(method, METHODS, record, model, field, sheep, episodes, seed, max_steps, json_out)
+    _check_options(method, METHODS, LEARNED_METHODS, record, model, field, sheep, episodes, seed, max_steps, json_out)
     settings = read_params(params)
     sim_params, coefficients, shepherd_params = settings.sim, settings.behaviour, settings.shepherds
     record_params = settings.record if record is not None else None
     scenario = load_scenario(scenario_file, herdable=True, body_radius=sim_params.body_radius)
-    env_params = settings.env if method == "dqn" else None
+    env_params = settings.env if method in LEARNED_METHODS else None
     if field is not None:  # read here first, so that a bad file is named --field (controller_for reads it again)
         try:
             field_params_for(settings.field_potential, field)
@@ -114,7 +118,7 @@ def rollout(
     except HerdflowError as exc:
         # The model file, a model that does not fit params env, or no --model at all; any
         # other error (params) names its own source.
-        if isinstance(exc, ModelError) or (method == "dqn" and model is None):
+        if isinstance(exc, ModelError) or (method in LEARNED_METHODS and model is None):
             raise HerdflowError(f"--model: {exc}") from None
         raise
 

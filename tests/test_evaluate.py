@@ -521,6 +521,20 @@ def _minute_params(params: dict) -> dict:
     e["fear"]["values"] = [5.0, 25.0]
     for name in EXPERIMENTS:
         e[name]["episodes"], e[name]["max_steps"] = 2, 200
+    if "distill" in params:  # the frames students of both models, as tiny as the state runs, on both experiments
+        params["distill"]["models"] = sorted(set(params["eval"]["dqn_models"].values()))
+        params["distill"]["experiments"] = list(params["eval"]["experiments"])
+        params["distill"]["workers"] = 1
+        params["distill"]["train"].update(
+            {
+                "buffer_size": 256,
+                "batch_size": 8,
+                "eval_every": 64,
+                "stop_steps": 64,
+                "budget_s": None,
+                "teacher_drive_steps": 32,
+            }
+        )
     return params
 
 
@@ -587,10 +601,16 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
             metrics = json.loads((folder / "metrics.json").read_text())
             assert metrics and all(0.0 <= m["success_rate"] <= 1.0 for m in metrics.values())
             assert (folder / "summary.csv").is_file() and any((folder / "cells").iterdir())
-    if "train" in stages:  # the learned shepherd: every seed of its model, their mean and each seed
+    learned = [m for m, stage in (("dqn", "train"), ("dqn-frames", "distill")) if stage in stages]
+    for method in learned:  # the learned shepherds: every seed of their model, their mean and each seed
         for experiment in params["eval"]["dqn_models"]:
-            metrics = json.loads((copy / "data/eval" / f"{experiment}-dqn/metrics.json").read_text())
+            metrics = json.loads((copy / "data/eval" / f"{experiment}-{method}/metrics.json").read_text())
             assert metrics and all(m["seed_count"] == len(m["per_seed"]) >= 1 for m in metrics.values())
+    if "distill" in stages:  # the students see the frames; the report names them beside the state models
+        summary = json.loads((copy / "data/models-frames/perturbed/seed-0/train.json").read_text())
+        assert summary["observation"] == "frames" and summary["stage"]["teacher"].endswith("seed-0/model.zip")
+        text = (copy / "data/report/report.md").read_text()
+        assert "DRL+PF (frames, distilled) (ours)" in text and "DRL+PF (state) (ours)" in text
     report = copy / "data/report"
     assert (report / "report.md").is_file() and len(list(report.glob("fig*.png"))) == 6
     # No viewer pictures asked (they have their own test: each costs seconds where a Vulkan driver is).

@@ -22,15 +22,18 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
 
 from herdflow.bench.cue_env import CueEnv
+from herdflow.cpu_paths import native_bfloat16
 
 # Importing herdflow registered the id.
 from herdflow.env.registration import ENV_ID
+from herdflow.params import read_params
 from herdflow.rl.config import LearnerParams
 
 # The paper's replay capacity and batch.
@@ -199,6 +202,82 @@ def herd_gradient_steps_per_s(model, seconds: float) -> float:
     return count / (time.perf_counter() - start)
 
 
+def distillation_split(seconds: float, env_name: str) -> dict[str, Any] | None:
+    """Where a distilled frames learner's time goes (the distill stage's schedule), per vector
+    step of STAGE_N_ENVS episodes: ``env_ms`` the batched simulator with the frames of every
+    episode rendered and stacked, ``teacher_ms`` the teacher's state rows and Q-values,
+    ``act_ms`` the student's noisy forward pass on the frames, ``update_ms`` its gradient
+    steps (one of 64, no target passes), and their agent steps per second together. The
+    teacher is an untrained state model (its cost is the same). None without the herd env.
+
+    The loop is the one SB3's ``learn`` runs (act, step, store, train), with a timer around each part.
+    """
+    if env_name != "herdflow/Herd-v0":
+        return None
+    import copy
+
+    from herdflow.env.vec_env import HerdVecEnv
+    from herdflow.rl.buffers import TeacherReplayBuffer
+    from herdflow.rl.distill import TeacherQValues
+    from herdflow.rl.dqn import HerdDQN
+
+    params = read_params(None).raw  # ./params.yaml where present, else every default
+    state = copy.deepcopy(params)
+    state.setdefault("env", {}).setdefault("observation", {})["kind"] = "state"
+    frames = copy.deepcopy(params)
+    frames.setdefault("env", {}).setdefault("observation", {})["kind"] = "frames"
+    teacher = HerdDQN("NoisyMlpPolicy", HerdVecEnv.from_options(1, params=state), seed=SEED, device="cpu")
+    venv = TeacherQValues(
+        HerdVecEnv.from_options(STAGE_N_ENVS, params=frames),
+        teacher,
+        HerdVecEnv.from_options(1, params=frames).params.observation,
+    )
+    student = HerdDQN(
+        "NoisyCnnPolicy", venv, buffer_size=REPLAY_SIZE, batch_size=64, gradient_steps=1, td_loss_weight=0.0,
+        distill_loss_weight=1.0, replay_buffer_class=TeacherReplayBuffer, seed=SEED, device="cpu",
+    )  # fmt: skip
+    from stable_baselines3.common.logger import Logger
+
+    student.set_logger(Logger(folder=None, output_formats=[]))
+    venv.seed(SEED)
+    obs = venv.reset()
+    parts = dict.fromkeys(("env_ms", "teacher_ms", "act_ms", "update_ms"), 0.0)
+    steps, warm = 0, 4
+    started = None
+    while started is None or time.perf_counter() - started < seconds:
+        if steps == warm:
+            parts = dict.fromkeys(parts, 0.0)
+            started = time.perf_counter()
+        t0 = time.perf_counter()
+        actions, _ = student.predict(obs, deterministic=False)
+        t1 = time.perf_counter()
+        venv.step_async(actions)
+        next_obs, rewards, dones, infos = venv.venv.step_wait()  # the env alone, then the teacher
+        t2 = time.perf_counter()
+        for e, info in enumerate(infos):
+            info["teacher_q"], info["executed_action"] = venv.q_values[e], int(actions[e])
+        venv.q_values = venv.teacher_q_values()
+        t3 = time.perf_counter()
+        student.replay_buffer.add(obs, next_obs, actions, rewards, dones, infos)
+        student.train(1, 64)
+        t4 = time.perf_counter()
+        obs = next_obs
+        steps += 1
+        for key, spent in zip(parts, (t2 - t1, t3 - t2, t1 - t0, t4 - t3)):
+            parts[key] += spent
+    counted = steps - warm
+    total = sum(parts.values())
+    row: dict[str, Any] = {
+        "env": env_name,
+        "algorithm": f"HerdDQN distilled from a state model ({STAGE_N_ENVS} episodes)",
+    }
+    row["torch_threads"] = TORCH_THREADS
+    row["agent_steps_per_s"] = round(counted * STAGE_N_ENVS / total, 1)
+    row.update({key: round(1000.0 * value / counted, 2) for key, value in parts.items()})
+    row["update_share"] = round(parts["update_ms"] / total, 2)
+    return row
+
+
 def bench_train(seconds: float = 1.0) -> list[dict]:
     """HerdDQN vs SB3 DQN("CnnPolicy"): agent steps per second while learning, and replay memory.
 
@@ -215,7 +294,7 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
     from stable_baselines3.common.env_util import make_vec_env
 
     from herdflow.rl.buffers import PrioritizedReplayBuffer
-    from herdflow.rl.dqn import HerdDQN
+    from herdflow.rl.dqn import HerdDQN, SlowPrecisionWarning
 
     factory, env_name = _make_env()
     common = dict(
@@ -260,7 +339,10 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
         ),
     )
     envs.append(_stage_schedule_env(factory, env_name))
-    models = [build(env) for (_, build), env in zip(builds, envs)]
+    with warnings.catch_warnings():
+        # The bfloat16 row is measured on purpose on any CPU; its row says whether it was emulated.
+        warnings.simplefilter("ignore", SlowPrecisionWarning)
+        models = [build(env) for (_, build), env in zip(builds, envs)]
     threads = th.get_num_threads()
     th.set_num_threads(TORCH_THREADS)
     try:
@@ -306,4 +388,12 @@ def bench_train(seconds: float = 1.0) -> list[dict]:
         row["grad_steps_per_s"] = round(herd_rate, 1)
         row["grad_step_cost_vs_bare"] = round(bare_rate / herd_rate, 2)
     rows[0]["replay_rss_gb_25k"] = round(_filled_replay_rss(space, actions) / 1e9, 3)
+    rows[1]["algorithm"] += " (native)" if native_bfloat16() else " (emulated: no AVX512-BF16/AMX, or the AVX2 pins)"
+    th.set_num_threads(TORCH_THREADS)
+    try:
+        split = distillation_split(seconds, env_name)
+    finally:
+        th.set_num_threads(threads)
+    if split is not None:
+        rows.append(split)
     return rows

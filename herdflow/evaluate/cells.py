@@ -35,6 +35,7 @@ from herdflow.evaluate.suites import Cell, perturbed_maps
 from herdflow.field.potential import FieldParams, PotentialField
 from herdflow.scenario.layouts import LayoutGeometry, PerturbationBounds
 from herdflow.scenario.schema import Scenario
+from herdflow.shepherds import LEARNED_METHODS
 from herdflow.shepherds.params import ShepherdsParams
 from herdflow.sim import SimParams
 
@@ -100,13 +101,13 @@ class CellWorker:
         self._model = None
 
     def _controller(self, cell: Cell):
-        # field-flow and dqn (its observation's field line) use the field of the cell's map family.
-        key = (cell.method, cell.field_environment if cell.method in ("field-flow", "dqn") else None)
+        # field-flow and the learned shepherds (their observation's field line) use the field of the cell's map family.
+        key = (cell.method, cell.field_environment if cell.method in ("field-flow", *LEARNED_METHODS) else None)
         if key not in self._controllers:
             options = {}
             if cell.method == "field-flow":
                 options["field_params"] = self.context.field_params[cell.field_environment]
-            elif cell.method == "dqn":
+            elif cell.method in LEARNED_METHODS:
                 if self._model is None:  # loaded once per worker, shared by its dqn controllers
                     from herdflow.rl.shepherd import load_model  # the learner's env and torch: dqn cells only
 
@@ -177,7 +178,7 @@ def _one_torch_thread() -> None:
 
 def _run_share(context: CellContext, tasks: list[tuple[Cell, int, int]]) -> list[tuple]:
     """One worker process's share: its chunk of every cell, in order."""
-    if any(cell.method == "dqn" for cell, _, _ in tasks):  # torch is imported only then
+    if any(cell.method in LEARNED_METHODS for cell, _, _ in tasks):  # torch is imported only then
         _one_torch_thread()
     worker = CellWorker(context)
     return [(cell.id, first, *worker.run(cell, first, count)) for cell, first, count in tasks]
@@ -213,7 +214,7 @@ def _run_chunk(shared: tuple[CellContext, bytes | None], key: str, task: tuple[C
     """A Ray task: one chunk of one cell, on the worker process's :class:`CellWorker` of this context."""
     context, model_bytes = shared
     cell, first, count = task
-    if cell.method == "dqn":
+    if cell.method in LEARNED_METHODS:
         _one_torch_thread()
 
     def build() -> tuple[str | None, CellWorker]:  # once per worker and context, not per chunk
@@ -274,7 +275,7 @@ def run_cells(
     # starting worker processes would.
     cheap = all(cell.method == "field-flow" for cell in cells)
     if workers <= 1 or cheap or sum(len(p) for p in plans.values()) <= 1:
-        if any(cell.method == "dqn" for cell in cells):
+        if any(cell.method in LEARNED_METHODS for cell in cells):
             _one_torch_thread()  # this process's torch then keeps one thread
         worker = CellWorker(context)
         for cell in cells:
@@ -423,8 +424,8 @@ def play_cells(
         cell's worker and CPU seconds (a dqn cell's: summed over its models), by cell id
     """
     progress_of = progress_of or (lambda run, several: None)
-    rule_cells = [c for c in cells if c.method != "dqn"]
-    dqn_cells = [c for c in cells if c.method == "dqn"]
+    rule_cells = [c for c in cells if c.method not in LEARNED_METHODS]
+    dqn_cells = [c for c in cells if c.method in LEARNED_METHODS]
     results = run_cells(rule_cells, context, workers, progress_of(None, False), cluster) if rule_cells else {}
     documents = {c.id: cell_json(c, results[c.id]) for c in rule_cells}
     played: dict[str, list[SeedResult]] = {c.id: [] for c in dqn_cells}

@@ -11,7 +11,7 @@ import os
 from typing import TYPE_CHECKING
 
 from herdflow.errors import HerdflowError
-from herdflow.shepherds import Shepherd, ShepherdsParams, field_params_for, make_shepherd
+from herdflow.shepherds import LEARNED_METHODS, Shepherd, ShepherdsParams, field_params_for, make_shepherd
 
 if TYPE_CHECKING:
     from herdflow.env.config import EnvParams
@@ -28,9 +28,9 @@ def make_controller(method: str, params: ShepherdsParams | None = None, **option
         (a path or loaded model), ``env_params`` and ``field_params`` for dqn
     :raises HerdflowError: for an unknown method, or dqn without a model
     """
-    if method == "dqn":
+    if method in LEARNED_METHODS:
         if options.get("model") is None:
-            raise HerdflowError("method dqn needs a trained model (the train stage's model.zip)")
+            raise HerdflowError(f"method {method} needs a trained model (the train or distill stage's model.zip)")
         # The learner's env and model load only for the learned shepherd: OpenCV, numba's env kernels, torch.
         from herdflow.rl.shepherd import LearnedShepherd
 
@@ -57,6 +57,6 @@ def controller_for(
     options = {}
     if method == "field-flow":
         options["field_params"] = field_params_for(params.field_potential, model)
-    elif method == "dqn" and model is not None:
+    elif method in LEARNED_METHODS and model is not None:
         options.update(model=model, field_params=field_params_for(params.field_potential, field), env_params=env_params)
     return make_controller(method, params.shepherds, **options)

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from herdflow.evaluate.report import (
+    FRAMES_SUFFIX,
+    PAPER_COLUMNS,
     PAPER_FEAR,
     PAPER_LATTICE,
     PAPER_NAMES,
@@ -29,6 +31,7 @@ from herdflow.evaluate.report import (
     methods_of,
     x_values,
 )
+from herdflow.shepherds import LEARNED_METHODS
 from herdflow.words import counted
 
 
@@ -88,9 +91,11 @@ def _seed_table(docs: Sequence[dict]) -> list[str]:
 
 
 def _model_of(document: dict) -> str:
-    """The model whose runs played a cell: ``<model>`` of its first run's ``<model>/seed-<n>/model.zip``."""
+    """The model whose runs played a cell: ``<model>`` of its first run's ``<model>/seed-<n>/model.zip``
+    (``<model>-frames`` for the distilled frames models of ``dqn-frames``)."""
     path = Path(document["seeds"][0].get("model") or "")
-    return path.parent.parent.name if path.parent.name.startswith("seed-") else str(path)
+    name = path.parent.parent.name if path.parent.name.startswith("seed-") else str(path)
+    return f"{name}{FRAMES_SUFFIX}" if document.get("method") == "dqn-frames" else name
 
 
 def _mean(d: dict | None, key: str, digits: int = 0) -> str:
@@ -115,7 +120,7 @@ def _success_table(
     cells = documents_by(docs, "condition", "method")
     header = ["condition"] + [f"{PAPER_NAMES.get(m, m)} (ours)" for m in methods]
     if paper:
-        header += [f"{PAPER_NAMES[m]} (paper)" for m in paper]
+        header += [f"{PAPER_COLUMNS.get(m, PAPER_NAMES[m])} (paper)" for m in paper]
     elif paper_note:
         header += ["paper"]
     rows = []
@@ -353,7 +358,7 @@ def models_note(runs: Sequence[dict], documents: Sequence[dict]) -> list[str]:
     served: dict[str, list[str]] = {}
     seeds_of: dict[str, int] = {}
     for d in documents:
-        if d["method"] == "dqn" and d.get("seeds"):
+        if d["method"] in LEARNED_METHODS and d.get("seeds"):
             model = _model_of(d)
             if d["experiment"] not in served.setdefault(model, []):
                 served[model].append(d["experiment"])
@@ -434,8 +439,9 @@ def _header(documents: Sequence[dict], methods: Sequence[str]) -> list[str]:
         "Success rates are shown as rate [95 % Wilson interval]; a DRL+PF cell that several training runs "
         "played as their mean (lowest-highest run, how many seeds); means are over successful runs only. "
         "The paper's numbers are from Zhi & Lien (IROS 2022); the paper's "
-        "DRL+PF is our `dqn` method"
-        + ("" if "dqn" in methods else " (no dqn cells in this evaluation)")
+        "DRL+PF learns on its pixel-blob frames: our `dqn-frames` method (a frames model distilled from the "
+        "state model), while `dqn` is the state model itself, which sees the flock's geometry as numbers"
+        + ("" if any(m in methods for m in LEARNED_METHODS) else " (no learned cells in this evaluation)")
         + f"; {PAPER_PRIOR}. field-flow (no shepherd: the sheep follow the optimised field, fear off) is "
         "the surrogate's reference row, so it does not react to the fear sweep.",
         "",

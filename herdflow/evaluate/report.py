@@ -40,15 +40,21 @@ PAPER_PERTURBED = {
 PAPER_FEAR = "3 sheep, fear > 20: DRL+PF ≈ 0.80, complex rule ≈ 0.60"
 PAPER_PRIOR = "the previous DRL+roadmap method scored 0 with 7–8 sheep"
 PAPER_NAMES = {
-    "dqn": "DRL+PF",
+    "dqn": "DRL+PF (state)",
+    "dqn-frames": "DRL+PF (frames, distilled)",
     "simple-rule": "simple rule",
     "complex-rule": "complex rule",
     "field-flow": "field-flow",
     "strombom": "Strömbom",
 }
-METHOD_ORDER = ("dqn", "complex-rule", "simple-rule", "strombom", "field-flow")
+# The paper's own column of a method (its DRL+PF saw the frames).
+PAPER_COLUMNS = {"dqn": "DRL+PF"}
+# A distilled frames model's name in the report: its state model's, with this after it.
+FRAMES_SUFFIX = "-frames"
+METHOD_ORDER = ("dqn", "dqn-frames", "complex-rule", "simple-rule", "strombom", "field-flow")
 METHOD_COLOURS = {
     "dqn": "tab:red",
+    "dqn-frames": "tab:brown",
     "complex-rule": "tab:blue",
     "simple-rule": "tab:orange",
     "strombom": "tab:purple",
@@ -391,7 +397,12 @@ class ReportParams:
 
 
 # Line colours of the learned shepherd's models in the learning-curve figure (others: the cycle).
-MODEL_COLOURS = {"predefined": "tab:red", "perturbed": "tab:blue"}
+MODEL_COLOURS = {
+    "predefined": "tab:red",
+    "perturbed": "tab:blue",
+    "predefined-frames": "tab:brown",
+    "perturbed-frames": "tab:cyan",
+}
 
 
 def curve_runs(curve: Sequence[dict]) -> dict[tuple[str, str], list[dict]]:

@@ -48,7 +48,7 @@ EXPERIMENTS = ("lattice", "pachinko", "perturbed", "fear", "alignment", "separat
 GROUP_OF = {"lattice": 1, "pachinko": 1, "perturbed": 2, "fear": 3, "alignment": 3, "separation-cohesion": 3}
 # The params key of each experiment's subsection is its name (DVC's `eval.${item.experiment}`).
 KEY_OF = {name: name for name in EXPERIMENTS}
-EVAL_METHODS = ("strombom", "simple-rule", "complex-rule", "field-flow", "dqn")
+EVAL_METHODS = ("strombom", "simple-rule", "complex-rule", "field-flow", "dqn", "dqn-frames")
 # The robustness sweeps run on the unperturbed six-fence map; its field serves every
 # three-layer map (the paper optimises the field once for the family).
 ROBUSTNESS_MAP = "three-layer-3gap"
@@ -180,7 +180,7 @@ class EvalConfig(RangeChecked):
 # nothing unknown; read through the generic loader, then resolved at its scale.
 
 Experiment = Literal["lattice", "pachinko", "perturbed", "fear", "alignment", "separation-cohesion"]
-Method = Literal["strombom", "simple-rule", "complex-rule", "field-flow", "dqn"]
+Method = Literal["strombom", "simple-rule", "complex-rule", "field-flow", "dqn", "dqn-frames"]
 Scale = Literal["laptop", "paper"]
 CoefficientName = Literal["separation", "alignment", "cohesion", "obstacle", "fear"]
 # A model's name is a folder name (data/models/<model>): lower-case words joined by - or _.

@@ -58,6 +58,7 @@ class PrioritizedReplayBufferSamples(NamedTuple):
     indices: np.ndarray | None = None
     is_demo: th.Tensor | None = None
     expert_actions: th.Tensor | None = None
+    teacher_q_values: th.Tensor | None = None
 
 
 def _truncated_returns(
@@ -544,3 +545,51 @@ class DemoPrioritizedReplayBuffer(PrioritizedReplayBuffer):
         self.expert_actions.fill(-1)
         if self.demos is not None:
             self.add_demonstrations(self.demos)
+
+
+class TeacherReplayBuffer(PrioritizedReplayBuffer):
+    """Prioritized replay that keeps a teacher's Q-values with every transition (policy distillation).
+
+    The env's step infos carry ``info["teacher_q"]``, the teacher's Q-values of the
+    transition's observation, and ``info["executed_action"]``, the action the env really
+    took (the teacher's where it drove the episode:
+    :class:`~herdflow.rl.distill.TeacherQValues`); the buffer stores that action, not the
+    student's. Samples carry ``teacher_q_values`` (batch, n_actions) for
+    :func:`~herdflow.rl.distill.distillation_loss`.
+
+    :param kwargs: every :class:`PrioritizedReplayBuffer` parameter
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
+        self.teacher_q = np.zeros((self.buffer_size, self.n_envs, n_actions), dtype=np.float32)
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        from herdflow.rl.distill import EXECUTED_ACTION, TEACHER_Q
+
+        missing = [e for e, info in enumerate(infos) if TEACHER_Q not in info]
+        if missing:
+            raise ValueError(f"no {TEACHER_Q!r} in the step infos of envs {missing}: wrap the env in TeacherQValues")
+        self.teacher_q[self.pos] = np.stack([np.asarray(info[TEACHER_Q], dtype=np.float32) for info in infos])
+        executed = np.array([info.get(EXECUTED_ACTION, -1) for info in infos]).reshape(self.n_envs, 1)
+        stored = np.asarray(action).reshape(self.n_envs, -1)
+        super().add(obs, next_obs, np.where(executed >= 0, executed, stored), reward, done, infos)
+
+    def _get_samples(self, *args: Any, **kwargs: Any) -> PrioritizedReplayBufferSamples:  # type: ignore[override]
+        samples = super()._get_samples(*args, **kwargs)
+        leaves = samples.indices
+        teacher = self.teacher_q[leaves // self.n_envs, leaves % self.n_envs]
+        return samples._replace(teacher_q_values=self.to_torch(teacher))
+
+    def reset(self) -> None:
+        super().reset()
+        self.teacher_q.fill(0.0)

@@ -45,6 +45,9 @@ STAGE_KEYS = (
     "goal_curriculum_promote_at",
     "goal_curriculum_window",
     "goal_curriculum_steps_per_m",
+    "teacher",
+    "teacher_drive_fraction",
+    "teacher_drive_steps",
 )
 # The policy for each observation kind (env.observation.kind).
 POLICY_FOR_OBSERVATION = {"frames": "NoisyCnnPolicy", "state": "NoisyMlpPolicy"}
@@ -88,6 +91,9 @@ class LearnerParams(RangeChecked):
     :param label_decay_steps: agent steps over which it falls linearly from ``margin_loss_weight``
         to ``label_weight_final`` (0: no decay)
     :param td_loss_weight: weight of the TD loss (0: the labels alone, DAgger-style cloning)
+    :param distill_loss_weight: weight of the distillation loss against a teacher's Q-values
+        (only where a run has a teacher: the distill stage, :mod:`herdflow.rl.distill`)
+    :param distill_temperature: τ of the teacher's softmax in that loss (Rusu et al. 2016: 0.01)
     """
 
     learning_rate: float = positive(1e-4)
@@ -114,13 +120,17 @@ class LearnerParams(RangeChecked):
     label_decay_start: int = non_negative(0)
     label_decay_steps: int = non_negative(0, "0: no decay")
     td_loss_weight: float = non_negative(1.0, "0: no TD loss")
+    distill_loss_weight: float = non_negative(1.0)
+    distill_temperature: float = positive(0.01)
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if not self.state_net_arch:
             raise InvalidValue("state_net_arch", "expected at least one width")
 
-    def herd_dqn_kwargs(self, demonstrations: bool = False, observation: str = "frames") -> dict[str, Any]:
+    def herd_dqn_kwargs(
+        self, demonstrations: bool = False, observation: str = "frames", teacher: bool = False
+    ) -> dict[str, Any]:
         """Keyword arguments for :class:`herdflow.rl.dqn.HerdDQN` with the policy
         ``POLICY_FOR_OBSERVATION[observation]``.
 
@@ -128,8 +138,20 @@ class LearnerParams(RangeChecked):
             (:class:`~herdflow.rl.buffers.DemoPrioritizedReplayBuffer`)
         :param observation: the env's observation kind (``state``: the head's widths are
             ``state_net_arch``)
+        :param teacher: the env carries a teacher's Q-values
+            (:class:`~herdflow.rl.buffers.TeacherReplayBuffer`, the distillation loss)
         """
-        from herdflow.rl.buffers import DemoPrioritizedReplayBuffer, PrioritizedReplayBuffer
+        from herdflow.rl.buffers import DemoPrioritizedReplayBuffer, PrioritizedReplayBuffer, TeacherReplayBuffer
+
+        if demonstrations and teacher:
+            raise InvalidValue("teacher", "a distilled run keeps no demonstrations or rule labels")
+        buffer_class = (
+            TeacherReplayBuffer
+            if teacher
+            else DemoPrioritizedReplayBuffer
+            if demonstrations
+            else PrioritizedReplayBuffer
+        )
 
         buffer_kwargs: dict[str, Any] = dict(alpha=self.per_alpha, n_steps=self.n_steps, gamma=self.gamma)
         if demonstrations:
@@ -146,7 +168,7 @@ class LearnerParams(RangeChecked):
             max_grad_norm=self.max_grad_norm,
             per_beta_initial=self.per_beta[0],
             per_beta_final=self.per_beta[1],
-            replay_buffer_class=DemoPrioritizedReplayBuffer if demonstrations else PrioritizedReplayBuffer,
+            replay_buffer_class=buffer_class,
             replay_buffer_kwargs=buffer_kwargs,
             margin_loss_weight=self.margin_loss_weight if demonstrations else 0.0,
             margin=self.margin,
@@ -157,18 +179,21 @@ class LearnerParams(RangeChecked):
             label_decay_start=self.label_decay_start,
             label_decay_steps=self.label_decay_steps,
             td_loss_weight=self.td_loss_weight,
+            distill_loss_weight=self.distill_loss_weight if teacher else 0.0,
+            distill_temperature=self.distill_temperature,
             policy_kwargs=dict(sigma0=self.sigma0)
             if observation == "frames"
             else dict(sigma0=self.sigma0, net_arch=list(self.state_net_arch)),
         )
 
 
-def learner_params_from(params: dict, source: str = "params.yaml") -> LearnerParams:
+def learner_params_from(params: dict, source: str = "params.yaml", where: str = SECTION) -> LearnerParams:
     """The learner's keys of section ``train`` (the stage's and the runs' keys are theirs).
 
     :param params: the whole params mapping
     :param source: file name for error messages
+    :param where: the section's name in the messages (the distill stage's changes name theirs)
     :raises ParamsError: on unknown keys or bad values
     """
     data = {k: v for k, v in (params.get(SECTION) or {}).items() if k not in STAGE_KEYS + RUNS_KEYS}
-    return dataclass_from_section(LearnerParams, data, source, SECTION)
+    return dataclass_from_section(LearnerParams, data, source, where)

@@ -25,6 +25,12 @@ docs/method.md describes the learner. Only ``train`` (and the constructor defaul
   took (Nair et al. 2018's Q-filter, with the replayed action as the learner's own); and
   ``td_loss_weight=0`` drops the TD loss, leaving the labels alone (DAgger-style cloning on the
   learner's own states, the ablation's "what does RL add" row).
+- with a teacher's Q-values in the replay (:class:`~herdflow.rl.buffers.TeacherReplayBuffer`,
+  policy distillation: :mod:`herdflow.rl.distill`) ``distill_loss_weight`` times the KL
+  divergence from softmax(q_teacher / ``distill_temperature``) to softmax(Q) is added on
+  every sample. Distilling with ``td_loss_weight=0``, the step skips the target passes
+  altogether (the TD term is zero), and the priorities follow each sample's distillation
+  loss instead of |δ|.
 
 Model files are read without unpickling (:mod:`herdflow.rl.model_file`): :meth:`HerdDQN.save`
 adds plain JSON of the settings SB3 pickles, and :meth:`HerdDQN.load` rebuilds those from
@@ -39,6 +45,7 @@ from __future__ import annotations
 
 import io
 import pathlib
+import warnings
 from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
@@ -53,12 +60,18 @@ from stable_baselines3.common.utils import LinearSchedule, polyak_update
 from stable_baselines3.dqn.policies import DQNPolicy
 from torch.nn import functional as F
 
+from herdflow.cpu_paths import native_bfloat16
 from herdflow.rl import model_file
 from herdflow.rl.buffers import DEFAULT_BETA0, PrioritizedReplayBuffer
 from herdflow.rl.config import EXPERT_LOSSES, LABEL_FILTERS, PRECISIONS
+from herdflow.rl.distill import distillation_loss
 from herdflow.rl.policies import NoisyCnnPolicy, NoisyMlpPolicy
 
 SelfHerdDQN = TypeVar("SelfHerdDQN", bound="HerdDQN")
+
+
+class SlowPrecisionWarning(UserWarning):
+    """bfloat16 asked for on a CPU that emulates it."""
 
 
 class HerdDQN(DQN):
@@ -94,6 +107,9 @@ class HerdDQN(DQN):
     :param label_decay_steps: agent steps over which λ falls linearly from ``margin_loss_weight``
         to ``label_weight_final`` (0: no decay)
     :param td_loss_weight: weight of the TD loss (1; 0: the supervised term alone)
+    :param distill_loss_weight: weight of the distillation loss on samples that carry a
+        teacher's Q-values (0: none)
+    :param distill_temperature: τ of the teacher's softmax in that loss
     :param kwargs: every other ``DQN`` parameter
     """
 
@@ -127,6 +143,8 @@ class HerdDQN(DQN):
         label_decay_start: int = 0,
         label_decay_steps: int = 0,
         td_loss_weight: float = 1.0,
+        distill_loss_weight: float = 0.0,
+        distill_temperature: float = 0.01,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
@@ -147,6 +165,10 @@ class HerdDQN(DQN):
         self.label_decay_start = label_decay_start
         self.label_decay_steps = label_decay_steps
         self.td_loss_weight = td_loss_weight
+        if distill_temperature <= 0:
+            raise ValueError(f"distill_temperature must be > 0, got {distill_temperature!r}")
+        self.distill_loss_weight = distill_loss_weight
+        self.distill_temperature = distill_temperature
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -160,6 +182,13 @@ class HerdDQN(DQN):
             _init_setup_model=False,
             **kwargs,
         )
+        if precision == "bfloat16" and self.device.type == "cpu" and not native_bfloat16():
+            warnings.warn(
+                "HerdDQN precision='bfloat16' on a CPU without native bfloat16 (AVX512-BF16 or AMX, with the host's "
+                "kernels: HERDFLOW_HOST_KERNELS=1): emulated, about 10 times slower than float32",
+                SlowPrecisionWarning,
+                stacklevel=2,
+            )
         if _init_setup_model:
             self._setup_model()
 
@@ -375,7 +404,12 @@ class HerdDQN(DQN):
             self.replay_buffer.beta = self.beta_schedule(self._current_progress_remaining)  # type: ignore[union-attr]
 
         losses, margin_losses, demo_fractions, labelled_fractions, kept_fractions = [], [], [], [], []
+        distill_losses: list[float] = []
+        agreements: list[float] = []
         label_weight = self.label_weight()
+        # Distillation without a TD term never needs the targets: two network passes saved per
+        # step. (Without a teacher they still give the priorities, as they always did.)
+        needs_targets = self.td_loss_weight > 0 or self.distill_loss_weight <= 0
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             # Fresh, independent noise for both networks at every gradient step.
@@ -385,11 +419,14 @@ class HerdDQN(DQN):
             # One autocast region for the three passes: it casts each weight to bfloat16 once,
             # and the online network's copies serve both of its passes.
             with self.network_precision():
-                with th.no_grad():
-                    target_q_values = self.td_targets(replay_data)
+                if needs_targets:
+                    with th.no_grad():
+                        target_q_values = self.td_targets(replay_data)
                 q_values = self.q_net(replay_data.observations).float()
             actions = replay_data.actions.long()
             current_q_values = th.gather(q_values, dim=1, index=actions)
+            if not needs_targets:
+                target_q_values = current_q_values.detach()  # a zero TD term
 
             experts = getattr(replay_data, "expert_actions", None)
             if label_weight <= 0:
@@ -402,6 +439,13 @@ class HerdDQN(DQN):
                 demo_fractions.append(float(replay_data.is_demo.mean().item()))
                 labelled_fractions.append(float((experts >= 0).float().mean().item()))
                 kept_fractions.append(float(applied.mean().item()))
+            teacher_q = getattr(replay_data, "teacher_q_values", None)
+            distilled = None
+            if teacher_q is not None and self.distill_loss_weight > 0:
+                distilled = distillation_loss(q_values, teacher_q, self.distill_temperature)[:, None]
+                elementwise = elementwise + self.distill_loss_weight * distilled
+                distill_losses.append(float(distilled.mean().item()))
+                agreements.append(float((q_values.argmax(dim=1) == teacher_q.argmax(dim=1)).float().mean().item()))
             weights = getattr(replay_data, "weights", None)
             loss = (elementwise * weights).mean() if weights is not None else elementwise.mean()
             losses.append(loss.item())
@@ -412,8 +456,11 @@ class HerdDQN(DQN):
             self.policy.optimizer.step()
 
             if prioritized:
-                td_errors = (current_q_values - target_q_values).detach().cpu().numpy()
-                self.replay_buffer.update_priorities(replay_data.indices, td_errors)  # type: ignore[union-attr]
+                if needs_targets or distilled is None:
+                    errors = (current_q_values - target_q_values).detach().cpu().numpy()
+                else:  # distillation alone: replay where the student disagrees most
+                    errors = distilled.detach().cpu().numpy()
+                self.replay_buffer.update_priorities(replay_data.indices, errors)  # type: ignore[union-attr]
 
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
@@ -424,5 +471,9 @@ class HerdDQN(DQN):
             self.logger.record("train/labelled_fraction", float(np.mean(labelled_fractions)))
             self.logger.record("train/label_applied_fraction", float(np.mean(kept_fractions)))
             self.logger.record("train/label_weight", label_weight)
+        if distill_losses:
+            self.logger.record("train/distill_loss", float(np.mean(distill_losses)))
+            # The share of sampled states where the student's greedy action is the teacher's.
+            self.logger.record("train/distill_agreement", float(np.mean(agreements)))
         if prioritized:
             self.logger.record("train/per_beta", self.replay_buffer.beta)  # type: ignore[union-attr]

@@ -52,7 +52,7 @@ from stable_baselines3.common.save_util import open_path
 from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
 
 from herdflow.errors import FieldError, HerdflowError
-from herdflow.rl.buffers import DemoPrioritizedReplayBuffer, PrioritizedReplayBuffer
+from herdflow.rl.buffers import DemoPrioritizedReplayBuffer, PrioritizedReplayBuffer, TeacherReplayBuffer
 
 #: The zip entry with herdflow's plain-JSON copy of the settings SB3 pickles.
 SETTINGS_ENTRY = "herdflow.json"
@@ -62,7 +62,14 @@ SETTINGS_FORMAT = 1
 SERIALIZED = ":serialized:"
 #: The replay classes a model file may name (by these names only).
 REPLAY_BUFFERS: dict[str, type[ReplayBuffer]] = {
-    cls.__name__: cls for cls in (ReplayBuffer, DictReplayBuffer, PrioritizedReplayBuffer, DemoPrioritizedReplayBuffer)
+    cls.__name__: cls
+    for cls in (
+        ReplayBuffer,
+        DictReplayBuffer,
+        PrioritizedReplayBuffer,
+        DemoPrioritizedReplayBuffer,
+        TeacherReplayBuffer,
+    )
 }
 # Pickled by SB3, rebuilt by the learner's own _setup_model from plain settings: a placeholder will do.
 REBUILT_ON_SETUP = ("lr_schedule", "exploration_schedule", "beta_schedule")

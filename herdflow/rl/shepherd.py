@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import os
 import pickle
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -86,6 +87,21 @@ def load_model(path: str | os.PathLike, device: str = "cpu"):
         raise ModelError(f"{path}: not a loadable HerdDQN model ({type(exc).__name__}: {detail})") from None
 
 
+def observed_params(env_params: EnvParams, shape: tuple[int, ...]) -> EnvParams:
+    """``env_params`` with the observation kind a model of observation ``shape`` was trained on.
+
+    A frames model (the distill stage's, or one trained with ``env.observation.kind: frames``)
+    observes (frame_stack, size_px, size_px), a state model one row: the shape says which, so
+    either plays with the pipeline's params. Any other shape leaves ``env_params`` as it is
+    (the caller then refuses it).
+    """
+    for kind in ("frames", "state"):
+        params = replace(env_params, observation=replace(env_params.observation, kind=kind))
+        if observation_space(params).shape == shape:
+            return params
+    return env_params
+
+
 class LearnedShepherd:
     """A trained model driving the shepherds of a batch (see the module docstring).
 
@@ -107,10 +123,10 @@ class LearnedShepherd:
         self, model, env_params: EnvParams | None = None, field_params: FieldParams | None = None, device: str = "cpu"
     ) -> None:
         self.model = load_model(model, device) if isinstance(model, (str, os.PathLike)) else model
-        self.env_params = env_params or EnvParams()
+        shape = tuple(getattr(self.model.observation_space, "shape", ()) or ())
+        self.env_params = observed_params(env_params or EnvParams(), shape)
         self.field_params = field_params or FieldParams()
         expected = observation_space(self.env_params).shape
-        shape = tuple(getattr(self.model.observation_space, "shape", ()) or ())
         if shape != expected:
             kind = self.env_params.observation.kind
             layout = "frame_stack, size_px, size_px" if kind == "frames" else "from nearest_sheep, obstacle_rays"

@@ -22,7 +22,10 @@ if TYPE_CHECKING:
     from herdflow.field.potential import FieldParams
 
 RULE_METHODS = {"strombom": Strombom, "simple-rule": SimpleRule, "complex-rule": ComplexRule}
-METHODS = ("strombom", "simple-rule", "complex-rule", "field-flow", "dqn")
+# The learned shepherds: a trained model each (dqn: the train stage's, on the state observation;
+# dqn-frames: the distill stage's, on the paper's frames). The model says what it observes.
+LEARNED_METHODS = ("dqn", "dqn-frames")
+METHODS = ("strombom", "simple-rule", "complex-rule", "field-flow", *LEARNED_METHODS)
 
 
 def make_shepherd(method: str, params: ShepherdsParams | None = None, **options) -> Shepherd:
@@ -43,9 +46,9 @@ def make_shepherd(method: str, params: ShepherdsParams | None = None, **options)
         from herdflow.shepherds.field_flow import FieldFlow
 
         return FieldFlow(**options)
-    if method == "dqn":
+    if method in LEARNED_METHODS:
         raise HerdflowError(
-            "method dqn: the learned shepherd is built by herdflow.evaluate.controllers.make_controller"
+            f"method {method}: the learned shepherd is built by herdflow.evaluate.controllers.make_controller"
         )
     raise HerdflowError(f"unknown method {method!r} (choose from: {', '.join(METHODS)})")
 

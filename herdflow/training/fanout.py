@@ -72,6 +72,7 @@ from herdflow.training.settings import (
     RUN_TIMINGS,
     check_demos,
     check_device,
+    check_precision,
     env_options,
     run_recordings,
     stage_params_from,
@@ -357,25 +358,52 @@ def plan_runs(
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise HerdflowError(f"--seed: expected an integer seed >= 0, got {seed!r}")
     chosen = runs_params.seeds if not seeds else tuple(dict.fromkeys(int(s) for s in seeds))
-    learner_params_from(params, source)
-    check_demos(stage_params_from(params, source), params, source)
+    learner = learner_params_from(params, source)
+    stage = stage_params_from(params, source)
+    check_demos(stage, params, source)
     check_device(device)
+    check_precision(learner.precision, device, source)
     check_folder_writable(out, "--out")
     runs = []
     for name in names:
         maps = TrainingMaps.of(specs[name], scenarios, fields)
         maps.check()
         for seed in chosen:
+            if stage.uses_teacher:
+                check_teacher(teacher_path(stage.teacher, name, seed), source)
             run = Run(name, int(seed), run_folder(out, name, seed), maps)
             plan_run(run.folder, resume=resume, overwrite=overwrite)
             runs.append(run)
     return runs, runs_params
 
 
-def run_params(params: dict, seed: int) -> dict:
-    """The params of one run: ``params`` with ``train.seed`` set to the run's seed."""
+def teacher_path(template: str, model: str, seed: int) -> Path:
+    """A run's teacher file: ``train.teacher`` with ``{model}`` and ``{seed}`` filled in."""
+    return Path(str(template).replace("{model}", model).replace("{seed}", str(int(seed))))
+
+
+def check_teacher(path: Path, source: str) -> None:
+    """Refuse, before any run starts, a teacher file that is missing or no loadable model.
+
+    :raises HerdflowError: naming the file and the key
+    """
+    from herdflow.rl.shepherd import load_model
+
+    if not path.is_file():
+        raise HerdflowError(
+            f"{source}: {SECTION}.teacher: {path}: no such file (train the state model first: `dvc repro train`)"
+        )
+    load_model(path)
+
+
+def run_params(params: dict, seed: int, model: str | None = None) -> dict:
+    """The params of one run: ``params`` with ``train.seed`` set to the run's seed (and a
+    ``train.teacher`` template filled in for ``model``)."""
     params = copy.deepcopy(params)
-    params.setdefault(SECTION, {})["seed"] = int(seed)
+    section = params.setdefault(SECTION, {})
+    section["seed"] = int(seed)
+    if model is not None and section.get("teacher") not in (None, "", "none"):
+        section["teacher"] = str(teacher_path(section["teacher"], model, seed))
     return params
 
 
@@ -386,7 +414,7 @@ def train_one(job: dict[str, Any], stop: StopSignals, progress: bool) -> None:
     ranges = None if job["ranges"] is None else {k: (float(v[0]), float(v[1])) for k, v in job["ranges"].items()}
     maps = TrainingMaps(job["model"], tuple(map(Path, job["scenarios"])), tuple(map(Path, job["fields"])), ranges)
     train(
-        run_params(params, job["seed"]),
+        run_params(params, job["seed"], job["model"]),
         Path(job["folder"]),
         timesteps=job["timesteps"],
         maps=maps,

@@ -286,7 +286,9 @@ def build_run(
     env = HerdVecEnv.from_options(stage.n_envs, **options)
     env.seed(stage.seed)
     observation_shape = env.observation_space.shape
-    kwargs = learner.herd_dqn_kwargs(demonstrations=stage.uses_demos or stage.uses_expert, observation=observation)
+    kwargs = learner.herd_dqn_kwargs(
+        demonstrations=stage.uses_demos or stage.uses_expert, observation=observation, teacher=stage.uses_teacher
+    )
     # A checkpoint that does not fit is refused before minutes go into demonstrations.
     model = load_checkpoint(plan.start, env, kwargs, device) if plan.start is not None else None
     earlier_evaluations = (
@@ -300,6 +302,8 @@ def build_run(
         from herdflow.rl.demos import RuleLabels
 
         env = RuleLabels(env, rule_shepherd(stage.expert, params, source, stage.expert_roadmap_nodes))
+    if stage.uses_teacher:
+        env = with_teacher(env, stage, device)
     monitor = env = run_callbacks.episode_monitor(env, info_keywords=("is_success",))
     eval_env = HerdVecEnv.from_options(stage.eval_episodes, **options)
     held_out_seed = stage.seed + HELD_OUT_SEED_OFFSET
@@ -324,6 +328,25 @@ def build_run(
         curriculum_callbacks, earlier_evaluations, held_out_seed, observation,
         Path(recordings) if recordings is not None else plan.out / RUN_RECORDINGS,
     )  # fmt: skip
+
+
+def with_teacher(env, stage: TrainStageParams, device: str):
+    """``env`` wrapped in :class:`~herdflow.rl.distill.TeacherQValues` with the run's teacher.
+
+    :raises ModelError: when the teacher cannot be loaded or does not fit the env
+    """
+    from herdflow.rl.distill import TeacherQValues
+    from herdflow.rl.shepherd import load_model
+
+    teacher = load_model(stage.teacher, "cpu" if device == "auto" else device)
+    return TeacherQValues(
+        env,
+        teacher,
+        env.unwrapped.params.observation,
+        drive_fraction=stage.teacher_drive_fraction,
+        drive_steps=stage.teacher_drive_steps,
+        seed=stage.seed,
+    )
 
 
 def curricula(stage: TrainStageParams, env, model) -> tuple[Any, list]:
@@ -514,6 +537,9 @@ def run_recipe(params: dict, timesteps: int, field: str | Path | None, maps: Tra
 
     files = [*maps.scenarios, *maps.fields] if maps is not None else [field]
     ranges = maps.ranges if maps is not None else None
+    teacher = (params.get("train") or {}).get("teacher")
+    if teacher not in (None, "", "none"):  # a distilled run: its teacher by content too
+        files.append(teacher)
     return {
         "params": {key: value for key, value in params.items() if key not in ENGINE_KEYS},
         "timesteps": int(timesteps),

@@ -11,6 +11,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, get_args
 
+from herdflow.cpu_paths import native_bfloat16
 from herdflow.errors import HerdflowError, InvalidValue
 from herdflow.loader import dataclass_from_section
 from herdflow.ranges import RangeChecked, at_least, between, non_negative, positive
@@ -97,6 +98,11 @@ class TrainStageParams(RangeChecked):
     :param goal_curriculum_window: finished training episodes judged together
     :param goal_curriculum_steps_per_m: a curriculum episode's step limit per metre of its
         start's distance from the goal's edge
+    :param teacher: a state model's ``model.zip`` to distil into this run's frames learner
+        (:mod:`herdflow.rl.distill`; None: no teacher). ``{model}`` and ``{seed}`` in it are
+        the run's model name and seed (:func:`herdflow.training.fanout.run_params`)
+    :param teacher_drive_fraction: share of the first training episodes the teacher drives (DAgger's β)
+    :param teacher_drive_steps: agent steps over which that share falls linearly to 0
     """
 
     timesteps: int = non_negative(2_000_000, "0: pre-training only")
@@ -125,6 +131,9 @@ class TrainStageParams(RangeChecked):
     goal_curriculum_promote_at: float = between(0.0, 1.0, 0.5, low_open=True, note="a success rate")
     goal_curriculum_window: int = at_least(1, 32)
     goal_curriculum_steps_per_m: float = positive(100.0)
+    teacher: str | None = None
+    teacher_drive_fraction: float = between(0.0, 1.0, 0.0, note="a share of episodes")
+    teacher_drive_steps: int = non_negative(0, "0: the share never falls")
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -137,6 +146,11 @@ class TrainStageParams(RangeChecked):
     def uses_demos(self) -> bool:
         """Whether the run has demonstrations (``demos`` is not ``none``)."""
         return self.demos not in ("none", "", None)
+
+    @property
+    def uses_teacher(self) -> bool:
+        """Whether a state model's Q-values are distilled into this run (``teacher`` is set)."""
+        return self.teacher not in (None, "", "none")
 
     @property
     def uses_expert(self) -> bool:
@@ -162,13 +176,14 @@ def rule_shepherd(method: str, params: dict, source: str, roadmap_nodes: int | N
     return make_shepherd(method, constants)
 
 
-def stage_params_from(params: dict, source: str = "params.yaml") -> TrainStageParams:
+def stage_params_from(params: dict, source: str = "params.yaml", where: str = SECTION) -> TrainStageParams:
     """The stage's keys of section ``train`` (the learner's and the runs' keys are theirs).
 
+    :param where: the section's name in the messages (the distill stage's changes name theirs)
     :raises ParamsError: naming the key at fault
     """
     data = {k: v for k, v in (params.get(SECTION) or {}).items() if k in STAGE_KEYS}
-    return dataclass_from_section(TrainStageParams, data, source, SECTION)
+    return dataclass_from_section(TrainStageParams, data, source, where)
 
 
 def check_demos_source(stage: TrainStageParams, source: str = "params.yaml") -> None:
@@ -198,6 +213,16 @@ def check_demos(stage: TrainStageParams, params: dict, source: str = "params.yam
 
     check_demos_source(stage, source)
     observation = env_params_from_params(params, source).observation.kind
+    if stage.uses_teacher:
+        if stage.uses_demos or stage.uses_expert:
+            raise HerdflowError(
+                f"{source}: {SECTION}.teacher: a distilled run learns from its teacher alone: "
+                "set demos: none and expert: none"
+            )
+        if observation != "frames":
+            raise HerdflowError(
+                f"{source}: {SECTION}.teacher: the student observes the frames: set env.observation.kind: frames"
+            )
     if observation != "frames" and stage.uses_demos:
         raise HerdflowError(
             f"{source}: {SECTION}.demos: demonstrations keep frames, but env.observation.kind is not "
@@ -251,6 +276,28 @@ def check_device(device: str) -> None:
         torch.device(device)
     except (RuntimeError, TypeError) as exc:
         raise HerdflowError(f"--device: {device!r} is not a torch device (cpu, cuda, cuda:0, auto ...)") from exc
+
+
+def check_precision(precision: str, device: str, source: str = "params.yaml") -> None:
+    """Refuse bfloat16 on a CPU that would emulate it (:func:`herdflow.cpu_paths.native_bfloat16`).
+
+    :param precision: ``train.precision``
+    :param device: ``--device`` (``auto``: CUDA where torch finds it, else the CPU)
+    :raises HerdflowError: naming the key
+    """
+    if precision != "bfloat16" or native_bfloat16():
+        return
+    if device != "auto" and not device.startswith("cpu"):
+        return
+    if device == "auto":
+        import torch  # deferred: torch loads only when a run trains
+
+        if torch.cuda.is_available():
+            return
+    raise HerdflowError(
+        f"{source}: {SECTION}.precision: bfloat16 on this CPU is emulated (no AVX512-BF16 or AMX, or herdflow's "
+        "AVX2 kernel pins: HERDFLOW_HOST_KERNELS unset), about 10 times slower than float32: set precision: float32"
+    )
 
 
 def run_recordings(recordings: Path | None, label: str) -> Path | None:
