@@ -8,7 +8,7 @@ export DVC_NO_ANALYTICS := 1
 # Keep numba's compile cache inside the venv (never in git).
 export NUMBA_CACHE_DIR ?= $(abspath $(VENV))/numba-cache
 
-.PHONY: install repro test bench viewer-deps clean
+.PHONY: install repro repro-frames test bench viewer-deps clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -20,6 +20,12 @@ install: $(VENV)/.installed
 
 repro: install
 	$(BIN)/dvc repro
+
+# The pipeline with a frames model distilled from each state model, played in every experiment
+# (docs/learning.md: about 35 minutes on top of `make repro` on 2 cores).
+repro-frames: install
+	$(BIN)/dvc exp run -S 'distill.models=[predefined,perturbed]' \
+		-S 'distill.experiments=[lattice,pachinko,perturbed,fear,alignment,separation-cohesion]'
 
 test: install
 	$(BIN)/ruff check .
