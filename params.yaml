@@ -297,7 +297,8 @@ distill:                   # the frames learner of each train.models model, dist
     teacher_drive_fraction: 0.5  # ours: the teacher drives half the first episodes (DAgger's beta), so the replay
                                  # also holds flocks herded deep into the map
     teacher_drive_steps: 100000  # ours: that share falls linearly to 0 over these agent steps
-    learning_rate: 5.0e-4  # ours: a supervised fit (the state learner's 2.5e-4 fitted slower)
+    learning_rate: 1.0e-3  # ours: a supervised fit: 2 of 16 held-out wins at 100 000 agent steps, none at 5e-4
+                           # (one 15-minute run each, docs/learning.md)
     per_alpha: 0.0         # ours: uniform replay (priorities from the loss chase states the frames cannot tell apart)
     buffer_size: 100000    # ours: 100 000 frame stacks (2.8 GB a run): more states, less over-fitting
     batch_size: 64         # ours
