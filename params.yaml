@@ -308,7 +308,7 @@ distill:                   # the frames learner of each train.models model, dist
     eval_every: 20000      # ours: agent steps between evaluations on held-out seeds (the learning curve)
     eval_episodes: 16      # ours: the train stage's
     keep: best             # ours: the best evaluation's model (the train stage's)
-    stop_steps: 144000     # ours: agent steps of a student's run (9 000 gradient steps, about 15 minutes on one core)
+    stop_steps: 192000     # ours: agent steps of a student's run (12 000 gradient steps, about 15 minutes on one core)
     budget_s: 1500         # ours: wall-clock cap of a run (a slow machine stops here, with another model)
 
 record:                    # Rerun recordings of rollouts (herdflow.record, docs/recordings.md)
