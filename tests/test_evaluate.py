@@ -521,9 +521,9 @@ def _minute_params(params: dict) -> dict:
     e["fear"]["values"] = [5.0, 25.0]
     for name in EXPERIMENTS:
         e[name]["episodes"], e[name]["max_steps"] = 2, 200
-    if "distill" in params:  # the frames students of both models, as tiny as the state runs, on both experiments
-        params["distill"]["models"] = sorted(set(params["eval"]["dqn_models"].values()))
-        params["distill"]["experiments"] = list(params["eval"]["experiments"])
+    if "distill" in params:  # the perturbed model's frames student, as tiny as the state runs, on its experiment
+        params["distill"]["models"] = ["perturbed"]
+        params["distill"]["experiments"] = ["perturbed"]
         params["distill"]["workers"] = 1
         params["distill"]["train"].update(
             {
@@ -540,7 +540,7 @@ def _minute_params(params: dict) -> dict:
 
 def test_pipeline_end_to_end_in_a_copy(tmp_path):
     """`dvc repro` of every stage on minute parameters in a copy of the tracked files; then
-    stages forced again (evaluate cells with their recordings, the training runs, a learned
+    stages forced again (evaluate cells with their recordings, a learned
     shepherd's cells) leave `dvc.lock` byte for byte as it was."""
     files = subprocess.run(["git", "ls-files", "-z"], cwd=REPO, capture_output=True, check=True).stdout.split(b"\0")
     copy = tmp_path / "repo"
@@ -601,9 +601,12 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
             metrics = json.loads((folder / "metrics.json").read_text())
             assert metrics and all(0.0 <= m["success_rate"] <= 1.0 for m in metrics.values())
             assert (folder / "summary.csv").is_file() and any((folder / "cells").iterdir())
-    learned = [m for m, stage in (("dqn", "train"), ("dqn-frames", "distill")) if stage in stages]
-    for method in learned:  # the learned shepherds: every seed of their model, their mean and each seed
-        for experiment in params["eval"]["dqn_models"]:
+    played = {"dqn": list(params["eval"]["dqn_models"]), "dqn-frames": params.get("distill", {}).get("experiments", [])}
+    for (
+        method,
+        experiments,
+    ) in played.items():  # the learned shepherds: every seed of their model, their mean and each seed
+        for experiment in experiments:
             metrics = json.loads((copy / "data/eval" / f"{experiment}-{method}/metrics.json").read_text())
             assert metrics and all(m["seed_count"] == len(m["per_seed"]) >= 1 for m in metrics.values())
     if "distill" in stages:  # the students see the frames; the report names them beside the state models
@@ -623,8 +626,9 @@ def test_pipeline_end_to_end_in_a_copy(tmp_path):
     lock = (copy / "dvc.lock").read_bytes()
     recording = copy / "data/recordings/lattice-complex-rule/lattice-goal1-complex-rule.rrd"
     before = recording.stat().st_mtime_ns
+    # (The train stage's runs again leave their outputs as they were: tests/test_deterministic_outputs.py.)
     again = ["scenarios", "evaluate@lattice-complex-rule"]
-    again += ["train", "evaluate-dqn@lattice"] if "train" in stages else []  # the runs in processes of their own
+    again += ["evaluate-dqn@lattice"] if "train" in stages else []
     dvc("repro", "--force", "--single-item", *again)  # these stages only, not every stage before them
     assert recording.stat().st_mtime_ns != before  # written again
     changed = difflib.unified_diff(

@@ -133,11 +133,15 @@ def test_on_the_state_observation_the_shepherd_sees_and_steps_as_the_env(state_m
     np.testing.assert_array_equal(shepherd.observations[0], obs)
 
 
-def test_a_model_of_the_other_observation_kind_is_refused(model_path, state_model_path):
-    with pytest.raises(HerdflowError, match=r"^observes \(4, 84, 84\).*env.observation.kind state"):
-        LearnedShepherd(model_path, env_params=STATE)
-    with pytest.raises(HerdflowError, match=r"^observes \(44,\).*env.observation.kind frames"):
-        LearnedShepherd(state_model_path)
+def test_a_model_plays_with_the_observation_it_was_trained_on_whatever_the_params_kind(model_path, state_model_path):
+    assert LearnedShepherd(model_path, env_params=STATE).env_params.observation.kind == "frames"
+    assert LearnedShepherd(state_model_path).env_params.observation.kind == "state"
+
+
+def test_a_model_whose_observation_neither_kind_gives_is_refused(state_model_path):
+    fewer = dataclasses.replace(STATE, observation=dataclasses.replace(STATE.observation, nearest_sheep=4))
+    with pytest.raises(HerdflowError, match=r"^observes \(44,\), but params env gives \(36,\)"):
+        LearnedShepherd(state_model_path, env_params=fewer)
 
 
 def test_waypoint_actions_are_re_aimed_every_step_as_in_the_env(model_path):

@@ -280,7 +280,9 @@ WHAT_DIFFERS = [
     "- **The learned shepherd** (DRL+PF) is trained for minutes on a CPU, where the paper trained about "
     "20 hours on a GPU; its row shows what that budget buys. The pipeline's recipe sees the "
     "flock's geometry as 44 numbers (`env.observation.kind: state`, docs/env.md), not the paper's frames, and "
-    "learns with the complex rule's labels on its own states; the paper's learner is a params file of its own "
+    "learns with the complex rule's labels on its own states: `DRL+PF (state)`. `DRL+PF (frames, distilled)` "
+    "sees the paper's frames with the paper's network, and learned by fitting the state model's Q-values on "
+    "its own states (the distill stage), not by RL; the paper's learner is a params file of its own "
     "(docs/method.md).",
 ]
 """The report's list of the ways this reproduction departs from the paper's setup."""
