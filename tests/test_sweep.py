@@ -55,7 +55,7 @@ def test_every_ablation_row_names_a_setup_and_only_keys_its_params_have():
             assert last in section or path == ["train"], f"{row['name']}: {key}"
 
 
-@pytest.mark.slow  # the experiments' sweep end to end, as the probes of docs/learning.md (pytest -m slow): the suite's time limit
+@pytest.mark.slow  # the experiments' sweep end to end, as docs/learning.md's probes (-m slow): the suite's time limit
 def test_the_sweep_runs_every_row_and_seed_as_a_trial_and_gathers_one_table(tmp_path):
     data = tmp_path / "data"
     stage_inputs(data)
