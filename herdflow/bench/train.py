@@ -227,11 +227,8 @@ def distillation_split(seconds: float, env_name: str) -> dict[str, Any] | None:
     frames = copy.deepcopy(params)
     frames.setdefault("env", {}).setdefault("observation", {})["kind"] = "frames"
     teacher = HerdDQN("NoisyMlpPolicy", HerdVecEnv.from_options(1, params=state), seed=SEED, device="cpu")
-    venv = TeacherQValues(
-        HerdVecEnv.from_options(STAGE_N_ENVS, params=frames),
-        teacher,
-        HerdVecEnv.from_options(1, params=frames).params.observation,
-    )
+    frames_env = HerdVecEnv.from_options(STAGE_N_ENVS, params=frames)
+    venv = TeacherQValues(frames_env, teacher, frames_env.params.observation)
     student = HerdDQN(
         "NoisyCnnPolicy", venv, buffer_size=REPLAY_SIZE, batch_size=64, gradient_steps=1, td_loss_weight=0.0,
         distill_loss_weight=1.0, replay_buffer_class=TeacherReplayBuffer, seed=SEED, device="cpu",
